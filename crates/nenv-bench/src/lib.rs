@@ -1,0 +1,1 @@
+//! Benchmarks and studies for nenv (see `benches/`).

@@ -1,0 +1,17 @@
+//! nenv-core: environment maps and the samplers that importance-sample them.
+//!
+//! - [`equirect`]: the one equirectangular parameterization shared by Rust, Python and the models.
+//! - [`map`]: HDR maps in memory (loading, validation and preparation live beside it).
+//! - [`sampler`]: the batched [`EnvSampler`] and [`EnvRadiance`] traits every method implements.
+//!
+//! Conventions are fixed in `DESIGN.md` (the copy in `docs/DESIGN.md`): +Y up, `u = phi / 2pi`,
+//! `v = theta / pi`, row 0 at the top, densities reported per unit solid angle.
+
+pub mod equirect;
+pub mod error;
+pub mod map;
+pub mod sampler;
+
+pub use error::{NenvError, Result};
+pub use map::EnvMap;
+pub use sampler::{ConstantRadiance, EnvRadiance, EnvSampler, Samples, UniformSphere};

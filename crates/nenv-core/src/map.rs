@@ -1,0 +1,106 @@
+//! HDR environment maps in memory.
+//!
+//! An [`EnvMap`] is a linear-RGB equirectangular image, row 0 at the top (see [`crate::equirect`]).
+//! Loading, validation and preparation (resampling, rotation) build on this type.
+
+use crate::equirect::{luminance, row_sin_theta};
+use crate::{NenvError, Result};
+
+/// Largest accepted map, per side (8192 x 4096 and anything smaller).
+pub const MAX_WIDTH: usize = 8192;
+pub const MAX_HEIGHT: usize = 8192;
+
+/// A linear-RGB equirectangular image.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EnvMap {
+    width: usize,
+    height: usize,
+    /// Row-major, `height * width` pixels.
+    pixels: Vec<[f32; 3]>,
+}
+
+impl EnvMap {
+    /// A map from row-major pixels. Fails if the size is zero, too large, or does not match.
+    pub fn new(width: usize, height: usize, pixels: Vec<[f32; 3]>) -> Result<Self> {
+        if width == 0 || height == 0 || width > MAX_WIDTH || height > MAX_HEIGHT {
+            return Err(NenvError::InvalidArgument(format!(
+                "map size {width}x{height} is outside 1x1..{MAX_WIDTH}x{MAX_HEIGHT}"
+            )));
+        }
+        if pixels.len() != width * height {
+            return Err(NenvError::InvalidArgument(format!(
+                "{} pixels given for a {width}x{height} map",
+                pixels.len()
+            )));
+        }
+        Ok(EnvMap {
+            width,
+            height,
+            pixels,
+        })
+    }
+
+    /// A map of one colour.
+    pub fn constant(width: usize, height: usize, rgb: [f32; 3]) -> Result<Self> {
+        Self::new(width, height, vec![rgb; width * height])
+    }
+
+    /// A map from a function of `(row, col)`.
+    pub fn from_fn(
+        width: usize,
+        height: usize,
+        mut f: impl FnMut(usize, usize) -> [f32; 3],
+    ) -> Result<Self> {
+        let mut pixels = Vec::with_capacity(width.saturating_mul(height).min(1 << 26));
+        for r in 0..height {
+            for c in 0..width {
+                pixels.push(f(r, c));
+            }
+        }
+        Self::new(width, height, pixels)
+    }
+
+    pub fn width(&self) -> usize {
+        self.width
+    }
+
+    pub fn height(&self) -> usize {
+        self.height
+    }
+
+    pub fn pixels(&self) -> &[[f32; 3]] {
+        &self.pixels
+    }
+
+    pub fn pixels_mut(&mut self) -> &mut [[f32; 3]] {
+        &mut self.pixels
+    }
+
+    pub fn into_pixels(self) -> Vec<[f32; 3]> {
+        self.pixels
+    }
+
+    #[inline]
+    pub fn get(&self, row: usize, col: usize) -> [f32; 3] {
+        self.pixels[row * self.width + col]
+    }
+
+    #[inline]
+    pub fn set(&mut self, row: usize, col: usize, rgb: [f32; 3]) {
+        self.pixels[row * self.width + col] = rgb;
+    }
+
+    /// Sampling weights, row-major: `Y * sin(theta_centre)` per pixel (the design's definition),
+    /// in f64. Pixels that are not finite and non-negative weigh 0 (validation reports them).
+    pub fn sampling_weights(&self) -> Vec<f64> {
+        let mut w = Vec::with_capacity(self.pixels.len());
+        for r in 0..self.height {
+            let s = row_sin_theta(r, self.height);
+            for c in 0..self.width {
+                let y = luminance(self.get(r, c)) as f64;
+                w.push(if y.is_finite() && y > 0.0 { y * s } else { 0.0 });
+            }
+        }
+        w
+    }
+}

@@ -1,0 +1,1 @@
+//! The path tracer of nenv (scene, BVH, integrator, film).

@@ -1,0 +1,38 @@
+#!/usr/bin/env bash
+# Prepares a fresh checkout: a local .venv with the Python packages and the ONNX Runtime library.
+#   scripts/setup.sh runtime   onnxruntime + numpy (enough to run trained models)
+#   scripts/setup.sh dev       + torch, onnx, pytest (training and the Python tests)
+# Idempotent: a stamp records which requirements are installed, so a second run takes a second.
+# Prints nothing but progress; the ONNX Runtime library path is written to .venv/ort-dylib-path.
+set -euo pipefail
+level="${1:-runtime}"
+root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$root"
+case "$level" in
+  runtime) req=train_py/requirements-runtime.txt ;;
+  dev) req=train_py/requirements.txt ;;
+  *) echo "usage: scripts/setup.sh runtime|dev" >&2; exit 2 ;;
+esac
+py="${PYTHON:-python3}"
+if [ ! -x .venv/bin/python ]; then
+  echo "setup: creating .venv with $("$py" --version)" >&2
+  "$py" -m venv .venv
+fi
+stamp=".venv/.nenv-$level-$(cat train_py/requirements*.txt | sha256sum | cut -c1-16)"
+if [ ! -f "$stamp" ]; then
+  echo "setup: installing $req into .venv (the first time takes a few minutes)" >&2
+  .venv/bin/python -m pip install --quiet --disable-pip-version-check -r "$req"
+  touch "$stamp"
+fi
+lib=$(.venv/bin/python - <<'PY'
+import glob, os, onnxruntime
+d = os.path.join(os.path.dirname(onnxruntime.__file__), "capi")
+libs = sorted(glob.glob(os.path.join(d, "libonnxruntime.so.*")) + glob.glob(os.path.join(d, "libonnxruntime.*.dylib")))
+print(libs[0] if libs else "")
+PY
+)
+if [ -z "$lib" ]; then
+  echo "setup: the onnxruntime wheel in .venv has no shared library" >&2
+  exit 1
+fi
+echo "$lib" > .venv/ort-dylib-path

@@ -1,0 +1,34 @@
+//! `nenv`: the command-line front end. Thin: parse, call a library, report.
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(name = "nenv", version, about = "Importance sampling of HDR environment maps, neural and tabular")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Print the conventions this build uses.
+    Conventions,
+}
+
+fn main() {
+    let cli = Cli::parse();
+    if let Err(e) = run(cli) {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Conventions => {
+            println!("+Y up; u = phi/(2 pi), v = theta/pi; pdf_omega = pdf_uv / (2 pi^2 sin(theta))");
+            Ok(())
+        }
+    }
+}
