@@ -1,10 +1,18 @@
 //! `nenv`: the command-line front end. Thin: parse, call a library, report.
+//!
+//! Each subcommand lives in its own module under `src/cmd/`.
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 
+mod cmd;
+
 #[derive(Parser)]
-#[command(name = "nenv", version, about = "Importance sampling of HDR environment maps, neural and tabular")]
+#[command(
+    name = "nenv",
+    version,
+    about = "Importance sampling of HDR environment maps, neural and tabular"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -26,9 +34,6 @@ fn main() {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Conventions => {
-            println!("+Y up; u = phi/(2 pi), v = theta/pi; pdf_omega = pdf_uv / (2 pi^2 sin(theta))");
-            Ok(())
-        }
+        Command::Conventions => cmd::conventions::run(),
     }
 }

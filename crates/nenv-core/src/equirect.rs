@@ -141,7 +141,10 @@ mod tests {
     #[test]
     fn axes_match_the_design() {
         let close = |a: Vec3, b: Vec3| (a - b).length() < 1e-6;
-        assert!(close(dir_from_uv(Vec2::new(0.0, 0.5)), Vec3::new(0.0, 0.0, -1.0)));
+        assert!(close(
+            dir_from_uv(Vec2::new(0.0, 0.5)),
+            Vec3::new(0.0, 0.0, -1.0)
+        ));
         assert!(close(dir_from_uv(Vec2::new(0.25, 0.5)), Vec3::X));
         assert!(close(dir_from_uv(Vec2::new(0.5, 0.5)), Vec3::Z));
         assert!(close(dir_from_uv(Vec2::new(0.75, 0.5)), -Vec3::X));

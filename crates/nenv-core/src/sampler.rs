@@ -140,6 +140,9 @@ mod tests {
             }
         }
         assert!(out.pdf.iter().all(|&p| (p - INV_FOUR_PI).abs() < 1e-9));
-        assert_eq!(s.pdf(&[Vec3::ZERO, Vec3::NAN, Vec3::X]).unwrap()[..2], [0.0, 0.0]);
+        assert_eq!(
+            s.pdf(&[Vec3::ZERO, Vec3::NAN, Vec3::X]).unwrap()[..2],
+            [0.0, 0.0]
+        );
     }
 }
