@@ -2,6 +2,7 @@
 //!
 //! - [`equirect`]: the one equirectangular parameterization shared by Rust, Python and the models.
 //! - [`map`]: HDR maps in memory (loading, validation and preparation live beside it).
+//! - [`neural`]: NEnv models (flow + SIREN) through ONNX Runtime.
 //! - [`sampler`]: the batched [`EnvSampler`] and [`EnvRadiance`] traits every method implements.
 //!
 //! Conventions are fixed in `DESIGN.md` (the copy in `docs/DESIGN.md`): +Y up, `u = phi / 2pi`,
@@ -10,6 +11,7 @@
 pub mod equirect;
 pub mod error;
 pub mod map;
+pub mod neural;
 pub mod sampler;
 
 pub use error::{NenvError, Result};

@@ -1,0 +1,177 @@
+//! `nenv.json`, the manifest beside a model's ONNX files (format fixed in CONTRACTS.md).
+
+use crate::{NenvError, Result};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// The `format` string of a model manifest.
+pub const MODEL_FORMAT: &str = "nenv-model";
+/// The manifest version this build reads.
+pub const MODEL_FORMAT_VERSION: u32 = 1;
+
+/// The source map a model was trained on.
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct SourceInfo {
+    #[serde(default)]
+    pub path: String,
+    #[serde(default)]
+    pub sha256: String,
+    #[serde(default)]
+    pub width: u32,
+    #[serde(default)]
+    pub height: u32,
+}
+
+/// File names of the three graphs, relative to the model folder.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct ModelFiles {
+    pub flow_sample: String,
+    pub flow_pdf: String,
+    pub radiance: String,
+}
+
+impl Default for ModelFiles {
+    fn default() -> Self {
+        ModelFiles {
+            flow_sample: "flow_sample.onnx".into(),
+            flow_pdf: "flow_pdf.onnx".into(),
+            radiance: "radiance.onnx".into(),
+        }
+    }
+}
+
+/// Golden vectors of `flow_sample.onnx`.
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct GoldenSample {
+    pub z: Vec<[f32; 2]>,
+    pub uv: Vec<[f32; 2]>,
+    pub log_pdf_uv: Vec<f32>,
+}
+
+/// Golden vectors of `flow_pdf.onnx`.
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct GoldenPdf {
+    pub uv: Vec<[f32; 2]>,
+    pub log_pdf_uv: Vec<f32>,
+}
+
+/// Golden vectors of `radiance.onnx`.
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct GoldenRadiance {
+    pub uv: Vec<[f32; 2]>,
+    pub rgb: Vec<[f32; 3]>,
+}
+
+/// Input/output pairs computed by the exporter, to be reproduced by every runtime.
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct Golden {
+    #[serde(default)]
+    pub flow_sample: Option<GoldenSample>,
+    #[serde(default)]
+    pub flow_pdf: Option<GoldenPdf>,
+    #[serde(default)]
+    pub radiance: Option<GoldenRadiance>,
+}
+
+/// The parsed `nenv.json`. Configs, training records and metrics are kept as JSON values, since
+/// only people (and `nenv info`) read them.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct Manifest {
+    pub format: String,
+    pub format_version: u32,
+    #[serde(default)]
+    pub source: SourceInfo,
+    #[serde(default)]
+    pub training_resolution: Option<[u32; 2]>,
+    pub u_offset: f32,
+    #[serde(default)]
+    pub opset: Option<u32>,
+    #[serde(default)]
+    pub files: ModelFiles,
+    #[serde(default)]
+    pub flow: serde_json::Value,
+    #[serde(default)]
+    pub radiance: serde_json::Value,
+    #[serde(default)]
+    pub training: serde_json::Value,
+    #[serde(default)]
+    pub metrics: serde_json::Value,
+    #[serde(default)]
+    pub golden: Golden,
+}
+
+impl Manifest {
+    /// Reads and checks `path` (a `nenv.json`): format name and version, a finite `u_offset`,
+    /// golden vectors of matching lengths.
+    pub fn read(path: &Path) -> Result<Manifest> {
+        let text = std::fs::read_to_string(path).map_err(|e| NenvError::io(path, e))?;
+        // Check the format before the full structure, so an unrelated JSON file gets a clear cause.
+        let value: serde_json::Value = serde_json::from_str(&text)
+            .map_err(|e| NenvError::format(path, format!("not valid JSON: {e}")))?;
+        match value.get("format").and_then(|f| f.as_str()) {
+            Some(MODEL_FORMAT) => {}
+            Some(other) => {
+                return Err(NenvError::format(
+                    path,
+                    format!("format is `{other}`, expected `{MODEL_FORMAT}`"),
+                ))
+            }
+            None => {
+                return Err(NenvError::format(
+                    path,
+                    format!("no `format` field (expected `{MODEL_FORMAT}`)"),
+                ))
+            }
+        }
+        match value.get("format_version").and_then(|v| v.as_u64()) {
+            Some(v) if v == MODEL_FORMAT_VERSION as u64 => {}
+            Some(v) => {
+                return Err(NenvError::format(
+                    path,
+                    format!(
+                        "format_version {v} is not supported (this build reads version {MODEL_FORMAT_VERSION})"
+                    ),
+                ))
+            }
+            None => return Err(NenvError::format(path, "no integer `format_version` field")),
+        }
+        match value.get("u_offset") {
+            Some(v) if v.is_number() => {}
+            Some(v) => {
+                return Err(NenvError::format(
+                    path,
+                    format!("u_offset is {v}, expected a number"),
+                ))
+            }
+            None => return Err(NenvError::format(path, "no `u_offset` field")),
+        }
+        let m: Manifest = serde_json::from_value(value)
+            .map_err(|e| NenvError::format(path, format!("bad manifest: {e}")))?;
+        if !m.u_offset.is_finite() {
+            return Err(NenvError::format(path, "u_offset is not finite"));
+        }
+        let g = &m.golden;
+        let bad = |what: &str| {
+            Err(NenvError::format(
+                path,
+                format!("golden.{what}: lengths differ"),
+            ))
+        };
+        if let Some(s) = &g.flow_sample {
+            if s.z.len() != s.uv.len() || s.z.len() != s.log_pdf_uv.len() {
+                return bad("flow_sample");
+            }
+        }
+        if let Some(s) = &g.flow_pdf {
+            if s.uv.len() != s.log_pdf_uv.len() {
+                return bad("flow_pdf");
+            }
+        }
+        if let Some(s) = &g.radiance {
+            if s.uv.len() != s.rgb.len() {
+                return bad("radiance");
+            }
+        }
+        Ok(m)
+    }
+}

@@ -1,0 +1,392 @@
+//! Finding, checking and loading the ONNX Runtime shared library, once per process.
+//!
+//! `ort` is built with `load-dynamic`: the library is not linked but opened at run time. Where it
+//! comes from, first match wins:
+//!
+//! 1. an explicit path (a command-line option, or [`OrtRuntime::init`]`(Some(path))`);
+//! 2. the `ORT_DYLIB_PATH` environment variable (`scripts/test.sh` exports it);
+//! 3. the repository's `.venv`: the file `.venv/ort-dylib-path` written by `scripts/setup.sh`, or
+//!    failing that the library inside `.venv/lib/python*/site-packages/onnxruntime/capi/`. The
+//!    `.venv` is looked for in the current directory and its ancestors, then in the ancestors of
+//!    the running executable (so `target/debug/nenv` finds the checkout it was built in).
+//!
+//! A path from 1 or 2 that is missing or wrong is an error (it is never silently skipped). Before
+//! the path is handed to `ort` it is checked here: it must be a regular file, start like a shared
+//! library of this platform, and (when its name carries a version, as the wheel's
+//! `libonnxruntime.so.1.31.1` does) be ONNX Runtime 1.x with x >= [`ort::MINOR_VERSION`]. `ort`
+//! then checks the version the library reports; its loader runs inside `catch_unwind`, so a bad
+//! library becomes an error, never a panic. Every such error names the file and ends with the
+//! set-up command [`SETUP_HINT`].
+
+use crate::{NenvError, Result};
+use std::ffi::OsString;
+use std::fmt;
+use std::io::Read;
+use std::path::{Path, PathBuf};
+use std::sync::{Mutex, OnceLock};
+
+/// The command that installs the ONNX Runtime library this build expects.
+pub const SETUP_HINT: &str = "run `bash scripts/setup.sh runtime` in the repository (it installs \
+onnxruntime 1.31.1 into .venv and writes .venv/ort-dylib-path), or set ORT_DYLIB_PATH to \
+libonnxruntime of version 1.31 or newer";
+
+/// Where the library path came from.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum LibrarySource {
+    /// Given by the caller.
+    Explicit,
+    /// The `ORT_DYLIB_PATH` environment variable.
+    EnvVar,
+    /// Found through the `.venv` at this folder.
+    Venv(PathBuf),
+}
+
+impl fmt::Display for LibrarySource {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            LibrarySource::Explicit => f.write_str("explicit path"),
+            LibrarySource::EnvVar => f.write_str("ORT_DYLIB_PATH"),
+            LibrarySource::Venv(v) => write!(f, "{}", v.display()),
+        }
+    }
+}
+
+/// A checked ONNX Runtime library file, not yet loaded.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct RuntimeLibrary {
+    /// Absolute path of the library.
+    pub path: PathBuf,
+    /// `(major, minor, patch)` read from the file name, where it has one.
+    pub version_from_name: Option<(u32, u32, u32)>,
+    pub source: LibrarySource,
+}
+
+/// Which hardware runs the models' sessions.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum ExecutionProvider {
+    /// ONNX Runtime's CPU provider (the default, always available).
+    #[default]
+    Cpu,
+    /// The CUDA provider on this device. Needs the `cuda` cargo feature and an ONNX Runtime build
+    /// with CUDA (the `onnxruntime-gpu` wheel); otherwise loading a model fails with an error.
+    Cuda { device_id: i32 },
+}
+
+impl std::str::FromStr for ExecutionProvider {
+    type Err = NenvError;
+
+    /// `cpu`, `cuda` (device 0) or `cuda:N`.
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "cpu" => Ok(ExecutionProvider::Cpu),
+            "cuda" => Ok(ExecutionProvider::Cuda { device_id: 0 }),
+            _ => match s.strip_prefix("cuda:").map(str::parse::<i32>) {
+                Some(Ok(device_id)) if device_id >= 0 => Ok(ExecutionProvider::Cuda { device_id }),
+                _ => Err(NenvError::InvalidArgument(format!(
+                    "execution provider `{s}`: expected cpu, cuda or cuda:N"
+                ))),
+            },
+        }
+    }
+}
+
+impl fmt::Display for ExecutionProvider {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            ExecutionProvider::Cpu => f.write_str("cpu"),
+            ExecutionProvider::Cuda { device_id } => write!(f, "cuda:{device_id}"),
+        }
+    }
+}
+
+fn runtime_error(path: &Path, cause: impl fmt::Display) -> NenvError {
+    NenvError::Model(format!("{}: {cause}; {SETUP_HINT}", path.display()))
+}
+
+/// Finds the library in the documented order, looking for `.venv` from the current directory
+/// and the executable. Checks the file (see [`check_library`]) but does not load it.
+pub fn find_library(explicit: Option<&Path>) -> Result<RuntimeLibrary> {
+    let mut starts = Vec::new();
+    if let Ok(cwd) = std::env::current_dir() {
+        starts.push(cwd);
+    }
+    if let Some(dir) = std::env::current_exe()
+        .ok()
+        .and_then(|e| e.parent().map(Path::to_path_buf))
+    {
+        starts.push(dir);
+    }
+    find_library_from(explicit, std::env::var_os("ORT_DYLIB_PATH"), &starts)
+}
+
+/// [`find_library`] with its inputs spelled out: the explicit path, the value of
+/// `ORT_DYLIB_PATH`, and the folders whose ancestors may hold `.venv`.
+pub fn find_library_from(
+    explicit: Option<&Path>,
+    env_var: Option<OsString>,
+    venv_starts: &[PathBuf],
+) -> Result<RuntimeLibrary> {
+    if let Some(p) = explicit {
+        return check_library(p, LibrarySource::Explicit);
+    }
+    if let Some(v) = env_var.filter(|v| !v.is_empty()) {
+        return check_library(Path::new(&v), LibrarySource::EnvVar);
+    }
+    let mut looked = Vec::new();
+    for start in venv_starts {
+        for dir in start.ancestors() {
+            let venv = dir.join(".venv");
+            if !venv.is_dir() {
+                continue;
+            }
+            looked.push(venv.display().to_string());
+            if let Some(lib) = library_in_venv(&venv)? {
+                return check_library(&lib, LibrarySource::Venv(venv));
+            }
+        }
+    }
+    let where_ = if looked.is_empty() {
+        "no .venv in the current directory, the executable's folder or their ancestors".to_string()
+    } else {
+        format!("no ONNX Runtime library in {}", looked.join(", "))
+    };
+    Err(NenvError::Model(format!(
+        "ONNX Runtime library not found: no explicit path, ORT_DYLIB_PATH is unset, and {where_}; \
+         {SETUP_HINT}"
+    )))
+}
+
+/// The library a `.venv` provides: the path in `ort-dylib-path`, else the wheel's file.
+fn library_in_venv(venv: &Path) -> Result<Option<PathBuf>> {
+    let pointer = venv.join("ort-dylib-path");
+    if pointer.is_file() {
+        let text = std::fs::read_to_string(&pointer).map_err(|e| NenvError::io(&pointer, e))?;
+        let line = text.lines().next().unwrap_or("").trim();
+        if line.is_empty() {
+            return Err(runtime_error(&pointer, "empty file"));
+        }
+        let p = PathBuf::from(line);
+        // A relative path in the pointer file is relative to the checkout.
+        let p = if p.is_relative() {
+            venv.parent().unwrap_or(venv).join(p)
+        } else {
+            p
+        };
+        return Ok(Some(p));
+    }
+    let lib = venv.join("lib");
+    let Ok(entries) = std::fs::read_dir(&lib) else {
+        return Ok(None);
+    };
+    let mut found: Vec<PathBuf> = Vec::new();
+    for py in entries.flatten() {
+        let capi = py.path().join("site-packages/onnxruntime/capi");
+        if let Ok(files) = std::fs::read_dir(&capi) {
+            for f in files.flatten() {
+                let name = f.file_name().to_string_lossy().into_owned();
+                if name.starts_with("libonnxruntime.so.")
+                    || (name.starts_with("libonnxruntime.") && name.ends_with(".dylib"))
+                {
+                    found.push(f.path());
+                }
+            }
+        }
+    }
+    found.sort();
+    Ok(found.into_iter().next())
+}
+
+/// `(major, minor, patch)` from names such as `libonnxruntime.so.1.31.1`,
+/// `libonnxruntime.1.31.1.dylib` or `onnxruntime-1.31.1.dll`; `None` when the name has none.
+pub fn version_from_file_name(name: &str) -> Option<(u32, u32, u32)> {
+    let digits_start = name.find(|c: char| c.is_ascii_digit())?;
+    let rest = &name[digits_start..];
+    let mut it = rest
+        .split(|c: char| !c.is_ascii_digit())
+        .take_while(|s| !s.is_empty());
+    let major = it.next()?.parse().ok()?;
+    let minor = it.next()?.parse().ok()?;
+    let patch = it.next().and_then(|p| p.parse().ok()).unwrap_or(0);
+    Some((major, minor, patch))
+}
+
+/// Checks that `path` looks like an ONNX Runtime library of a version this build can use,
+/// without loading it.
+pub fn check_library(path: &Path, source: LibrarySource) -> Result<RuntimeLibrary> {
+    let meta = std::fs::metadata(path)
+        .map_err(|e| runtime_error(path, format!("cannot read the ONNX Runtime library: {e}")))?;
+    if !meta.is_file() {
+        return Err(runtime_error(
+            path,
+            "not a file (expected the ONNX Runtime shared library)",
+        ));
+    }
+    let abs = std::fs::canonicalize(path).map_err(|e| runtime_error(path, e))?;
+    let mut magic = [0u8; 4];
+    let n = std::fs::File::open(&abs)
+        .and_then(|mut f| f.read(&mut magic))
+        .map_err(|e| runtime_error(path, e))?;
+    if !looks_like_shared_library(&magic[..n]) {
+        return Err(runtime_error(path, "not a shared library of this platform"));
+    }
+    let name = abs
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let version = version_from_file_name(&name);
+    if let Some((major, minor, patch)) = version {
+        if major != 1 || minor < ort::MINOR_VERSION {
+            return Err(runtime_error(
+                path,
+                format!(
+                    "ONNX Runtime {major}.{minor}.{patch}, but this build needs 1.{} or newer",
+                    ort::MINOR_VERSION
+                ),
+            ));
+        }
+    }
+    Ok(RuntimeLibrary {
+        path: abs,
+        version_from_name: version,
+        source,
+    })
+}
+
+fn looks_like_shared_library(magic: &[u8]) -> bool {
+    if cfg!(target_os = "linux") || cfg!(target_os = "freebsd") || cfg!(target_os = "android") {
+        magic == b"\x7fELF"
+    } else if cfg!(target_os = "macos") || cfg!(target_os = "ios") {
+        matches!(
+            magic,
+            [0xcf, 0xfa, 0xed, 0xfe] | [0xce, 0xfa, 0xed, 0xfe] | [0xca, 0xfe, 0xba, 0xbe]
+        )
+    } else if cfg!(target_os = "windows") {
+        magic.starts_with(b"MZ")
+    } else {
+        true
+    }
+}
+
+/// The loaded ONNX Runtime and its one `ort` environment. There is one per process.
+pub struct OrtRuntime {
+    library: RuntimeLibrary,
+    environment: ort::environment::Environment,
+}
+
+impl fmt::Debug for OrtRuntime {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("OrtRuntime")
+            .field("library", &self.library)
+            .finish_non_exhaustive()
+    }
+}
+
+static RUNTIME: OnceLock<OrtRuntime> = OnceLock::new();
+static INIT_LOCK: Mutex<()> = Mutex::new(());
+
+impl OrtRuntime {
+    /// The process's runtime, loading it on first use from the documented search order.
+    pub fn global() -> Result<&'static OrtRuntime> {
+        Self::init(None)
+    }
+
+    /// Loads the runtime once per process. With `Some(path)`, that file must be the one loaded:
+    /// asking for a second, different library after the first one is an error. A failed attempt
+    /// leaves nothing behind, so a later call with a good library still succeeds.
+    pub fn init(explicit: Option<&Path>) -> Result<&'static OrtRuntime> {
+        if let Some(rt) = RUNTIME.get() {
+            return rt.check_same(explicit);
+        }
+        let _guard = INIT_LOCK.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(rt) = RUNTIME.get() {
+            return rt.check_same(explicit);
+        }
+        let library = find_library(explicit)?;
+        let environment = load(&library)?;
+        Ok(RUNTIME.get_or_init(|| OrtRuntime {
+            library,
+            environment,
+        }))
+    }
+
+    fn check_same(&'static self, explicit: Option<&Path>) -> Result<&'static OrtRuntime> {
+        if let Some(p) = explicit {
+            let same = std::fs::canonicalize(p)
+                .map(|c| c == self.library.path)
+                .unwrap_or(false);
+            if !same {
+                return Err(NenvError::Model(format!(
+                    "{}: ONNX Runtime is already loaded from {} in this process",
+                    p.display(),
+                    self.library.path.display()
+                )));
+            }
+        }
+        Ok(self)
+    }
+
+    /// The library file that was loaded.
+    pub fn library(&self) -> &RuntimeLibrary {
+        &self.library
+    }
+
+    pub(crate) fn environment(&self) -> &ort::environment::Environment {
+        &self.environment
+    }
+}
+
+fn load(library: &RuntimeLibrary) -> Result<ort::environment::Environment> {
+    let path = library.path.clone();
+    let attempt = std::panic::catch_unwind(move || -> std::result::Result<_, String> {
+        let builder = ort::init_from(&path).map_err(|e| e.to_string())?;
+        builder
+            .with_name("nenv")
+            .with_telemetry(false)
+            .build()
+            .map_err(|e| e.to_string())
+    });
+    match attempt {
+        Ok(Ok(env)) => Ok(env),
+        Ok(Err(e)) => Err(runtime_error(
+            &library.path,
+            format!("cannot load ONNX Runtime: {e}"),
+        )),
+        Err(_) => Err(runtime_error(
+            &library.path,
+            "ONNX Runtime panicked while loading",
+        )),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn versions_from_file_names() {
+        assert_eq!(
+            version_from_file_name("libonnxruntime.so.1.31.1"),
+            Some((1, 31, 1))
+        );
+        assert_eq!(
+            version_from_file_name("libonnxruntime.1.20.0.dylib"),
+            Some((1, 20, 0))
+        );
+        assert_eq!(version_from_file_name("libonnxruntime.so"), None);
+        assert_eq!(version_from_file_name("onnxruntime.dll"), None);
+    }
+
+    #[test]
+    fn providers_parse() {
+        assert_eq!(
+            "cpu".parse::<ExecutionProvider>().unwrap(),
+            ExecutionProvider::Cpu
+        );
+        assert_eq!(
+            "cuda:2".parse::<ExecutionProvider>().unwrap(),
+            ExecutionProvider::Cuda { device_id: 2 }
+        );
+        assert!("gpu".parse::<ExecutionProvider>().is_err());
+        assert!("cuda:-1".parse::<ExecutionProvider>().is_err());
+    }
+}

@@ -1,0 +1,591 @@
+//! Tests of the ONNX models through ort: golden vectors, normalization, sample/pdf agreement,
+//! chi-square, extremes, folder validation and runtime discovery.
+//!
+//! The ONNX Runtime library comes from `ORT_DYLIB_PATH` (exported by scripts/test.sh) or the
+//! checkout's `.venv`. The main fixture, `tests/fixtures/neural/analytic`, is written by
+//! `train_py/tools/make_fixture_model.py`: its "flow" is an exact warp with a closed-form density,
+//! so the Rust side can be checked against formulas, not only against itself. Every shipped model
+//! under `assets/models/` is checked as well.
+
+// Parallel arrays (inputs, outputs, references) read most clearly with one index.
+#![allow(clippy::needless_range_loop)]
+
+use glam::{Vec2, Vec3};
+use nenv_core::equirect::{self, dir_from_uv, to_model_u, uv_from_dir};
+use nenv_core::neural::runtime::{self, find_library_from, LibrarySource};
+use nenv_core::neural::{
+    ExecutionProvider, LoadOptions, NeuralModel, NeuralRadiance, NeuralSampler,
+};
+use nenv_core::{EnvRadiance, EnvSampler};
+use rand::{Rng, SeedableRng};
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, OnceLock};
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn fixture_dir() -> PathBuf {
+    repo().join("tests/fixtures/neural/analytic")
+}
+
+fn fixture() -> Arc<NeuralModel> {
+    static M: OnceLock<Arc<NeuralModel>> = OnceLock::new();
+    M.get_or_init(|| Arc::new(NeuralModel::load(fixture_dir()).expect("load the analytic fixture")))
+        .clone()
+}
+
+/// Every model folder the tests know: the fixture and the shipped ones.
+fn all_models() -> Vec<Arc<NeuralModel>> {
+    let mut v = vec![fixture()];
+    if let Ok(rd) = std::fs::read_dir(repo().join("assets/models")) {
+        let mut dirs: Vec<PathBuf> = rd
+            .flatten()
+            .map(|e| e.path())
+            .filter(|p| p.join("nenv.json").is_file())
+            .collect();
+        dirs.sort();
+        for d in dirs {
+            v.push(Arc::new(
+                NeuralModel::load(&d).unwrap_or_else(|e| panic!("{e}")),
+            ));
+        }
+    }
+    v
+}
+
+/// The fixture's density on the model's unit square, from the constants in its manifest.
+fn analytic_pdf_uv(m: &NeuralModel, u: f64, v: f64) -> f64 {
+    let f = &m.manifest().flow;
+    let (a, b0, b1) = (
+        f["a"].as_f64().unwrap(),
+        f["b0"].as_f64().unwrap(),
+        f["b1"].as_f64().unwrap(),
+    );
+    let b = b0 + b1 * (2.0 * u - 1.0);
+    (1.0 + a * (2.0 * u - 1.0)) * (1.0 + b * (2.0 * v - 1.0))
+}
+
+fn close(a: f32, b: f32, rel: f32) -> bool {
+    (a - b).abs() <= rel * b.abs().max(1.0)
+}
+
+#[test]
+fn golden_vectors_reproduce() {
+    for m in all_models() {
+        let g = &m.manifest().golden;
+        let name = m.dir().display().to_string();
+        let s = g
+            .flow_sample
+            .as_ref()
+            .unwrap_or_else(|| panic!("{name}: no golden flow_sample"));
+        let (uv, lp) = m.flow_sample(&s.z).unwrap();
+        for i in 0..s.z.len() {
+            for k in 0..2 {
+                assert!(
+                    close(uv[i][k], s.uv[i][k], 1e-5),
+                    "{name} sample uv {i}: {:?} vs {:?}",
+                    uv[i],
+                    s.uv[i]
+                );
+            }
+            assert!(
+                close(lp[i], s.log_pdf_uv[i], 1e-5),
+                "{name} sample lp {i}: {} vs {}",
+                lp[i],
+                s.log_pdf_uv[i]
+            );
+        }
+        let p = g
+            .flow_pdf
+            .as_ref()
+            .unwrap_or_else(|| panic!("{name}: no golden flow_pdf"));
+        let lp = m.flow_pdf(&p.uv).unwrap();
+        for i in 0..p.uv.len() {
+            assert!(
+                close(lp[i], p.log_pdf_uv[i], 1e-5),
+                "{name} pdf {i}: {} vs {}",
+                lp[i],
+                p.log_pdf_uv[i]
+            );
+        }
+        let r = g
+            .radiance
+            .as_ref()
+            .unwrap_or_else(|| panic!("{name}: no golden radiance"));
+        let rgb = m.radiance(&r.uv).unwrap();
+        for i in 0..r.uv.len() {
+            for k in 0..3 {
+                assert!(
+                    close(rgb[i][k], r.rgb[i][k], 1e-5),
+                    "{name} rgb {i}: {:?} vs {:?}",
+                    rgb[i],
+                    r.rgb[i]
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn world_pdf_matches_the_closed_form_with_rotation() {
+    let m = fixture();
+    assert_eq!(m.u_offset(), 0.25);
+    let s = NeuralSampler::new(m.clone());
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(1);
+    let dirs: Vec<Vec3> = (0..500)
+        .map(|_| {
+            dir_from_uv(Vec2::new(
+                rng.random::<f32>(),
+                rng.random::<f32>() * 0.98 + 0.01,
+            ))
+        })
+        .collect();
+    let pdf = s.pdf(&dirs).unwrap();
+    for (d, p) in dirs.iter().zip(&pdf) {
+        let uv = uv_from_dir(*d);
+        let um = to_model_u(uv.x, m.u_offset());
+        let want = analytic_pdf_uv(&m, um as f64, uv.y as f64) as f32;
+        let want = equirect::pdf_omega_from_uv(want, equirect::sin_theta(*d));
+        assert!((p - want).abs() <= 2e-5 * want, "{d}: {p} vs {want}");
+    }
+    // Radiance follows the same rotation: rgb = (0.5 + u, 0.25 + v, 0.1 + u v) in the model frame.
+    let r = NeuralRadiance::new(m.clone());
+    let rgb = r.eval(&dirs).unwrap();
+    for (d, c) in dirs.iter().zip(&rgb) {
+        let uv = uv_from_dir(*d);
+        let (u, v) = (to_model_u(uv.x, m.u_offset()), uv.y);
+        let want = Vec3::new(0.5 + u, 0.25 + v, 0.1 + u * v);
+        assert!((*c - want).abs().max_element() < 1e-5, "{d}: {c} vs {want}");
+    }
+}
+
+/// Midpoint quadrature of a solid-angle density over the sphere in (u, v):
+/// `integral pdf_omega(d(u, v)) 2 pi^2 sin(theta) du dv`.
+fn integrate_over_sphere(s: &dyn EnvSampler, nu: usize, nv: usize) -> f64 {
+    let mut dirs = Vec::with_capacity(nu * nv);
+    let mut jac = Vec::with_capacity(nu * nv);
+    for i in 0..nv {
+        let v = (i as f64 + 0.5) / nv as f64;
+        for j in 0..nu {
+            dirs.push(dir_from_uv(Vec2::new(
+                ((j as f64 + 0.5) / nu as f64) as f32,
+                v as f32,
+            )));
+            jac.push(equirect::TWO_PI_SQ * (std::f64::consts::PI * v).sin());
+        }
+    }
+    let pdf = s.pdf(&dirs).unwrap();
+    let cell = 1.0 / (nu * nv) as f64;
+    pdf.iter()
+        .zip(&jac)
+        .map(|(&p, j)| p as f64 * j * cell)
+        .sum()
+}
+
+#[test]
+fn pdf_integrates_to_one_over_the_sphere() {
+    for m in all_models() {
+        let s = NeuralSampler::new(m.clone());
+        let total = integrate_over_sphere(&s, 256, 256);
+        assert!(
+            (total - 1.0).abs() <= 1e-3,
+            "{}: integral {total}",
+            m.dir().display()
+        );
+    }
+}
+
+fn stratified(n: usize) -> Vec<Vec2> {
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(7);
+    let mut u = Vec::with_capacity(n * n);
+    for i in 0..n {
+        for j in 0..n {
+            u.push(Vec2::new(
+                ((i as f32) + rng.random::<f32>()) / n as f32,
+                ((j as f32) + rng.random::<f32>()) / n as f32,
+            ));
+        }
+    }
+    u
+}
+
+#[test]
+fn sample_pdf_equals_pdf_at_the_sample() {
+    let one_m = 1.0 - f32::EPSILON / 2.0;
+    for m in all_models() {
+        let s = NeuralSampler::new(m.clone());
+        let mut u = stratified(64);
+        u.extend([
+            Vec2::ZERO,
+            Vec2::ONE,
+            Vec2::new(0.0, 1.0),
+            Vec2::new(1.0, 0.0),
+            Vec2::splat(one_m),
+            Vec2::new(0.5, 1e-7),
+        ]);
+        let out = s.sample(&u).unwrap();
+        let pdf = s.pdf(&out.dirs).unwrap();
+        for i in 0..u.len() {
+            let (a, b) = (out.pdf[i], pdf[i]);
+            assert!(
+                a.is_finite() && a > 0.0,
+                "{}: sample pdf {a} at {}",
+                m.dir().display(),
+                u[i]
+            );
+            assert!((out.dirs[i].length() - 1.0).abs() < 1e-5);
+            assert!(
+                (a - b).abs() <= 1e-4 * b,
+                "{}: u {} dir {}: {a} vs {b}",
+                m.dir().display(),
+                u[i],
+                out.dirs[i]
+            );
+        }
+    }
+}
+
+#[test]
+fn chi_square_of_samples_against_the_pdf() {
+    // Histogram of sample directions in (u, cos theta) cells against the pdf integrated per cell.
+    let (nu, nc) = (20usize, 10usize);
+    for m in all_models() {
+        let s = NeuralSampler::new(m.clone());
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(11);
+        let n = 100_000;
+        let u: Vec<Vec2> = (0..n)
+            .map(|_| Vec2::new(rng.random(), rng.random()))
+            .collect();
+        let out = s.sample(&u).unwrap();
+        let mut observed = vec![0f64; nu * nc];
+        for d in &out.dirs {
+            let uv = uv_from_dir(*d);
+            let i = ((uv.y as f64 * nc as f64) as usize).min(nc - 1);
+            let j = ((uv.x as f64 * nu as f64) as usize).min(nu - 1);
+            observed[i * nu + j] += 1.0;
+        }
+        // Expected counts: 8x8 midpoint quadrature in (u, v) inside each cell.
+        let k = 8;
+        let mut dirs = Vec::with_capacity(nu * nc * k * k);
+        let mut jac = Vec::with_capacity(nu * nc * k * k);
+        for i in 0..nc {
+            for j in 0..nu {
+                for a in 0..k {
+                    for b in 0..k {
+                        let v = (i as f64 + (a as f64 + 0.5) / k as f64) / nc as f64;
+                        let uu = (j as f64 + (b as f64 + 0.5) / k as f64) / nu as f64;
+                        dirs.push(dir_from_uv(Vec2::new(uu as f32, v as f32)));
+                        jac.push(equirect::TWO_PI_SQ * (std::f64::consts::PI * v).sin());
+                    }
+                }
+            }
+        }
+        let pdf = s.pdf(&dirs).unwrap();
+        let sub = 1.0 / (nu * nc * k * k) as f64;
+        let mut chi2 = 0.0;
+        for c in 0..nu * nc {
+            let r = c * k * k..(c + 1) * k * k;
+            let e: f64 = pdf[r.clone()]
+                .iter()
+                .zip(&jac[r])
+                .map(|(&p, j)| p as f64 * j * sub)
+                .sum::<f64>()
+                * n as f64;
+            assert!(e > 5.0);
+            chi2 += (observed[c] - e).powi(2) / e;
+        }
+        // 199 degrees of freedom: mean 199, sd 20; 320 is beyond p = 1e-6.
+        assert!(chi2 < 320.0, "{}: chi2 {chi2}", m.dir().display());
+    }
+}
+
+#[test]
+fn extremes_give_finite_densities() {
+    let m = fixture();
+    let s = NeuralSampler::new(m.clone());
+    let one_m = 1.0 - f32::EPSILON / 2.0;
+    let edge = [0.0, 1e-7, 0.5, one_m, 1.0];
+    let mut u = Vec::new();
+    for &a in &edge {
+        for &b in &edge {
+            u.push(Vec2::new(a, b));
+        }
+    }
+    // Out-of-range and NaN points are clamped, not passed through.
+    u.extend([
+        Vec2::new(-0.5, 2.0),
+        Vec2::new(f32::NAN, 0.5),
+        Vec2::new(0.5, f32::INFINITY),
+    ]);
+    let out = s.sample(&u).unwrap();
+    assert_eq!(out.dirs.len(), u.len());
+    for (p, d) in out.pdf.iter().zip(&out.dirs) {
+        assert!(p.is_finite() && *p > 0.0, "{p} at {d}");
+        assert!(d.is_finite());
+    }
+    // Poles, seam (world u = 0 looks down -Z) and both sides of it, and the model's own seam.
+    let seam_model = dir_from_uv(Vec2::new(1.0 - m.u_offset(), 0.5));
+    let dirs = [
+        Vec3::Y,
+        -Vec3::Y,
+        Vec3::new(1e-8, 1.0, 0.0),
+        Vec3::new(0.0, 0.0, -1.0),
+        Vec3::new(1e-7, 0.0, -1.0),
+        Vec3::new(-1e-7, 0.0, -1.0),
+        seam_model,
+        Vec3::new(3.0, -4.0, 0.0),
+    ];
+    let pdf = s.pdf(&dirs).unwrap();
+    for (p, d) in pdf.iter().zip(&dirs) {
+        assert!(p.is_finite() && *p > 0.0, "{p} at {d}");
+    }
+    let bad = s
+        .pdf(&[Vec3::ZERO, Vec3::NAN, Vec3::new(f32::INFINITY, 0.0, 0.0)])
+        .unwrap();
+    assert_eq!(bad, [0.0, 0.0, 0.0]);
+    let r = NeuralRadiance::new(m.clone());
+    let rgb = r.eval(&[Vec3::NAN, Vec3::Y, -Vec3::Y]).unwrap();
+    assert_eq!(rgb[0], Vec3::ZERO);
+    assert!(rgb[1].is_finite() && rgb[2].is_finite());
+    // Empty batches are fine.
+    assert!(s.sample(&[]).unwrap().dirs.is_empty());
+    assert!(s.pdf(&[]).unwrap().is_empty());
+    assert!(!s.is_invertible() && s.invert(&[Vec3::Y]).is_err());
+}
+
+#[test]
+fn long_batches_split_over_threads_keep_their_order() {
+    let m = fixture();
+    let s = NeuralSampler::new(m.clone());
+    let u = stratified(150); // 22,500 points: split into chunks
+    let all = s.sample(&u).unwrap();
+    for (k, chunk) in u.chunks(1000).enumerate() {
+        let part = s.sample(chunk).unwrap();
+        assert_eq!(part.dirs[..], all.dirs[k * 1000..k * 1000 + chunk.len()]);
+        assert_eq!(part.pdf[..], all.pdf[k * 1000..k * 1000 + chunk.len()]);
+    }
+}
+
+#[test]
+fn sessions_are_made_once_per_worker_not_per_call() {
+    use rayon::prelude::*;
+    // A model of its own, so other tests' calls do not count.
+    let m = Arc::new(NeuralModel::load(fixture_dir()).unwrap());
+    assert_eq!(m.sessions_created(), 3);
+    let s = NeuralSampler::new(m.clone());
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(4)
+        .build()
+        .unwrap();
+    pool.install(|| {
+        (0..400).into_par_iter().for_each(|i| {
+            let u = [Vec2::new(i as f32 / 400.0, 0.5); 16];
+            let out = s.sample(&u).unwrap();
+            s.pdf(&out.dirs).unwrap();
+        })
+    });
+    // 400 tiles ran on 4 workers: at most 4 sessions per used graph (flow_sample, flow_pdf).
+    let n = m.sessions_created();
+    assert!((3..=3 + 2 * 3).contains(&n), "{n} sessions");
+}
+
+fn copy_fixture(to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for f in [
+        "nenv.json",
+        "flow_sample.onnx",
+        "flow_pdf.onnx",
+        "radiance.onnx",
+    ] {
+        std::fs::copy(fixture_dir().join(f), to.join(f)).unwrap();
+    }
+}
+
+fn load_err(dir: &Path) -> String {
+    match NeuralModel::load(dir) {
+        Ok(_) => panic!("{} loaded", dir.display()),
+        Err(e) => e.to_string(),
+    }
+}
+
+#[test]
+fn broken_folders_give_errors_naming_the_file() {
+    // The runtime must be up, so that errors below are about the folder.
+    fixture();
+    let tmp = tempfile::tempdir().unwrap();
+    let case = |name: &str, edit: &dyn Fn(&Path)| -> (PathBuf, String) {
+        let d = tmp.path().join(name);
+        copy_fixture(&d);
+        edit(&d);
+        let e = load_err(&d);
+        (d, e)
+    };
+    let manifest_edit = |d: &Path, from: &str, to: &str| {
+        let p = d.join("nenv.json");
+        let t = std::fs::read_to_string(&p).unwrap();
+        assert!(t.contains(from));
+        std::fs::write(&p, t.replacen(from, to, 1)).unwrap();
+    };
+
+    let e = load_err(&tmp.path().join("nowhere"));
+    assert!(
+        e.contains("nowhere") && e.contains("not a model folder"),
+        "{e}"
+    );
+
+    let (_, e) = case("no-manifest", &|d| {
+        std::fs::remove_file(d.join("nenv.json")).unwrap()
+    });
+    assert!(e.contains("nenv.json") && e.contains("missing"), "{e}");
+
+    let (_, e) = case("version", &|d| {
+        manifest_edit(d, "\"format_version\": 1", "\"format_version\": 2")
+    });
+    assert!(
+        e.contains("nenv.json") && e.contains("format_version 2"),
+        "{e}"
+    );
+
+    let (_, e) = case("format", &|d| {
+        manifest_edit(d, "\"nenv-model\"", "\"nenv-prepared\"")
+    });
+    assert!(
+        e.contains("nenv.json") && e.contains("nenv-prepared"),
+        "{e}"
+    );
+
+    let (_, e) = case("json", &|d| {
+        std::fs::write(d.join("nenv.json"), "{\"format\": ").unwrap()
+    });
+    assert!(e.contains("nenv.json") && e.contains("JSON"), "{e}");
+
+    let (_, e) = case("offset", &|d| {
+        manifest_edit(d, "\"u_offset\": 0.25", "\"u_offset\": \"east\"")
+    });
+    assert!(e.contains("nenv.json") && e.contains("u_offset"), "{e}");
+
+    let (_, e) = case("missing-pdf", &|d| {
+        std::fs::remove_file(d.join("flow_pdf.onnx")).unwrap()
+    });
+    assert!(e.contains("flow_pdf.onnx") && e.contains("missing"), "{e}");
+
+    let (_, e) = case("corrupt", &|d| {
+        let p = d.join("radiance.onnx");
+        let b = std::fs::read(&p).unwrap();
+        std::fs::write(&p, &b[..b.len() / 2]).unwrap();
+    });
+    assert!(e.contains("radiance.onnx"), "{e}");
+
+    let (_, e) = case("garbage", &|d| {
+        std::fs::write(d.join("flow_sample.onnx"), b"not an onnx file").unwrap()
+    });
+    assert!(e.contains("flow_sample.onnx"), "{e}");
+
+    // The radiance graph where the pdf graph should be: the output names give it away.
+    let (_, e) = case("swapped", &|d| {
+        std::fs::copy(d.join("radiance.onnx"), d.join("flow_pdf.onnx")).unwrap();
+    });
+    assert!(
+        e.contains("flow_pdf.onnx") && e.contains("outputs are [\"rgb\"]"),
+        "{e}"
+    );
+
+    let (_, e) = case("shape", &|d| {
+        std::fs::copy(
+            repo().join("tests/fixtures/neural/broken/flow_pdf_wrong_shape.onnx"),
+            d.join("flow_pdf.onnx"),
+        )
+        .unwrap();
+    });
+    assert!(
+        e.contains("flow_pdf.onnx") && e.contains("shape") && e.contains("[N, 2]"),
+        "{e}"
+    );
+}
+
+#[cfg(not(feature = "cuda"))]
+#[test]
+fn cuda_without_the_feature_is_a_clear_error() {
+    fixture();
+    let opts = LoadOptions {
+        library: None,
+        provider: ExecutionProvider::Cuda { device_id: 0 },
+    };
+    let e = NeuralModel::load_with(fixture_dir(), &opts)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("cuda") && e.contains("flow_sample.onnx"), "{e}");
+}
+
+#[test]
+fn runtime_discovery_order_and_errors() {
+    let tmp = tempfile::tempdir().unwrap();
+    let hint = "scripts/setup.sh runtime";
+
+    // An explicit path that does not exist is an error naming it, not a fall-through.
+    let bogus = tmp.path().join("libonnxruntime.so.1.31.1");
+    let e = find_library_from(Some(&bogus), None, &[])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains(&bogus.display().to_string()) && e.contains(hint),
+        "{e}"
+    );
+
+    // A file that is no shared library.
+    std::fs::write(&bogus, b"hello").unwrap();
+    let e = find_library_from(Some(&bogus), None, &[])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("not a shared library") && e.contains(hint),
+        "{e}"
+    );
+
+    // A library whose name says it is too old.
+    let old = tmp.path().join("libonnxruntime.so.1.20.0");
+    std::fs::write(&old, b"\x7fELF and then nothing").unwrap();
+    let e = find_library_from(None, Some(old.clone().into()), &[])
+        .unwrap_err()
+        .to_string();
+    if cfg!(target_os = "linux") {
+        assert!(
+            e.contains("1.20.0") && e.contains("1.31") && e.contains(hint),
+            "{e}"
+        );
+    }
+
+    // Nothing anywhere: one error naming the set-up command.
+    let empty = tmp.path().join("empty/deeper");
+    std::fs::create_dir_all(&empty).unwrap();
+    let e = find_library_from(None, None, std::slice::from_ref(&empty))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("not found") && e.contains(hint), "{e}");
+
+    // A .venv above the start folder, pointing at the real library.
+    let real = runtime::find_library(None).expect("the test environment has ONNX Runtime");
+    let venv = tmp.path().join("empty/.venv");
+    std::fs::create_dir_all(&venv).unwrap();
+    std::fs::write(
+        venv.join("ort-dylib-path"),
+        format!("{}\n", real.path.display()),
+    )
+    .unwrap();
+    let found = find_library_from(None, None, std::slice::from_ref(&empty)).unwrap();
+    assert_eq!(found.path, real.path);
+    assert_eq!(found.source, LibrarySource::Venv(venv.clone()));
+    // ORT_DYLIB_PATH comes before the .venv, and an explicit path before both.
+    let e = find_library_from(None, Some(bogus.clone().into()), std::slice::from_ref(&empty)).unwrap_err();
+    assert!(e.to_string().contains("not a shared library"));
+    let found = find_library_from(Some(&real.path), Some(bogus.into()), &[empty]).unwrap();
+    assert_eq!(found.source, LibrarySource::Explicit);
+
+    // The process's runtime cannot be swapped for another library afterwards.
+    fixture();
+    let e = nenv_core::neural::OrtRuntime::init(Some(&old))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("already loaded"), "{e}");
+}
