@@ -3,6 +3,8 @@
 //! - [`equirect`]: the one equirectangular parameterization shared by Rust, Python and the models.
 //! - [`map`]: HDR maps in memory (loading, validation and preparation live beside it).
 //! - [`sampler`]: the batched [`EnvSampler`] and [`EnvRadiance`] traits every method implements.
+//! - [`tabular`]: the exact samplers (piecewise-constant 2D, hierarchical warping).
+//! - [`stats`]: sphere quadrature of densities and the chi-square test of samplers.
 //!
 //! Conventions are fixed in `DESIGN.md` (the copy in `docs/DESIGN.md`): +Y up, `u = phi / 2pi`,
 //! `v = theta / pi`, row 0 at the top, densities reported per unit solid angle.
@@ -11,6 +13,8 @@ pub mod equirect;
 pub mod error;
 pub mod map;
 pub mod sampler;
+pub mod stats;
+pub mod tabular;
 
 pub use error::{NenvError, Result};
 pub use map::EnvMap;

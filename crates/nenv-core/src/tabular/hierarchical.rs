@@ -1,0 +1,274 @@
+//! Hierarchical sample warping over a MIP pyramid of the weights (Clarberg et al. 2005).
+//! See the module documentation of [`crate::tabular`] for the trade-offs and the boundary rules.
+
+use super::piecewise::fallback_sample;
+use super::{fallback_pdf, sanitize, usable_total, PixelTable};
+use crate::{EnvMap, EnvSampler, Result, Samples, UniformSphere};
+use glam::{Vec2, Vec3};
+
+/// One level of the pyramid: `w x h` cells, row-major sums of the weights below them.
+#[derive(Clone, Debug)]
+struct Level {
+    w: usize,
+    h: usize,
+    data: Vec<f64>,
+}
+
+impl Level {
+    #[inline]
+    fn at(&self, x: usize, y: usize) -> f64 {
+        self.data[y * self.w + x]
+    }
+}
+
+/// The (up to) four children of a cell one level down, and which axes are split there.
+struct Children {
+    x0: usize,
+    y0: usize,
+    split_x: bool,
+    split_y: bool,
+    /// `v[dy][dx]`, zero for a child that does not exist.
+    v: [[f64; 2]; 2],
+}
+
+/// Importance sampling of a map by hierarchical warping, coarse to fine.
+///
+/// At each level the sample's `x` chooses the left or right pair of children by their sums and is
+/// rescaled to `[0, 1]`; then `y` chooses the top or bottom child of that pair and is rescaled. At
+/// the finest level what is left of the sample is the offset inside the pixel. The pyramid is
+/// built over the map padded with zero weight to powers of two on each side.
+#[derive(Clone, Debug)]
+pub struct Hierarchical2D {
+    table: Option<PixelTable>,
+    /// `levels[0]` is the padded map, the last level is 1x1.
+    levels: Vec<Level>,
+    width: usize,
+    height: usize,
+}
+
+impl Hierarchical2D {
+    pub fn new(map: &EnvMap) -> Self {
+        let (width, height) = (map.width(), map.height());
+        let weights = map.sampling_weights();
+        let Some(total) = usable_total(&weights) else {
+            return Hierarchical2D {
+                table: None,
+                levels: Vec::new(),
+                width,
+                height,
+            };
+        };
+        let (pw, ph) = (width.next_power_of_two(), height.next_power_of_two());
+        let mut base = vec![0.0; pw * ph];
+        for (dst, src) in base.chunks_exact_mut(pw).zip(weights.chunks_exact(width)) {
+            dst[..width].copy_from_slice(src);
+        }
+        let mut levels = vec![Level {
+            w: pw,
+            h: ph,
+            data: base,
+        }];
+        loop {
+            let fine = levels.last().expect("at least one level");
+            if fine.w == 1 && fine.h == 1 {
+                break;
+            }
+            let (sx, sy) = (usize::from(fine.w > 1) + 1, usize::from(fine.h > 1) + 1);
+            let (w, h) = (fine.w / sx, fine.h / sy);
+            let mut data = Vec::with_capacity(w * h);
+            for y in 0..h {
+                for x in 0..w {
+                    let mut s = 0.0;
+                    for dy in 0..sy {
+                        for dx in 0..sx {
+                            s += fine.at(x * sx + dx, y * sy + dy);
+                        }
+                    }
+                    data.push(s);
+                }
+            }
+            levels.push(Level { w, h, data });
+        }
+        Hierarchical2D {
+            table: Some(PixelTable::new(width, height, &weights, total)),
+            levels,
+            width,
+            height,
+        }
+    }
+
+    /// True when the map has no energy and uniform sphere sampling is used instead.
+    pub fn is_fallback(&self) -> bool {
+        self.table.is_none()
+    }
+
+    /// Heap memory held by the sampler (pyramid and density table).
+    pub fn memory_bytes(&self) -> usize {
+        self.table.as_ref().map_or(0, PixelTable::memory_bytes)
+            + self
+                .levels
+                .iter()
+                .map(|l| l.data.capacity() * std::mem::size_of::<f64>())
+                .sum::<usize>()
+            + self.levels.capacity() * std::mem::size_of::<Level>()
+    }
+
+    pub fn width(&self) -> usize {
+        self.width
+    }
+
+    pub fn height(&self) -> usize {
+        self.height
+    }
+
+    /// Number of pyramid levels, the padded map and the 1x1 root included.
+    pub fn levels(&self) -> usize {
+        self.levels.len()
+    }
+
+    /// The children in level `l` of cell `(x, y)` of level `l + 1`.
+    #[inline]
+    fn children(&self, l: usize, x: usize, y: usize) -> Children {
+        let (fine, coarse) = (&self.levels[l], &self.levels[l + 1]);
+        let split_x = fine.w > coarse.w;
+        let split_y = fine.h > coarse.h;
+        let (x0, y0) = (
+            if split_x { 2 * x } else { x },
+            if split_y { 2 * y } else { y },
+        );
+        let mut v = [[0.0; 2]; 2];
+        for (dy, row) in v.iter_mut().enumerate() {
+            for (dx, val) in row.iter_mut().enumerate() {
+                if (dx == 0 || split_x) && (dy == 0 || split_y) {
+                    *val = fine.at(x0 + dx, y0 + dy);
+                }
+            }
+        }
+        Children {
+            x0,
+            y0,
+            split_x,
+            split_y,
+            v,
+        }
+    }
+
+    #[inline]
+    fn sample_one(&self, table: &PixelTable, u: Vec2) -> (Vec3, f32) {
+        let (mut sx, mut sy) = sanitize(u);
+        let (mut x, mut y) = (0usize, 0usize);
+        for l in (0..self.levels.len() - 1).rev() {
+            let c = self.children(l, x, y);
+            let left = c.v[0][0] + c.v[1][0];
+            let right = c.v[0][1] + c.v[1][1];
+            let s = left + right;
+            let dx = if right > 0.0 && (left <= 0.0 || sx * s >= left) {
+                sx = ((sx * s - left) / right).clamp(0.0, 1.0);
+                1
+            } else {
+                sx = (sx * s / left).clamp(0.0, 1.0);
+                0
+            };
+            let (top, bottom) = (c.v[0][dx], c.v[1][dx]);
+            let s = top + bottom;
+            let dy = if bottom > 0.0 && (top <= 0.0 || sy * s >= top) {
+                sy = ((sy * s - top) / bottom).clamp(0.0, 1.0);
+                1
+            } else {
+                sy = (sy * s / top).clamp(0.0, 1.0);
+                0
+            };
+            x = c.x0 + dx;
+            y = c.y0 + dy;
+        }
+        let d = table.place(y, x, sx, sy);
+        (d, table.sample_pdf(d, y, x))
+    }
+
+    #[inline]
+    fn invert_one(&self, table: &PixelTable, d: Vec3) -> Vec2 {
+        let Some((row, col, mut sx, mut sy)) = table.locate(d) else {
+            return Vec2::ZERO;
+        };
+        let (mut x, mut y) = (col, row);
+        for l in 0..self.levels.len() - 1 {
+            let (px, py) = (
+                if self.levels[l].w > self.levels[l + 1].w {
+                    x / 2
+                } else {
+                    x
+                },
+                if self.levels[l].h > self.levels[l + 1].h {
+                    y / 2
+                } else {
+                    y
+                },
+            );
+            let c = self.children(l, px, py);
+            let (dx, dy) = (x - c.x0, y - c.y0);
+            debug_assert!((dx == 0 || c.split_x) && (dy == 0 || c.split_y));
+            let (top, bottom) = (c.v[0][dx], c.v[1][dx]);
+            let s = top + bottom;
+            if s > 0.0 {
+                sy = if dy == 0 {
+                    sy * top / s
+                } else {
+                    (top + sy * bottom) / s
+                };
+            }
+            let left = c.v[0][0] + c.v[1][0];
+            let right = c.v[0][1] + c.v[1][1];
+            let s = left + right;
+            if s > 0.0 {
+                sx = if dx == 0 {
+                    sx * left / s
+                } else {
+                    (left + sx * right) / s
+                };
+            }
+            x = px;
+            y = py;
+        }
+        Vec2::new(sx.clamp(0.0, 1.0) as f32, sy.clamp(0.0, 1.0) as f32)
+    }
+}
+
+impl EnvSampler for Hierarchical2D {
+    fn name(&self) -> &str {
+        "hier"
+    }
+
+    fn sample(&self, u: &[Vec2]) -> Result<Samples> {
+        let Some(table) = &self.table else {
+            return fallback_sample(u);
+        };
+        let mut out = Samples {
+            dirs: Vec::with_capacity(u.len()),
+            pdf: Vec::with_capacity(u.len()),
+        };
+        for &p in u {
+            let (d, pdf) = self.sample_one(table, p);
+            out.dirs.push(d);
+            out.pdf.push(pdf);
+        }
+        Ok(out)
+    }
+
+    fn pdf(&self, dirs: &[Vec3]) -> Result<Vec<f32>> {
+        match &self.table {
+            Some(table) => Ok(dirs.iter().map(|&d| table.pdf(d)).collect()),
+            None => Ok(fallback_pdf(dirs)),
+        }
+    }
+
+    fn invert(&self, dirs: &[Vec3]) -> Result<Vec<Vec2>> {
+        match &self.table {
+            Some(table) => Ok(dirs.iter().map(|&d| self.invert_one(table, d)).collect()),
+            None => UniformSphere.invert(dirs),
+        }
+    }
+
+    fn is_invertible(&self) -> bool {
+        true
+    }
+}

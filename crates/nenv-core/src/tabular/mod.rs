@@ -1,0 +1,243 @@
+//! Exact (tabular) importance sampling of an environment map: the ground truth that every other
+//! representation in nenv is measured against.
+//!
+//! Both samplers draw pixel `(row, col)` with probability proportional to its sampling weight
+//! `Y * sin(theta_centre)` ([`EnvMap::sampling_weights`]) and then place the point uniformly inside
+//! the pixel in `(u, v)`. They therefore have *exactly the same density*:
+//!
+//! ```text
+//! pdf_uv(u, v)    = W * H * w(row, col) / sum(w)          (constant per pixel)
+//! pdf_omega(dir)  = pdf_uv / (2 pi^2 sin(theta))          (crate::equirect::pdf_omega_from_uv)
+//! ```
+//!
+//! They differ only in *how* a point of the unit square is warped onto that density, which decides
+//! everything else:
+//!
+//! | | [`PiecewiseConstant2D`] (`pc`) | [`Hierarchical2D`] (`hier`) |
+//! |---|---|---|
+//! | idea | marginal CDF over rows, then a conditional CDF in the chosen row (pbrt's `PiecewiseConstant2D`) | a MIP pyramid of the weights; the point is warped level by level, coarse to fine, choosing one of (up to) four children and rescaling the random number (Clarberg et al. 2005; Mitsuba 3's `Hierarchical2D`) |
+//! | memory | `8 (W+1) H + 8 (H+1)` bytes of f64 CDFs, plus 4 bytes per pixel of density: about 12 bytes per pixel | `8 * 4/3` bytes per cell of the f64 pyramid over the map padded to powers of two, plus the 4 bytes of density: about 15 bytes per pixel for power-of-two maps, up to about 4 times more when a side is just above a power of two |
+//! | build | one pass of prefix sums: `O(W H)`, the cheapest | one pass per pyramid level: `O(W H)` too, about 4/3 of the work plus the padding |
+//! | sample | two binary searches, `O(log W + log H)`, each over a contiguous f64 array | `log2(max(W, H))` levels, each 4 loads and 2 divisions; no search |
+//! | pdf | one table lookup (same for both) | one table lookup |
+//! | warp | continuous inside a row, but torn at every row boundary: two points of the unit square that are neighbours across a row boundary in `u.y` land at unrelated `phi` in the two rows (the conditional CDFs differ), and `u.x` controls only `phi`, so 2D stratification is kept only along rows | continuous inside each quadrant of each level; the tears follow the quadtree, and a stratified or low-discrepancy point set stays well spread in *both* axes (each quadrant receives a sub-square of the unit square), which is why it lowers variance with QMC samplers |
+//! | invert | yes: exact bijection (up to the boundary rule below) | yes: exact bijection (up to the boundary rule below) |
+//!
+//! Which one to pick:
+//! - For independent random samples the two give the same variance (same density). Pick `pc`: it is
+//!   simpler, smaller and builds fastest.
+//! - With stratified, Sobol or other low-discrepancy samples, or when you warp neighbouring samples
+//!   (Metropolis mutations, sample reuse) and want nearby points to stay nearby, pick `hier`.
+//! - Both invert exactly, so either can back primary-sample-space methods.
+//!
+//! # Size handling of `Hierarchical2D`
+//! The pyramid is built over the map padded with zero-weight cells to `next_pow2(W) x
+//! next_pow2(H)` (so 1x1, 2x1, 3x2, 1000x500 all work); zero-weight cells are never chosen, so the
+//! padding costs memory but never distorts the result. Levels halve each side until it reaches 1,
+//! after which only the other side is split (children 2x1 or 1x2).
+//!
+//! # Boundaries, seam and poles (the contract of both samplers)
+//! - Input `u` is clamped to `[0, 1]^2`; NaN counts as 0. `u.x = 1` and `u.y = 1` are valid.
+//! - `pdf(d)` locates `d` with [`crate::equirect::uv_from_dir`] and [`crate::equirect::pixel_of_uv`] (the far
+//!   edges u = 1, v = 1 belong to the last column/row; u = 1 itself wraps to 0) and divides by
+//!   `sin(theta)` of `d`, clamped below by [`crate::equirect::SIN_THETA_MIN`]. A zero or non-finite
+//!   direction has density 0.
+//! - `sample` returns, for each point, exactly `pdf(dir)` (bit for bit): it places the point in the
+//!   chosen pixel, converts it to a direction, and checks that the direction maps back to the same
+//!   pixel. Where f32 rounding would move it across a pixel edge (a band of about 1e-7 in uv around
+//!   edges, the u = 1 seam, the pole points of rows that are not column 0), the in-pixel offset is
+//!   pulled towards the pixel centre by the smallest of 1e-7, 1e-6, ... of a pixel that keeps the
+//!   direction inside. So a sampled direction never lies in a zero-weight pixel and its density is
+//!   always finite and positive.
+//! - `invert(d)` returns the point of the unit square that `sample` maps to `d`; for directions in
+//!   zero-weight pixels (density 0), where no such point exists, it returns the point on the CDF
+//!   boundary of that pixel.
+//! - Maps whose weights sum to zero (or are not finite) use [`crate::UniformSphere`] instead;
+//!   `is_fallback()` says so.
+
+mod hierarchical;
+mod piecewise;
+
+pub use hierarchical::Hierarchical2D;
+pub use piecewise::PiecewiseConstant2D;
+
+use crate::equirect::{dir_from_uv, pdf_omega_from_uv, pixel_of_uv, sin_theta, uv_from_dir};
+use crate::{EnvMap, EnvSampler, NenvError, Result};
+use glam::{Vec2, Vec3};
+use std::fmt;
+use std::str::FromStr;
+
+/// The tabular sampling methods, as named on the command line.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum TabularKind {
+    /// [`PiecewiseConstant2D`]: `pc`.
+    Pc,
+    /// [`Hierarchical2D`]: `hier`.
+    Hier,
+}
+
+impl TabularKind {
+    pub const ALL: [TabularKind; 2] = [TabularKind::Pc, TabularKind::Hier];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            TabularKind::Pc => "pc",
+            TabularKind::Hier => "hier",
+        }
+    }
+}
+
+impl fmt::Display for TabularKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for TabularKind {
+    type Err = NenvError;
+
+    fn from_str(s: &str) -> Result<Self> {
+        match s.to_ascii_lowercase().as_str() {
+            "pc" | "piecewise" => Ok(TabularKind::Pc),
+            "hier" | "hierarchical" => Ok(TabularKind::Hier),
+            _ => Err(NenvError::InvalidArgument(format!(
+                "unknown tabular sampler '{s}' (expected 'pc' or 'hier')"
+            ))),
+        }
+    }
+}
+
+/// Builds the sampler of the given kind for a map.
+pub fn build(kind: TabularKind, map: &EnvMap) -> Box<dyn EnvSampler> {
+    match kind {
+        TabularKind::Pc => Box::new(PiecewiseConstant2D::new(map)),
+        TabularKind::Hier => Box::new(Hierarchical2D::new(map)),
+    }
+}
+
+/// Clamps a point of the unit square (NaN counts as 0) and widens it to f64.
+#[inline]
+pub(crate) fn sanitize(u: Vec2) -> (f64, f64) {
+    let c = |x: f32| {
+        if x.is_nan() {
+            0.0
+        } else {
+            x.clamp(0.0, 1.0) as f64
+        }
+    };
+    (c(u.x), c(u.y))
+}
+
+/// The per-pixel density table shared by both samplers, and the placement of points in pixels.
+#[derive(Clone, Debug)]
+pub(crate) struct PixelTable {
+    pub width: usize,
+    pub height: usize,
+    /// `pdf_uv` per pixel, row-major. Pixels of positive weight are at least `f32::MIN_POSITIVE`.
+    pub pdf_uv: Vec<f32>,
+}
+
+/// In-pixel margins tried, in order, when a placed point would round into another pixel.
+const NUDGE: [f64; 8] = [0.0, 1e-7, 1e-6, 1e-5, 1e-4, 1e-3, 1e-2, 0.5];
+
+impl PixelTable {
+    /// The table of a map with the given weights; `total` must be their (positive) sum.
+    pub fn new(width: usize, height: usize, weights: &[f64], total: f64) -> Self {
+        let scale = (width * height) as f64 / total;
+        let pdf_uv = weights
+            .iter()
+            .map(|&w| {
+                if w > 0.0 {
+                    ((w * scale) as f32).max(f32::MIN_POSITIVE)
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        PixelTable {
+            width,
+            height,
+            pdf_uv,
+        }
+    }
+
+    pub fn memory_bytes(&self) -> usize {
+        self.pdf_uv.len() * std::mem::size_of::<f32>()
+    }
+
+    /// The direction of the point at offset `(tx, ty)` in `[0, 1]^2` inside pixel `(row, col)`,
+    /// moved towards the centre just enough that the direction maps back into that pixel.
+    pub fn place(&self, row: usize, col: usize, tx: f64, ty: f64) -> Vec3 {
+        let (w, h) = (self.width as f64, self.height as f64);
+        let mut dir = Vec3::ZERO;
+        for m in NUDGE {
+            let x = tx.clamp(m, 1.0 - m);
+            let y = ty.clamp(m, 1.0 - m);
+            let uv = Vec2::new(((col as f64 + x) / w) as f32, ((row as f64 + y) / h) as f32);
+            dir = dir_from_uv(uv);
+            if pixel_of_uv(uv_from_dir(dir), self.width, self.height) == (row, col) {
+                return dir;
+            }
+        }
+        dir
+    }
+
+    /// The pixel containing a direction and the offset of the direction inside it, or `None` for
+    /// a zero or non-finite direction.
+    pub fn locate(&self, d: Vec3) -> Option<(usize, usize, f64, f64)> {
+        if !usable_dir(d) {
+            return None;
+        }
+        let uv = uv_from_dir(d);
+        let (row, col) = pixel_of_uv(uv, self.width, self.height);
+        let tx = (uv.x as f64 * self.width as f64 - col as f64).clamp(0.0, 1.0);
+        let ty = (uv.y as f64 * self.height as f64 - row as f64).clamp(0.0, 1.0);
+        Some((row, col, tx, ty))
+    }
+
+    /// Solid-angle density of a direction.
+    #[inline]
+    pub fn pdf(&self, d: Vec3) -> f32 {
+        if !usable_dir(d) {
+            return 0.0;
+        }
+        let (row, col) = pixel_of_uv(uv_from_dir(d), self.width, self.height);
+        pdf_omega_from_uv(self.pdf_uv[row * self.width + col], sin_theta(d))
+    }
+
+    /// Density reported by `sample` for a direction placed in pixel `(row, col)`: `pdf(d)`, which
+    /// [`Self::place`] makes the density of that pixel.
+    #[inline]
+    pub fn sample_pdf(&self, d: Vec3, row: usize, col: usize) -> f32 {
+        let p = self.pdf(d);
+        if p > 0.0 {
+            p
+        } else {
+            pdf_omega_from_uv(self.pdf_uv[row * self.width + col], sin_theta(d))
+        }
+    }
+}
+
+/// A direction that has a density: finite and not zero (however short; the conversions in
+/// [`crate::equirect`] normalize in f64).
+#[inline]
+pub(crate) fn usable_dir(d: Vec3) -> bool {
+    d.is_finite() && d != Vec3::ZERO
+}
+
+/// Solid-angle density of the uniform fallback at a direction.
+pub(crate) fn fallback_pdf(dirs: &[Vec3]) -> Vec<f32> {
+    let p = (1.0 / (4.0 * std::f64::consts::PI)) as f32;
+    dirs.iter()
+        .map(|&d| if usable_dir(d) { p } else { 0.0 })
+        .collect()
+}
+
+/// Sum of the weights if they make a usable distribution (positive and finite).
+pub(crate) fn usable_total(weights: &[f64]) -> Option<f64> {
+    let total: f64 = weights.iter().sum();
+    (total.is_finite() && total > 0.0).then_some(total)
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,334 @@
+//! Tests of both tabular samplers on synthetic maps (real maps: `tests/tabular_maps.rs`).
+
+use super::*;
+use crate::stats::{
+    cell_integrals, chi2_test, integrate_pdf_over_sphere, uniform_points, valid_sample, Chi2Config,
+    Quadrature,
+};
+use crate::UniformSphere;
+use rand::{Rng, SeedableRng};
+
+/// Number of chi-square tests in this file, for the Sidak correction.
+const CHI2_TESTS: usize = 2 * 15;
+const ALPHA: f64 = 0.01;
+
+fn both(map: &EnvMap) -> [(Box<dyn EnvSampler>, bool); 2] {
+    let pc = PiecewiseConstant2D::new(map);
+    let hier = Hierarchical2D::new(map);
+    let (fp, fh) = (pc.is_fallback(), hier.is_fallback());
+    [(Box::new(pc), fp), (Box::new(hier), fh)]
+}
+
+/// Points of the unit square on the edges and corners, including exactly 0, 1 and 1 - 1ulp.
+fn edge_points() -> Vec<Vec2> {
+    let below_one = 1.0 - f32::EPSILON / 2.0;
+    let vals = [
+        0.0,
+        f32::MIN_POSITIVE,
+        1e-7,
+        0.25,
+        0.5,
+        0.75,
+        below_one,
+        1.0,
+    ];
+    vals.iter()
+        .flat_map(|&x| vals.iter().map(move |&y| Vec2::new(x, y)))
+        .collect()
+}
+
+/// Grid and quadrature for the chi-square test and the integral, exact for densities that are
+/// constant per pixel: small maps get a multiple of their resolution (cell lines include the pixel
+/// edges), maps larger than `cols x rows` a divisor of it with one midpoint per pixel.
+fn grid_for(map: &EnvMap, cols: usize, rows: usize) -> (usize, usize, Quadrature) {
+    let (w, h) = (map.width(), map.height());
+    if w >= cols && h >= rows && w % cols == 0 && h % rows == 0 && w / cols == h / rows {
+        let sub = w / cols;
+        (cols, rows, Quadrature { sub, order: 1 })
+    } else {
+        let (c, r) = (w * cols.div_ceil(w), h * rows.div_ceil(h));
+        (c, r, Quadrature { sub: 1, order: 2 })
+    }
+}
+
+/// Every property of the sampler contract, on one map, for both samplers.
+fn check_map(label: &str, map: &EnvMap, expect_fallback: bool, chi2_samples: usize) {
+    let (cols, rows, quad) = grid_for(map, 64, 32);
+    for (s, fallback) in both(map) {
+        let name = format!("{label}/{}", s.name());
+        assert_eq!(fallback, expect_fallback, "{name}: fallback");
+
+        // The density integrates to one (pixel-aligned quadrature; 1e-4 relative).
+        let total: f64 = cell_integrals(s.as_ref(), cols, rows, quad)
+            .unwrap()
+            .iter()
+            .sum();
+        assert!((total - 1.0).abs() <= 1e-4, "{name}: integral {total}");
+
+        // Samples are valid, their pdf is bit-identical to pdf(dir), and invert undoes sample.
+        let mut u = uniform_points(4000, 7);
+        u.extend(edge_points());
+        let out = s.sample(&u).unwrap();
+        let pdf = s.pdf(&out.dirs).unwrap();
+        let back = s.invert(&out.dirs).unwrap();
+        for k in 0..u.len() {
+            let (d, p) = (out.dirs[k], out.pdf[k]);
+            assert!(valid_sample(d, p), "{name}: u {} -> {d} pdf {p}", u[k]);
+            assert_eq!(p.to_bits(), pdf[k].to_bits(), "{name}: u {} dir {d}", u[k]);
+            // invert is defined up to the seam and the poles, where one direction has many
+            // preimages; elsewhere it returns the input.
+            let on_seam_or_pole = u[k].x >= 1.0 - 1e-6 || d.y.abs() >= 1.0;
+            if !on_seam_or_pole && !fallback {
+                let err = (back[k] - u[k]).abs().max_element();
+                assert!(
+                    err <= 1e-5,
+                    "{name}: u {} -> {d} -> {} ({err})",
+                    u[k],
+                    back[k]
+                );
+            }
+        }
+
+        // The samples follow the density.
+        let cfg = Chi2Config {
+            cols,
+            rows,
+            samples: chi2_samples,
+            seed: 11,
+            quad,
+            ..Chi2Config::default()
+        };
+        let r = chi2_test(s.as_ref(), &cfg).unwrap();
+        assert!(r.passes(ALPHA, CHI2_TESTS), "{name}: {r}");
+        assert!(
+            (r.pdf_integral - 1.0).abs() <= 1e-4,
+            "{name}: {}",
+            r.pdf_integral
+        );
+    }
+}
+
+fn random_map(w: usize, h: usize, seed: u64, log10_range: f32) -> EnvMap {
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(seed);
+    EnvMap::from_fn(w, h, |_, _| {
+        let e = log10_range * (rng.random::<f32>() - 0.5);
+        let v = 10f32.powf(e);
+        [v, v * rng.random::<f32>(), v]
+    })
+    .unwrap()
+}
+
+fn one_bright(w: usize, h: usize, row: usize, col: usize, background: f32) -> EnvMap {
+    EnvMap::from_fn(w, h, |r, c| {
+        if (r, c) == (row, col) {
+            [1000.0; 3]
+        } else {
+            [background; 3]
+        }
+    })
+    .unwrap()
+}
+
+#[test]
+fn tiny_maps() {
+    check_map(
+        "1x1",
+        &EnvMap::constant(1, 1, [1.0; 3]).unwrap(),
+        false,
+        50_000,
+    );
+    let m = EnvMap::new(2, 1, vec![[1.0; 3], [3.0; 3]]).unwrap();
+    check_map("2x1", &m, false, 50_000);
+    check_map("3x2", &random_map(3, 2, 3, 2.0), false, 50_000);
+}
+
+#[test]
+fn odd_and_power_of_two_sizes() {
+    check_map("7x5", &random_map(7, 5, 5, 3.0), false, 50_000);
+    check_map("64x32", &random_map(64, 32, 6, 4.0), false, 100_000);
+}
+
+#[test]
+fn one_bright_pixel_anywhere() {
+    check_map("bright", &one_bright(16, 8, 3, 5, 0.0), false, 50_000);
+    check_map("bright+bg", &one_bright(16, 8, 5, 9, 1e-2), false, 50_000);
+    check_map("seam u=0", &one_bright(16, 8, 4, 0, 0.0), false, 50_000);
+    check_map("seam u=1", &one_bright(16, 8, 4, 15, 1e-3), false, 50_000);
+    check_map("north pole", &one_bright(16, 8, 0, 3, 0.0), false, 50_000);
+    check_map("south pole", &one_bright(16, 8, 7, 12, 1e-3), false, 50_000);
+}
+
+#[test]
+fn huge_dynamic_range() {
+    // Luminance spread over 1e30 (1e-15 .. 1e15), and a map of 1 with one pixel of 1e30.
+    check_map("1e30 range", &random_map(32, 16, 8, 30.0), false, 100_000);
+    let mut m = EnvMap::constant(32, 16, [1.0; 3]).unwrap();
+    m.set(9, 20, [1e30; 3]);
+    check_map("1e30 pixel", &m, false, 50_000);
+}
+
+#[test]
+fn all_zero_map_falls_back_to_uniform() {
+    let m = EnvMap::constant(8, 4, [0.0; 3]).unwrap();
+    check_map("zero", &m, true, 50_000);
+    // Non-finite pixels weigh nothing either.
+    let m = EnvMap::constant(4, 2, [f32::NAN, f32::INFINITY, -1.0]).unwrap();
+    for (s, fallback) in both(&m) {
+        assert!(fallback);
+        let p = s.pdf(&[Vec3::X]).unwrap()[0];
+        assert_eq!(p, UniformSphere.pdf(&[Vec3::X]).unwrap()[0]);
+    }
+}
+
+#[test]
+fn nan_and_inf_inputs_do_not_panic() {
+    let map = random_map(9, 4, 1, 2.0);
+    let zero = EnvMap::constant(2, 1, [0.0; 3]).unwrap();
+    for m in [&map, &zero] {
+        for (s, _) in both(m) {
+            let u = [
+                Vec2::new(f32::NAN, 0.5),
+                Vec2::new(0.5, f32::NAN),
+                Vec2::new(f32::INFINITY, f32::NEG_INFINITY),
+                Vec2::new(-3.0, 7.0),
+            ];
+            let out = s.sample(&u).unwrap();
+            for (d, p) in out.dirs.iter().zip(&out.pdf) {
+                assert!(valid_sample(*d, *p), "{}: {d} {p}", s.name());
+            }
+            let dirs = [
+                Vec3::NAN,
+                Vec3::new(f32::INFINITY, 0.0, 0.0),
+                Vec3::ZERO,
+                Vec3::new(0.0, 1e-30, 0.0),
+                Vec3::new(3.0, -4.0, 0.0),
+            ];
+            let p = s.pdf(&dirs).unwrap();
+            assert_eq!(&p[..3], &[0.0, 0.0, 0.0], "{}", s.name());
+            assert!(p[3] > 0.0 && p[3].is_finite() && p[4] > 0.0 && p[4].is_finite());
+            let inv = s.invert(&dirs).unwrap();
+            assert!(inv.iter().all(|q| q.is_finite()));
+        }
+    }
+}
+
+#[test]
+fn boundaries_between_zero_and_bright_pixels_never_leak() {
+    // Alternating zero and bright columns and rows: every pixel edge borders a zero pixel.
+    let map = EnvMap::from_fn(12, 6, |r, c| {
+        if (r + c) % 2 == 0 {
+            [1.0 + c as f32; 3]
+        } else {
+            [0.0; 3]
+        }
+    })
+    .unwrap();
+    // Points exactly on, and one ulp around, the CDF knots of both samplers.
+    let mut u = Vec::new();
+    for i in 0..=240 {
+        let x = i as f32 / 240.0;
+        for x in [
+            x,
+            f32::from_bits(x.to_bits().saturating_sub(1)),
+            x.next_up_or(x),
+        ] {
+            for j in 0..=60 {
+                u.push(Vec2::new(x.clamp(0.0, 1.0), j as f32 / 60.0));
+            }
+        }
+    }
+    for (s, _) in both(&map) {
+        let out = s.sample(&u).unwrap();
+        let pdf = s.pdf(&out.dirs).unwrap();
+        for ((d, p), q) in out.dirs.iter().zip(&out.pdf).zip(&pdf) {
+            assert!(valid_sample(*d, *p), "{}", s.name());
+            assert_eq!(p.to_bits(), q.to_bits(), "{}", s.name());
+        }
+    }
+}
+
+trait NextUp {
+    fn next_up_or(self, fallback: f32) -> f32;
+}
+impl NextUp for f32 {
+    fn next_up_or(self, fallback: f32) -> f32 {
+        if self >= 1.0 {
+            fallback
+        } else {
+            f32::from_bits(self.to_bits() + 1)
+        }
+    }
+}
+
+#[test]
+fn both_samplers_share_one_density() {
+    let map = random_map(13, 7, 4, 6.0);
+    let [(a, _), (b, _)] = both(&map);
+    let dirs = UniformSphere.sample(&uniform_points(5000, 3)).unwrap().dirs;
+    assert_eq!(a.pdf(&dirs).unwrap(), b.pdf(&dirs).unwrap());
+    // One midpoint per pixel is exact for this density.
+    for s in [&a, &b] {
+        let total = integrate_pdf_over_sphere(s.as_ref(), 13, 7, 1).unwrap();
+        assert!((total - 1.0).abs() < 1e-6, "{total}");
+    }
+}
+
+#[test]
+fn pdf_is_proportional_to_luminance_times_sin_ratio() {
+    // pdf_uv of a pixel is W H w / sum(w); check one pixel of a 4x2 map by hand.
+    let map = EnvMap::from_fn(4, 2, |r, c| [(1 + r * 4 + c) as f32; 3]).unwrap();
+    let w = map.sampling_weights();
+    let total: f64 = w.iter().sum();
+    let s = PiecewiseConstant2D::new(&map);
+    let uv = Vec2::new(0.6, 0.7); // pixel (1, 2)
+    let d = crate::equirect::dir_from_uv(uv);
+    let want = crate::equirect::pdf_omega_from_uv(
+        (8.0 * w[6] / total) as f32,
+        crate::equirect::sin_theta(d),
+    );
+    assert_eq!(s.pdf(&[d]).unwrap()[0], want);
+}
+
+#[test]
+fn hierarchical_pads_to_powers_of_two() {
+    for (w, h, levels) in [
+        (1, 1, 1),
+        (2, 1, 2),
+        (3, 2, 3),
+        (1024, 512, 11),
+        (1000, 3, 11),
+    ] {
+        let m = EnvMap::constant(w, h, [1.0; 3]).unwrap();
+        let s = Hierarchical2D::new(&m);
+        assert_eq!(s.levels(), levels, "{w}x{h}");
+        let pc = PiecewiseConstant2D::new(&m);
+        assert!(s.memory_bytes() > 0 && pc.memory_bytes() > 0);
+    }
+}
+
+#[test]
+fn kinds_parse_and_build() {
+    assert_eq!("pc".parse::<TabularKind>().unwrap(), TabularKind::Pc);
+    assert_eq!("HIER".parse::<TabularKind>().unwrap(), TabularKind::Hier);
+    assert!("neural".parse::<TabularKind>().is_err());
+    let m = EnvMap::constant(2, 2, [1.0; 3]).unwrap();
+    for k in TabularKind::ALL {
+        assert_eq!(build(k, &m).name(), k.to_string());
+    }
+}
+
+#[test]
+fn large_map_round_trip() {
+    // A 1024x512 sky: gradient plus a small sun, as the real maps (tests/ has those).
+    let map = EnvMap::from_fn(1024, 512, |r, c| {
+        let sun = if (100..104).contains(&r) && (700..706).contains(&c) {
+            5e4
+        } else {
+            0.0
+        };
+        let sky = 0.2 + (r as f32 / 512.0) + 0.1 * ((c as f32) * 0.01).sin();
+        [sky + sun, sky + sun, sky * 1.3 + sun]
+    })
+    .unwrap();
+    check_map("sky1k", &map, false, 200_000);
+}
