@@ -16,7 +16,7 @@ use nenv_core::neural::runtime::{self, find_library_from, LibrarySource};
 use nenv_core::neural::{
     ExecutionProvider, LoadOptions, NeuralModel, NeuralRadiance, NeuralSampler,
 };
-use nenv_core::{EnvRadiance, EnvSampler};
+use nenv_core::{stats, EnvRadiance, EnvSampler};
 use rand::{Rng, SeedableRng};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, OnceLock};
@@ -160,34 +160,11 @@ fn world_pdf_matches_the_closed_form_with_rotation() {
     }
 }
 
-/// Midpoint quadrature of a solid-angle density over the sphere in (u, v):
-/// `integral pdf_omega(d(u, v)) 2 pi^2 sin(theta) du dv`.
-fn integrate_over_sphere(s: &dyn EnvSampler, nu: usize, nv: usize) -> f64 {
-    let mut dirs = Vec::with_capacity(nu * nv);
-    let mut jac = Vec::with_capacity(nu * nv);
-    for i in 0..nv {
-        let v = (i as f64 + 0.5) / nv as f64;
-        for j in 0..nu {
-            dirs.push(dir_from_uv(Vec2::new(
-                ((j as f64 + 0.5) / nu as f64) as f32,
-                v as f32,
-            )));
-            jac.push(equirect::TWO_PI_SQ * (std::f64::consts::PI * v).sin());
-        }
-    }
-    let pdf = s.pdf(&dirs).unwrap();
-    let cell = 1.0 / (nu * nv) as f64;
-    pdf.iter()
-        .zip(&jac)
-        .map(|(&p, j)| p as f64 * j * cell)
-        .sum()
-}
-
 #[test]
 fn pdf_integrates_to_one_over_the_sphere() {
     for m in all_models() {
         let s = NeuralSampler::new(m.clone());
-        let total = integrate_over_sphere(&s, 256, 256);
+        let total = stats::integrate_pdf_over_sphere(&s, 128, 64, 4).unwrap();
         assert!(
             (total - 1.0).abs() <= 1e-3,
             "{}: integral {total}",
@@ -248,55 +225,23 @@ fn sample_pdf_equals_pdf_at_the_sample() {
 
 #[test]
 fn chi_square_of_samples_against_the_pdf() {
-    // Histogram of sample directions in (u, cos theta) cells against the pdf integrated per cell.
-    let (nu, nc) = (20usize, 10usize);
-    for m in all_models() {
+    let models = all_models();
+    for m in &models {
         let s = NeuralSampler::new(m.clone());
-        let mut rng = rand_pcg::Pcg64::seed_from_u64(11);
-        let n = 100_000;
-        let u: Vec<Vec2> = (0..n)
-            .map(|_| Vec2::new(rng.random(), rng.random()))
-            .collect();
-        let out = s.sample(&u).unwrap();
-        let mut observed = vec![0f64; nu * nc];
-        for d in &out.dirs {
-            let uv = uv_from_dir(*d);
-            let i = ((uv.y as f64 * nc as f64) as usize).min(nc - 1);
-            let j = ((uv.x as f64 * nu as f64) as usize).min(nu - 1);
-            observed[i * nu + j] += 1.0;
-        }
-        // Expected counts: 8x8 midpoint quadrature in (u, v) inside each cell.
-        let k = 8;
-        let mut dirs = Vec::with_capacity(nu * nc * k * k);
-        let mut jac = Vec::with_capacity(nu * nc * k * k);
-        for i in 0..nc {
-            for j in 0..nu {
-                for a in 0..k {
-                    for b in 0..k {
-                        let v = (i as f64 + (a as f64 + 0.5) / k as f64) / nc as f64;
-                        let uu = (j as f64 + (b as f64 + 0.5) / k as f64) / nu as f64;
-                        dirs.push(dir_from_uv(Vec2::new(uu as f32, v as f32)));
-                        jac.push(equirect::TWO_PI_SQ * (std::f64::consts::PI * v).sin());
-                    }
-                }
-            }
-        }
-        let pdf = s.pdf(&dirs).unwrap();
-        let sub = 1.0 / (nu * nc * k * k) as f64;
-        let mut chi2 = 0.0;
-        for c in 0..nu * nc {
-            let r = c * k * k..(c + 1) * k * k;
-            let e: f64 = pdf[r.clone()]
-                .iter()
-                .zip(&jac[r])
-                .map(|(&p, j)| p as f64 * j * sub)
-                .sum::<f64>()
-                * n as f64;
-            assert!(e > 5.0);
-            chi2 += (observed[c] - e).powi(2) / e;
-        }
-        // 199 degrees of freedom: mean 199, sd 20; 320 is beyond p = 1e-6.
-        assert!(chi2 < 320.0, "{}: chi2 {chi2}", m.dir().display());
+        let cfg = stats::Chi2Config {
+            cols: 32,
+            rows: 16,
+            samples: 100_000,
+            seed: 5,
+            ..Default::default()
+        };
+        let r = stats::chi2_test(&s, &cfg).unwrap();
+        assert!(r.passes(0.01, models.len()), "{}: {r}", m.dir().display());
+        assert!(
+            (r.pdf_integral - 1.0).abs() < 1e-3,
+            "{}: {r}",
+            m.dir().display()
+        );
     }
 }
 
@@ -577,7 +522,12 @@ fn runtime_discovery_order_and_errors() {
     assert_eq!(found.path, real.path);
     assert_eq!(found.source, LibrarySource::Venv(venv.clone()));
     // ORT_DYLIB_PATH comes before the .venv, and an explicit path before both.
-    let e = find_library_from(None, Some(bogus.clone().into()), std::slice::from_ref(&empty)).unwrap_err();
+    let e = find_library_from(
+        None,
+        Some(bogus.clone().into()),
+        std::slice::from_ref(&empty),
+    )
+    .unwrap_err();
     assert!(e.to_string().contains("not a shared library"));
     let found = find_library_from(Some(&real.path), Some(bogus.into()), &[empty]).unwrap();
     assert_eq!(found.source, LibrarySource::Explicit);
