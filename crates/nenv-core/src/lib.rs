@@ -2,6 +2,10 @@
 //!
 //! - [`equirect`]: the one equirectangular parameterization shared by Rust, Python and the models.
 //! - [`map`]: HDR maps in memory (loading, validation and preparation live beside it).
+//! - [`io`]: loading (`.hdr`, `.exr`) with validation, and writing EXR / PNG pictures.
+//! - [`npy`]: NumPy `.npy` files, the exchange format with the Python trainer.
+//! - [`prepare`]: area resampling and the rotation that puts the brightest column at u = 1/2.
+//! - [`lookup`]: [`lookup::ImageRadiance`], radiance looked up in the image (nearest, bilinear).
 //! - [`sampler`]: the batched [`EnvSampler`] and [`EnvRadiance`] traits every method implements.
 //!
 //! Conventions are fixed in `DESIGN.md` (the copy in `docs/DESIGN.md`): +Y up, `u = phi / 2pi`,
@@ -9,7 +13,11 @@
 
 pub mod equirect;
 pub mod error;
+pub mod io;
+pub mod lookup;
 pub mod map;
+pub mod npy;
+pub mod prepare;
 pub mod sampler;
 
 pub use error::{NenvError, Result};

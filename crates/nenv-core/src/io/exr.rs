@@ -1,0 +1,95 @@
+//! OpenEXR decoding through the `exr` crate.
+//!
+//! We read the first valid layer at its largest resolution level, with all its channels, and pick
+//! the colour channels by name, so the channel order in the file (`A,B,G,R` is the usual one), the
+//! sample type (half, float, uint), alpha, and scanline or tiled storage do not matter. A layer
+//! with only a luminance channel `Y` is read as grey. Channel names are matched on their last
+//! `.`-separated part, case-insensitively (`R`, `diffuse.R`, `r`).
+//!
+//! The `exr` crate returns errors for the malformed files we have tried; as a last line of defence
+//! against a panic deep inside a decoder on hostile input, decoding runs under `catch_unwind` and a
+//! panic becomes an ordinary error.
+
+use exr::prelude::{FlatSamples, ReadChannels, ReadLayers};
+use std::io::Cursor;
+use std::panic::{catch_unwind, AssertUnwindSafe};
+
+use crate::map::{MAX_HEIGHT, MAX_WIDTH};
+
+/// Whether the bytes start with the OpenEXR magic number.
+pub(crate) fn looks_like_exr(bytes: &[u8]) -> bool {
+    bytes.starts_with(&[0x76, 0x2f, 0x31, 0x01])
+}
+
+/// Decodes an OpenEXR file held in memory into `(width, height, pixels)`.
+pub(crate) fn decode(bytes: &[u8]) -> Result<(usize, usize, Vec<[f32; 3]>), String> {
+    match catch_unwind(AssertUnwindSafe(|| decode_inner(bytes))) {
+        Ok(r) => r,
+        Err(_) => Err("the OpenEXR decoder failed on corrupt data".into()),
+    }
+}
+
+pub(crate) fn decode_inner(bytes: &[u8]) -> Result<(usize, usize, Vec<[f32; 3]>), String> {
+    let image = exr::prelude::read()
+        .no_deep_data()
+        .largest_resolution_level()
+        .all_channels()
+        .first_valid_layer()
+        .all_attributes()
+        .from_buffered(Cursor::new(bytes))
+        .map_err(|e| format!("not a readable OpenEXR file: {e}"))?;
+    let layer = &image.layer_data;
+    let (width, height) = (layer.size.0, layer.size.1);
+    if width == 0 || height == 0 {
+        return Err(format!("image is empty ({width}x{height})"));
+    }
+    if width > MAX_WIDTH || height > MAX_HEIGHT {
+        return Err(format!(
+            "image size {width}x{height} is above the limit {MAX_WIDTH}x{MAX_HEIGHT}"
+        ));
+    }
+    let n = width * height;
+    let channels = &layer.channel_data.list;
+    let find = |name: &str| {
+        channels.iter().find(|c| {
+            let full = c.name.to_string();
+            let last = full.rsplit('.').next().unwrap_or("");
+            last.eq_ignore_ascii_case(name)
+        })
+    };
+    let names = || {
+        channels
+            .iter()
+            .map(|c| c.name.to_string())
+            .collect::<Vec<_>>()
+            .join(",")
+    };
+    let values = |c: &exr::prelude::AnyChannel<FlatSamples>| -> Result<Vec<f32>, String> {
+        if c.sample_data.len() != n {
+            return Err(format!(
+                "channel {} has {} samples for a {width}x{height} image (subsampled channels are not supported)",
+                c.name,
+                c.sample_data.len()
+            ));
+        }
+        Ok(match &c.sample_data {
+            FlatSamples::F16(v) => v.iter().map(|h| h.to_f32()).collect(),
+            FlatSamples::F32(v) => v.clone(),
+            FlatSamples::U32(v) => v.iter().map(|&u| u as f32).collect(),
+        })
+    };
+    let pixels = match (find("R"), find("G"), find("B"), find("Y")) {
+        (Some(r), Some(g), Some(b), _) => {
+            let (r, g, b) = (values(r)?, values(g)?, values(b)?);
+            (0..n).map(|i| [r[i], g[i], b[i]]).collect()
+        }
+        (None, None, None, Some(y)) => values(y)?.into_iter().map(|y| [y, y, y]).collect(),
+        _ => {
+            return Err(format!(
+                "unsupported channels [{}] (need R, G and B, or a single Y)",
+                names()
+            ))
+        }
+    };
+    Ok((width, height, pixels))
+}
