@@ -7,6 +7,8 @@
 //! - [`prepare`]: area resampling and the rotation that puts the brightest column at u = 1/2.
 //! - [`lookup`]: [`lookup::ImageRadiance`], radiance looked up in the image (nearest, bilinear).
 //! - [`sampler`]: the batched [`EnvSampler`] and [`EnvRadiance`] traits every method implements.
+//! - [`tabular`]: the exact samplers (piecewise-constant 2D, hierarchical warping).
+//! - [`stats`]: sphere quadrature of densities and the chi-square test of samplers.
 //!
 //! Conventions are fixed in `DESIGN.md` (the copy in `docs/DESIGN.md`): +Y up, `u = phi / 2pi`,
 //! `v = theta / pi`, row 0 at the top, densities reported per unit solid angle.
@@ -19,6 +21,8 @@ pub mod map;
 pub mod npy;
 pub mod prepare;
 pub mod sampler;
+pub mod stats;
+pub mod tabular;
 
 pub use error::{NenvError, Result};
 pub use map::EnvMap;
