@@ -22,6 +22,10 @@ struct Cli {
 enum Command {
     /// Print the conventions this build uses.
     Conventions,
+    /// Draw importance samples of a map: .npy float32 [N, 4] rows (x, y, z, pdf_omega).
+    Sample(cmd::sample::SampleArgs),
+    /// Solid-angle density of a sampler at given directions or as an equirect picture.
+    Pdf(cmd::pdf::PdfArgs),
 }
 
 fn main() {
@@ -35,5 +39,7 @@ fn main() {
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Conventions => cmd::conventions::run(),
+        Command::Sample(args) => cmd::sample::run(&args),
+        Command::Pdf(args) => cmd::pdf::run(&args),
     }
 }

@@ -1,0 +1,91 @@
+//! The `--sampler` choice shared by `nenv sample` and `nenv pdf`.
+//!
+//! One enum and one match: a new method (e.g. `--sampler neural --model DIR`) is a new variant
+//! here, its arguments in [`SamplerArgs`], and one arm in [`SamplerArgs::build`].
+
+use anyhow::{Context, Result};
+use clap::{Args, ValueEnum};
+use nenv_core::io::{load_map, InvalidPolicy, LoadOptions};
+use nenv_core::tabular::{Hierarchical2D, PiecewiseConstant2D};
+use nenv_core::EnvSampler;
+use std::path::Path;
+
+/// The sampling methods the command line offers.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum SamplerKind {
+    /// Piecewise-constant 2D (marginal over rows, conditional per row).
+    Pc,
+    /// Hierarchical warping over a MIP pyramid of the weights.
+    Hier,
+}
+
+/// Arguments that choose and build a sampler for a map.
+#[derive(Args, Debug)]
+pub struct SamplerArgs {
+    /// Sampling method.
+    #[arg(long, value_enum, default_value = "pc")]
+    pub sampler: SamplerKind,
+    /// Replace NaN, infinite and negative pixels by 0 (with a warning) instead of failing.
+    #[arg(long)]
+    pub replace_invalid: bool,
+}
+
+impl SamplerArgs {
+    /// Loads the map and builds the chosen sampler. Warnings (replaced pixels, a map without
+    /// energy sampled uniformly) go to stderr.
+    pub fn build(&self, map_path: &Path) -> Result<Box<dyn EnvSampler>> {
+        let opts = LoadOptions {
+            invalid: if self.replace_invalid {
+                InvalidPolicy::ReplaceWithZero
+            } else {
+                InvalidPolicy::Error
+            },
+        };
+        let loaded = load_map(map_path, &opts)?;
+        for w in loaded.warnings() {
+            eprintln!("warning: {}: {w}", map_path.display());
+        }
+        let (sampler, fallback): (Box<dyn EnvSampler>, bool) = match self.sampler {
+            SamplerKind::Pc => {
+                let s = PiecewiseConstant2D::new(&loaded.map);
+                let f = s.is_fallback();
+                (Box::new(s), f)
+            }
+            SamplerKind::Hier => {
+                let s = Hierarchical2D::new(&loaded.map);
+                let f = s.is_fallback();
+                (Box::new(s), f)
+            }
+        };
+        if fallback {
+            eprintln!(
+                "warning: {}: the map has no energy; sampling the sphere uniformly",
+                map_path.display()
+            );
+        }
+        Ok(sampler)
+    }
+}
+
+/// Parses `WxH` (e.g. `512x256`).
+pub fn parse_resolution(s: &str) -> Result<(usize, usize)> {
+    let (w, h) = s
+        .split_once(['x', 'X'])
+        .with_context(|| format!("resolution '{s}' is not WxH (e.g. 512x256)"))?;
+    let w: usize = w
+        .trim()
+        .parse()
+        .with_context(|| format!("resolution '{s}': bad width"))?;
+    let h: usize = h
+        .trim()
+        .parse()
+        .with_context(|| format!("resolution '{s}': bad height"))?;
+    if w == 0 || h == 0 || w > nenv_core::map::MAX_WIDTH || h > nenv_core::map::MAX_HEIGHT {
+        anyhow::bail!(
+            "resolution '{s}' is outside 1x1..{}x{}",
+            nenv_core::map::MAX_WIDTH,
+            nenv_core::map::MAX_HEIGHT
+        );
+    }
+    Ok((w, h))
+}
