@@ -6,6 +6,7 @@
 //! - [`npy`]: NumPy `.npy` files, the exchange format with the Python trainer.
 //! - [`prepare`]: area resampling and the rotation that puts the brightest column at u = 1/2.
 //! - [`lookup`]: [`lookup::ImageRadiance`], radiance looked up in the image (nearest, bilinear).
+//! - [`neural`]: NEnv models (flow + SIREN) through ONNX Runtime.
 //! - [`sampler`]: the batched [`EnvSampler`] and [`EnvRadiance`] traits every method implements.
 //! - [`tabular`]: the exact samplers (piecewise-constant 2D, hierarchical warping).
 //! - [`stats`]: sphere quadrature of densities and the chi-square test of samplers.
@@ -18,6 +19,7 @@ pub mod error;
 pub mod io;
 pub mod lookup;
 pub mod map;
+pub mod neural;
 pub mod npy;
 pub mod prepare;
 pub mod sampler;
