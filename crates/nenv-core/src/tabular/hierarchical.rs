@@ -181,8 +181,7 @@ impl Hierarchical2D {
             x = c.x0 + dx;
             y = c.y0 + dy;
         }
-        let d = table.place(y, x, sx, sy);
-        (d, table.sample_pdf(d, y, x))
+        table.place_with_pdf(y, x, sx, sy)
     }
 
     #[inline]

@@ -43,9 +43,10 @@
 //!   `sin(theta)` of `d`, clamped below by [`crate::equirect::SIN_THETA_MIN`]. A zero or non-finite
 //!   direction has density 0.
 //! - `sample` returns, for each point, exactly `pdf(dir)` (bit for bit): it places the point in the
-//!   chosen pixel, converts it to a direction, and checks that the direction maps back to the same
-//!   pixel. Where f32 rounding would move it across a pixel edge (a band of about 1e-7 in uv around
-//!   edges, the u = 1 seam, the pole points of rows that are not column 0), the in-pixel offset is
+//!   chosen pixel, converts it to a direction, and (for points within 1e-5 in uv of a pixel edge)
+//!   checks that the direction maps back to the same pixel. Where f32 rounding would move it
+//!   across a pixel edge (a band of about 1e-8 in uv around edges, the u = 1 seam, the pole points
+//!   of rows that are not column 0), the in-pixel offset is
 //!   pulled towards the pixel centre by the smallest of 1e-7, 1e-6, ... of a pixel that keeps the
 //!   direction inside. So a sampled direction never lies in a zero-weight pixel and its density is
 //!   always finite and positive.
@@ -137,6 +138,11 @@ pub(crate) struct PixelTable {
     pub pdf_uv: Vec<f32>,
 }
 
+/// Distance in uv from a pixel edge beyond which a point's direction always maps back into the
+/// pixel. The f32 round trip uv -> direction -> uv moves a point by at most about 1.5e-8 there
+/// (measured by the test `round_trip_error_is_far_below_the_safe_margin`, which requires < 1e-6).
+pub(crate) const SAFE_UV: f64 = 1e-5;
+
 /// In-pixel margins tried, in order, when a placed point would round into another pixel.
 const NUDGE: [f64; 8] = [0.0, 1e-7, 1e-6, 1e-5, 1e-4, 1e-3, 1e-2, 0.5];
 
@@ -166,9 +172,22 @@ impl PixelTable {
     }
 
     /// The direction of the point at offset `(tx, ty)` in `[0, 1]^2` inside pixel `(row, col)`,
-    /// moved towards the centre just enough that the direction maps back into that pixel.
-    pub fn place(&self, row: usize, col: usize, tx: f64, ty: f64) -> Vec3 {
+    /// moved towards the centre just enough that the direction maps back into that pixel, and
+    /// whether it does (always, unless the pixel is too small to hold any direction).
+    ///
+    /// Points farther than [`SAFE_UV`] from every pixel edge map back by construction; only the
+    /// others are converted back and checked.
+    #[inline]
+    pub fn place(&self, row: usize, col: usize, tx: f64, ty: f64) -> (Vec3, bool) {
         let (w, h) = (self.width as f64, self.height as f64);
+        let inside = |t: f64, n: f64| t.min(1.0 - t) > SAFE_UV * n;
+        if inside(tx, w) && inside(ty, h) {
+            let uv = Vec2::new(
+                ((col as f64 + tx) / w) as f32,
+                ((row as f64 + ty) / h) as f32,
+            );
+            return (dir_from_uv(uv), true);
+        }
         let mut dir = Vec3::ZERO;
         for m in NUDGE {
             let x = tx.clamp(m, 1.0 - m);
@@ -176,10 +195,24 @@ impl PixelTable {
             let uv = Vec2::new(((col as f64 + x) / w) as f32, ((row as f64 + y) / h) as f32);
             dir = dir_from_uv(uv);
             if pixel_of_uv(uv_from_dir(dir), self.width, self.height) == (row, col) {
-                return dir;
+                return (dir, true);
             }
         }
-        dir
+        (dir, false)
+    }
+
+    /// Places a point (see [`Self::place`]) and returns its direction with `pdf(direction)`.
+    #[inline]
+    pub fn place_with_pdf(&self, row: usize, col: usize, tx: f64, ty: f64) -> (Vec3, f32) {
+        let (d, in_pixel) = self.place(row, col, tx, ty);
+        let own = pdf_omega_from_uv(self.pdf_uv[row * self.width + col], sin_theta(d));
+        if in_pixel {
+            // pdf(d) finds this very pixel and the same sin(theta): the same bits.
+            (d, own)
+        } else {
+            let p = self.pdf(d);
+            (d, if p > 0.0 { p } else { own })
+        }
     }
 
     /// The pixel containing a direction and the offset of the direction inside it, or `None` for
@@ -203,18 +236,6 @@ impl PixelTable {
         }
         let (row, col) = pixel_of_uv(uv_from_dir(d), self.width, self.height);
         pdf_omega_from_uv(self.pdf_uv[row * self.width + col], sin_theta(d))
-    }
-
-    /// Density reported by `sample` for a direction placed in pixel `(row, col)`: `pdf(d)`, which
-    /// [`Self::place`] makes the density of that pixel.
-    #[inline]
-    pub fn sample_pdf(&self, d: Vec3, row: usize, col: usize) -> f32 {
-        let p = self.pdf(d);
-        if p > 0.0 {
-            p
-        } else {
-            pdf_omega_from_uv(self.pdf_uv[row * self.width + col], sin_theta(d))
-        }
     }
 }
 

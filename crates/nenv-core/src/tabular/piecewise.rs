@@ -120,8 +120,7 @@ impl PiecewiseConstant2D {
         let (ux, uy) = sanitize(u);
         let (row, ty) = sample_cdf(&self.marginal, uy);
         let (col, tx) = sample_cdf(self.row_cdf(row), ux);
-        let d = table.place(row, col, tx, ty);
-        (d, table.sample_pdf(d, row, col))
+        table.place_with_pdf(row, col, tx, ty)
     }
 
     #[inline]

@@ -332,3 +332,32 @@ fn large_map_round_trip() {
     .unwrap();
     check_map("sky1k", &map, false, 200_000);
 }
+
+#[test]
+fn round_trip_error_is_far_below_the_safe_margin() {
+    // Where `place` skips its check (farther than SAFE_UV from the edges of the unit square),
+    // uv -> direction -> uv must stay well within SAFE_UV, near the poles and the seam too.
+    use crate::equirect::{dir_from_uv, uv_from_dir};
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(99);
+    let lo = SAFE_UV as f32;
+    let mut worst = 0.0f32;
+    for k in 0..300_000 {
+        let mut t = || rng.random::<f32>();
+        let v = match k % 3 {
+            0 => lo + t() * (1.0 - 2.0 * lo),
+            1 => lo * (1.0 + 1e3 * t() * t() * t()),
+            _ => 1.0 - lo * (1.0 + 1e3 * t() * t() * t()),
+        };
+        let u = if k % 5 == 0 {
+            1.0 - lo * (1.0 + t())
+        } else {
+            lo + t() * (1.0 - 2.0 * lo)
+        };
+        let uv = Vec2::new(u, v);
+        let back = uv_from_dir(dir_from_uv(uv));
+        let du = (back.x - uv.x).abs();
+        let err = du.min(1.0 - du).max((back.y - uv.y).abs());
+        worst = worst.max(err);
+    }
+    assert!(worst < lo / 10.0, "round-trip error {worst}");
+}
