@@ -4,7 +4,7 @@
 Usage: python3 crates/nenv-bench/scripts/bench_table.py [target/criterion]
 Reads every `new/benchmark.json` + `new/estimates.json` under the folder; prints one row per
 (map, sampler, operation, threads) and one column per batch size, in million elements per second
-(batch size / median time per call).
+(batch size / median time per call). Threads: t1 and tN are wall-clock, t1cpu thread CPU time.
 """
 import json
 import sys
@@ -31,9 +31,14 @@ for bench in root.rglob("new/benchmark.json"):
 cols = sorted(batches)
 print("| map | sampler | op | threads | " + " | ".join(f"batch {b}" for b in cols) + " |")
 print("|---|---|---|---|" + "---:|" * len(cols))
-for key in sorted(rows, key=lambda k: (k[0], k[2], k[1], int(k[3][1:]))):
+def thread_order(t):
+    return (t.endswith("cpu"), int("".join(ch for ch in t[1:] if ch.isdigit()) or 0))
+
+
+for key in sorted(rows, key=lambda k: (k[0], k[2], k[1], thread_order(k[3]))):
     vals = rows[key]
     cells = [f"{vals[b]:.1f}" if b in vals else "-" for b in cols]
     print("| " + " | ".join(key) + " | " + " | ".join(cells) + " |")
 print()
-print("Million elements (samples or densities) per second; median of criterion's samples.")
+print("Million elements (samples or densities) per second (t1cpu: per second of the thread's CPU "
+      "time); median of criterion's samples.")
