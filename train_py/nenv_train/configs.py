@@ -1,0 +1,110 @@
+"""Named training configurations. See docs/training.md for how `fast` was chosen and what each costs."""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field, asdict, fields
+
+from .flow import FlowConfig
+from .siren import SirenConfig
+
+
+@dataclass
+class TrainConfig:
+    iterations: int = 1000
+    batch: int = 8192
+    lr: float = 1e-3
+    # The learning rate halves every `lr_halve_every` iterations (0: never).
+    lr_halve_every: int = 0
+    clip_grad_norm: float = 1.0
+    seed: int = 0
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class Config:
+    name: str
+    flow: FlowConfig
+    flow_train: TrainConfig
+    siren: SirenConfig
+    siren_train: TrainConfig
+    resolution: tuple[int, int] = (256, 128)  # default --res of `nenv train`
+    notes: str = ""
+    extra: dict = field(default_factory=dict)
+
+
+def _configs() -> dict[str, Config]:
+    return {
+        "tiny": Config(
+            name="tiny",
+            flow=FlowConfig(couplings=2, hidden=32, blocks=1, bins=16),
+            flow_train=TrainConfig(iterations=400, batch=2048, lr=3e-3, lr_halve_every=150),
+            siren=SirenConfig(hidden=48, layers=3),
+            siren_train=TrainConfig(iterations=400, batch=2048, lr=1e-3, lr_halve_every=150),
+            resolution=(64, 32),
+            notes="for tests and the shipped test models; seconds on a CPU",
+        ),
+        "fast": Config(
+            name="fast",
+            flow=FlowConfig(couplings=2, hidden=64, blocks=2, bins=32),
+            flow_train=TrainConfig(iterations=2000, batch=8192, lr=2e-3, lr_halve_every=600),
+            siren=SirenConfig(hidden=128, layers=3),
+            siren_train=TrainConfig(iterations=2000, batch=8192, lr=1e-3, lr_halve_every=600),
+            resolution=(256, 128),
+            notes="best quality found for about 5 minutes of a 2-core CPU per map (docs/training.md)",
+        ),
+        "paper": Config(
+            name="paper",
+            flow=FlowConfig(couplings=2, hidden=256, blocks=2, bins=256),
+            flow_train=TrainConfig(iterations=15000, batch=100000, lr=5e-4, lr_halve_every=5000),
+            siren=SirenConfig(hidden=512, layers=3),
+            siren_train=TrainConfig(iterations=15000, batch=100000, lr=1e-4, lr_halve_every=5000),
+            resolution=(1024, 512),
+            notes="the paper's recipe: a GPU recipe (about 15 s per flow step at batch 100k on this CPU)",
+        ),
+        "xl": Config(
+            name="xl",
+            flow=FlowConfig(couplings=4, hidden=512, blocks=4, bins=512),
+            flow_train=TrainConfig(iterations=15000, batch=100000, lr=5e-4, lr_halve_every=5000),
+            siren=SirenConfig(hidden=1024, layers=6),
+            siren_train=TrainConfig(iterations=15000, batch=100000, lr=1e-4, lr_halve_every=5000),
+            resolution=(1024, 512),
+            notes="twice the paper's layers, width and bins; GPU only",
+        ),
+    }
+
+
+CONFIG_NAMES = tuple(_configs().keys())
+
+
+def get_config(name: str) -> Config:
+    cfgs = _configs()
+    if name not in cfgs:
+        raise KeyError(f"unknown config {name!r}; choose one of {', '.join(cfgs)}")
+    return copy.deepcopy(cfgs[name])
+
+
+def apply_override(cfg: Config, assignment: str) -> None:
+    """Applies ``section.key=value`` (sections: flow, flow_train, siren, siren_train)."""
+    if "=" not in assignment or "." not in assignment.split("=", 1)[0]:
+        raise ValueError(f"override {assignment!r} is not of the form section.key=value")
+    lhs, value = assignment.split("=", 1)
+    section, key = lhs.split(".", 1)
+    if section not in ("flow", "flow_train", "siren", "siren_train"):
+        raise ValueError(f"override {assignment!r}: unknown section {section!r}")
+    obj = getattr(cfg, section)
+    types = {f.name: f.type for f in fields(obj)}
+    if key not in types:
+        raise ValueError(f"override {assignment!r}: {section} has no field {key!r}")
+    cur = getattr(obj, key)
+    if isinstance(cur, bool):
+        val = value.lower() in ("1", "true", "yes")
+    elif isinstance(cur, int):
+        val = int(value)
+    elif isinstance(cur, float):
+        val = float(value)
+    else:
+        val = value
+    setattr(obj, key, val)

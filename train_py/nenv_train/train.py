@@ -1,0 +1,160 @@
+"""Training loops for the flow F (maximum likelihood) and the SIREN C (L1).
+
+No NaN can come out of training, for any map the loader accepts:
+- the target is sampled in float64 from weights scaled by their maximum (a 1e30 range stays
+  resolvable) and a map with no energy is replaced by the uniform distribution;
+- every spline has bins no narrower or lower than the configured minimum and derivatives no smaller
+  than the minimum derivative, so each log-derivative is bounded; the spline clamps its inputs,
+  bin coordinate, discriminant and logarithm arguments;
+- a step whose loss or gradient norm is not finite is skipped (counted in the statistics), the
+  gradient norm is clipped, and Adam only ever sees finite, bounded gradients;
+- the model that is returned is checked for finite parameters.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from .configs import TrainConfig
+from .data import PixelDistribution
+from .flow import Flow, FlowConfig
+from .siren import Siren, SirenConfig
+
+
+class TrainingError(RuntimeError):
+    pass
+
+
+def _lr_at(tc: TrainConfig, it: int) -> float:
+    if tc.lr_halve_every > 0:
+        return tc.lr * 0.5 ** (it // tc.lr_halve_every)
+    return tc.lr
+
+
+def _step(model, opt, loss, tc: TrainConfig) -> bool:
+    """Backward, clip and step; returns False (and skips the update) if anything is not finite."""
+    opt.zero_grad(set_to_none=True)
+    if not torch.isfinite(loss):
+        return False
+    loss.backward()
+    norm = torch.nn.utils.clip_grad_norm_(model.parameters(), tc.clip_grad_norm if tc.clip_grad_norm > 0 else float("inf"))
+    if not torch.isfinite(norm):
+        opt.zero_grad(set_to_none=True)
+        return False
+    opt.step()
+    return True
+
+
+def _check_finite(model, what: str) -> None:
+    for name, p in model.state_dict().items():
+        if torch.is_floating_point(p) and not torch.all(torch.isfinite(p)):
+            raise TrainingError(f"{what}: parameter {name} is not finite after training")
+
+
+def train_flow(target: PixelDistribution, cfg: FlowConfig, tc: TrainConfig, progress: bool = True, log_every: int = 0):
+    torch.manual_seed(tc.seed)
+    gen = torch.Generator().manual_seed(tc.seed + 1)
+    flow = Flow(cfg)
+    flow.train()
+    opt = torch.optim.Adam(flow.parameters(), lr=tc.lr)
+    skipped = 0
+    ema = None
+    history = []
+    t0 = time.perf_counter()
+    bar = tqdm(range(tc.iterations), desc="flow", disable=not progress, dynamic_ncols=True)
+    for it in bar:
+        for g in opt.param_groups:
+            g["lr"] = _lr_at(tc, it)
+        uv = target.sample(tc.batch, gen)
+        loss = -flow.log_prob(uv).mean()
+        if _step(flow, opt, loss, tc):
+            lv = float(loss.detach())
+            ema = lv if ema is None else 0.95 * ema + 0.05 * lv
+        else:
+            skipped += 1
+        if progress and it % 10 == 0 and ema is not None:
+            bar.set_postfix(nll=f"{ema:.4f}", lr=f"{_lr_at(tc, it):.1e}")
+        if log_every and (it + 1) % log_every == 0:
+            history.append({"iteration": it + 1, "wall_s": time.perf_counter() - t0, "nll": ema})
+    wall = time.perf_counter() - t0
+    flow.eval()
+    _check_finite(flow, "flow")
+    final_nll = _eval_nll(flow, target, gen, tc.batch)
+    return flow, {
+        "iterations": tc.iterations,
+        "wall_s": wall,
+        "final_nll": final_nll,
+        "skipped_steps": skipped,
+        "history": history,
+    }
+
+
+@torch.no_grad()
+def _eval_nll(flow, target: PixelDistribution, gen, batch: int, total: int = 1 << 18) -> float:
+    """Mean negative log-likelihood (eval mode) over fresh samples of the target."""
+    flow.eval()
+    acc, n = 0.0, 0
+    while n < total:
+        m = min(batch, total - n)
+        acc += float(-flow.log_prob(target.sample(m, gen)).double().sum())
+        n += m
+    return acc / n
+
+
+@torch.no_grad()
+def _eval_l1(siren, target_all, w: int, h: int, batch: int = 65536) -> float:
+    """Mean L1 (training space) over every pixel centre."""
+    from .data import pixel_centres
+
+    uv = pixel_centres(w, h)
+    acc = 0.0
+    for i in range(0, uv.shape[0], batch):
+        acc += float((siren.raw(uv[i : i + batch]) - target_all[i : i + batch]).abs().double().sum())
+    return acc / (3 * uv.shape[0])
+
+
+def train_siren(rgb: np.ndarray, cfg: SirenConfig, tc: TrainConfig, progress: bool = True, log_every: int = 0):
+    torch.manual_seed(tc.seed)
+    gen = torch.Generator().manual_seed(tc.seed + 2)
+    h, w = rgb.shape[:2]
+    siren = Siren(cfg)
+    flat = torch.from_numpy(np.ascontiguousarray(rgb.reshape(-1, 3), dtype=np.float32))
+    target_all = siren.encode_target(flat)
+    opt = torch.optim.Adam(siren.parameters(), lr=tc.lr)
+    skipped = 0
+    ema = None
+    history = []
+    t0 = time.perf_counter()
+    bar = tqdm(range(tc.iterations), desc="radiance", disable=not progress, dynamic_ncols=True)
+    for it in bar:
+        for g in opt.param_groups:
+            g["lr"] = _lr_at(tc, it)
+        idx = torch.randint(0, h * w, (tc.batch,), generator=gen)
+        row = torch.div(idx, w, rounding_mode="floor")
+        col = idx - row * w
+        uv = torch.stack([(col.float() + 0.5) / w, (row.float() + 0.5) / h], dim=1)
+        loss = (siren.raw(uv) - target_all[idx]).abs().mean()
+        if _step(siren, opt, loss, tc):
+            lv = float(loss.detach())
+            ema = lv if ema is None else 0.95 * ema + 0.05 * lv
+        else:
+            skipped += 1
+        if progress and it % 10 == 0 and ema is not None:
+            bar.set_postfix(l1=f"{ema:.4f}", lr=f"{_lr_at(tc, it):.1e}")
+        if log_every and (it + 1) % log_every == 0:
+            history.append({"iteration": it + 1, "wall_s": time.perf_counter() - t0, "l1": ema})
+    wall = time.perf_counter() - t0
+    siren.eval()
+    _check_finite(siren, "radiance")
+    return siren, {
+        "iterations": tc.iterations,
+        "wall_s": wall,
+        "final_l1": _eval_l1(siren, target_all, w, h),
+        "l1_space": cfg.space,
+        "skipped_steps": skipped,
+        "history": history,
+    }
