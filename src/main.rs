@@ -22,18 +22,55 @@ struct Cli {
 enum Command {
     /// Print the conventions this build uses.
     Conventions,
+    /// Describe a map: resolution, value range, energy, brightest direction, invalid values.
+    Info(cmd::info::Args),
+    /// Resample and rotate a map into the training data of the Python trainer.
+    Prepare(cmd::prepare::Args),
 }
 
 fn main() {
-    let cli = Cli::parse();
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        // --help and --version print as usual; usage errors become one line and exit code 1.
+        Err(e) if e.use_stderr() => {
+            eprintln!("{}", one_line_usage_error(&e.to_string()));
+            std::process::exit(1);
+        }
+        Err(e) => e.exit(),
+    };
     if let Err(e) = run(cli) {
-        eprintln!("error: {e:#}");
+        eprintln!("error: {}", error_chain(&e));
         std::process::exit(1);
     }
+}
+
+/// The error and its causes on one line, skipping a cause whose text the message already holds
+/// (library errors about files print their OS cause themselves).
+fn error_chain(e: &anyhow::Error) -> String {
+    let mut msg = e.to_string();
+    for cause in e.chain().skip(1) {
+        let c = cause.to_string();
+        if !msg.contains(&c) {
+            msg = format!("{msg}: {c}");
+        }
+    }
+    msg.replace('\n', " ")
+}
+
+/// Clap's multi-line usage error as one line (without the usage and help hints).
+fn one_line_usage_error(text: &str) -> String {
+    text.lines()
+        .map(str::trim)
+        .take_while(|l| !l.starts_with("Usage:") && !l.starts_with("For more information"))
+        .filter(|l| !l.is_empty())
+        .collect::<Vec<_>>()
+        .join(" ")
 }
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Conventions => cmd::conventions::run(),
+        Command::Info(args) => cmd::info::run(args),
+        Command::Prepare(args) => cmd::prepare::run(args),
     }
 }

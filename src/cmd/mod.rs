@@ -1,3 +1,24 @@
 //! One module per subcommand.
 
 pub mod conventions;
+pub mod info;
+pub mod prepare;
+
+/// An image size on the command line, `WxH` (e.g. `256x128`), each side 1..=8192.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Resolution(pub usize, pub usize);
+
+impl std::str::FromStr for Resolution {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let bad = || format!("bad resolution {s:?} (expected WxH, e.g. 256x128)");
+        let (w, h) = s.split_once(['x', 'X']).ok_or_else(bad)?;
+        let w: usize = w.trim().parse().map_err(|_| bad())?;
+        let h: usize = h.trim().parse().map_err(|_| bad())?;
+        let max = nenv_core::map::MAX_WIDTH.max(nenv_core::map::MAX_HEIGHT);
+        if w == 0 || h == 0 || w > max || h > max {
+            return Err(format!("resolution {w}x{h} is outside 1x1..{max}x{max}"));
+        }
+        Ok(Resolution(w, h))
+    }
+}

@@ -6,6 +6,7 @@
 //! - [`npy`]: NumPy `.npy` files, the exchange format with the Python trainer.
 //! - [`prepare`]: area resampling and the rotation that puts the brightest column at u = 1/2.
 //! - [`lookup`]: [`lookup::ImageRadiance`], radiance looked up in the image (nearest, bilinear).
+//! - [`summary`]: range, energy and brightest pixel of a map (what `nenv info` shows).
 //! - [`neural`]: NEnv models (flow + SIREN) through ONNX Runtime.
 //! - [`sampler`]: the batched [`EnvSampler`] and [`EnvRadiance`] traits every method implements.
 //! - [`tabular`]: the exact samplers (piecewise-constant 2D, hierarchical warping).
@@ -24,6 +25,7 @@ pub mod npy;
 pub mod prepare;
 pub mod sampler;
 pub mod stats;
+pub mod summary;
 pub mod tabular;
 
 pub use error::{NenvError, Result};

@@ -3,7 +3,8 @@
 //! - [`load_map`] reads Radiance `.hdr` (our own decoder, see `hdr.rs` for what it accepts and
 //!   why) and OpenEXR (through the `exr` crate), recognised by their first bytes rather than the
 //!   file name, then validates the pixels (see [`ValidationReport`] and [`InvalidPolicy`]).
-//! - [`write_exr`] and [`write_png`] write pictures atomically (temporary file, then rename).
+//! - [`write_exr`] and [`write_png`] write pictures atomically (temporary file, then rename);
+//!   [`write_bytes`] does the same for any file (manifests).
 //! - [`sha256_file`] hashes a source map for the manifests that record where data came from.
 //!
 //! Every error names the file and the cause; no input makes these functions panic.
@@ -15,7 +16,7 @@ mod write;
 
 pub use validate::{BadValue, InvalidPolicy, ValidationReport};
 pub(crate) use write::write_atomic;
-pub use write::{tonemap_srgb8, write_exr, write_png};
+pub use write::{tonemap_srgb8, write_bytes, write_exr, write_png};
 
 use std::path::Path;
 

@@ -48,6 +48,13 @@ where
     result
 }
 
+/// Writes `bytes` to `path` atomically (temporary sibling file, then rename).
+pub fn write_bytes(path: &Path, bytes: &[u8]) -> Result<()> {
+    write_atomic(path, |w| {
+        std::io::Write::write_all(w, bytes).map_err(|e| e.to_string())
+    })
+}
+
 fn check_size(path: &Path, width: usize, height: usize, n: usize) -> Result<()> {
     if width == 0 || height == 0 || width.checked_mul(height) != Some(n) {
         return Err(NenvError::format(

@@ -1,0 +1,98 @@
+//! `nenv info MAP`: what a map holds (resolution, value range, energy, brightest direction,
+//! invalid values), as text or, with `--json`, as one JSON object.
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Result};
+use nenv_core::io::{load_map, InvalidPolicy, LoadOptions};
+use nenv_core::summary::MapSummary;
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// An environment map (.hdr or .exr).
+    pub map: PathBuf,
+    /// Replace NaN, infinite and negative values by 0 (with a warning) instead of failing.
+    #[arg(long)]
+    pub replace_invalid: bool,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn run(args: Args) -> Result<()> {
+    if args.map.is_dir() {
+        bail!(
+            "{}: is a folder; `nenv info` reads map files (.hdr, .exr)",
+            args.map.display()
+        );
+    }
+    let opts = LoadOptions {
+        invalid: if args.replace_invalid {
+            InvalidPolicy::ReplaceWithZero
+        } else {
+            InvalidPolicy::Error
+        },
+    };
+    let loaded = load_map(&args.map, &opts)?;
+    for w in loaded.warnings() {
+        eprintln!("warning: {}: {w}", args.map.display());
+    }
+    let s = MapSummary::of(&loaded.map);
+    let rep = &loaded.report;
+    let b = &s.brightest;
+    if args.json {
+        let v = serde_json::json!({
+            "map": args.map.display().to_string(),
+            "width": s.width,
+            "height": s.height,
+            "min": s.min,
+            "max": s.max,
+            "mean": s.mean,
+            "energy": s.energy,
+            "weight_sum": s.weight_sum,
+            "brightest": {
+                "row": b.row, "col": b.col, "rgb": b.rgb, "luminance": b.luminance,
+                "uv": [b.uv.x, b.uv.y], "dir": [b.dir.x, b.dir.y, b.dir.z],
+            },
+            "invalid": {
+                "nan": rep.nan, "pos_inf": rep.pos_inf, "neg_inf": rep.neg_inf,
+                "negative": rep.negative, "replaced": rep.replaced,
+            },
+        });
+        println!("{v}");
+        return Ok(());
+    }
+    let rgb = |x: [f64; 3]| format!("R {:.6e}  G {:.6e}  B {:.6e}", x[0], x[1], x[2]);
+    let f = |x: [f32; 3]| x.map(|v| v as f64);
+    println!("map:        {}", args.map.display());
+    println!("resolution: {} x {}", s.width, s.height);
+    println!("min:        {}", rgb(f(s.min)));
+    println!("max:        {}", rgb(f(s.max)));
+    println!("mean:       {}", rgb(s.mean));
+    println!(
+        "energy:     {:.6e} (integral of luminance over the sphere)",
+        s.energy
+    );
+    println!(
+        "brightest:  row {} col {}, luminance {:.6e}, uv ({:.6}, {:.6}), direction ({:.6}, {:.6}, {:.6})",
+        b.row, b.col, b.luminance, b.uv.x, b.uv.y, b.dir.x, b.dir.y, b.dir.z
+    );
+    println!(
+        "invalid:    {} NaN, {} +Inf, {} -Inf, {} negative{}",
+        rep.nan,
+        rep.pos_inf,
+        rep.neg_inf,
+        rep.negative,
+        if rep.replaced {
+            " (replaced with 0)"
+        } else {
+            ""
+        }
+    );
+    if s.weight_sum <= 0.0 {
+        println!(
+            "note:       the map has no energy; samplers fall back to uniform sphere sampling"
+        );
+    }
+    Ok(())
+}
