@@ -26,6 +26,10 @@ enum Command {
     Info(cmd::info::Args),
     /// Resample and rotate a map into the training data of the Python trainer.
     Prepare(cmd::prepare::Args),
+    /// Draw importance samples of a map: .npy float32 [N, 4] rows (x, y, z, pdf_omega).
+    Sample(cmd::sample::SampleArgs),
+    /// Solid-angle density of a sampler at given directions or as an equirect picture.
+    Pdf(cmd::pdf::PdfArgs),
 }
 
 fn main() {
@@ -72,5 +76,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Conventions => cmd::conventions::run(),
         Command::Info(args) => cmd::info::run(args),
         Command::Prepare(args) => cmd::prepare::run(args),
+        Command::Sample(args) => cmd::sample::run(&args),
+        Command::Pdf(args) => cmd::pdf::run(&args),
     }
 }

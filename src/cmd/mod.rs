@@ -2,7 +2,10 @@
 
 pub mod conventions;
 pub mod info;
+pub mod pdf;
 pub mod prepare;
+pub mod sample;
+pub mod sampler;
 
 /// An image size on the command line, `WxH` (e.g. `256x128`), each side 1..=8192.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
