@@ -30,6 +30,8 @@ enum Command {
     Sample(cmd::sample::SampleArgs),
     /// Solid-angle density of a sampler at given directions or as an equirect picture.
     Pdf(cmd::pdf::PdfArgs),
+    /// Train a NEnv model (flow + SIREN) for one map and export it as ONNX.
+    Train(cmd::train::Args),
 }
 
 fn main() {
@@ -78,5 +80,6 @@ fn run(cli: Cli) -> Result<()> {
         Command::Prepare(args) => cmd::prepare::run(args),
         Command::Sample(args) => cmd::sample::run(&args),
         Command::Pdf(args) => cmd::pdf::run(&args),
+        Command::Train(args) => cmd::train::run(args),
     }
 }

@@ -6,6 +6,7 @@ pub mod pdf;
 pub mod prepare;
 pub mod sample;
 pub mod sampler;
+pub mod train;
 
 /// An image size on the command line, `WxH` (e.g. `256x128`), each side 1..=8192.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -14,8 +14,12 @@ class TrainConfig:
     iterations: int = 1000
     batch: int = 8192
     lr: float = 1e-3
-    # The learning rate halves every `lr_halve_every` iterations (0: never).
-    lr_halve_every: int = 0
+    # The learning rate halves `lr_halvings` times, evenly spread over training: at progress
+    # k / (lr_halvings + 1), where progress is the larger of iterations done / iterations and,
+    # with a time budget, seconds spent / time_budget_s.
+    lr_halvings: int = 0
+    # Stop after this many seconds even if `iterations` are not done (0: no budget). For searches.
+    time_budget_s: float = 0.0
     clip_grad_norm: float = 1.0
     seed: int = 0
 
@@ -40,36 +44,36 @@ def _configs() -> dict[str, Config]:
         "tiny": Config(
             name="tiny",
             flow=FlowConfig(couplings=2, hidden=32, blocks=1, bins=16),
-            flow_train=TrainConfig(iterations=400, batch=2048, lr=3e-3, lr_halve_every=150),
+            flow_train=TrainConfig(iterations=400, batch=2048, lr=3e-3, lr_halvings=2),
             siren=SirenConfig(hidden=48, layers=3),
-            siren_train=TrainConfig(iterations=400, batch=2048, lr=1e-3, lr_halve_every=150),
+            siren_train=TrainConfig(iterations=400, batch=2048, lr=1e-3, lr_halvings=2),
             resolution=(64, 32),
             notes="for tests and the shipped test models; seconds on a CPU",
         ),
         "fast": Config(
             name="fast",
             flow=FlowConfig(couplings=2, hidden=64, blocks=2, bins=32),
-            flow_train=TrainConfig(iterations=2000, batch=8192, lr=2e-3, lr_halve_every=600),
+            flow_train=TrainConfig(iterations=2000, batch=8192, lr=2e-3, lr_halvings=3),
             siren=SirenConfig(hidden=128, layers=3),
-            siren_train=TrainConfig(iterations=2000, batch=8192, lr=1e-3, lr_halve_every=600),
+            siren_train=TrainConfig(iterations=2000, batch=8192, lr=1e-3, lr_halvings=3),
             resolution=(256, 128),
             notes="best quality found for about 5 minutes of a 2-core CPU per map (docs/training.md)",
         ),
         "paper": Config(
             name="paper",
             flow=FlowConfig(couplings=2, hidden=256, blocks=2, bins=256),
-            flow_train=TrainConfig(iterations=15000, batch=100000, lr=5e-4, lr_halve_every=5000),
+            flow_train=TrainConfig(iterations=15000, batch=100000, lr=5e-4, lr_halvings=2),
             siren=SirenConfig(hidden=512, layers=3),
-            siren_train=TrainConfig(iterations=15000, batch=100000, lr=1e-4, lr_halve_every=5000),
+            siren_train=TrainConfig(iterations=15000, batch=100000, lr=1e-4, lr_halvings=2),
             resolution=(1024, 512),
             notes="the paper's recipe: a GPU recipe (about 15 s per flow step at batch 100k on this CPU)",
         ),
         "xl": Config(
             name="xl",
             flow=FlowConfig(couplings=4, hidden=512, blocks=4, bins=512),
-            flow_train=TrainConfig(iterations=15000, batch=100000, lr=5e-4, lr_halve_every=5000),
+            flow_train=TrainConfig(iterations=15000, batch=100000, lr=5e-4, lr_halvings=2),
             siren=SirenConfig(hidden=1024, layers=6),
-            siren_train=TrainConfig(iterations=15000, batch=100000, lr=1e-4, lr_halve_every=5000),
+            siren_train=TrainConfig(iterations=15000, batch=100000, lr=1e-4, lr_halvings=2),
             resolution=(1024, 512),
             notes="twice the paper's layers, width and bins; GPU only",
         ),

@@ -11,10 +11,12 @@ Written for ONNX export as much as for PyTorch:
   ``searchsorted``; the result is always a valid index in ``[0, K - 1]``, and the index is clamped
   all the same. An input exactly on a knot lands in the bin on its right (theta = 0), which is
   equivalent since the spline is C1 at knots.
-- All spline arithmetic runs in float64 (inputs and the conditioner's outputs are cast up, results
-  cast back down): knots are cumulative sums, and in float32 a bin 1e-3 wide near 1 keeps only
-  three or four significant digits of its width, which moved log-derivatives by up to 1e-1 between
-  PyTorch and onnxruntime at x = 1 for steep splines. In float64 the two agree to float32 round-off.
+- In the exported graphs and in evaluation the spline arithmetic runs in float64 (inputs and the
+  conditioner's outputs are cast up, results cast back down): knots are cumulative sums, and in
+  float32 a bin 1e-3 wide near 1 keeps only three or four significant digits of its width, which
+  moved log-derivatives by up to 1e-1 between PyTorch and onnxruntime at x = 1 for steep splines.
+  In float64 the two agree to float32 round-off. Training runs it in float32 (about twice as
+  fast on this CPU); the model is the same function up to that round-off.
 - ``theta``, the discriminant of the inverse and the denominator of its root are clamped, so 0, 1,
   and inputs exactly on a knot give finite values and log-derivatives.
 """
@@ -24,6 +26,26 @@ from __future__ import annotations
 import math
 
 import torch
+
+# Precision of the spline arithmetic (see the module notes): float64 by default (export, evaluation),
+# float32 inside the training loop (`compute_dtype`).
+_COMPUTE = {"dtype": torch.float64}
+
+
+class compute_dtype:
+    """Context manager: run spline arithmetic in ``dtype`` inside the block."""
+
+    def __init__(self, dtype: torch.dtype):
+        self.dtype = dtype
+
+    def __enter__(self):
+        self.prev = _COMPUTE["dtype"]
+        _COMPUTE["dtype"] = self.dtype
+
+    def __exit__(self, *exc):
+        _COMPUTE["dtype"] = self.prev
+        return False
+
 
 DEFAULT_MIN_BIN_WIDTH = 1e-3
 DEFAULT_MIN_BIN_HEIGHT = 1e-3
@@ -77,15 +99,19 @@ def spline_params(
     return widths, xk, heights, yk, derivs
 
 
+_TINY = 1e-30  # representable in float32 and float64
+
+
 def _log_derivative(s, d0, d1, theta, one_m, den):
     num = s * s * (d1 * theta * theta + 2.0 * s * theta * one_m + d0 * one_m * one_m)
-    return torch.log(torch.clamp(num, min=1e-300)) - 2.0 * torch.log(torch.clamp(den, min=1e-300))
+    return torch.log(torch.clamp(num, min=_TINY)) - 2.0 * torch.log(torch.clamp(den, min=_TINY))
 
 
 def rq_forward(x, raw_w, raw_h, raw_d, min_bin_width, min_bin_height, min_derivative):
     """y = s(x) and log |dy/dx| for ``x`` of shape ``[N]`` in [0, 1] (clamped)."""
     out_dtype = x.dtype
-    x, raw_w, raw_h, raw_d = (t.to(torch.float64) for t in (x, raw_w, raw_h, raw_d))
+    dt = torch.promote_types(_COMPUTE["dtype"], out_dtype)
+    x, raw_w, raw_h, raw_d = (t.to(dt) for t in (x, raw_w, raw_h, raw_d))
     widths, xk, heights, yk, derivs = spline_params(
         raw_w, raw_h, raw_d, min_bin_width, min_bin_height, min_derivative
     )
@@ -110,7 +136,8 @@ def rq_forward(x, raw_w, raw_h, raw_d, min_bin_width, min_bin_height, min_deriva
 def rq_inverse(y, raw_w, raw_h, raw_d, min_bin_width, min_bin_height, min_derivative):
     """x = s^-1(y) and log |dx/dy| for ``y`` of shape ``[N]`` in [0, 1] (clamped)."""
     out_dtype = y.dtype
-    y, raw_w, raw_h, raw_d = (t.to(torch.float64) for t in (y, raw_w, raw_h, raw_d))
+    dt = torch.promote_types(_COMPUTE["dtype"], out_dtype)
+    y, raw_w, raw_h, raw_d = (t.to(dt) for t in (y, raw_w, raw_h, raw_d))
     widths, xk, heights, yk, derivs = spline_params(
         raw_w, raw_h, raw_d, min_bin_width, min_bin_height, min_derivative
     )
@@ -131,7 +158,7 @@ def rq_inverse(y, raw_w, raw_h, raw_d, min_bin_width, min_bin_height, min_deriva
     disc = torch.clamp(b * b - 4.0 * a * c, min=0.0)
     # The root 2c / (-b - sqrt(disc)) avoids cancellation; its denominator is <= -b < 0 whenever
     # a solution exists, and the clamp keeps it away from zero in float32 round-off.
-    root_den = torch.clamp(-b - torch.sqrt(disc), max=-1e-300)
+    root_den = torch.clamp(-b - torch.sqrt(disc), max=-_TINY)
     theta = torch.clamp(2.0 * c / root_den, 0.0, 1.0)
     x = torch.clamp(x0 + theta * w, 0.0, 1.0)
     one_m = 1.0 - theta

@@ -21,6 +21,7 @@ from tqdm import tqdm
 
 from .configs import TrainConfig
 from .data import PixelDistribution
+from . import spline
 from .flow import Flow, FlowConfig
 from .siren import Siren, SirenConfig
 
@@ -29,10 +30,16 @@ class TrainingError(RuntimeError):
     pass
 
 
-def _lr_at(tc: TrainConfig, it: int) -> float:
-    if tc.lr_halve_every > 0:
-        return tc.lr * 0.5 ** (it // tc.lr_halve_every)
-    return tc.lr
+def _progress(tc: TrainConfig, it: int, elapsed: float) -> float:
+    p = it / max(tc.iterations, 1)
+    if tc.time_budget_s > 0:
+        p = max(p, elapsed / tc.time_budget_s)
+    return p
+
+
+def _lr_at(tc: TrainConfig, progress: float) -> float:
+    k = min(int(progress * (tc.lr_halvings + 1)), tc.lr_halvings)
+    return tc.lr * 0.5**k
 
 
 def _step(model, opt, loss, tc: TrainConfig) -> bool:
@@ -66,18 +73,25 @@ def train_flow(target: PixelDistribution, cfg: FlowConfig, tc: TrainConfig, prog
     history = []
     t0 = time.perf_counter()
     bar = tqdm(range(tc.iterations), desc="flow", disable=not progress, dynamic_ncols=True)
+    done = 0
     for it in bar:
+        prog = _progress(tc, it, time.perf_counter() - t0)
+        if prog >= 1.0:
+            break
+        lr = _lr_at(tc, prog)
         for g in opt.param_groups:
-            g["lr"] = _lr_at(tc, it)
+            g["lr"] = lr
+        done = it + 1
         uv = target.sample(tc.batch, gen)
-        loss = -flow.log_prob(uv).mean()
+        with spline.compute_dtype(torch.float32):
+            loss = -flow.log_prob(uv).mean()
         if _step(flow, opt, loss, tc):
             lv = float(loss.detach())
             ema = lv if ema is None else 0.95 * ema + 0.05 * lv
         else:
             skipped += 1
         if progress and it % 10 == 0 and ema is not None:
-            bar.set_postfix(nll=f"{ema:.4f}", lr=f"{_lr_at(tc, it):.1e}")
+            bar.set_postfix(nll=f"{ema:.4f}", lr=f"{lr:.1e}")
         if log_every and (it + 1) % log_every == 0:
             history.append({"iteration": it + 1, "wall_s": time.perf_counter() - t0, "nll": ema})
     wall = time.perf_counter() - t0
@@ -85,7 +99,7 @@ def train_flow(target: PixelDistribution, cfg: FlowConfig, tc: TrainConfig, prog
     _check_finite(flow, "flow")
     final_nll = _eval_nll(flow, target, gen, tc.batch)
     return flow, {
-        "iterations": tc.iterations,
+        "iterations": done,
         "wall_s": wall,
         "final_nll": final_nll,
         "skipped_steps": skipped,
@@ -94,7 +108,7 @@ def train_flow(target: PixelDistribution, cfg: FlowConfig, tc: TrainConfig, prog
 
 
 @torch.no_grad()
-def _eval_nll(flow, target: PixelDistribution, gen, batch: int, total: int = 1 << 18) -> float:
+def _eval_nll(flow, target: PixelDistribution, gen, batch: int, total: int = 1 << 16) -> float:
     """Mean negative log-likelihood (eval mode) over fresh samples of the target."""
     flow.eval()
     acc, n = 0.0, 0
@@ -130,9 +144,15 @@ def train_siren(rgb: np.ndarray, cfg: SirenConfig, tc: TrainConfig, progress: bo
     history = []
     t0 = time.perf_counter()
     bar = tqdm(range(tc.iterations), desc="radiance", disable=not progress, dynamic_ncols=True)
+    done = 0
     for it in bar:
+        prog = _progress(tc, it, time.perf_counter() - t0)
+        if prog >= 1.0:
+            break
+        lr = _lr_at(tc, prog)
         for g in opt.param_groups:
-            g["lr"] = _lr_at(tc, it)
+            g["lr"] = lr
+        done = it + 1
         idx = torch.randint(0, h * w, (tc.batch,), generator=gen)
         row = torch.div(idx, w, rounding_mode="floor")
         col = idx - row * w
@@ -144,14 +164,14 @@ def train_siren(rgb: np.ndarray, cfg: SirenConfig, tc: TrainConfig, progress: bo
         else:
             skipped += 1
         if progress and it % 10 == 0 and ema is not None:
-            bar.set_postfix(l1=f"{ema:.4f}", lr=f"{_lr_at(tc, it):.1e}")
+            bar.set_postfix(l1=f"{ema:.4f}", lr=f"{lr:.1e}")
         if log_every and (it + 1) % log_every == 0:
             history.append({"iteration": it + 1, "wall_s": time.perf_counter() - t0, "l1": ema})
     wall = time.perf_counter() - t0
     siren.eval()
     _check_finite(siren, "radiance")
     return siren, {
-        "iterations": tc.iterations,
+        "iterations": done,
         "wall_s": wall,
         "final_l1": _eval_l1(siren, target_all, w, h),
         "l1_space": cfg.space,

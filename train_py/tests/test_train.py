@@ -16,7 +16,7 @@ from nenv_train.siren import SirenConfig
 from nenv_train.train import train_flow, train_siren
 
 TINY_FLOW = FlowConfig(couplings=2, hidden=32, blocks=1, bins=16)
-TINY_TRAIN = TrainConfig(iterations=150, batch=2048, lr=3e-3, lr_halve_every=60)
+TINY_TRAIN = TrainConfig(iterations=150, batch=2048, lr=3e-3, lr_halvings=2)
 KL_BOUND = 0.15
 
 
@@ -66,7 +66,7 @@ def test_worst_maps_train_without_nan(tmp_path, name):
     target = PixelDistribution(prep.weights)
     if name == "all_zero":
         assert np.allclose(target.probs, 1.0 / target.probs.size)
-    tc = TrainConfig(iterations=60, batch=1024, lr=5e-3, lr_halve_every=30)
+    tc = TrainConfig(iterations=60, batch=1024, lr=5e-3, lr_halvings=1)
     flow, stats = train_flow(target, FlowConfig(couplings=2, hidden=16, blocks=1, bins=8), tc, progress=False)
     assert np.isfinite(stats["final_nll"])
     m = flow_metrics(flow, target)
