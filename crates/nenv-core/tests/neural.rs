@@ -73,57 +73,24 @@ fn close(a: f32, b: f32, rel: f32) -> bool {
 #[test]
 fn golden_vectors_reproduce() {
     for m in all_models() {
-        let g = &m.manifest().golden;
         let name = m.dir().display().to_string();
-        let s = g
-            .flow_sample
-            .as_ref()
-            .unwrap_or_else(|| panic!("{name}: no golden flow_sample"));
-        let (uv, lp) = m.flow_sample(&s.z).unwrap();
-        for i in 0..s.z.len() {
-            for k in 0..2 {
-                assert!(
-                    close(uv[i][k], s.uv[i][k], 1e-5),
-                    "{name} sample uv {i}: {:?} vs {:?}",
-                    uv[i],
-                    s.uv[i]
-                );
-            }
-            assert!(
-                close(lp[i], s.log_pdf_uv[i], 1e-5),
-                "{name} sample lp {i}: {} vs {}",
-                lp[i],
-                s.log_pdf_uv[i]
-            );
+        let checks = m.check_golden().unwrap();
+        assert_eq!(
+            checks.len(),
+            4,
+            "{name}: golden vectors for all three graphs"
+        );
+        for c in &checks {
+            assert!(c.values > 0 && c.passes(), "{name}: {c:?}");
         }
-        let p = g
-            .flow_pdf
-            .as_ref()
-            .unwrap_or_else(|| panic!("{name}: no golden flow_pdf"));
-        let lp = m.flow_pdf(&p.uv).unwrap();
-        for i in 0..p.uv.len() {
-            assert!(
-                close(lp[i], p.log_pdf_uv[i], 1e-5),
-                "{name} pdf {i}: {} vs {}",
-                lp[i],
-                p.log_pdf_uv[i]
-            );
-        }
-        let r = g
-            .radiance
-            .as_ref()
-            .unwrap_or_else(|| panic!("{name}: no golden radiance"));
-        let rgb = m.radiance(&r.uv).unwrap();
-        for i in 0..r.uv.len() {
-            for k in 0..3 {
-                assert!(
-                    close(rgb[i][k], r.rgb[i][k], 1e-5),
-                    "{name} rgb {i}: {:?} vs {:?}",
-                    rgb[i],
-                    r.rgb[i]
-                );
-            }
-        }
+    }
+    // The fixture has no tolerance of its own: the default 1e-5 relative applies.
+    let m = fixture();
+    assert_eq!(m.manifest().tolerance("log_pdf_uv").rel, 1e-5);
+    let g = m.manifest().golden.flow_pdf.clone().unwrap();
+    let lp = m.flow_pdf(&g.uv).unwrap();
+    for (a, b) in lp.iter().zip(&g.log_pdf_uv) {
+        assert!(close(*a, *b, 1e-5), "{a} vs {b}");
     }
 }
 
@@ -454,8 +421,8 @@ fn broken_folders_give_errors_naming_the_file() {
 fn cuda_without_the_feature_is_a_clear_error() {
     fixture();
     let opts = LoadOptions {
-        library: None,
         provider: ExecutionProvider::Cuda { device_id: 0 },
+        ..Default::default()
     };
     let e = NeuralModel::load_with(fixture_dir(), &opts)
         .unwrap_err()
@@ -538,4 +505,24 @@ fn runtime_discovery_order_and_errors() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("already loaded"), "{e}");
+}
+
+#[test]
+fn a_wrong_golden_value_is_caught() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("m");
+    copy_fixture(&d);
+    let p = d.join("nenv.json");
+    let mut v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap();
+    let x = v["golden"]["flow_pdf"]["log_pdf_uv"][2].as_f64().unwrap();
+    v["golden"]["flow_pdf"]["log_pdf_uv"][2] = serde_json::json!(x + 1e-3);
+    std::fs::write(&p, serde_json::to_string(&v).unwrap()).unwrap();
+    let m = NeuralModel::load(&d).unwrap();
+    let checks = m.check_golden().unwrap();
+    let bad: Vec<_> = checks.iter().filter(|c| !c.passes()).collect();
+    assert_eq!(bad.len(), 1, "{checks:?}");
+    assert_eq!(bad[0].output, "flow_pdf.log_pdf_uv");
+    assert_eq!(bad[0].failures, 1);
+    assert!((bad[0].max_abs_diff - 1e-3).abs() < 1e-5);
 }

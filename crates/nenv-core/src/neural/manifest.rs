@@ -98,6 +98,43 @@ pub struct Manifest {
     pub metrics: serde_json::Value,
     #[serde(default)]
     pub golden: Golden,
+    /// Per output (`uv`, `log_pdf_uv`, `rgb`): how far a runtime may be from the golden values,
+    /// `|got - golden| <= abs + rel * |golden|`. The trainer writes it (its golden values come
+    /// from PyTorch, which a trained spline reproduces only to ~1e-4 in float32); when absent,
+    /// [`DEFAULT_GOLDEN_TOLERANCE`] applies.
+    #[serde(default)]
+    pub golden_tolerance: std::collections::BTreeMap<String, Tolerance>,
+}
+
+/// `|got - want| <= abs + rel * |want|`.
+#[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq)]
+pub struct Tolerance {
+    #[serde(default)]
+    pub abs: f64,
+    #[serde(default)]
+    pub rel: f64,
+}
+
+impl Tolerance {
+    pub fn accepts(&self, got: f32, want: f32) -> bool {
+        got.is_finite() && ((got - want).abs() as f64) <= self.abs + self.rel * (want.abs() as f64)
+    }
+}
+
+/// Golden tolerance when the manifest gives none: 1e-5 relative, 1e-5 absolute near zero.
+pub const DEFAULT_GOLDEN_TOLERANCE: Tolerance = Tolerance {
+    abs: 1e-5,
+    rel: 1e-5,
+};
+
+impl Manifest {
+    /// The tolerance for one output name.
+    pub fn tolerance(&self, output: &str) -> Tolerance {
+        self.golden_tolerance
+            .get(output)
+            .copied()
+            .unwrap_or(DEFAULT_GOLDEN_TOLERANCE)
+    }
 }
 
 impl Manifest {

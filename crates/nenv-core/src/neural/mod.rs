@@ -21,5 +21,7 @@ mod model;
 pub mod runtime;
 
 pub use manifest::Manifest;
-pub use model::{LoadOptions, NeuralModel, NeuralRadiance, NeuralSampler};
+pub use model::{
+    GoldenCheck, LoadOptions, NeuralModel, NeuralRadiance, NeuralSampler, EDGE_MARGIN,
+};
 pub use runtime::{ExecutionProvider, OrtRuntime};

@@ -32,11 +32,24 @@ const CHUNK: usize = 4096;
 pub const EDGE_MARGIN: f32 = 1.0 / (1u32 << 21) as f32;
 
 /// Options for [`NeuralModel::load_with`].
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug)]
 pub struct LoadOptions {
     /// The ONNX Runtime library; `None` follows the search order of [`super::runtime`].
     pub library: Option<PathBuf>,
     pub provider: ExecutionProvider,
+    /// Split batches longer than 8192 into chunks run in parallel on rayon's workers (default
+    /// true). Off, every call runs on the calling thread only (benchmarks of one thread).
+    pub split_long_batches: bool,
+}
+
+impl Default for LoadOptions {
+    fn default() -> Self {
+        LoadOptions {
+            library: None,
+            provider: ExecutionProvider::Cpu,
+            split_long_batches: true,
+        }
+    }
 }
 
 /// What a graph must look like: `(name, width)` of each input and output, each `[N, width]`
@@ -68,6 +81,7 @@ struct Graph {
     provider: ExecutionProvider,
     pool: Mutex<Vec<Session>>,
     created: AtomicUsize,
+    split: bool,
 }
 
 fn ort_err(path: &Path, what: &str, e: impl std::fmt::Display) -> NenvError {
@@ -75,16 +89,17 @@ fn ort_err(path: &Path, what: &str, e: impl std::fmt::Display) -> NenvError {
 }
 
 impl Graph {
-    fn load(path: PathBuf, iface: &Interface, provider: ExecutionProvider) -> Result<Graph> {
+    fn load(path: PathBuf, iface: &Interface, opts: &LoadOptions) -> Result<Graph> {
         let bytes: Arc<[u8]> = std::fs::read(&path)
             .map_err(|e| NenvError::io(&path, e))?
             .into();
         let g = Graph {
             path,
             bytes,
-            provider,
+            provider: opts.provider,
             pool: Mutex::new(Vec::new()),
             created: AtomicUsize::new(0),
+            split: opts.split_long_batches,
         };
         let s = g.new_session()?;
         g.check_interface(&s, iface)?;
@@ -222,7 +237,7 @@ impl Graph {
         if n == 0 {
             return Ok(vec![Vec::new(); outputs.len()]);
         }
-        if n <= PARALLEL_ABOVE {
+        if n <= PARALLEL_ABOVE || !self.split {
             return self.run_chunk(input_name, input, in_width, outputs);
         }
         let parts: Vec<Vec<Vec<f32>>> = input
@@ -354,9 +369,9 @@ impl NeuralModel {
         );
         OrtRuntime::init(opts.library.as_deref())?;
         Ok(NeuralModel {
-            flow_sample: Graph::load(ps, &FLOW_SAMPLE, opts.provider)?,
-            flow_pdf: Graph::load(pp, &FLOW_PDF, opts.provider)?,
-            radiance: Graph::load(pr, &RADIANCE, opts.provider)?,
+            flow_sample: Graph::load(ps, &FLOW_SAMPLE, opts)?,
+            flow_pdf: Graph::load(pp, &FLOW_PDF, opts)?,
+            radiance: Graph::load(pr, &RADIANCE, opts)?,
             dir,
             manifest,
         })
@@ -423,6 +438,93 @@ impl NeuralModel {
                 [to_model_u(uv.x, off), uv.y]
             })
             .collect()
+    }
+}
+
+/// How one output of one graph compares with the manifest's golden values.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GoldenCheck {
+    /// `flow_sample.uv`, `flow_sample.log_pdf_uv`, `flow_pdf.log_pdf_uv` or `radiance.rgb`.
+    pub output: String,
+    /// Numbers compared.
+    pub values: usize,
+    /// Largest `|got - golden|`.
+    pub max_abs_diff: f64,
+    pub tolerance: super::manifest::Tolerance,
+    /// Numbers outside the tolerance (or not finite).
+    pub failures: usize,
+}
+
+impl GoldenCheck {
+    fn new(output: &str, tol: super::manifest::Tolerance, got: &[f32], want: &[f32]) -> Self {
+        let mut c = GoldenCheck {
+            output: output.to_string(),
+            values: want.len(),
+            max_abs_diff: 0.0,
+            tolerance: tol,
+            failures: 0,
+        };
+        for (&g, &w) in got.iter().zip(want) {
+            let d = (g as f64 - w as f64).abs();
+            c.max_abs_diff = if d.is_nan() {
+                f64::INFINITY
+            } else {
+                c.max_abs_diff.max(d)
+            };
+            if !tol.accepts(g, w) {
+                c.failures += 1;
+            }
+        }
+        c.failures += want.len().saturating_sub(got.len());
+        c
+    }
+
+    pub fn passes(&self) -> bool {
+        self.failures == 0
+    }
+}
+
+impl NeuralModel {
+    /// Runs the three graphs on the manifest's golden inputs and compares with its outputs (the
+    /// tolerance per output from [`Manifest::tolerance`]). Graphs without golden values are left
+    /// out of the list.
+    pub fn check_golden(&self) -> Result<Vec<GoldenCheck>> {
+        let m = &self.manifest;
+        let mut out = Vec::new();
+        if let Some(g) = &m.golden.flow_sample {
+            let (uv, lp) = self.flow_sample(&g.z)?;
+            out.push(GoldenCheck::new(
+                "flow_sample.uv",
+                m.tolerance("uv"),
+                uv.as_flattened(),
+                g.uv.as_flattened(),
+            ));
+            out.push(GoldenCheck::new(
+                "flow_sample.log_pdf_uv",
+                m.tolerance("log_pdf_uv"),
+                &lp,
+                &g.log_pdf_uv,
+            ));
+        }
+        if let Some(g) = &m.golden.flow_pdf {
+            let lp = self.flow_pdf(&g.uv)?;
+            out.push(GoldenCheck::new(
+                "flow_pdf.log_pdf_uv",
+                m.tolerance("log_pdf_uv"),
+                &lp,
+                &g.log_pdf_uv,
+            ));
+        }
+        if let Some(g) = &m.golden.radiance {
+            let rgb = self.radiance(&g.uv)?;
+            out.push(GoldenCheck::new(
+                "radiance.rgb",
+                m.tolerance("rgb"),
+                rgb.as_flattened(),
+                g.rgb.as_flattened(),
+            ));
+        }
+        Ok(out)
     }
 }
 
