@@ -1,15 +1,16 @@
 //! `nenv info MAP`: what a map holds (resolution, value range, energy, brightest direction,
-//! invalid values), as text or, with `--json`, as one JSON object.
+//! invalid values), as text or, with `--json`, as one JSON object. `nenv info MODEL_DIR` describes
+//! a trained model folder instead (see `model_info`).
 
 use std::path::PathBuf;
 
-use anyhow::{bail, Result};
+use anyhow::Result;
 use nenv_core::io::{load_map, InvalidPolicy, LoadOptions};
 use nenv_core::summary::MapSummary;
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// An environment map (.hdr or .exr).
+    /// An environment map (.hdr or .exr), or a trained model folder.
     pub map: PathBuf,
     /// Replace NaN, infinite and negative values by 0 (with a warning) instead of failing.
     #[arg(long)]
@@ -21,10 +22,7 @@ pub struct Args {
 
 pub fn run(args: Args) -> Result<()> {
     if args.map.is_dir() {
-        bail!(
-            "{}: is a folder; `nenv info` reads map files (.hdr, .exr)",
-            args.map.display()
-        );
+        return super::model_info::run(&args.map, args.json);
     }
     let opts = LoadOptions {
         invalid: if args.replace_invalid {

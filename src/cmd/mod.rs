@@ -2,6 +2,7 @@
 
 pub mod conventions;
 pub mod info;
+pub mod model_info;
 pub mod pdf;
 pub mod prepare;
 pub mod sample;

@@ -1,14 +1,16 @@
 //! The `--sampler` choice shared by `nenv sample` and `nenv pdf`.
 //!
-//! One enum and one match: a new method (e.g. `--sampler neural --model DIR`) is a new variant
-//! here, its arguments in [`SamplerArgs`], and one arm in [`SamplerArgs::build`].
+//! One enum and one match: a new method is a new variant here, its arguments in [`SamplerArgs`],
+//! and one arm in [`SamplerArgs::build`]. `--sampler neural --model DIR` loads a trained model
+//! folder instead of building a table from the map.
 
 use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
-use nenv_core::io::{load_map, InvalidPolicy, LoadOptions};
+use nenv_core::io::{load_map, sha256_file, InvalidPolicy, LoadOptions};
+use nenv_core::neural::NeuralSampler;
 use nenv_core::tabular::{Hierarchical2D, PiecewiseConstant2D};
 use nenv_core::EnvSampler;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// The sampling methods the command line offers.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -17,6 +19,8 @@ pub enum SamplerKind {
     Pc,
     /// Hierarchical warping over a MIP pyramid of the weights.
     Hier,
+    /// A trained NEnv flow (`--model DIR`), run through ONNX Runtime.
+    Neural,
 }
 
 /// Arguments that choose and build a sampler for a map.
@@ -28,12 +32,21 @@ pub struct SamplerArgs {
     /// Replace NaN, infinite and negative pixels by 0 (with a warning) instead of failing.
     #[arg(long)]
     pub replace_invalid: bool,
+    /// Trained model folder (nenv.json + ONNX files), for `--sampler neural`.
+    #[arg(long, value_name = "DIR")]
+    pub model: Option<PathBuf>,
 }
 
 impl SamplerArgs {
     /// Loads the map and builds the chosen sampler. Warnings (replaced pixels, a map without
     /// energy sampled uniformly) go to stderr.
     pub fn build(&self, map_path: &Path) -> Result<Box<dyn EnvSampler>> {
+        match (self.sampler, &self.model) {
+            (SamplerKind::Neural, Some(dir)) => return build_neural(map_path, dir),
+            (SamplerKind::Neural, None) => anyhow::bail!("--sampler neural needs --model DIR"),
+            (_, Some(_)) => anyhow::bail!("--model is only for --sampler neural"),
+            _ => {}
+        }
         let opts = LoadOptions {
             invalid: if self.replace_invalid {
                 InvalidPolicy::ReplaceWithZero
@@ -56,6 +69,7 @@ impl SamplerArgs {
                 let f = s.is_fallback();
                 (Box::new(s), f)
             }
+            SamplerKind::Neural => unreachable!("handled above"),
         };
         if fallback {
             eprintln!(
@@ -65,6 +79,22 @@ impl SamplerArgs {
         }
         Ok(sampler)
     }
+}
+
+/// The flow of a model folder. The map is not read, only hashed: a model trained on another
+/// file gets a warning (it still samples its own density).
+fn build_neural(map_path: &Path, dir: &Path) -> Result<Box<dyn EnvSampler>> {
+    let sampler = NeuralSampler::load(dir)?;
+    let want = &sampler.model().manifest().source.sha256;
+    let have = sha256_file(map_path)?;
+    if !want.eq_ignore_ascii_case(&have) {
+        eprintln!(
+            "warning: {}: the model in {} was trained on another file (sha256 {want}, this map {have})",
+            map_path.display(),
+            dir.display()
+        );
+    }
+    Ok(Box::new(sampler))
 }
 
 /// Parses `WxH` (e.g. `512x256`).

@@ -1,0 +1,160 @@
+//! The neural sampler and radiance (ONNX through ort) next to the tabular samplers, in the same
+//! criterion groups, so their ratio is read from one run.
+//!
+//! Model: the first folder under `assets/models/` with a `nenv.json` (the shipped tiny model), or
+//! the analytic test fixture when none is there (printed at start). Tabular samplers are built on
+//! the model's own radiance tabulated at 1024x512, so every method samples the same content.
+//!
+//! Groups `neural/sample`, `neural/pdf` (methods `pc`, `hier`, `neural`) and `neural/radiance`
+//! (`siren` next to `bilinear`, a lookup in the tabulated map), each over batch sizes 1, 64, 625 (a 25x25 tile), 4096 and 65536; `t1` is one call
+//! on the calling thread (the model loaded with `split_long_batches: false`), `tN` the batch split
+//! into one rayon chunk per thread of the global pool. Throughput is in elements per second.
+//!
+//! `cargo bench -p nenv-bench --bench neural`
+
+use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
+use glam::{Vec2, Vec3};
+use nenv_core::equirect::{dir_from_uv, pixel_centre_uv};
+use nenv_core::lookup::{Filter, ImageRadiance};
+use nenv_core::neural::{LoadOptions, NeuralModel, NeuralRadiance, NeuralSampler};
+use nenv_core::stats::uniform_points;
+use nenv_core::tabular::{build, TabularKind};
+use nenv_core::{EnvMap, EnvRadiance, EnvSampler, UniformSphere};
+use rayon::prelude::*;
+use std::hint::black_box;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+const BATCHES: [usize; 5] = [1, 64, 625, 4096, 65536];
+
+fn model_dir() -> PathBuf {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let mut shipped: Vec<PathBuf> = std::fs::read_dir(root.join("assets/models"))
+        .map(|rd| {
+            rd.flatten()
+                .map(|e| e.path())
+                .filter(|p| p.join("nenv.json").is_file())
+                .collect()
+        })
+        .unwrap_or_default();
+    shipped.sort();
+    shipped
+        .into_iter()
+        .next()
+        .unwrap_or_else(|| root.join("tests/fixtures/neural/analytic"))
+}
+
+/// The model's radiance at the pixel centres of a `w x h` map, in world directions.
+fn tabulate(r: &dyn EnvRadiance, w: usize, h: usize) -> EnvMap {
+    let dirs: Vec<Vec3> = (0..h)
+        .flat_map(|i| (0..w).map(move |j| dir_from_uv(pixel_centre_uv(i, j, w, h))))
+        .collect();
+    let rgb = r.eval(&dirs).expect("radiance of the benchmark model");
+    EnvMap::new(w, h, rgb.iter().map(|c| [c.x, c.y, c.z]).collect()).expect("a valid map")
+}
+
+fn par_sample(s: &dyn EnvSampler, u: &[Vec2], chunk: usize) -> usize {
+    u.par_chunks(chunk)
+        .map(|c| s.sample(c).map(|r| r.dirs.len()).unwrap_or(0))
+        .sum()
+}
+
+fn par_pdf(s: &dyn EnvSampler, d: &[Vec3], chunk: usize) -> usize {
+    d.par_chunks(chunk)
+        .map(|c| s.pdf(c).map(|r| r.len()).unwrap_or(0))
+        .sum()
+}
+
+fn par_eval(r: &dyn EnvRadiance, d: &[Vec3], chunk: usize) -> usize {
+    d.par_chunks(chunk)
+        .map(|c| r.eval(c).map(|r| r.len()).unwrap_or(0))
+        .sum()
+}
+
+fn neural(c: &mut Criterion) {
+    let dir = model_dir();
+    let opts = LoadOptions {
+        split_long_batches: false,
+        ..Default::default()
+    };
+    let model = Arc::new(NeuralModel::load_with(&dir, &opts).expect("the benchmark model loads"));
+    eprintln!("neural bench: model {}", dir.display());
+    let radiance = NeuralRadiance::new(model.clone());
+    let map = tabulate(&radiance, 1024, 512);
+    let mut samplers: Vec<(String, Box<dyn EnvSampler>)> = TabularKind::ALL
+        .iter()
+        .map(|&k| (k.to_string(), build(k, &map)))
+        .collect();
+    samplers.push(("neural".into(), Box::new(NeuralSampler::new(model.clone()))));
+
+    let threads = rayon::current_num_threads();
+    let nmax = *BATCHES.iter().max().unwrap_or(&1);
+    let u = uniform_points(nmax, 1);
+    let d = UniformSphere
+        .sample(&uniform_points(nmax, 2))
+        .expect("uniform directions")
+        .dirs;
+
+    for op in ["sample", "pdf"] {
+        let mut g = c.benchmark_group(format!("neural/{op}"));
+        for &n in &BATCHES {
+            g.throughput(Throughput::Elements(n as u64));
+            let chunk = n.div_ceil(threads).max(1);
+            let (u, d) = (&u[..n], &d[..n]);
+            for (name, s) in &samplers {
+                let s = s.as_ref();
+                if op == "sample" {
+                    g.bench_with_input(BenchmarkId::new(format!("{name}/t1"), n), &n, |b, _| {
+                        b.iter(|| black_box(s.sample(black_box(u)).unwrap()))
+                    });
+                    g.bench_with_input(
+                        BenchmarkId::new(format!("{name}/t{threads}"), n),
+                        &n,
+                        |b, _| b.iter(|| black_box(par_sample(s, black_box(u), chunk))),
+                    );
+                } else {
+                    g.bench_with_input(BenchmarkId::new(format!("{name}/t1"), n), &n, |b, _| {
+                        b.iter(|| black_box(s.pdf(black_box(d)).unwrap()))
+                    });
+                    g.bench_with_input(
+                        BenchmarkId::new(format!("{name}/t{threads}"), n),
+                        &n,
+                        |b, _| b.iter(|| black_box(par_pdf(s, black_box(d), chunk))),
+                    );
+                }
+            }
+        }
+        g.finish();
+    }
+
+    let lookup = ImageRadiance::new(map, Filter::Bilinear);
+    let radiances: [(&str, &dyn EnvRadiance); 2] = [("bilinear", &lookup), ("siren", &radiance)];
+    let mut g = c.benchmark_group("neural/radiance");
+    for &n in &BATCHES {
+        g.throughput(Throughput::Elements(n as u64));
+        let chunk = n.div_ceil(threads).max(1);
+        let d = &d[..n];
+        for (name, r) in radiances {
+            g.bench_with_input(BenchmarkId::new(format!("{name}/t1"), n), &n, |b, _| {
+                b.iter(|| black_box(r.eval(black_box(d)).unwrap()))
+            });
+            g.bench_with_input(
+                BenchmarkId::new(format!("{name}/t{threads}"), n),
+                &n,
+                |b, _| b.iter(|| black_box(par_eval(r, black_box(d), chunk))),
+            );
+        }
+    }
+    g.finish();
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default()
+        .warm_up_time(Duration::from_millis(300))
+        .measurement_time(Duration::from_secs(1))
+        .sample_size(10);
+    targets = neural
+}
+criterion_main!(benches);

@@ -1,0 +1,132 @@
+//! `nenv info MODEL_DIR`: what a trained model folder holds, after loading and checking it.
+
+use anyhow::Result;
+use nenv_core::neural::{NeuralModel, OrtRuntime};
+use serde_json::Value;
+use std::path::Path;
+
+fn size(path: &Path) -> String {
+    match std::fs::metadata(path) {
+        Ok(m) if m.len() >= 1 << 20 => format!("{:.1} MiB", m.len() as f64 / (1 << 20) as f64),
+        Ok(m) => format!("{:.1} KiB", m.len() as f64 / 1024.0),
+        Err(_) => "?".into(),
+    }
+}
+
+fn compact(v: &Value) -> String {
+    match v {
+        Value::Null => "-".into(),
+        Value::Object(o) => o
+            .iter()
+            .map(|(k, v)| format!("{k}={}", compact(v)))
+            .collect::<Vec<_>>()
+            .join(", "),
+        Value::String(s) => s.clone(),
+        other => other.to_string(),
+    }
+}
+
+/// Prints the manifest summary, the files, the metrics and the golden-vector check (as text, or
+/// with `json` as one JSON object). Fails, naming the file, when the folder does not load.
+pub fn run(dir: &Path, json: bool) -> Result<()> {
+    let model = NeuralModel::load(dir)?;
+    let m = model.manifest();
+    let golden = model.check_golden()?;
+    let lib = OrtRuntime::global()?.library();
+    if json {
+        let files: serde_json::Map<String, Value> = [
+            ("flow_sample", &m.files.flow_sample),
+            ("flow_pdf", &m.files.flow_pdf),
+            ("radiance", &m.files.radiance),
+        ]
+        .iter()
+        .map(|(k, name)| {
+            let bytes = std::fs::metadata(dir.join(name))
+                .map(|x| x.len())
+                .unwrap_or(0);
+            (
+                k.to_string(),
+                serde_json::json!({"file": name, "bytes": bytes}),
+            )
+        })
+        .collect();
+        let v = serde_json::json!({
+            "model": dir.display().to_string(),
+            "format": m.format,
+            "format_version": m.format_version,
+            "opset": m.opset,
+            "source": {"path": m.source.path, "sha256": m.source.sha256,
+                       "width": m.source.width, "height": m.source.height},
+            "training_resolution": m.training_resolution,
+            "u_offset": m.u_offset,
+            "files": files,
+            "flow": m.flow,
+            "radiance": m.radiance,
+            "training": m.training,
+            "metrics": m.metrics,
+            "golden": golden.iter().map(|c| serde_json::json!({
+                "output": c.output, "values": c.values, "max_abs_diff": c.max_abs_diff,
+                "tolerance": {"abs": c.tolerance.abs, "rel": c.tolerance.rel},
+                "failures": c.failures,
+            })).collect::<Vec<_>>(),
+            "onnx_runtime": lib.path.display().to_string(),
+        });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+        return Ok(());
+    }
+    println!("model folder: {}", dir.display());
+    println!(
+        "  format: {} v{}, opset {}",
+        m.format,
+        m.format_version,
+        m.opset.map_or("?".into(), |o| o.to_string())
+    );
+    let s = &m.source;
+    println!(
+        "  source: {} ({}x{}), sha256 {}",
+        s.path, s.width, s.height, s.sha256
+    );
+    if let Some([w, h]) = m.training_resolution {
+        println!("  training resolution: {w}x{h}");
+    }
+    println!(
+        "  u_offset: {} (u_model = wrap(u_world + u_offset))",
+        m.u_offset
+    );
+    for (what, name) in [
+        ("flow_sample", &m.files.flow_sample),
+        ("flow_pdf", &m.files.flow_pdf),
+        ("radiance", &m.files.radiance),
+    ] {
+        println!("  file {what}: {name} ({})", size(&dir.join(name)));
+    }
+    println!("  flow: {}", compact(&m.flow));
+    println!("  radiance: {}", compact(&m.radiance));
+    if let Value::Object(t) = &m.training {
+        for (k, v) in t {
+            println!("  training {k}: {}", compact(v));
+        }
+    }
+    println!("  metrics: {}", compact(&m.metrics));
+    for c in &golden {
+        println!(
+            "  golden {}: {} values, max |diff| {:.2e} (tolerance {:.0e} + {:.0e} |x|): {}",
+            c.output,
+            c.values,
+            c.max_abs_diff,
+            c.tolerance.abs,
+            c.tolerance.rel,
+            if c.passes() {
+                "ok".to_string()
+            } else {
+                format!("{} outside", c.failures)
+            }
+        );
+    }
+    println!(
+        "  onnx runtime: {} (from {})",
+        lib.path.display(),
+        lib.source
+    );
+    Ok(())
+}
