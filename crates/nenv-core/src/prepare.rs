@@ -250,6 +250,25 @@ mod tests {
     }
 
     #[test]
+    fn the_largest_size_works_both_ways() {
+        // 4x2 divides 8192x4096, so going up and back down is the identity.
+        let src = test_map(4, 2);
+        let big = resample_area(&src, 8192, 4096).unwrap();
+        assert_eq!((big.width(), big.height()), (8192, 4096));
+        let back = resample_area(&big, 4, 2).unwrap();
+        let (e0, e1, e2) = (energy(&src), energy(&big), energy(&back));
+        for k in 0..3 {
+            assert!((e1[k] - e0[k]).abs() / e0[k] < 1e-6);
+            assert!((e2[k] - e0[k]).abs() / e0[k] < 1e-6);
+        }
+        for (a, b) in back.pixels().iter().zip(src.pixels()) {
+            for k in 0..3 {
+                assert!((a[k] - b[k]).abs() <= 1e-5 * b[k], "{a:?} {b:?}");
+            }
+        }
+    }
+
+    #[test]
     fn up_then_down_by_an_integer_factor_is_the_identity() {
         let src = test_map(13, 7);
         for k in [2, 3, 5] {

@@ -30,6 +30,17 @@ pub(crate) fn decode(bytes: &[u8]) -> Result<(usize, usize, Vec<[f32; 3]>), Stri
 }
 
 pub(crate) fn decode_inner(bytes: &[u8]) -> Result<(usize, usize, Vec<[f32; 3]>), String> {
+    // Check the sizes in the headers first, so a corrupt header cannot ask for a huge allocation.
+    let meta = exr::meta::MetaData::read_from_buffered(Cursor::new(bytes), false)
+        .map_err(|e| format!("not a readable OpenEXR file: {e}"))?;
+    for h in meta.headers.iter() {
+        let (w, hh) = (h.layer_size.0, h.layer_size.1);
+        if w > MAX_WIDTH || hh > MAX_HEIGHT {
+            return Err(format!(
+                "image size {w}x{hh} is above the limit {MAX_WIDTH}x{MAX_HEIGHT}"
+            ));
+        }
+    }
     let image = exr::prelude::read()
         .no_deep_data()
         .largest_resolution_level()

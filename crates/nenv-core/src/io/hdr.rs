@@ -39,20 +39,27 @@ pub(crate) fn looks_like_hdr(bytes: &[u8]) -> bool {
 
 /// Decodes a whole Radiance file held in memory. Errors are plain reasons; the caller adds the path.
 pub(crate) fn decode(bytes: &[u8]) -> Result<HdrImage, String> {
+    let (width, height, rgbe) = decode_rgbe(bytes)?;
+    Ok(HdrImage {
+        width,
+        height,
+        pixels: rgbe.into_iter().map(rgbe_to_rgb).collect(),
+    })
+}
+
+/// Decodes the header and scanlines into raw RGBE pixels: `(width, height, pixels)`.
+fn decode_rgbe(bytes: &[u8]) -> Result<(usize, usize, Vec<[u8; 4]>), String> {
     let mut cur = Cursor { bytes, pos: 0 };
     let (width, height) = read_header(&mut cur)?;
-    let mut pixels = Vec::with_capacity(width * height);
+    // Reserve no more than the file could describe, so a corrupt size cannot exhaust memory.
+    let mut pixels = Vec::with_capacity((width * height).min(bytes.len()));
     let mut line = vec![[0u8; 4]; width];
     for row in 0..height {
         read_scanline(&mut cur, &mut line)
             .map_err(|e| format!("scanline {row} of {height}: {e}"))?;
-        pixels.extend(line.iter().map(|&p| rgbe_to_rgb(p)));
+        pixels.extend_from_slice(&line);
     }
-    Ok(HdrImage {
-        width,
-        height,
-        pixels,
-    })
+    Ok((width, height, pixels))
 }
 
 /// Converts one RGBE pixel to linear RGB.
@@ -364,6 +371,41 @@ pub(crate) mod tests {
         f.extend([1, 1, 1, 1]); // 256 more: 300 in all
         let img = decode(&f).unwrap();
         assert_eq!(img.pixels, vec![rgbe_to_rgb([10, 20, 30, 128]); 300]);
+    }
+
+    #[test]
+    fn a_real_map_decodes_the_same_in_all_three_encodings() {
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../assets/envmaps/noon_grass_1k.hdr"
+        );
+        let real = std::fs::read(path).unwrap();
+        let (w, h, px) = decode_rgbe(&real).unwrap();
+        assert_eq!((w, h), (1024, 512));
+        // Re-encode as new-style RLE (our encoder), flat, and old-style RLE.
+        let mut rle = header(w, h);
+        let mut flat = header(w, h);
+        let mut old = header(w, h);
+        for row in px.chunks(w) {
+            rle.extend(encode_new_rle(row));
+            flat.extend(row.iter().flatten());
+            let mut x = 0;
+            while x < w {
+                old.extend(row[x]);
+                let mut run = 1;
+                while x + run < w && run < 255 && row[x + run] == row[x] {
+                    run += 1;
+                }
+                if run > 1 {
+                    old.extend([1, 1, 1, (run - 1) as u8]);
+                }
+                x += run;
+            }
+        }
+        assert!(old.len() < flat.len());
+        for bytes in [&rle, &flat, &old] {
+            assert_eq!(decode_rgbe(bytes).unwrap(), (w, h, px.clone()));
+        }
     }
 
     #[test]
