@@ -361,6 +361,67 @@ mod tests {
     }
 
     #[test]
+    fn corrupt_exr_files_of_every_compression_never_panic() {
+        let comps = [
+            Compression::Uncompressed,
+            Compression::RLE,
+            Compression::ZIP1,
+            Compression::ZIP16,
+            Compression::PIZ,
+            Compression::PXR24,
+            Compression::B44,
+        ];
+        let d = tmp_dir("comp");
+        let p = d.join("c.exr");
+        let mut state = 12345u64;
+        let mut next = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 33) as usize
+        };
+        let (w, h) = (61, 33);
+        let grey = |i: usize| {
+            FlatSamples::F16(
+                (0..w * h)
+                    .map(|j| f16::from_f32((i + j) as f32 * 0.01))
+                    .collect(),
+            )
+        };
+        for c in comps {
+            for blocks in [Blocks::ScanLines, Blocks::Tiles((16, 8).into())] {
+                let enc = Encoding {
+                    compression: c,
+                    blocks,
+                    line_order: LineOrder::Increasing,
+                };
+                let chans = vec![
+                    ("A", grey(0)),
+                    ("B", grey(1)),
+                    ("G", grey(2)),
+                    ("R", grey(3)),
+                ];
+                write_channels(&p, w, h, chans, enc);
+                let good = std::fs::read(&p).unwrap();
+                assert!(decode_no_panic(&good), "{c:?} {blocks:?}");
+                for k in 0..60 {
+                    let mut b = good.clone();
+                    if k % 4 == 0 {
+                        b.truncate(next() % b.len());
+                    } else {
+                        for _ in 0..1 + next() % 4 {
+                            let pos = next() % b.len();
+                            b[pos] ^= (1 + next() % 255) as u8;
+                        }
+                    }
+                    decode_no_panic(&b);
+                }
+            }
+        }
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
     fn unreadable_inputs_name_the_file() {
         let d = tmp_dir("unr");
         let cases: [(&str, &[u8], &str); 3] = [

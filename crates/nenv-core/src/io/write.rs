@@ -5,7 +5,7 @@
 //! debris (see [`write_atomic`], also used by the `npy` writer).
 
 use std::fs::File;
-use std::io::{BufWriter, Seek};
+use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 
@@ -77,7 +77,6 @@ pub fn write_exr(path: &Path, width: usize, height: usize, rgb: &[[f32; 3]]) -> 
         });
         let image =
             Image::from_encoded_channels((width, height), Encoding::SMALL_LOSSLESS, channels);
-        w.rewind().map_err(|e| e.to_string())?;
         image
             .write()
             .to_buffered(w)
