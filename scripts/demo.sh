@@ -9,3 +9,4 @@ export ORT_DYLIB_PATH="$(cat .venv/ort-dylib-path)"
 cargo build --release --quiet
 mkdir -p out
 ./target/release/nenv conventions
+./target/release/nenv info assets/envmaps/noon_grass_1k.hdr
