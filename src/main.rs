@@ -22,6 +22,8 @@ struct Cli {
 enum Command {
     /// Print the conventions this build uses.
     Conventions,
+    /// Render a scene file (meshes lit by an environment map) to EXR and PNG.
+    Render(cmd::render::RenderArgs),
 }
 
 fn main() {
@@ -35,5 +37,6 @@ fn main() {
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Conventions => cmd::conventions::run(),
+        Command::Render(args) => cmd::render::run(args),
     }
 }

@@ -1,1 +1,54 @@
-//! The path tracer of nenv (scene, BVH, integrator, film).
+//! The path tracer of nenv: meshes lit only by an environment map.
+//!
+//! - [`scene`]: the TOML scene file (typed, with defaults; unknown keys are errors) and its loading.
+//! - [`camera`], [`mesh`], [`accel`] (a BVH over all triangles, built with `obvhs`), [`material`].
+//! - [`env`]: the environment as the renderer sees it (any [`nenv_core::EnvSampler`] with any
+//!   [`nenv_core::EnvRadiance`], a scale and a rotation), with timers around every query.
+//! - [`integrator`]: unidirectional path tracing with next-event estimation of the environment and
+//!   BSDF sampling, combined with the power heuristic; a wavefront per tile, so that the environment
+//!   is asked once per tile and bounce for all its samples, densities and radiance values.
+//! - [`film`]: the image and its output files.
+
+pub mod accel;
+pub mod camera;
+pub mod env;
+pub mod film;
+pub mod integrator;
+pub mod material;
+pub mod mesh;
+pub mod scene;
+
+pub use camera::Camera;
+pub use env::{EnvStats, Environment};
+pub use film::Image;
+pub use integrator::{render, RenderSettings, RenderStats, Strategy};
+pub use material::Material;
+pub use mesh::TriMesh;
+pub use scene::{Scene, SceneOverrides};
+
+use std::path::PathBuf;
+
+/// Everything that can go wrong while loading or rendering a scene.
+#[derive(Debug, thiserror::Error)]
+pub enum RenderError {
+    /// A scene or mesh file is wrong: the message names the file and, where there is one, the key.
+    #[error("{}: {reason}", path.display())]
+    Scene { path: PathBuf, reason: String },
+    /// A failure inside nenv-core (map loading, a sampler, a model, writing an image).
+    #[error(transparent)]
+    Core(#[from] nenv_core::NenvError),
+    /// Something else (a thread pool that cannot start, ...).
+    #[error("{0}")]
+    Other(String),
+}
+
+impl RenderError {
+    pub fn scene(path: impl Into<PathBuf>, reason: impl Into<String>) -> Self {
+        RenderError::Scene {
+            path: path.into(),
+            reason: reason.into(),
+        }
+    }
+}
+
+pub type Result<T> = std::result::Result<T, RenderError>;

@@ -1,0 +1,239 @@
+//! Integrator tests on small scenes built in code: white furnace, agreement of the three
+//! strategies, independence from the number of threads.
+
+use glam::{Vec2, Vec3};
+use nenv_core::{ConstantRadiance, EnvRadiance, EnvSampler, UniformSphere};
+use nenv_render::mesh::sphere;
+use nenv_render::{
+    render, Camera, Environment, Material, RenderSettings, Scene, Strategy, TriMesh,
+};
+
+fn camera(w: u32, h: u32) -> Camera {
+    Camera::new(Vec3::new(0.0, 0.3, 4.0), Vec3::ZERO, Vec3::Y, 40.0, w, h)
+}
+
+fn settings(spp: u32, strategy: Strategy, seed: u64, threads: usize) -> RenderSettings {
+    RenderSettings {
+        spp,
+        strategy,
+        seed,
+        threads,
+        tile_size: 8,
+        ..RenderSettings::default()
+    }
+}
+
+/// A closed, convex-or-not white object in a constant environment reflects exactly the
+/// environment: every pixel must be `L`, whatever sampler drives next-event estimation.
+pub fn assert_white_furnace(sampler: Box<dyn EnvSampler>, meshes: &[TriMesh], spp: u32) {
+    let l = Vec3::new(0.5, 1.0, 2.0);
+    let env = Environment::new(sampler, Box::new(ConstantRadiance(l)));
+    let scene = Scene::new(
+        camera(8, 8),
+        meshes,
+        env,
+        settings(spp, Strategy::Mis, 1, 0),
+    );
+    let (img, stats) = render(&scene).unwrap();
+    assert_eq!(stats.nonfinite, 0);
+    for (k, p) in img.pixels.iter().enumerate() {
+        for c in 0..3 {
+            let rel = (p[c] / l[c] - 1.0).abs();
+            assert!(rel < 0.01, "pixel {k}: {p:?} vs {l} ({rel})");
+        }
+    }
+}
+
+fn white_sphere() -> Vec<TriMesh> {
+    vec![sphere(
+        Vec3::ZERO,
+        1.0,
+        3,
+        Material::Diffuse { albedo: Vec3::ONE },
+    )]
+}
+
+#[test]
+fn white_furnace_uniform_sampler() {
+    assert_white_furnace(Box::new(UniformSphere), &white_sphere(), 8192);
+}
+
+/// A sampler that prefers one hemisphere strongly: NEE is badly matched to the (constant)
+/// radiance, so only a correct pdf keeps the furnace white.
+struct Lopsided;
+impl EnvSampler for Lopsided {
+    fn name(&self) -> &str {
+        "lopsided"
+    }
+    fn sample(&self, u: &[Vec2]) -> nenv_core::Result<nenv_core::Samples> {
+        // cos(theta) from +X with density (1 + 0.9 c) / (4 pi).
+        let mut s = nenv_core::Samples::default();
+        for p in u {
+            let a = 0.9f32;
+            // Invert the CDF of c in [-1, 1]: F(c) = ((c + 1) + a (c^2 - 1) / 2) / 2.
+            let t = p.x.clamp(0.0, 1.0);
+            let c = ((-1.0 + (1.0 - 2.0 * a + a * a + 4.0 * a * t).max(0.0).sqrt()) / a)
+                .clamp(-1.0, 1.0);
+            let r = (1.0 - c * c).max(0.0).sqrt();
+            let phi = 2.0 * std::f32::consts::PI * p.y;
+            let d = Vec3::new(c, r * phi.cos(), r * phi.sin());
+            s.dirs.push(d);
+            s.pdf.push((1.0 + a * c) / (4.0 * std::f32::consts::PI));
+        }
+        Ok(s)
+    }
+    fn pdf(&self, dirs: &[Vec3]) -> nenv_core::Result<Vec<f32>> {
+        Ok(dirs
+            .iter()
+            .map(|d| (1.0 + 0.9 * d.normalize().x) / (4.0 * std::f32::consts::PI))
+            .collect())
+    }
+}
+
+#[test]
+fn white_furnace_with_a_mismatched_sampler() {
+    assert_white_furnace(Box::new(Lopsided), &white_sphere(), 8192);
+}
+
+#[test]
+fn white_furnace_non_convex_mesh() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/meshes");
+    let mut spot = TriMesh::load_obj(
+        &root.join("spot_low_resolution.obj"),
+        Material::Diffuse { albedo: Vec3::ONE },
+    )
+    .unwrap();
+    spot.transform(&glam::Mat4::from_scale(Vec3::splat(1.5)));
+    assert_white_furnace(Box::new(UniformSphere), &[spot], 8192);
+}
+
+/// Radiance with a bright lobe, so direct light matters and the strategies differ in noise.
+struct Lobe;
+impl EnvRadiance for Lobe {
+    fn eval(&self, dirs: &[Vec3]) -> nenv_core::Result<Vec<Vec3>> {
+        let s = Vec3::new(0.4, 0.8, 0.3).normalize();
+        Ok(dirs
+            .iter()
+            .map(|d| {
+                let c = d.normalize().dot(s).max(0.0);
+                Vec3::new(0.2, 0.25, 0.3) + Vec3::new(6.0, 5.0, 4.0) * c.powi(8)
+            })
+            .collect())
+    }
+}
+
+fn mis_scene(strategy: Strategy, seed: u64) -> Scene {
+    let mut floor = TriMesh::quad(
+        [6.0, 6.0],
+        Material::Diffuse {
+            albedo: Vec3::splat(0.6),
+        },
+    );
+    floor.transform(&glam::Mat4::from_translation(Vec3::new(0.0, -1.0, 0.0)));
+    let meshes = vec![
+        sphere(
+            Vec3::new(-0.6, 0.0, 0.0),
+            0.55,
+            3,
+            Material::Diffuse {
+                albedo: Vec3::new(0.8, 0.5, 0.3),
+            },
+        ),
+        sphere(
+            Vec3::new(0.6, 0.0, 0.0),
+            0.55,
+            3,
+            Material::Conductor {
+                f0: Vec3::splat(0.9),
+                alpha: 0.3,
+            },
+        ),
+        floor,
+    ];
+    let env = Environment::new(Box::new(UniformSphere), Box::new(Lobe)).with_rotation_deg(30.0);
+    Scene::new(
+        camera(12, 12),
+        &meshes,
+        env,
+        settings(16, strategy, seed, 0),
+    )
+}
+
+/// Mean of the image (over seeds) with its standard error, and the mean per-pixel variance.
+fn strategy_stats(strategy: Strategy, seeds: u64) -> (f64, f64, f64) {
+    let imgs: Vec<_> = (0..seeds)
+        .map(|seed| render(&mis_scene(strategy, seed)).unwrap().0)
+        .collect();
+    let n = seeds as f64;
+    let means: Vec<f64> = imgs
+        .iter()
+        .map(|i| i.mean().iter().sum::<f64>() / 3.0)
+        .collect();
+    let mean = means.iter().sum::<f64>() / n;
+    let var = means.iter().map(|m| (m - mean).powi(2)).sum::<f64>() / (n - 1.0);
+    let npix = imgs[0].pixels.len();
+    let mut pixel_var = 0.0;
+    for k in 0..npix {
+        let v: Vec<f64> = imgs
+            .iter()
+            .map(|i| i.pixels[k].iter().sum::<f32>() as f64 / 3.0)
+            .collect();
+        let m = v.iter().sum::<f64>() / n;
+        pixel_var += v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0);
+    }
+    (mean, (var / n).sqrt(), pixel_var / npix as f64)
+}
+
+#[test]
+fn light_bsdf_and_mis_agree_in_mean() {
+    let results: Vec<_> = [Strategy::Mis, Strategy::Light, Strategy::Bsdf]
+        .into_iter()
+        .map(|s| (s, strategy_stats(s, 12)))
+        .collect();
+    let (_, (m0, e0, v0)) = results[0];
+    for &(s, (m, e, v)) in &results[1..] {
+        let se = (e0 * e0 + e * e).sqrt();
+        assert!(
+            (m - m0).abs() < 4.0 * se,
+            "{s:?}: {m} vs MIS {m0} (standard error {se}); all: {results:?}"
+        );
+        // The power heuristic beats each strategy alone on this scene (uniform light sampling,
+        // a peaked environment): a check that the weights are in use and right.
+        assert!(
+            v0 < v,
+            "{s:?} pixel variance {v} vs MIS {v0}; all: {results:?}"
+        );
+    }
+}
+
+#[test]
+fn same_seed_same_image_whatever_the_threads() {
+    let render_with = |threads, seed| {
+        let mut s = mis_scene(Strategy::Mis, seed);
+        s.settings.threads = threads;
+        s.settings.max_wave = 300; // several waves per tile
+        render(&s).unwrap().0
+    };
+    let a = render_with(1, 7);
+    let b = render_with(2, 7);
+    assert!(a.pixels.iter().zip(&b.pixels).all(|(x, y)| x == y));
+    let c = render_with(2, 8);
+    assert_ne!(a.pixels, c.pixels);
+}
+
+#[test]
+fn environment_queries_are_batched_per_tile_and_bounce() {
+    let s = mis_scene(Strategy::Mis, 0);
+    let (_, stats) = render(&s).unwrap();
+    // 12x12 pixels in 8x8 tiles: 4 tiles, one wave each; at most one call of each kind per bounce.
+    let bounces = (s.settings.max_depth + 1) as u64 * stats.tiles as u64;
+    assert!(stats.env.sample_calls <= bounces && stats.env.sample_calls >= stats.tiles as u64);
+    assert!(stats.env.pdf_calls <= bounces && stats.env.eval_calls <= bounces);
+    // Batches are large: on average many directions per call.
+    assert!(
+        stats.env.sample_dirs / stats.env.sample_calls > 50,
+        "{stats:?}"
+    );
+    assert_eq!(stats.samples, 12 * 12 * 16);
+    assert!(stats.env_share > 0.0 && stats.env_share < 1.0);
+}
