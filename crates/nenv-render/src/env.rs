@@ -11,10 +11,13 @@
 
 use crate::{RenderError, Result};
 use glam::{Quat, Vec2, Vec3};
+use nenv_core::neural::{NeuralModel, NeuralRadiance, NeuralSampler};
+use nenv_core::tabular::{self, TabularKind};
 use nenv_core::{ConstantRadiance, EnvRadiance, EnvSampler, Samples, UniformSphere};
 use serde::Deserialize;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
 use std::time::Instant;
 
 /// Which importance sampler to use.
@@ -130,17 +133,23 @@ pub fn build_environment(spec: &EnvSpec) -> Result<Environment> {
             "environment.model: required by the neural sampler or radiance",
         ));
     }
+    // One model shared by the neural sampler and radiance when both are chosen.
+    let model = if needs_model {
+        let dir = spec.model.as_ref().expect("checked above");
+        Some(Arc::new(NeuralModel::load(dir)?))
+    } else {
+        None
+    };
     let sampler: Box<dyn EnvSampler> = match spec.sampler {
         SamplerKind::Uniform => Box::new(UniformSphere),
-        SamplerKind::Pc | SamplerKind::Hier => {
-            tabular_sampler(spec.sampler, map.as_ref().expect("loaded above"))?
-        }
-        SamplerKind::Neural => neural_sampler(spec.model.as_ref().expect("checked above"))?,
+        SamplerKind::Pc => tabular::build(TabularKind::Pc, map.as_ref().expect("loaded above")),
+        SamplerKind::Hier => tabular::build(TabularKind::Hier, map.as_ref().expect("loaded above")),
+        SamplerKind::Neural => Box::new(NeuralSampler::new(model.clone().expect("loaded above"))),
     };
     let radiance: Box<dyn EnvRadiance> = match spec.radiance {
         RadianceKind::Constant => Box::new(ConstantRadiance(Vec3::from(spec.constant))),
         RadianceKind::Image => image_radiance(map.expect("loaded above"))?,
-        RadianceKind::Neural => neural_radiance(spec.model.as_ref().expect("checked above"))?,
+        RadianceKind::Neural => Box::new(NeuralRadiance::new(model.expect("loaded above"))),
     };
     Ok(Environment::new(sampler, radiance)
         .with_scale(spec.scale)
@@ -154,28 +163,10 @@ fn load_map(path: &std::path::Path) -> Result<nenv_core::EnvMap> {
     )))
 }
 
-fn tabular_sampler(kind: SamplerKind, _map: &nenv_core::EnvMap) -> Result<Box<dyn EnvSampler>> {
-    Err(RenderError::Other(format!(
-        "sampler `{}` is not available in this build yet",
-        kind.as_str()
-    )))
-}
-
 fn image_radiance(_map: nenv_core::EnvMap) -> Result<Box<dyn EnvRadiance>> {
     Err(RenderError::Other(
         "image radiance is not available in this build yet".into(),
     ))
-}
-
-fn neural_sampler(dir: &std::path::Path) -> Result<Box<dyn EnvSampler>> {
-    Err(RenderError::Other(format!(
-        "{}: neural models are not available in this build yet",
-        dir.display()
-    )))
-}
-
-fn neural_radiance(dir: &std::path::Path) -> Result<Box<dyn EnvRadiance>> {
-    neural_sampler(dir).map(|_| unreachable!())
 }
 
 /// Time spent in, and work done by, the environment's queries (summed over threads).

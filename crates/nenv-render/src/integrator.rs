@@ -450,7 +450,7 @@ fn trace_wave(
             let mut throughput = p.throughput * bs.weight;
             if s.russian_roulette && depth >= s.rr_depth {
                 let q = throughput.max_element().min(0.95);
-                if !(p.rng.random::<f32>() < q) {
+                if p.rng.random::<f32>() >= q || q.is_nan() {
                     continue;
                 }
                 throughput /= q;

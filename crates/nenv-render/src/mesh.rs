@@ -28,7 +28,6 @@ impl TriMesh {
             single_index: true,
             ignore_points: true,
             ignore_lines: true,
-            ..Default::default()
         };
         let (models, _materials) = tobj::load_obj(path, &opts)
             .map_err(|e| RenderError::scene(path, format!("cannot read OBJ: {e}")))?;

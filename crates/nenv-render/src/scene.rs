@@ -455,9 +455,18 @@ impl SceneDesc {
     }
 
     pub fn parse(text: &str, path: &Path) -> Result<SceneDesc> {
-        toml::from_str(text).map_err(|e| {
-            let msg = e.to_string();
-            RenderError::scene(path, msg.trim_end().replace('\n', "\n  "))
+        toml::from_str(text).map_err(|e: toml::de::Error| {
+            let msg = e.message().trim_end().replace('\n', " ");
+            let reason = match e.span() {
+                Some(span) => {
+                    let before = &text[..span.start.min(text.len())];
+                    let line = before.matches('\n').count() + 1;
+                    let col = before.len() - before.rfind('\n').map_or(0, |i| i + 1) + 1;
+                    format!("line {line}, column {col}: {msg}")
+                }
+                None => msg,
+            };
+            RenderError::scene(path, reason)
         })
     }
 }

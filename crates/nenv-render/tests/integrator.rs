@@ -237,3 +237,47 @@ fn environment_queries_are_batched_per_tile_and_bounce() {
     assert_eq!(stats.samples, 12 * 12 * 16);
     assert!(stats.env_share > 0.0 && stats.env_share < 1.0);
 }
+
+/// A map with a bright blob and a dark half: the tabular samplers built from it are far from the
+/// constant radiance they are asked to integrate.
+fn blob_map() -> nenv_core::EnvMap {
+    nenv_core::EnvMap::from_fn(64, 32, |r, c| {
+        let (u, v) = ((c as f32 + 0.5) / 64.0, (r as f32 + 0.5) / 32.0);
+        let b = 0.05 + 30.0 * (-((u - 0.3).powi(2) + (v - 0.35).powi(2)) / 0.005).exp();
+        let dark = if u > 0.6 { 0.1 } else { 1.0 };
+        [b * dark, 0.8 * b * dark, 0.5 * b * dark]
+    })
+    .unwrap()
+}
+
+#[test]
+fn white_furnace_piecewise_constant_sampler() {
+    use nenv_core::tabular::{build, TabularKind};
+    assert_white_furnace(build(TabularKind::Pc, &blob_map()), &white_sphere(), 8192);
+}
+
+#[test]
+fn white_furnace_hierarchical_sampler() {
+    use nenv_core::tabular::{build, TabularKind};
+    assert_white_furnace(build(TabularKind::Hier, &blob_map()), &white_sphere(), 8192);
+}
+
+/// The neural sampler: the tiny model shipped under assets/models when there is one, and the
+/// analytic test model (an exact flow exported to ONNX) in any case.
+#[test]
+fn white_furnace_neural_sampler() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let mut dirs = vec![root.join("tests/fixtures/neural/analytic")];
+    if let Ok(rd) = std::fs::read_dir(root.join("assets/models")) {
+        dirs.extend(
+            rd.flatten()
+                .map(|e| e.path())
+                .filter(|p| p.join("nenv.json").is_file()),
+        );
+    }
+    for dir in dirs {
+        let sampler = nenv_core::neural::NeuralSampler::load(&dir)
+            .unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
+        assert_white_furnace(Box::new(sampler), &white_sphere(), 8192);
+    }
+}
