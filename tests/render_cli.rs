@@ -220,3 +220,28 @@ fn bad_scenes_fail_clearly_and_write_nothing() {
     assert!(stderr.contains("absent.toml"), "{stderr}");
     assert!(files_in(work.path()).is_empty());
 }
+
+/// The shipped default scene renders (tiny) with both tabular samplers, and never touches ONNX
+/// Runtime doing so: with `ORT_DYLIB_PATH` pointing at nothing, a neural scene would fail.
+#[test]
+fn default_scene_renders_with_tabular_samplers_without_onnx_runtime() {
+    let work = tempfile::tempdir().unwrap();
+    let scene = repo().join("assets/scenes/default.toml");
+    for sampler in ["pc", "hier"] {
+        let prefix = work.path().join(sampler);
+        let out = Command::new(env!("CARGO_BIN_EXE_nenv"))
+            .args(["render", scene.to_str().unwrap(), "-q", "--spp", "1"])
+            .args(["--width", "24", "--height", "15", "--sampler", sampler])
+            .args(["--out", prefix.to_str().unwrap()])
+            .env("ORT_DYLIB_PATH", work.path().join("no-such-library.so"))
+            .current_dir(work.path())
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(prefix.with_extension("png").is_file() && prefix.with_extension("exr").is_file());
+    }
+}

@@ -11,6 +11,7 @@
 
 use crate::{RenderError, Result};
 use glam::{Quat, Vec2, Vec3};
+use nenv_core::lookup::{Filter, ImageRadiance};
 use nenv_core::neural::{NeuralModel, NeuralRadiance, NeuralSampler};
 use nenv_core::tabular::{self, TabularKind};
 use nenv_core::{ConstantRadiance, EnvRadiance, EnvSampler, Samples, UniformSphere};
@@ -102,6 +103,8 @@ pub struct EnvSpec {
     pub constant: [f32; 3],
     pub scale: f32,
     pub rotation_deg: f32,
+    /// Reconstruction of the map between pixel centres (image radiance).
+    pub filter: Filter,
     /// The scene file, for error messages.
     pub scene_path: PathBuf,
 }
@@ -148,7 +151,9 @@ pub fn build_environment(spec: &EnvSpec) -> Result<Environment> {
     };
     let radiance: Box<dyn EnvRadiance> = match spec.radiance {
         RadianceKind::Constant => Box::new(ConstantRadiance(Vec3::from(spec.constant))),
-        RadianceKind::Image => image_radiance(map.expect("loaded above"))?,
+        RadianceKind::Image => {
+            Box::new(ImageRadiance::new(map.expect("loaded above"), spec.filter))
+        }
         RadianceKind::Neural => Box::new(NeuralRadiance::new(model.expect("loaded above"))),
     };
     Ok(Environment::new(sampler, radiance)
@@ -157,16 +162,7 @@ pub fn build_environment(spec: &EnvSpec) -> Result<Environment> {
 }
 
 fn load_map(path: &std::path::Path) -> Result<nenv_core::EnvMap> {
-    Err(RenderError::Other(format!(
-        "{}: loading maps is not available in this build yet",
-        path.display()
-    )))
-}
-
-fn image_radiance(_map: nenv_core::EnvMap) -> Result<Box<dyn EnvRadiance>> {
-    Err(RenderError::Other(
-        "image radiance is not available in this build yet".into(),
-    ))
+    Ok(nenv_core::io::load_map(path, &nenv_core::io::LoadOptions::default())?.map)
 }
 
 /// Time spent in, and work done by, the environment's queries (summed over threads).
@@ -401,6 +397,7 @@ mod tests {
             constant: [1.0; 3],
             scale: 1.0,
             rotation_deg: 0.0,
+            filter: Filter::Nearest,
             scene_path: "s.toml".into(),
         };
         let e = build_environment(&spec).err().unwrap().to_string();

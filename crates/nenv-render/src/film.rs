@@ -42,8 +42,9 @@ impl Image {
         m.map(|v| v / n)
     }
 
-    /// Writes `stem.exr` (linear) and `stem.png` (tonemapped with `exposure` stops). Both are
-    /// written to temporary files first and renamed into place only when both succeeded.
+    /// Writes `exr` (linear) and `png` (tonemapped with `exposure` stops, sRGB), creating their
+    /// folders. Each file is written to a temporary file and renamed into place; if the PNG
+    /// fails, the EXR is removed again.
     pub fn write(&self, exr: &Path, png: &Path, exposure: f32) -> Result<()> {
         for p in [exr, png] {
             if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
@@ -51,67 +52,13 @@ impl Image {
                     .map_err(|e| RenderError::Core(nenv_core::NenvError::io(dir, e)))?;
             }
         }
-        write_exr(exr, self.width as usize, self.height as usize, &self.pixels)?;
-        write_png(
-            png,
-            self.width as usize,
-            self.height as usize,
-            &self.pixels,
-            exposure,
-        )?;
+        let (w, h) = (self.width as usize, self.height as usize);
+        nenv_core::io::write_exr(exr, w, h, &self.pixels)?;
+        if let Err(e) = nenv_core::io::write_png(png, w, h, &self.pixels, exposure) {
+            // Both files or neither.
+            let _ = std::fs::remove_file(exr);
+            return Err(e.into());
+        }
         Ok(())
-    }
-}
-
-fn tmp_path(path: &Path) -> std::path::PathBuf {
-    let mut name = path.file_name().unwrap_or_default().to_os_string();
-    name.push(".tmp");
-    path.with_file_name(name)
-}
-
-fn write_exr(path: &Path, w: usize, h: usize, px: &[[f32; 3]]) -> Result<()> {
-    let tmp = tmp_path(path);
-    let r = exr::prelude::write_rgb_file(&tmp, w, h, |x, y| {
-        let p = px[y * w + x];
-        (p[0], p[1], p[2])
-    });
-    finish(r.map_err(|e| e.to_string()), &tmp, path)
-}
-
-fn write_png(path: &Path, w: usize, h: usize, px: &[[f32; 3]], exposure: f32) -> Result<()> {
-    let k = 2f32.powf(exposure);
-    let mut bytes = Vec::with_capacity(w * h * 3);
-    for p in px {
-        for c in p {
-            let v = (c * k).max(0.0);
-            let v = if v.is_finite() { v } else { 0.0 };
-            let s = if v <= 0.003_130_8 {
-                12.92 * v
-            } else {
-                1.055 * v.powf(1.0 / 2.4) - 0.055
-            };
-            bytes.push((s.clamp(0.0, 1.0) * 255.0 + 0.5) as u8);
-        }
-    }
-    let tmp = tmp_path(path);
-    let r = image::save_buffer_with_format(
-        &tmp,
-        &bytes,
-        w as u32,
-        h as u32,
-        image::ExtendedColorType::Rgb8,
-        image::ImageFormat::Png,
-    );
-    finish(r.map_err(|e| e.to_string()), &tmp, path)
-}
-
-fn finish(r: std::result::Result<(), String>, tmp: &Path, path: &Path) -> Result<()> {
-    match r {
-        Ok(()) => std::fs::rename(tmp, path)
-            .map_err(|e| RenderError::Core(nenv_core::NenvError::io(path, e))),
-        Err(e) => {
-            let _ = std::fs::remove_file(tmp);
-            Err(RenderError::Core(nenv_core::NenvError::format(path, e)))
-        }
     }
 }

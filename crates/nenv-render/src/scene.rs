@@ -29,6 +29,7 @@
 //! constant = [1.0, 1.0, 1.0]    # the radiance when radiance = "constant"
 //! scale = 1.0
 //! rotation = 0.0                # degrees about +Y
+//! filter = "nearest"            # image lookup: nearest | bilinear
 //!
 //! [integrator]
 //! spp = 16
@@ -147,6 +148,18 @@ pub struct EnvironmentDesc {
     pub scale: f32,
     #[serde(default)]
     pub rotation: f32,
+    /// `nearest` (default: exactly the function the tabular samplers are built from) or
+    /// `bilinear`.
+    #[serde(default)]
+    pub filter: FilterDesc,
+}
+
+#[derive(Clone, Copy, Debug, Default, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum FilterDesc {
+    #[default]
+    Nearest,
+    Bilinear,
 }
 
 #[derive(Clone, Debug, Deserialize)]
@@ -439,6 +452,10 @@ impl Scene {
             constant: e.constant,
             scale: e.scale,
             rotation_deg: e.rotation,
+            filter: match e.filter {
+                FilterDesc::Nearest => nenv_core::lookup::Filter::Nearest,
+                FilterDesc::Bilinear => nenv_core::lookup::Filter::Bilinear,
+            },
             scene_path: path.to_path_buf(),
         };
         let environment = build_environment(&spec)?;
@@ -462,7 +479,8 @@ impl SceneDesc {
                     let before = &text[..span.start.min(text.len())];
                     let line = before.matches('\n').count() + 1;
                     let col = before.len() - before.rfind('\n').map_or(0, |i| i + 1) + 1;
-                    format!("line {line}, column {col}: {msg}")
+                    let src = text.lines().nth(line - 1).unwrap_or("").trim();
+                    format!("line {line}, column {col} (`{src}`): {msg}")
                 }
                 None => msg,
             };
