@@ -3,7 +3,8 @@
 //! - [`load_map`] reads Radiance `.hdr` (our own decoder, see `hdr.rs` for what it accepts and
 //!   why) and OpenEXR (through the `exr` crate), recognised by their first bytes rather than the
 //!   file name, then validates the pixels (see [`ValidationReport`] and [`InvalidPolicy`]).
-//! - [`write_exr`] and [`write_png`] write pictures atomically (temporary file, then rename).
+//! - [`write_exr`] and [`write_png`] write pictures atomically (temporary file, then rename);
+//!   [`write_bytes`] does the same for any file (manifests).
 //! - [`sha256_file`] hashes a source map for the manifests that record where data came from.
 //!
 //! Every error names the file and the cause; no input makes these functions panic.
@@ -15,7 +16,7 @@ mod write;
 
 pub use validate::{BadValue, InvalidPolicy, ValidationReport};
 pub(crate) use write::write_atomic;
-pub use write::{tonemap_srgb8, write_exr, write_png};
+pub use write::{tonemap_srgb8, write_bytes, write_exr, write_png};
 
 use std::path::Path;
 
@@ -357,6 +358,67 @@ mod tests {
         let mut b = bytes.clone();
         b[at + 1] = b'Q';
         assert!(!decode_no_panic(&b));
+    }
+
+    #[test]
+    fn corrupt_exr_files_of_every_compression_never_panic() {
+        let comps = [
+            Compression::Uncompressed,
+            Compression::RLE,
+            Compression::ZIP1,
+            Compression::ZIP16,
+            Compression::PIZ,
+            Compression::PXR24,
+            Compression::B44,
+        ];
+        let d = tmp_dir("comp");
+        let p = d.join("c.exr");
+        let mut state = 12345u64;
+        let mut next = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 33) as usize
+        };
+        let (w, h) = (61, 33);
+        let grey = |i: usize| {
+            FlatSamples::F16(
+                (0..w * h)
+                    .map(|j| f16::from_f32((i + j) as f32 * 0.01))
+                    .collect(),
+            )
+        };
+        for c in comps {
+            for blocks in [Blocks::ScanLines, Blocks::Tiles((16, 8).into())] {
+                let enc = Encoding {
+                    compression: c,
+                    blocks,
+                    line_order: LineOrder::Increasing,
+                };
+                let chans = vec![
+                    ("A", grey(0)),
+                    ("B", grey(1)),
+                    ("G", grey(2)),
+                    ("R", grey(3)),
+                ];
+                write_channels(&p, w, h, chans, enc);
+                let good = std::fs::read(&p).unwrap();
+                assert!(decode_no_panic(&good), "{c:?} {blocks:?}");
+                for k in 0..60 {
+                    let mut b = good.clone();
+                    if k % 4 == 0 {
+                        b.truncate(next() % b.len());
+                    } else {
+                        for _ in 0..1 + next() % 4 {
+                            let pos = next() % b.len();
+                            b[pos] ^= (1 + next() % 255) as u8;
+                        }
+                    }
+                    decode_no_panic(&b);
+                }
+            }
+        }
+        std::fs::remove_dir_all(&d).unwrap();
     }
 
     #[test]

@@ -5,7 +5,7 @@
 //! debris (see [`write_atomic`], also used by the `npy` writer).
 
 use std::fs::File;
-use std::io::{BufWriter, Seek};
+use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 
@@ -48,6 +48,13 @@ where
     result
 }
 
+/// Writes `bytes` to `path` atomically (temporary sibling file, then rename).
+pub fn write_bytes(path: &Path, bytes: &[u8]) -> Result<()> {
+    write_atomic(path, |w| {
+        std::io::Write::write_all(w, bytes).map_err(|e| e.to_string())
+    })
+}
+
 fn check_size(path: &Path, width: usize, height: usize, n: usize) -> Result<()> {
     if width == 0 || height == 0 || width.checked_mul(height) != Some(n) {
         return Err(NenvError::format(
@@ -70,7 +77,6 @@ pub fn write_exr(path: &Path, width: usize, height: usize, rgb: &[[f32; 3]]) -> 
         });
         let image =
             Image::from_encoded_channels((width, height), Encoding::SMALL_LOSSLESS, channels);
-        w.rewind().map_err(|e| e.to_string())?;
         image
             .write()
             .to_buffered(w)
