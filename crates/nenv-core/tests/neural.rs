@@ -127,11 +127,94 @@ fn world_pdf_matches_the_closed_form_with_rotation() {
     }
 }
 
+/// Adaptive quadrature of `pdf_omega` over the sphere, in `(u, v)` with the Jacobian
+/// `2 pi^2 sin(theta)`: a cell whose 4x4 Gauss-Legendre value differs from the sum over its four
+/// quarters by more than `tol` times its area is split, down to `levels` times. A trained flow's
+/// density peaks at the sun (thousands of times its mean), which a uniform grid needs millions
+/// of points to integrate to 1e-3; this needs a few tens of thousands. (`stats::
+/// integrate_pdf_over_sphere` is the uniform-grid rule; it is used on the smooth fixture.)
+fn adaptive_integral(s: &dyn EnvSampler, tol: f64, levels: usize) -> f64 {
+    type Cell = (f64, f64, f64); // u0, v0, size in u (twice that in v: square in angle)
+    let (nodes, weights) = stats::gauss_legendre(4);
+    let rule = |cells: &[Cell]| -> Vec<f64> {
+        let mut dirs = Vec::new();
+        let mut w = Vec::new();
+        for &(u0, v0, du) in cells {
+            let dv = 2.0 * du;
+            for (y, wy) in nodes.iter().zip(&weights) {
+                let v = v0 + y * dv;
+                for (x, wx) in nodes.iter().zip(&weights) {
+                    dirs.push(dir_from_uv(Vec2::new((u0 + x * du) as f32, v as f32)));
+                    w.push(
+                        wx * wy * du * dv * equirect::TWO_PI_SQ * (std::f64::consts::PI * v).sin(),
+                    );
+                }
+            }
+        }
+        let pdf = s.pdf(&dirs).unwrap();
+        let k = nodes.len() * nodes.len();
+        (0..cells.len())
+            .map(|c| (c * k..(c + 1) * k).map(|i| pdf[i] as f64 * w[i]).sum())
+            .collect()
+    };
+    let n0 = 32;
+    let mut cells: Vec<Cell> = (0..n0 / 2)
+        .flat_map(|i| {
+            (0..n0).map(move |j| {
+                (
+                    j as f64 / n0 as f64,
+                    i as f64 * 2.0 / n0 as f64,
+                    1.0 / n0 as f64,
+                )
+            })
+        })
+        .collect();
+    let mut values = rule(&cells);
+    let mut total = 0.0;
+    for level in 0..=levels {
+        let children: Vec<Cell> = cells
+            .iter()
+            .flat_map(|&(u0, v0, du)| {
+                let h = du / 2.0;
+                let hv = 2.0 * h;
+                [
+                    (u0, v0, h),
+                    (u0 + h, v0, h),
+                    (u0, v0 + hv, h),
+                    (u0 + h, v0 + hv, h),
+                ]
+            })
+            .collect();
+        let fine = rule(&children);
+        let (mut next, mut next_values) = (Vec::new(), Vec::new());
+        for (c, cell) in cells.iter().enumerate() {
+            let f: f64 = fine[4 * c..4 * c + 4].iter().sum();
+            let area = 2.0 * cell.2 * cell.2;
+            if (f - values[c]).abs() <= tol * area || level == levels {
+                total += f;
+            } else {
+                next.extend_from_slice(&children[4 * c..4 * c + 4]);
+                next_values.extend_from_slice(&fine[4 * c..4 * c + 4]);
+            }
+        }
+        cells = next;
+        values = next_values;
+        if cells.is_empty() {
+            break;
+        }
+    }
+    total
+}
+
 #[test]
 fn pdf_integrates_to_one_over_the_sphere() {
+    // The fixture's density is smooth: the uniform-grid rule of stats suffices.
+    let f = NeuralSampler::new(fixture());
+    let total = stats::integrate_pdf_over_sphere(&f, 64, 32, 4).unwrap();
+    assert!((total - 1.0).abs() <= 1e-4, "fixture: integral {total}");
     for m in all_models() {
         let s = NeuralSampler::new(m.clone());
-        let total = stats::integrate_pdf_over_sphere(&s, 128, 64, 4).unwrap();
+        let total = adaptive_integral(&s, 3e-3, 6);
         assert!(
             (total - 1.0).abs() <= 1e-3,
             "{}: integral {total}",
@@ -200,9 +283,12 @@ fn chi_square_of_samples_against_the_pdf() {
             rows: 16,
             samples: 100_000,
             seed: 5,
+            // The expected counts of the cells at the sun need a fine rule.
+            quad: stats::Quadrature { sub: 8, order: 3 },
             ..Default::default()
         };
         let r = stats::chi2_test(&s, &cfg).unwrap();
+        eprintln!("{}: {r}", m.dir().display());
         assert!(r.passes(0.01, models.len()), "{}: {r}", m.dir().display());
         assert!(
             (r.pdf_integral - 1.0).abs() < 1e-3,

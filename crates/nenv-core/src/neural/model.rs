@@ -26,9 +26,11 @@ const CHUNK: usize = 4096;
 /// A flow's density on the square need not match across its edges (`u = 0` and `u = 1` are the
 /// same meridian, the model's seam; `v = 0` or `1` is a pole, where `u` is lost). A direction on
 /// the seam or a pole would map back, in `pdf`, to either side, and get either density. Kept this
-/// far inside, the direction maps back (within f32 rounding, about 1e-7) to the side it came from,
-/// so the density `sample` reports is the one `pdf` gives. Samples move by at most 5e-7 in `u` or
-/// `v`; `sin(theta)` stays above 1.4e-6, beyond [`crate::equirect::SIN_THETA_MIN`].
+/// far inside, the direction maps back (within f32 rounding, about 1e-7) to the side it came from.
+/// Samples move by at most 5e-7 in `u` or `v`, and those that moved report the density `pdf` gives
+/// at their direction (a trained flow's log-density can change by 1e3 per unit of `u`, so the
+/// flow's value at the edge would be off by up to 5e-4). `sin(theta)` stays above 1.4e-6, beyond
+/// [`crate::equirect::SIN_THETA_MIN`].
 pub const EDGE_MARGIN: f32 = 1.0 / (1u32 << 21) as f32;
 
 /// Options for [`NeuralModel::load_with`].
@@ -584,12 +586,25 @@ impl EnvSampler for NeuralSampler {
                 x.clamp(EDGE_MARGIN, 1.0 - EDGE_MARGIN)
             }
         };
-        for (m, &l) in uv.chunks_exact(2).zip(&lp) {
+        let mut moved = Vec::new();
+        for (i, (m, &l)) in uv.chunks_exact(2).zip(&lp).enumerate() {
             let um = keep_inside(m[0], EDGE_MARGIN);
             let vm = keep_inside(m[1], 0.5);
+            if um != m[0] || vm != m[1] {
+                moved.push(i);
+            }
             let d = dir_from_uv(Vec2::new(to_world_u(um, off), vm));
             dirs.push(d);
             pdf.push(pdf_omega_from_uv(density(l), sin_theta(d)));
+        }
+        // A sample moved inside the margin (rare: z on the square's edge, or a flow that maps
+        // onto the edge) takes its density from `pdf` at its direction, where a steep flow may
+        // differ from the density at the edge by more than rounding.
+        if !moved.is_empty() {
+            let at: Vec<Vec3> = moved.iter().map(|&i| dirs[i]).collect();
+            for (&i, p) in moved.iter().zip(self.pdf(&at)?) {
+                pdf[i] = p;
+            }
         }
         Ok(Samples { dirs, pdf })
     }
