@@ -32,6 +32,8 @@ enum Command {
     Pdf(cmd::pdf::PdfArgs),
     /// Train a NEnv model (flow + SIREN) for one map and export it as ONNX.
     Train(cmd::train::Args),
+    /// Render a scene file (meshes lit by an environment map) to EXR and PNG.
+    Render(cmd::render::RenderArgs),
 }
 
 fn main() {
@@ -81,5 +83,6 @@ fn run(cli: Cli) -> Result<()> {
         Command::Sample(args) => cmd::sample::run(&args),
         Command::Pdf(args) => cmd::pdf::run(&args),
         Command::Train(args) => cmd::train::run(args),
+        Command::Render(args) => cmd::render::run(args),
     }
 }

@@ -5,6 +5,7 @@ pub mod info;
 pub mod model_info;
 pub mod pdf;
 pub mod prepare;
+pub mod render;
 pub mod sample;
 pub mod sampler;
 pub mod train;
