@@ -33,8 +33,8 @@ struct Children {
 
 /// Importance sampling of a map by hierarchical warping, coarse to fine.
 ///
-/// At each level the sample's `x` chooses the left or right pair of children by their sums and is
-/// rescaled to `[0, 1]`; then `y` chooses the top or bottom child of that pair and is rescaled. At
+/// At each level the sample's `y` chooses the top or bottom row of children by their sums and is
+/// rescaled to `[0, 1]`; then `x` chooses the left or right child in that row and is rescaled. At
 /// the finest level what is left of the sample is the offset inside the pixel. The pyramid is
 /// built over the map padded with zero weight to powers of two on each side.
 #[derive(Clone, Debug)]
@@ -159,23 +159,24 @@ impl Hierarchical2D {
         let (mut x, mut y) = (0usize, 0usize);
         for l in (0..self.levels.len() - 1).rev() {
             let c = self.children(l, x, y);
-            let left = c.v[0][0] + c.v[1][0];
-            let right = c.v[0][1] + c.v[1][1];
-            let s = left + right;
-            let dx = if right > 0.0 && (left <= 0.0 || sx * s >= left) {
-                sx = ((sx * s - left) / right).clamp(0.0, 1.0);
-                1
-            } else {
-                sx = (sx * s / left).clamp(0.0, 1.0);
-                0
-            };
-            let (top, bottom) = (c.v[0][dx], c.v[1][dx]);
+            // Row first (by the sums of the two rows of children), then the column in that row.
+            let top = c.v[0][0] + c.v[0][1];
+            let bottom = c.v[1][0] + c.v[1][1];
             let s = top + bottom;
             let dy = if bottom > 0.0 && (top <= 0.0 || sy * s >= top) {
                 sy = ((sy * s - top) / bottom).clamp(0.0, 1.0);
                 1
             } else {
                 sy = (sy * s / top).clamp(0.0, 1.0);
+                0
+            };
+            let (left, right) = (c.v[dy][0], c.v[dy][1]);
+            let s = left + right;
+            let dx = if right > 0.0 && (left <= 0.0 || sx * s >= left) {
+                sx = ((sx * s - left) / right).clamp(0.0, 1.0);
+                1
+            } else {
+                sx = (sx * s / left).clamp(0.0, 1.0);
                 0
             };
             x = c.x0 + dx;
@@ -206,23 +207,24 @@ impl Hierarchical2D {
             let c = self.children(l, px, py);
             let (dx, dy) = (x - c.x0, y - c.y0);
             debug_assert!((dx == 0 || c.split_x) && (dy == 0 || c.split_y));
-            let (top, bottom) = (c.v[0][dx], c.v[1][dx]);
-            let s = top + bottom;
-            if s > 0.0 {
-                sy = if dy == 0 {
-                    sy * top / s
-                } else {
-                    (top + sy * bottom) / s
-                };
-            }
-            let left = c.v[0][0] + c.v[1][0];
-            let right = c.v[0][1] + c.v[1][1];
+            // Undo the column choice inside row dy, then the row choice.
+            let (left, right) = (c.v[dy][0], c.v[dy][1]);
             let s = left + right;
             if s > 0.0 {
                 sx = if dx == 0 {
                     sx * left / s
                 } else {
                     (left + sx * right) / s
+                };
+            }
+            let top = c.v[0][0] + c.v[0][1];
+            let bottom = c.v[1][0] + c.v[1][1];
+            let s = top + bottom;
+            if s > 0.0 {
+                sy = if dy == 0 {
+                    sy * top / s
+                } else {
+                    (top + sy * bottom) / s
                 };
             }
             x = px;

@@ -20,14 +20,19 @@
 //! | build | one pass of prefix sums: `O(W H)`, the cheapest | one pass per pyramid level: `O(W H)` too, about 4/3 of the work plus the padding |
 //! | sample | two binary searches, `O(log W + log H)`, each over a contiguous f64 array | `log2(max(W, H))` levels, each 4 loads and 2 divisions; no search |
 //! | pdf | one table lookup (same for both) | one table lookup |
-//! | warp | continuous inside a row, but torn at every row boundary: two points of the unit square that are neighbours across a row boundary in `u.y` land at unrelated `phi` in the two rows (the conditional CDFs differ), and `u.x` controls only `phi`, so 2D stratification is kept only along rows | continuous inside each quadrant of each level; the tears follow the quadtree, and a stratified or low-discrepancy point set stays well spread in *both* axes (each quadrant receives a sub-square of the unit square), which is why it lowers variance with QMC samplers |
+//! | warp | continuous inside a row, torn at every row boundary (neighbouring rows have different conditional CDFs); `u.y` alone sets theta through one smooth monotone 1D map, so stratification in `u.y` becomes stratification in theta | continuous inside each cell of each level, torn along the quadtree's split lines at every scale; theta and phi each depend on bits of both `u.x` and `u.y` |
 //! | invert | yes: exact bijection (up to the boundary rule below) | yes: exact bijection (up to the boundary rule below) |
+//! | measured (README "Benchmarks"; 1k map, per CPU-second of one thread) | about 5 M samples/s | about 4 M samples/s |
+//! | measured error with jittered points (`--bin stratification`) | reference | 1.3x to 2.4x the RMS error of `pc` |
 //!
 //! Which one to pick:
-//! - For independent random samples the two give the same variance (same density). Pick `pc`: it is
-//!   simpler, smaller and builds fastest.
-//! - With stratified, Sobol or other low-discrepancy samples, or when you warp neighbouring samples
-//!   (Metropolis mutations, sample reuse) and want nearby points to stay nearby, pick `hier`.
+//! - Pick `pc`. For independent random points both give the same variance (same density, measured
+//!   within a few percent); with jittered (stratified) points `pc` gave 1.3x to 2.4x lower RMS error
+//!   for cosine-weighted irradiance on the shipped sky map, and it is smaller and samples faster.
+//! - `hier` is the second exact reference: the same density through a different warp, to check that
+//!   a result does not depend on the warp, and the method Mitsuba 3 recommends for structured
+//!   (Sobol, Halton) point sets, which we have not measured. Its row-then-column order at each level
+//!   follows Mitsuba 3; the column-then-row order measured worse still (1.5x to 3x).
 //! - Both invert exactly, so either can back primary-sample-space methods.
 //!
 //! # Size handling of `Hierarchical2D`
