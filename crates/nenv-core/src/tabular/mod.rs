@@ -22,7 +22,7 @@
 //! | pdf | one table lookup (same for both) | one table lookup |
 //! | warp | continuous inside a row, torn at every row boundary (neighbouring rows have different conditional CDFs); `u.y` alone sets theta through one smooth monotone 1D map, so stratification in `u.y` becomes stratification in theta | continuous inside each cell of each level, torn along the quadtree's split lines at every scale; theta and phi each depend on bits of both `u.x` and `u.y` |
 //! | invert | yes: exact bijection (up to the boundary rule below) | yes: exact bijection (up to the boundary rule below) |
-//! | measured (README "Benchmarks"; 1k map, per CPU-second of one thread) | about 5 M samples/s | about 4 M samples/s |
+//! | measured (README "Benchmarks"; 1k map, per CPU-second of one thread) | 4 to 5 M samples/s | 3 to 3.5 M samples/s |
 //! | measured error with jittered points (`--bin stratification`) | reference | 1.3x to 2.4x the RMS error of `pc` |
 //!
 //! Which one to pick:
