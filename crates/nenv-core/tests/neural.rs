@@ -13,9 +13,7 @@
 use glam::{Vec2, Vec3};
 use nenv_core::equirect::{self, dir_from_uv, to_model_u, uv_from_dir};
 use nenv_core::neural::runtime::{self, find_library_from, LibrarySource};
-use nenv_core::neural::{
-    ExecutionProvider, LoadOptions, NeuralModel, NeuralRadiance, NeuralSampler,
-};
+use nenv_core::neural::{NeuralModel, NeuralRadiance, NeuralSampler};
 use nenv_core::{stats, EnvRadiance, EnvSampler};
 use rand::{Rng, SeedableRng};
 use std::path::{Path, PathBuf};
@@ -502,18 +500,32 @@ fn broken_folders_give_errors_naming_the_file() {
     );
 }
 
-#[cfg(not(feature = "cuda"))]
 #[test]
-fn cuda_without_the_feature_is_a_clear_error() {
+fn cuda_is_used_or_refused_clearly() {
+    use nenv_core::neural::{ExecutionProvider, LoadOptions};
     fixture();
     let opts = LoadOptions {
         provider: ExecutionProvider::Cuda { device_id: 0 },
         ..Default::default()
     };
-    let e = NeuralModel::load_with(fixture_dir(), &opts)
-        .unwrap_err()
-        .to_string();
-    assert!(e.contains("cuda") && e.contains("flow_sample.onnx"), "{e}");
+    match NeuralModel::load_with(fixture_dir(), &opts) {
+        // Built with `cuda`, a GPU and an ONNX Runtime with CUDA: the same densities.
+        Ok(m) => {
+            let dirs = [Vec3::Y, Vec3::X, Vec3::new(0.3, -0.2, 0.9)];
+            let a = NeuralSampler::new(Arc::new(m)).pdf(&dirs).unwrap();
+            let b = NeuralSampler::new(fixture()).pdf(&dirs).unwrap();
+            for (x, y) in a.iter().zip(&b) {
+                assert!((x - y).abs() <= 1e-5 * y, "{x} vs {y}");
+            }
+        }
+        Err(e) => {
+            let e = e.to_string();
+            assert!(e.contains("flow_sample.onnx"), "{e}");
+            if cfg!(not(feature = "cuda")) {
+                assert!(e.contains("`cuda` feature"), "{e}");
+            }
+        }
+    }
 }
 
 #[test]

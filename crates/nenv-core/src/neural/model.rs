@@ -8,6 +8,7 @@ use crate::equirect::{
 use crate::sampler::{EnvRadiance, EnvSampler, Samples};
 use crate::{NenvError, Result};
 use glam::{Vec2, Vec3};
+use ort::session::builder::GraphOptimizationLevel;
 use ort::session::Session;
 use ort::value::{TensorElementType, TensorRef, ValueType};
 use rayon::prelude::*;
@@ -113,6 +114,7 @@ impl Graph {
         let rt = OrtRuntime::global()?;
         let make = || -> ort::Result<Session> {
             let mut b = Session::builder(rt.environment())?
+                .with_optimization_level(GraphOptimizationLevel::All)?
                 .with_intra_threads(1)?
                 .with_inter_threads(1)?;
             b = add_provider(b, self.provider)?;
