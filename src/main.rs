@@ -30,6 +30,10 @@ enum Command {
     Sample(cmd::sample::SampleArgs),
     /// Solid-angle density of a sampler at given directions or as an equirect picture.
     Pdf(cmd::pdf::PdfArgs),
+    /// Train a NEnv model (flow + SIREN) for one map and export it as ONNX.
+    Train(cmd::train::Args),
+    /// Render a scene file (meshes lit by an environment map) to EXR and PNG.
+    Render(cmd::render::RenderArgs),
 }
 
 fn main() {
@@ -78,5 +82,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Prepare(args) => cmd::prepare::run(args),
         Command::Sample(args) => cmd::sample::run(&args),
         Command::Pdf(args) => cmd::pdf::run(&args),
+        Command::Train(args) => cmd::train::run(args),
+        Command::Render(args) => cmd::render::run(args),
     }
 }
