@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# The main job on the shipped assets: describe a map and draw its sampling density.
+# The main job on the shipped assets: describe a map, draw its sampling density, and render the
+# default scene with every sampler.
 # Writes its pictures to out/.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -10,3 +11,12 @@ cargo build --release --quiet
 mkdir -p out
 ./target/release/nenv conventions
 ./target/release/nenv info assets/envmaps/noon_grass_1k.hdr
+# Path tracing (assets/scenes/default.toml: two Spots on a floor lit by noon_grass): the same scene
+# with each sampler; the neural model (sampler and radiance) at fewer samples, as it is slower on a CPU.
+for s in pc hier; do
+  ./target/release/nenv render assets/scenes/default.toml --sampler "$s" --out "out/default_$s"
+done
+./target/release/nenv render assets/scenes/default.toml --sampler neural --radiance image --spp 16 \
+  --out out/default_neural_image
+./target/release/nenv render assets/scenes/default.toml --sampler neural --radiance neural --spp 16 \
+  --out out/default_neural

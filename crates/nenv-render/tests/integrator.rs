@@ -281,3 +281,55 @@ fn white_furnace_neural_sampler() {
         assert_white_furnace(Box::new(sampler), &white_sphere(), 8192);
     }
 }
+
+/// A tabular sampler and the image it was built from, rotated: MIS, light-only and BSDF-only
+/// renders agree only if samples, densities and radiance are all turned the same way (MIS weights
+/// sum to one only if `pdf` describes the density `sample` draws from).
+#[test]
+fn rotated_map_light_and_bsdf_agree() {
+    use nenv_core::lookup::{Filter, ImageRadiance};
+    use nenv_core::tabular::{build, TabularKind};
+    // A bright blob on a dim sphere: nearly all light comes from one small region.
+    let map = nenv_core::EnvMap::from_fn(64, 32, |r, c| {
+        let (u, v) = ((c as f32 + 0.5) / 64.0, (r as f32 + 0.5) / 32.0);
+        let b = 0.02 + 300.0 * (-((u - 0.3).powi(2) + (v - 0.3).powi(2)) / 0.004).exp();
+        [b, b, b]
+    })
+    .unwrap();
+    let mean_of = |strategy: Strategy| {
+        let means: Vec<f64> = (0..8)
+            .map(|seed| {
+                let env = Environment::new(
+                    build(TabularKind::Pc, &map),
+                    Box::new(ImageRadiance::new(map.clone(), Filter::Nearest)),
+                )
+                .with_rotation_deg(160.0);
+                let meshes = [sphere(
+                    Vec3::ZERO,
+                    1.0,
+                    3,
+                    Material::Diffuse {
+                        albedo: Vec3::splat(0.8),
+                    },
+                )];
+                let mut st = settings(16, strategy, seed, 0);
+                st.max_depth = 1;
+                let cam = Camera::new(Vec3::new(0.0, 0.0, 4.0), Vec3::ZERO, Vec3::Y, 25.0, 12, 12);
+                let scene = Scene::new(cam, &meshes, env, st);
+                render(&scene).unwrap().0.mean().iter().sum::<f64>() / 3.0
+            })
+            .collect();
+        let m = means.iter().sum::<f64>() / 8.0;
+        let var = means.iter().map(|x| (x - m).powi(2)).sum::<f64>() / 7.0;
+        (m, (var / 8.0).sqrt())
+    };
+    let (mb, eb) = mean_of(Strategy::Bsdf);
+    for s in [Strategy::Mis, Strategy::Light] {
+        let (m, e) = mean_of(s);
+        let se = (e * e + eb * eb).sqrt();
+        assert!(
+            (m - mb).abs() < 4.0 * se,
+            "{s:?} {m} +- {e}, bsdf {mb} +- {eb}"
+        );
+    }
+}
