@@ -213,27 +213,38 @@ pub fn version_from_file_name(name: &str) -> Option<(u32, u32, u32)> {
 /// Checks that `path` looks like an ONNX Runtime library of a version this build can use,
 /// without loading it.
 pub fn check_library(path: &Path, source: LibrarySource) -> Result<RuntimeLibrary> {
+    let runtime_error =
+        |path: &Path, cause: String| runtime_error(path, format!("{cause} (from {source})"));
     let meta = std::fs::metadata(path)
         .map_err(|e| runtime_error(path, format!("cannot read the ONNX Runtime library: {e}")))?;
     if !meta.is_file() {
         return Err(runtime_error(
             path,
-            "not a file (expected the ONNX Runtime shared library)",
+            "not a file (expected the ONNX Runtime shared library)".into(),
         ));
     }
-    let abs = std::fs::canonicalize(path).map_err(|e| runtime_error(path, e))?;
+    let abs = std::fs::canonicalize(path).map_err(|e| runtime_error(path, e.to_string()))?;
     let mut magic = [0u8; 4];
     let n = std::fs::File::open(&abs)
         .and_then(|mut f| f.read(&mut magic))
-        .map_err(|e| runtime_error(path, e))?;
+        .map_err(|e| runtime_error(path, e.to_string()))?;
     if !looks_like_shared_library(&magic[..n]) {
-        return Err(runtime_error(path, "not a shared library of this platform"));
+        return Err(runtime_error(
+            path,
+            "not a shared library of this platform".into(),
+        ));
     }
     let name = abs
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default();
-    let version = version_from_file_name(&name);
+    // Only ONNX Runtime's own names say its version; any other name is left to the check of the
+    // version the library reports once loaded.
+    let version = if name.contains("onnxruntime") {
+        version_from_file_name(&name)
+    } else {
+        None
+    };
     if let Some((major, minor, patch)) = version {
         if major != 1 || minor < ort::MINOR_VERSION {
             return Err(runtime_error(
