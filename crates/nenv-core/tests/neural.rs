@@ -298,7 +298,12 @@ fn chi_square_of_samples_against_the_pdf() {
 
 #[test]
 fn extremes_give_finite_densities() {
-    let m = fixture();
+    for m in all_models() {
+        extremes_of(m);
+    }
+}
+
+fn extremes_of(m: Arc<NeuralModel>) {
     let s = NeuralSampler::new(m.clone());
     let one_m = 1.0 - f32::EPSILON / 2.0;
     let edge = [0.0, 1e-7, 0.5, one_m, 1.0];
