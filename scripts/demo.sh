@@ -11,6 +11,11 @@ cargo build --release --quiet
 mkdir -p out
 ./target/release/nenv conventions
 ./target/release/nenv info assets/envmaps/noon_grass_1k.hdr
+# The sampling density (solid angle) as a picture: linear EXR, and PNG on a log scale.
+./target/release/nenv pdf assets/envmaps/noon_grass_1k.hdr --sampler pc --res 1024x512 \
+  --out out/noon_grass_pdf.exr
+./target/release/nenv pdf assets/envmaps/noon_grass_1k.hdr --sampler pc --res 1024x512 \
+  --out out/noon_grass_pdf.png
 # Path tracing (assets/scenes/default.toml: two Spots on a floor lit by noon_grass): the same scene
 # with each sampler; the neural model (sampler and radiance) at fewer samples, as it is slower on a CPU.
 for s in pc hier; do

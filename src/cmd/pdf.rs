@@ -7,8 +7,10 @@
 //! - `--res WxH`: the density at the pixel centres of a `W x H` equirect image; writes `.exr`
 //!   (linear `pdf_omega` in all three channels), `.npy` (float32 `[H, W]`) or `.png`.
 //! - PNG: a grey log scale relative to the largest density: `grey = 1 + log10(pdf / max) / D`,
-//!   clamped to `[0, 1]`, with `D = --decades` (default 5): white is the peak, black is `D`
-//!   decades below it (and zero density). The grey level is what the 8-bit sRGB file stores.
+//!   clamped to `[0, 1]`: white is the peak, black is `D` decades below it (and zero density).
+//!   `D = --decades`, by default the span from the peak down to the 1st percentile of the positive
+//!   densities (at least 1), so that 99% of the picture shows structure whatever the dynamic range
+//!   (a sun at 1e5 times the sky included). The grey level is what the 8-bit sRGB file stores.
 
 use super::sampler::{parse_resolution, SamplerArgs};
 use anyhow::{bail, Result};
@@ -35,9 +37,10 @@ pub struct PdfArgs {
     /// Output: .npy; with --res also .exr (linear) or .png (log scale, see --decades).
     #[arg(long)]
     pub out: PathBuf,
-    /// PNG only: decades of density below the peak that the grey scale spans.
-    #[arg(long, default_value_t = 5.0)]
-    pub decades: f32,
+    /// PNG only: decades of density below the peak that the grey scale spans (default: down to
+    /// the 1st percentile of the positive densities).
+    #[arg(long)]
+    pub decades: Option<f32>,
 }
 
 /// Batch size of the calls to the sampler.
@@ -69,8 +72,10 @@ fn out_kind(path: &Path) -> Result<OutKind> {
 
 pub fn run(args: &PdfArgs) -> Result<()> {
     let kind = out_kind(&args.out)?;
-    if !(args.decades.is_finite() && args.decades > 0.0) {
-        bail!("--decades must be a positive number");
+    if let Some(d) = args.decades {
+        if !(d.is_finite() && d > 0.0) {
+            bail!("--decades must be a positive number");
+        }
     }
     // Read the inputs before the (slower) sampler build, so that bad input fails fast.
     let (dirs, image) = match (&args.dirs, &args.res) {
@@ -105,7 +110,8 @@ pub fn run(args: &PdfArgs) -> Result<()> {
             write_exr(&args.out, w, h, &rgb)?;
         }
         (OutKind::Png, Some((w, h))) => {
-            let rgb: Vec<[f32; 3]> = log_grey(&pdf, args.decades)
+            let decades = args.decades.unwrap_or_else(|| auto_decades(&pdf));
+            let rgb: Vec<[f32; 3]> = log_grey(&pdf, decades)
                 .into_iter()
                 .map(|g| [srgb_decode(g); 3])
                 .collect();
@@ -139,6 +145,22 @@ fn read_dirs(path: &Path) -> Result<Vec<Vec3>> {
         .collect())
 }
 
+/// Decades from the largest density down to the 1st percentile of the positive ones, at least 1.
+pub fn auto_decades(pdf: &[f32]) -> f32 {
+    let mut pos: Vec<f32> = pdf
+        .iter()
+        .copied()
+        .filter(|p| p.is_finite() && *p > 0.0)
+        .collect();
+    if pos.is_empty() {
+        return 1.0;
+    }
+    pos.sort_by(f32::total_cmp);
+    let low = pos[pos.len() / 100];
+    let high = pos[pos.len() - 1];
+    ((high as f64 / low as f64).log10() as f32).max(1.0)
+}
+
 /// Grey levels in `[0, 1]` of densities on a log scale spanning `decades` below the largest.
 pub fn log_grey(pdf: &[f32], decades: f32) -> Vec<f32> {
     let max = pdf
@@ -163,5 +185,25 @@ fn srgb_decode(g: f32) -> f32 {
         g / 12.92
     } else {
         ((g + 0.055) / 1.055).powf(2.4)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn grey_scale_spans_the_peak_to_the_first_percentile() {
+        let mut pdf = vec![1e-3f32; 200];
+        pdf.push(1.0);
+        pdf.push(0.0);
+        let d = auto_decades(&pdf);
+        assert!((d - 3.0).abs() < 1e-4, "{d}");
+        let g = log_grey(&pdf, d);
+        assert_eq!(g[200], 1.0);
+        assert_eq!(g[201], 0.0);
+        assert!(g[0].abs() < 1e-4);
+        assert_eq!(auto_decades(&[0.0, f32::NAN]), 1.0);
+        assert!((srgb_decode(0.5) - 0.214_041_14).abs() < 1e-6);
     }
 }
