@@ -70,9 +70,11 @@ impl EnvSampler for UniformSphere {
         let dirs = u
             .iter()
             .map(|p| {
-                let cos_t = (1.0 - 2.0 * p.y.clamp(0.0, 1.0) as f64).clamp(-1.0, 1.0);
+                // NaN counts as 0, like the tabular samplers; everything else is clamped.
+                let clean = |x: f32| if x.is_nan() { 0.0 } else { x.clamp(0.0, 1.0) };
+                let cos_t = (1.0 - 2.0 * clean(p.y) as f64).clamp(-1.0, 1.0);
                 let v = cos_t.acos() / std::f64::consts::PI;
-                dir_from_uv(Vec2::new(p.x, v as f32))
+                dir_from_uv(Vec2::new(clean(p.x), v as f32))
             })
             .collect();
         Ok(Samples {
@@ -85,7 +87,7 @@ impl EnvSampler for UniformSphere {
         Ok(dirs
             .iter()
             .map(|d| {
-                if d.is_finite() && d.length_squared() > 0.0 {
+                if d.is_finite() && *d != Vec3::ZERO {
                     INV_FOUR_PI
                 } else {
                     0.0
@@ -144,5 +146,15 @@ mod tests {
             s.pdf(&[Vec3::ZERO, Vec3::NAN, Vec3::X]).unwrap()[..2],
             [0.0, 0.0]
         );
+        // A tiny direction is still a direction (its squared length underflows to 0).
+        assert_eq!(
+            s.pdf(&[Vec3::new(0.0, 1e-30, 0.0)]).unwrap()[0],
+            INV_FOUR_PI
+        );
+        let nan = s.sample(&[Vec2::NAN, Vec2::new(f32::NAN, 0.5)]).unwrap();
+        assert!(nan
+            .dirs
+            .iter()
+            .all(|d| d.is_finite() && (d.length() - 1.0).abs() < 1e-6));
     }
 }
