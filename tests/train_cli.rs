@@ -34,7 +34,7 @@ fn train_writes_a_checked_model_folder() {
     let stderr = String::from_utf8_lossy(&o.stderr);
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "stdout: {stdout}\nstderr: {stderr}");
-    assert!(stdout.contains("golden vectors reproduced"), "{stdout}");
+    assert!(stdout.contains("golden values reproduced"), "{stdout}");
     for f in [
         "nenv.json",
         "flow_sample.onnx",

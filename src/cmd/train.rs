@@ -5,7 +5,7 @@
 //!    `PYTHONPATH=<repo>/train_py` (override the interpreter with `--python` or `NENV_PYTHON`).
 //! 3. Checks the exported folder from Rust: loads it with `NeuralModel::load` (manifest, files,
 //!    graph interfaces) and reproduces every golden vector in ONNX Runtime within the tolerance
-//!    the manifest states.
+//!    the manifest states (`NeuralModel::check_golden`).
 //!
 //! The prepared data is removed afterwards unless `--keep-prepared` is given.
 
@@ -145,111 +145,39 @@ pub fn run(args: Args) -> Result<()> {
     Ok(())
 }
 
-/// The tolerance of one output: `|got - want| <= abs + rel * |want|`.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Tolerance {
-    pub abs: f32,
-    pub rel: f32,
-}
-
-/// Tolerances the trainer wrote (`golden_tolerance` in nenv.json), or defaults a little looser
-/// than the trainer's own check.
-fn tolerance(raw: &serde_json::Value, key: &str, default: Tolerance) -> Tolerance {
-    let t = &raw["golden_tolerance"][key];
-    match (t["abs"].as_f64(), t["rel"].as_f64()) {
-        (Some(a), Some(r)) => Tolerance {
-            abs: a as f32,
-            rel: r as f32,
-        },
-        _ => default,
-    }
-}
-
-fn worst(got: &[f32], want: &[f32], tol: Tolerance) -> Option<(usize, f32)> {
-    let mut bad: Option<(usize, f32)> = None;
-    for (i, (&g, &w)) in got.iter().zip(want).enumerate() {
-        let err = (g - w).abs();
-        if !g.is_finite() || err > tol.abs + tol.rel * w.abs() {
-            let e = if g.is_finite() { err } else { f32::INFINITY };
-            if bad.is_none_or(|(_, b)| e > b) {
-                bad = Some((i, e));
-            }
-        }
-    }
-    bad
-}
-
-/// Loads a model folder and reproduces its golden vectors; returns a one-line summary.
+/// Loads a model folder and reproduces its golden vectors (`NeuralModel::check_golden`, with the
+/// tolerances the trainer wrote); returns a one-line summary.
 pub fn check_model(dir: &Path) -> Result<String> {
     let model = NeuralModel::load(dir)?;
     let manifest_path = dir.join("nenv.json");
-    let text = std::fs::read_to_string(&manifest_path)
-        .with_context(|| manifest_path.display().to_string())?;
-    let raw: serde_json::Value = serde_json::from_str(&text)
-        .with_context(|| format!("{}: not valid JSON", manifest_path.display()))?;
+    let checks = model.check_golden()?;
+    let outputs: Vec<&str> = checks.iter().map(|c| c.output.as_str()).collect();
+    for want in [
+        "flow_sample.uv",
+        "flow_sample.log_pdf_uv",
+        "flow_pdf.log_pdf_uv",
+        "radiance.rgb",
+    ] {
+        if !outputs.contains(&want) {
+            bail!("{}: no golden vectors for {want}", manifest_path.display());
+        }
+    }
+    if let Some(c) = checks.iter().find(|c| !c.passes()) {
+        bail!(
+            "{}: golden {} not reproduced by ONNX Runtime ({} of {} values off, largest difference {:.3e})",
+            manifest_path.display(),
+            c.output,
+            c.failures,
+            c.values,
+            c.max_abs_diff
+        );
+    }
+    let values: usize = checks.iter().map(|c| c.values).sum();
     let m = model.manifest();
-    let lp_tol = tolerance(
-        &raw,
-        "log_pdf_uv",
-        Tolerance {
-            abs: 1e-4,
-            rel: 1e-5,
-        },
-    );
-    let uv_tol = tolerance(
-        &raw,
-        "uv",
-        Tolerance {
-            abs: 1e-5,
-            rel: 0.0,
-        },
-    );
-    let rgb_tol = tolerance(
-        &raw,
-        "rgb",
-        Tolerance {
-            abs: 1e-5,
-            rel: 1e-4,
-        },
-    );
-    let fail = |what: &str, (i, e): (usize, f32)| -> anyhow::Error {
-        anyhow::anyhow!(
-            "{}: golden {what} not reproduced by ONNX Runtime (entry {i}, error {e:.3e})",
-            manifest_path.display()
-        )
-    };
-    let mut checked = 0;
-    let (Some(gs), Some(gp), Some(gr)) = (
-        &m.golden.flow_sample,
-        &m.golden.flow_pdf,
-        &m.golden.radiance,
-    ) else {
-        bail!("{}: golden vectors missing", manifest_path.display());
-    };
-    let (uv, lp) = model.flow_sample(&gs.z)?;
-    let flat = |v: &[[f32; 2]]| v.iter().flatten().copied().collect::<Vec<f32>>();
-    if let Some(b) = worst(&flat(&uv), &flat(&gs.uv), uv_tol) {
-        return Err(fail("flow_sample uv", b));
-    }
-    if let Some(b) = worst(&lp, &gs.log_pdf_uv, lp_tol) {
-        return Err(fail("flow_sample log_pdf_uv", b));
-    }
-    checked += gs.z.len();
-    let lp = model.flow_pdf(&gp.uv)?;
-    if let Some(b) = worst(&lp, &gp.log_pdf_uv, lp_tol) {
-        return Err(fail("flow_pdf log_pdf_uv", b));
-    }
-    checked += gp.uv.len();
-    let rgb = model.radiance(&gr.uv)?;
-    let f3 = |v: &[[f32; 3]]| v.iter().flatten().copied().collect::<Vec<f32>>();
-    if let Some(b) = worst(&f3(&rgb), &f3(&gr.rgb), rgb_tol) {
-        return Err(fail("radiance rgb", b));
-    }
-    checked += gr.uv.len();
     let metric = |k: &str| m.metrics[k].as_f64().unwrap_or(f64::NAN);
     let wall = |k: &str| m.training[k]["wall_s"].as_f64().unwrap_or(f64::NAN);
     Ok(format!(
-        "model {}: {checked} golden vectors reproduced; flow {:.0} s, radiance {:.0} s; \
+        "model {}: {values} golden values reproduced; flow {:.0} s, radiance {:.0} s; \
          KL(F||I) {:.4}, chi2 {:.4}, PSNR {:.2} dB",
         dir.display(),
         wall("flow"),
@@ -265,37 +193,25 @@ mod tests {
     use super::*;
 
     #[test]
-    fn worst_finds_the_largest_violation_and_non_finite_values() {
-        let tol = Tolerance {
-            abs: 1e-3,
-            rel: 0.0,
-        };
-        assert_eq!(worst(&[1.0, 2.0], &[1.0, 2.0005], tol), None);
-        assert_eq!(
-            worst(&[1.0, 2.1, 3.5], &[1.0, 2.0, 3.0], tol).map(|b| b.0),
-            Some(2)
-        );
-        assert_eq!(worst(&[f32::NAN], &[0.0], tol).map(|b| b.0), Some(0));
-    }
-
-    #[test]
-    fn tolerance_comes_from_the_manifest_or_defaults() {
-        let d = Tolerance { abs: 1.0, rel: 2.0 };
-        let v = serde_json::json!({"golden_tolerance": {"uv": {"abs": 0.5, "rel": 0.25}}});
-        assert_eq!(
-            tolerance(&v, "uv", d),
-            Tolerance {
-                abs: 0.5,
-                rel: 0.25
-            }
-        );
-        assert_eq!(tolerance(&v, "rgb", d), d);
-    }
-
-    #[test]
     fn shipped_tiny_model_passes_the_check() {
         let dir = repo_root().join("assets/models/noon_grass_1k-tiny");
         let report = check_model(&dir).expect("shipped model reproduces its golden vectors");
-        assert!(report.contains("golden vectors reproduced"), "{report}");
+        assert!(report.contains("golden values reproduced"), "{report}");
+    }
+
+    #[test]
+    fn a_tampered_golden_vector_is_caught() {
+        let src = repo_root().join("assets/models/noon_grass_1k-tiny");
+        let tmp = tempfile::tempdir().unwrap();
+        for f in ["flow_sample.onnx", "flow_pdf.onnx", "radiance.onnx"] {
+            std::fs::copy(src.join(f), tmp.path().join(f)).unwrap();
+        }
+        let mut m: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(src.join("nenv.json")).unwrap()).unwrap();
+        let v = m["golden"]["flow_pdf"]["log_pdf_uv"][3].as_f64().unwrap();
+        m["golden"]["flow_pdf"]["log_pdf_uv"][3] = serde_json::json!(v + 0.01);
+        std::fs::write(tmp.path().join("nenv.json"), m.to_string()).unwrap();
+        let err = check_model(tmp.path()).unwrap_err().to_string();
+        assert!(err.contains("flow_pdf.log_pdf_uv"), "{err}");
     }
 }

@@ -47,15 +47,18 @@ def _configs() -> dict[str, Config]:
             flow_train=TrainConfig(iterations=400, batch=2048, lr=3e-3, lr_halvings=2),
             siren=SirenConfig(hidden=48, layers=3),
             siren_train=TrainConfig(iterations=400, batch=2048, lr=1e-3, lr_halvings=2),
-            resolution=(64, 32),
+            resolution=(128, 64),
             notes="for tests and the shipped test models; seconds on a CPU",
         ),
         "fast": Config(
             name="fast",
-            flow=FlowConfig(couplings=2, hidden=64, blocks=2, bins=32),
-            flow_train=TrainConfig(iterations=2000, batch=8192, lr=2e-3, lr_halvings=3),
-            siren=SirenConfig(hidden=128, layers=3),
-            siren_train=TrainConfig(iterations=2000, batch=8192, lr=1e-3, lr_halvings=3),
+            # Chosen by measurement (docs/training.md): many small steps of a small flow beat fewer
+            # large ones on this CPU. Time-budgeted so a map takes about 5 minutes however loaded
+            # the machine is; `iterations` caps it on a faster one. The manifest records both.
+            flow=FlowConfig(couplings=2, hidden=64, blocks=2, bins=64),
+            flow_train=TrainConfig(iterations=20000, batch=1024, lr=2e-3, lr_halvings=3, time_budget_s=200.0),
+            siren=SirenConfig(hidden=96, layers=4),
+            siren_train=TrainConfig(iterations=20000, batch=4096, lr=1e-3, lr_halvings=3, time_budget_s=75.0),
             resolution=(256, 128),
             notes="best quality found for about 5 minutes of a 2-core CPU per map (docs/training.md)",
         ),

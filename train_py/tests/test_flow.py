@@ -56,7 +56,7 @@ def test_log_det_matches_autograd_jacobian():
 
     for i in range(0, 200, 20):
         jac = torch.autograd.functional.jacobian(lambda a: t(a.unsqueeze(0)).squeeze(0), uv[i])
-        assert abs(float(torch.log(torch.abs(torch.det(jac)))) - float(lp[i])) < 1e-8
+        assert abs(float(torch.log(torch.abs(torch.det(jac)))) - float(lp[i].detach())) < 1e-8
 
 
 def test_boundary_inputs_are_finite():

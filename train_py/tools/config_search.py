@@ -31,6 +31,10 @@ FLOW_VARIANTS = {
                                   "flow.fourier_features=4", "flow_train.batch=1024"],
     "h128-b128-batch2k": ["flow.hidden=128", "flow.blocks=2", "flow.bins=128", "flow_train.batch=2048"],
     "h256-b64-blocks1-batch1k": ["flow.hidden=256", "flow.blocks=1", "flow.bins=64", "flow_train.batch=1024"],
+    # second round, around the best of the first
+    "h64-b64-batch512": ["flow.hidden=64", "flow.blocks=2", "flow.bins=64", "flow_train.batch=512"],
+    "h64-b128-batch1k": ["flow.hidden=64", "flow.blocks=2", "flow.bins=128", "flow_train.batch=1024"],
+    "h64-b64-blocks1-batch1k": ["flow.hidden=64", "flow.blocks=1", "flow.bins=64", "flow_train.batch=1024"],
 }
 RADIANCE_VARIANTS = {
     "siren64x3-log": ["siren.hidden=64", "siren.layers=3", "siren.space=log"],
