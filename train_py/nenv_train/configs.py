@@ -69,7 +69,7 @@ def _configs() -> dict[str, Config]:
             siren=SirenConfig(hidden=512, layers=3),
             siren_train=TrainConfig(iterations=15000, batch=100000, lr=1e-4, lr_halvings=2),
             resolution=(1024, 512),
-            notes="the paper's recipe: a GPU recipe (about 15 s per flow step at batch 100k on this CPU)",
+            notes="the paper's recipe: a GPU recipe (24-32 s per flow step at batch 100k on this CPU, 1 thread)",
         ),
         "xl": Config(
             name="xl",
