@@ -7,7 +7,8 @@ cd "$root"
 bash scripts/setup.sh dev
 export ORT_DYLIB_PATH="$(cat .venv/ort-dylib-path)"
 cargo fmt --all --check
-cargo build --workspace --all-targets
+# Build every target (benchmarks too) in the test profile, so nothing is compiled twice.
+cargo test --workspace --all-targets --no-run
 cargo test --workspace
 if [ -n "$(ls train_py/tests/test_*.py 2>/dev/null)" ]; then
   .venv/bin/python -m pytest -q train_py/tests
