@@ -1,9 +1,8 @@
 //! Hierarchical sample warping over a MIP pyramid of the weights (Clarberg et al. 2005).
 //! See the module documentation of [`crate::tabular`] for the trade-offs and the boundary rules.
 
-use super::piecewise::fallback_sample;
-use super::{fallback_pdf, sanitize, usable_total, PixelTable};
-use crate::{EnvMap, EnvSampler, Result, Samples, UniformSphere};
+use super::{sanitize, usable_total, PixelTable};
+use crate::EnvMap;
 use glam::{Vec2, Vec3};
 
 /// One level of the pyramid: `w x h` cells, row-major sums of the weights below them.
@@ -234,42 +233,4 @@ impl Hierarchical2D {
     }
 }
 
-impl EnvSampler for Hierarchical2D {
-    fn name(&self) -> &str {
-        "hier"
-    }
-
-    fn sample(&self, u: &[Vec2]) -> Result<Samples> {
-        let Some(table) = &self.table else {
-            return fallback_sample(u);
-        };
-        let mut out = Samples {
-            dirs: Vec::with_capacity(u.len()),
-            pdf: Vec::with_capacity(u.len()),
-        };
-        for &p in u {
-            let (d, pdf) = self.sample_one(table, p);
-            out.dirs.push(d);
-            out.pdf.push(pdf);
-        }
-        Ok(out)
-    }
-
-    fn pdf(&self, dirs: &[Vec3]) -> Result<Vec<f32>> {
-        match &self.table {
-            Some(table) => Ok(dirs.iter().map(|&d| table.pdf(d)).collect()),
-            None => Ok(fallback_pdf(dirs)),
-        }
-    }
-
-    fn invert(&self, dirs: &[Vec3]) -> Result<Vec<Vec2>> {
-        match &self.table {
-            Some(table) => Ok(dirs.iter().map(|&d| self.invert_one(table, d)).collect()),
-            None => UniformSphere.invert(dirs),
-        }
-    }
-
-    fn is_invertible(&self) -> bool {
-        true
-    }
-}
+super::impl_env_sampler!(Hierarchical2D, "hier");

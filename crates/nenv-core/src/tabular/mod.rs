@@ -61,6 +61,54 @@
 //! - Maps whose weights sum to zero (or are not finite) use [`crate::UniformSphere`] instead;
 //!   `is_fallback()` says so.
 
+/// The `EnvSampler` impl shared by both tabular samplers: they differ only in their inherent
+/// `sample_one` / `invert_one` warps over a common [`PixelTable`], and in the fallback-free case
+/// everything else (batching, pdf lookup, uniform fallback) is the same.
+macro_rules! impl_env_sampler {
+    ($ty:ty, $name:literal) => {
+        impl crate::EnvSampler for $ty {
+            fn name(&self) -> &str {
+                $name
+            }
+
+            fn sample(&self, u: &[glam::Vec2]) -> crate::Result<crate::Samples> {
+                let Some(table) = &self.table else {
+                    return super::piecewise::fallback_sample(u);
+                };
+                let mut out = crate::Samples {
+                    dirs: Vec::with_capacity(u.len()),
+                    pdf: Vec::with_capacity(u.len()),
+                };
+                for &p in u {
+                    let (d, pdf) = self.sample_one(table, p);
+                    out.dirs.push(d);
+                    out.pdf.push(pdf);
+                }
+                Ok(out)
+            }
+
+            fn pdf(&self, dirs: &[glam::Vec3]) -> crate::Result<Vec<f32>> {
+                match &self.table {
+                    Some(table) => Ok(dirs.iter().map(|&d| table.pdf(d)).collect()),
+                    None => Ok(super::fallback_pdf(dirs)),
+                }
+            }
+
+            fn invert(&self, dirs: &[glam::Vec3]) -> crate::Result<Vec<glam::Vec2>> {
+                match &self.table {
+                    Some(table) => Ok(dirs.iter().map(|&d| self.invert_one(table, d)).collect()),
+                    None => crate::EnvSampler::invert(&crate::UniformSphere, dirs),
+                }
+            }
+
+            fn is_invertible(&self) -> bool {
+                true
+            }
+        }
+    };
+}
+pub(crate) use impl_env_sampler;
+
 mod hierarchical;
 mod piecewise;
 

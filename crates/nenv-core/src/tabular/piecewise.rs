@@ -1,7 +1,7 @@
 //! Piecewise-constant 2D distribution: a marginal CDF over rows and a conditional CDF per row.
 //! See the module documentation of [`crate::tabular`] for the trade-offs and the boundary rules.
 
-use super::{fallback_pdf, sanitize, usable_total, PixelTable};
+use super::{sanitize, usable_total, PixelTable};
 use crate::{EnvMap, EnvSampler, Result, Samples, UniformSphere};
 use glam::{Vec2, Vec3};
 
@@ -135,45 +135,7 @@ impl PiecewiseConstant2D {
     }
 }
 
-impl EnvSampler for PiecewiseConstant2D {
-    fn name(&self) -> &str {
-        "pc"
-    }
-
-    fn sample(&self, u: &[Vec2]) -> Result<Samples> {
-        let Some(table) = &self.table else {
-            return fallback_sample(u);
-        };
-        let mut out = Samples {
-            dirs: Vec::with_capacity(u.len()),
-            pdf: Vec::with_capacity(u.len()),
-        };
-        for &p in u {
-            let (d, pdf) = self.sample_one(table, p);
-            out.dirs.push(d);
-            out.pdf.push(pdf);
-        }
-        Ok(out)
-    }
-
-    fn pdf(&self, dirs: &[Vec3]) -> Result<Vec<f32>> {
-        match &self.table {
-            Some(table) => Ok(dirs.iter().map(|&d| table.pdf(d)).collect()),
-            None => Ok(fallback_pdf(dirs)),
-        }
-    }
-
-    fn invert(&self, dirs: &[Vec3]) -> Result<Vec<Vec2>> {
-        match &self.table {
-            Some(table) => Ok(dirs.iter().map(|&d| self.invert_one(table, d)).collect()),
-            None => UniformSphere.invert(dirs),
-        }
-    }
-
-    fn is_invertible(&self) -> bool {
-        true
-    }
-}
+super::impl_env_sampler!(PiecewiseConstant2D, "pc");
 
 /// Uniform sphere sampling of sanitized points (the fallback of both tabular samplers).
 pub(crate) fn fallback_sample(u: &[Vec2]) -> Result<Samples> {
