@@ -80,6 +80,17 @@ fn golden_vectors_reproduce() {
         );
         for c in &checks {
             assert!(c.values > 0 && c.passes(), "{name}: {c:?}");
+            // Whatever the manifest allows: positions to 1e-5, and densities to 1e-5 relative
+            // (|d log p| <= 1e-5 is a relative density error of at most 1e-5).
+            if c.output != "radiance.rgb" {
+                assert!(c.max_abs_diff <= 1e-5, "{name}: {c:?}");
+            }
+        }
+        // Radiance to 1e-5 relative (absolute below 1).
+        let g = m.manifest().golden.radiance.clone().unwrap();
+        let rgb = m.radiance(&g.uv).unwrap();
+        for (a, b) in rgb.as_flattened().iter().zip(g.rgb.as_flattened()) {
+            assert!(close(*a, *b, 1e-5), "{name}: radiance {a} vs {b}");
         }
     }
     // The fixture has no tolerance of its own: the default 1e-5 relative applies.
