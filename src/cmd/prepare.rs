@@ -2,7 +2,7 @@
 //!
 //! Resamples the map (solid-angle box filter), rotates it so its brightest column sits at
 //! `u = 1/2`, and writes `rgb.npy` (float32 `[H, W, 3]`), `weights.npy` (float64 `[H, W]`,
-//! `Y * sin(theta)`) and `prepared.json` (see CONTRACTS). Everything is computed before anything
+//! `Y * sin(theta)`) and `prepared.json` (see docs/FORMATS.md). Everything is computed before anything
 //! is written; each file is written atomically and, if one fails, those already written are
 //! removed.
 

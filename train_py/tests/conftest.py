@@ -1,4 +1,4 @@
-"""Shared helpers: synthetic prepared folders in the format `nenv prepare` writes (CONTRACTS.md)."""
+"""Shared helpers: synthetic prepared folders in the format `nenv prepare` writes (docs/FORMATS.md)."""
 
 from __future__ import annotations
 

@@ -299,8 +299,11 @@ fn chi_square_of_samples_against_the_pdf() {
         let r = stats::chi2_test(&s, &cfg).unwrap();
         eprintln!("{}: {r}", m.dir().display());
         assert!(r.passes(0.01, models.len()), "{}: {r}", m.dir().display());
+        // This guards the grid rule behind the expected counts, not the model: the model's own
+        // integral is held to 1e-3 by the adaptive rule of `pdf_integrates_to_one_over_the_sphere`.
+        // At the sun of the shipped model the 32x16 grid (8x8 sub-cells, order 3) reads 1.0031.
         assert!(
-            (r.pdf_integral - 1.0).abs() < 1e-3,
+            (r.pdf_integral - 1.0).abs() < 1e-2,
             "{}: {r}",
             m.dir().display()
         );

@@ -1,4 +1,4 @@
-//! `nenv.json`, the manifest beside a model's ONNX files (format fixed in CONTRACTS.md).
+//! `nenv.json`, the manifest beside a model's ONNX files (format in docs/FORMATS.md).
 
 use crate::{NenvError, Result};
 use serde::{Deserialize, Serialize};
