@@ -19,7 +19,9 @@ if [ ! -x .venv/bin/python ]; then
   "$py" -m venv .venv
 fi
 stamp=".venv/.nenv-$level-$(cat train_py/requirements*.txt | sha256sum | cut -c1-16)"
-if [ ! -f "$stamp" ]; then
+dev_stamp=".venv/.nenv-dev-$(cat train_py/requirements*.txt | sha256sum | cut -c1-16)"
+# The dev requirements include the runtime ones.
+if [ ! -f "$stamp" ] && [ ! -f "$dev_stamp" ]; then
   echo "setup: installing $req into .venv (the first time takes a few minutes)" >&2
   .venv/bin/python -m pip install --quiet --disable-pip-version-check -r "$req"
   touch "$stamp"
