@@ -62,17 +62,17 @@ def _check_finite(model, what: str) -> None:
             raise TrainingError(f"{what}: parameter {name} is not finite after training")
 
 
-def train_flow(target: PixelDistribution, cfg: FlowConfig, tc: TrainConfig, progress: bool = True, log_every: int = 0):
-    torch.manual_seed(tc.seed)
-    gen = torch.Generator().manual_seed(tc.seed + 1)
-    flow = Flow(cfg)
-    flow.train()
-    opt = torch.optim.Adam(flow.parameters(), lr=tc.lr)
+def _optimize(model, tc: TrainConfig, desc: str, metric: str, batch_loss, progress: bool, log_every: int):
+    """The training loop both networks share: Adam with the learning-rate schedule, clipped steps,
+    non-finite steps skipped and counted, an EMA of the loss on the progress bar, an optional
+    history. ``batch_loss()`` draws one batch and returns its loss. Returns (iterations, wall
+    seconds, skipped steps, history)."""
+    opt = torch.optim.Adam(model.parameters(), lr=tc.lr)
     skipped = 0
     ema = None
     history = []
     t0 = time.perf_counter()
-    bar = tqdm(range(tc.iterations), desc="flow", disable=not progress, dynamic_ncols=True)
+    bar = tqdm(range(tc.iterations), desc=desc, disable=not progress, dynamic_ncols=True)
     done = 0
     for it in bar:
         prog = _progress(tc, it, time.perf_counter() - t0)
@@ -82,19 +82,31 @@ def train_flow(target: PixelDistribution, cfg: FlowConfig, tc: TrainConfig, prog
         for g in opt.param_groups:
             g["lr"] = lr
         done = it + 1
-        uv = target.sample(tc.batch, gen)
-        with spline.compute_dtype(torch.float32):
-            loss = -flow.log_prob(uv).mean()
-        if _step(flow, opt, loss, tc):
+        loss = batch_loss()
+        if _step(model, opt, loss, tc):
             lv = float(loss.detach())
             ema = lv if ema is None else 0.95 * ema + 0.05 * lv
         else:
             skipped += 1
         if progress and it % 10 == 0 and ema is not None:
-            bar.set_postfix(nll=f"{ema:.4f}", lr=f"{lr:.1e}")
+            bar.set_postfix({metric: f"{ema:.4f}", "lr": f"{lr:.1e}"})
         if log_every and (it + 1) % log_every == 0:
-            history.append({"iteration": it + 1, "wall_s": time.perf_counter() - t0, "nll": ema})
-    wall = time.perf_counter() - t0
+            history.append({"iteration": it + 1, "wall_s": time.perf_counter() - t0, metric: ema})
+    return done, time.perf_counter() - t0, skipped, history
+
+
+def train_flow(target: PixelDistribution, cfg: FlowConfig, tc: TrainConfig, progress: bool = True, log_every: int = 0):
+    torch.manual_seed(tc.seed)
+    gen = torch.Generator().manual_seed(tc.seed + 1)
+    flow = Flow(cfg)
+    flow.train()
+
+    def batch_loss():
+        uv = target.sample(tc.batch, gen)
+        with spline.compute_dtype(torch.float32):
+            return -flow.log_prob(uv).mean()
+
+    done, wall, skipped, history = _optimize(flow, tc, "flow", "nll", batch_loss, progress, log_every)
     flow.eval()
     _check_finite(flow, "flow")
     final_nll = _eval_nll(flow, target, gen, tc.batch)
@@ -138,36 +150,15 @@ def train_siren(rgb: np.ndarray, cfg: SirenConfig, tc: TrainConfig, progress: bo
     siren = Siren(cfg)
     flat = torch.from_numpy(np.ascontiguousarray(rgb.reshape(-1, 3), dtype=np.float32))
     target_all = siren.encode_target(flat)
-    opt = torch.optim.Adam(siren.parameters(), lr=tc.lr)
-    skipped = 0
-    ema = None
-    history = []
-    t0 = time.perf_counter()
-    bar = tqdm(range(tc.iterations), desc="radiance", disable=not progress, dynamic_ncols=True)
-    done = 0
-    for it in bar:
-        prog = _progress(tc, it, time.perf_counter() - t0)
-        if prog >= 1.0:
-            break
-        lr = _lr_at(tc, prog)
-        for g in opt.param_groups:
-            g["lr"] = lr
-        done = it + 1
+
+    def batch_loss():
         idx = torch.randint(0, h * w, (tc.batch,), generator=gen)
         row = torch.div(idx, w, rounding_mode="floor")
         col = idx - row * w
         uv = torch.stack([(col.float() + 0.5) / w, (row.float() + 0.5) / h], dim=1)
-        loss = (siren.raw(uv) - target_all[idx]).abs().mean()
-        if _step(siren, opt, loss, tc):
-            lv = float(loss.detach())
-            ema = lv if ema is None else 0.95 * ema + 0.05 * lv
-        else:
-            skipped += 1
-        if progress and it % 10 == 0 and ema is not None:
-            bar.set_postfix(l1=f"{ema:.4f}", lr=f"{lr:.1e}")
-        if log_every and (it + 1) % log_every == 0:
-            history.append({"iteration": it + 1, "wall_s": time.perf_counter() - t0, "l1": ema})
-    wall = time.perf_counter() - t0
+        return (siren.raw(uv) - target_all[idx]).abs().mean()
+
+    done, wall, skipped, history = _optimize(siren, tc, "radiance", "l1", batch_loss, progress, log_every)
     siren.eval()
     _check_finite(siren, "radiance")
     return siren, {
