@@ -5,7 +5,6 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use nenv_core::io::{load_map, InvalidPolicy, LoadOptions};
 use nenv_core::summary::MapSummary;
 
 #[derive(clap::Args)]
@@ -24,17 +23,7 @@ pub fn run(args: Args) -> Result<()> {
     if args.map.is_dir() {
         return super::model_info::run(&args.map, args.json);
     }
-    let opts = LoadOptions {
-        invalid: if args.replace_invalid {
-            InvalidPolicy::ReplaceWithZero
-        } else {
-            InvalidPolicy::Error
-        },
-    };
-    let loaded = load_map(&args.map, &opts)?;
-    for w in loaded.warnings() {
-        eprintln!("warning: {}: {w}", args.map.display());
-    }
+    let loaded = super::load_map_for_cli(&args.map, args.replace_invalid)?;
     let s = MapSummary::of(&loaded.map);
     let rep = &loaded.report;
     let b = &s.brightest;

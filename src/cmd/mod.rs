@@ -28,3 +28,24 @@ impl std::str::FromStr for Resolution {
         Ok(Resolution(w, h))
     }
 }
+
+/// Loads a map for a command: invalid pixels are an error unless `replace_invalid`, in which case
+/// they become 0 and each replacement summary is printed as a warning naming the file.
+pub fn load_map_for_cli(
+    path: &std::path::Path,
+    replace_invalid: bool,
+) -> anyhow::Result<nenv_core::io::LoadedMap> {
+    use nenv_core::io::{load_map, InvalidPolicy, LoadOptions};
+    let opts = LoadOptions {
+        invalid: if replace_invalid {
+            InvalidPolicy::ReplaceWithZero
+        } else {
+            InvalidPolicy::Error
+        },
+    };
+    let loaded = load_map(path, &opts)?;
+    for w in loaded.warnings() {
+        eprintln!("warning: {}: {w}", path.display());
+    }
+    Ok(loaded)
+}

@@ -9,7 +9,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use nenv_core::io::{load_map, sha256_file, write_bytes, InvalidPolicy, LoadOptions};
+use nenv_core::io::{sha256_file, write_bytes};
 use nenv_core::npy::{write_npy_f32, write_npy_f64};
 use nenv_core::prepare::{resample_area, rotate_brightest_to_centre};
 
@@ -31,17 +31,7 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    let opts = LoadOptions {
-        invalid: if args.replace_invalid {
-            InvalidPolicy::ReplaceWithZero
-        } else {
-            InvalidPolicy::Error
-        },
-    };
-    let loaded = load_map(&args.map, &opts)?;
-    for w in loaded.warnings() {
-        eprintln!("warning: {}: {w}", args.map.display());
-    }
+    let loaded = super::load_map_for_cli(&args.map, args.replace_invalid)?;
     let sha = sha256_file(&args.map)?;
     let src = &loaded.map;
     let Resolution(w, h) = args.res;

@@ -6,7 +6,7 @@
 
 use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
-use nenv_core::io::{load_map, sha256_file, InvalidPolicy, LoadOptions};
+use nenv_core::io::sha256_file;
 use nenv_core::neural::NeuralSampler;
 use nenv_core::tabular::{Hierarchical2D, PiecewiseConstant2D};
 use nenv_core::EnvSampler;
@@ -47,17 +47,7 @@ impl SamplerArgs {
             (_, Some(_)) => anyhow::bail!("--model is only for --sampler neural"),
             _ => {}
         }
-        let opts = LoadOptions {
-            invalid: if self.replace_invalid {
-                InvalidPolicy::ReplaceWithZero
-            } else {
-                InvalidPolicy::Error
-            },
-        };
-        let loaded = load_map(map_path, &opts)?;
-        for w in loaded.warnings() {
-            eprintln!("warning: {}: {w}", map_path.display());
-        }
+        let loaded = super::load_map_for_cli(map_path, self.replace_invalid)?;
         let (sampler, fallback): (Box<dyn EnvSampler>, bool) = match self.sampler {
             SamplerKind::Pc => {
                 let s = PiecewiseConstant2D::new(&loaded.map);
