@@ -107,23 +107,27 @@ def _log_derivative(s, d0, d1, theta, one_m, den):
     return torch.log(torch.clamp(num, min=_TINY)) - 2.0 * torch.log(torch.clamp(den, min=_TINY))
 
 
-def rq_forward(x, raw_w, raw_h, raw_d, min_bin_width, min_bin_height, min_derivative):
-    """y = s(x) and log |dy/dx| for ``x`` of shape ``[N]`` in [0, 1] (clamped)."""
-    out_dtype = x.dtype
-    dt = torch.promote_types(_COMPUTE["dtype"], out_dtype)
-    x, raw_w, raw_h, raw_d = (t.to(dt) for t in (x, raw_w, raw_h, raw_d))
+def _bin_params(t, on_y, raw_w, raw_h, raw_d, min_bin_width, min_bin_height, min_derivative):
+    """The spline's bin that holds ``t`` (an x if not ``on_y``, else a y), in the compute dtype:
+    ``t`` clamped to [0, 1], and the bin's x0, width, y0, height, end derivatives and slope."""
+    dt = torch.promote_types(_COMPUTE["dtype"], t.dtype)
+    t, raw_w, raw_h, raw_d = (a.to(dt) for a in (t, raw_w, raw_h, raw_d))
     widths, xk, heights, yk, derivs = spline_params(
         raw_w, raw_h, raw_d, min_bin_width, min_bin_height, min_derivative
     )
-    x = torch.clamp(x, 0.0, 1.0)
-    idx = _bin_index(x, xk)
-    x0 = _gather(xk, idx)
+    t = torch.clamp(t, 0.0, 1.0)
+    idx = _bin_index(t, yk if on_y else xk)
     w = _gather(widths, idx)
-    y0 = _gather(yk, idx)
     h = _gather(heights, idx)
-    d0 = _gather(derivs, idx)
-    d1 = _gather(derivs, idx + 1)
-    s = h / w
+    return t, _gather(xk, idx), w, _gather(yk, idx), h, _gather(derivs, idx), _gather(derivs, idx + 1), h / w
+
+
+def rq_forward(x, raw_w, raw_h, raw_d, min_bin_width, min_bin_height, min_derivative):
+    """y = s(x) and log |dy/dx| for ``x`` of shape ``[N]`` in [0, 1] (clamped)."""
+    out_dtype = x.dtype
+    x, x0, w, y0, h, d0, d1, s = _bin_params(
+        x, False, raw_w, raw_h, raw_d, min_bin_width, min_bin_height, min_derivative
+    )
     theta = torch.clamp((x - x0) / w, 0.0, 1.0)
     one_m = 1.0 - theta
     t1m = theta * one_m
@@ -136,20 +140,9 @@ def rq_forward(x, raw_w, raw_h, raw_d, min_bin_width, min_bin_height, min_deriva
 def rq_inverse(y, raw_w, raw_h, raw_d, min_bin_width, min_bin_height, min_derivative):
     """x = s^-1(y) and log |dx/dy| for ``y`` of shape ``[N]`` in [0, 1] (clamped)."""
     out_dtype = y.dtype
-    dt = torch.promote_types(_COMPUTE["dtype"], out_dtype)
-    y, raw_w, raw_h, raw_d = (t.to(dt) for t in (y, raw_w, raw_h, raw_d))
-    widths, xk, heights, yk, derivs = spline_params(
-        raw_w, raw_h, raw_d, min_bin_width, min_bin_height, min_derivative
+    y, x0, w, y0, h, d0, d1, s = _bin_params(
+        y, True, raw_w, raw_h, raw_d, min_bin_width, min_bin_height, min_derivative
     )
-    y = torch.clamp(y, 0.0, 1.0)
-    idx = _bin_index(y, yk)
-    x0 = _gather(xk, idx)
-    w = _gather(widths, idx)
-    y0 = _gather(yk, idx)
-    h = _gather(heights, idx)
-    d0 = _gather(derivs, idx)
-    d1 = _gather(derivs, idx + 1)
-    s = h / w
     dy = y - y0
     dsum = d0 + d1 - 2.0 * s
     a = h * (s - d0) + dy * dsum
