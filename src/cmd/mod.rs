@@ -34,7 +34,7 @@ impl std::str::FromStr for Resolution {
 pub fn load_map_for_cli(
     path: &std::path::Path,
     replace_invalid: bool,
-) -> anyhow::Result<nenv_core::io::LoadedMap> {
+) -> nenv_core::Result<nenv_core::io::LoadedMap> {
     use nenv_core::io::{load_map, InvalidPolicy, LoadOptions};
     let opts = LoadOptions {
         invalid: if replace_invalid {

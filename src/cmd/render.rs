@@ -2,7 +2,7 @@
 
 use anyhow::Result;
 use clap::Args;
-use nenv_render::env::{RadianceKind, SamplerKind};
+use nenv_core::{RadianceKind, SamplerKind};
 use nenv_render::scene::SceneDesc;
 use nenv_render::{render, Scene, SceneOverrides, Strategy};
 use std::path::PathBuf;
@@ -15,11 +15,11 @@ pub struct RenderArgs {
     /// [default: out/<scene>_<sampler>_<radiance>].
     #[arg(long, short)]
     out: Option<PathBuf>,
-    /// Override the scene's sampler: pc, hier, neural, uniform.
-    #[arg(long)]
+    /// Override the scene's sampler.
+    #[arg(long, value_enum)]
     sampler: Option<SamplerKind>,
-    /// Override the scene's radiance: image, neural, constant.
-    #[arg(long)]
+    /// Override the scene's radiance.
+    #[arg(long, value_enum)]
     radiance: Option<RadianceKind>,
     /// Override samples per pixel.
     #[arg(long)]
@@ -71,7 +71,7 @@ pub fn run(args: RenderArgs) -> Result<()> {
             .file_stem()
             .map(|s| s.to_string_lossy().into_owned())
             .unwrap_or_else(|| "render".into());
-        PathBuf::from("out").join(format!("{stem}_{}_{}", sampler.as_str(), radiance.as_str()))
+        PathBuf::from("out").join(format!("{stem}_{}_{}", sampler.name(), radiance.name()))
     });
     let (image, stats) = render(&scene)?;
     let exr = prefix.with_extension("exr");
@@ -85,8 +85,8 @@ pub fn run(args: RenderArgs) -> Result<()> {
         image.width,
         image.height,
         scene.settings.spp,
-        sampler.as_str(),
-        radiance.as_str(),
+        sampler.name(),
+        radiance.name(),
         scene.geometry.triangle_count(),
         stats.threads
     );

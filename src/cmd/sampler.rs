@@ -1,33 +1,22 @@
 //! The `--sampler` choice shared by `nenv sample` and `nenv pdf`.
 //!
-//! One enum and one match: a new method is a new variant here, its arguments in [`SamplerArgs`],
-//! and one arm in [`SamplerArgs::build`]. `--sampler neural --model DIR` loads a trained model
-//! folder instead of building a table from the map.
+//! The methods are [`nenv_core::SamplerKind`], built by [`nenv_core::build_sampler`]: a new method
+//! needs nothing here. This module only says where the inputs come from on the command line: the
+//! map argument (loaded with the `--replace-invalid` policy) and `--model DIR`.
 
 use anyhow::{Context, Result};
-use clap::{Args, ValueEnum};
+use clap::Args;
 use nenv_core::io::sha256_file;
-use nenv_core::neural::NeuralSampler;
-use nenv_core::tabular::{Hierarchical2D, PiecewiseConstant2D};
-use nenv_core::EnvSampler;
+use nenv_core::neural::NeuralModel;
+use nenv_core::{build_sampler, EnvMap, EnvSampler, Inputs, NenvError, SamplerKind};
 use std::path::{Path, PathBuf};
-
-/// The sampling methods the command line offers.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-pub enum SamplerKind {
-    /// Piecewise-constant 2D (marginal over rows, conditional per row).
-    Pc,
-    /// Hierarchical warping over a MIP pyramid of the weights.
-    Hier,
-    /// A trained NEnv flow (`--model DIR`), run through ONNX Runtime.
-    Neural,
-}
+use std::sync::{Arc, OnceLock};
 
 /// Arguments that choose and build a sampler for a map.
 #[derive(Args, Debug)]
 pub struct SamplerArgs {
     /// Sampling method.
-    #[arg(long, value_enum, default_value = "pc")]
+    #[arg(long, value_enum, default_value_t = SamplerKind::Pc)]
     pub sampler: SamplerKind,
     /// Replace NaN, infinite and negative pixels by 0 (with a warning) instead of failing.
     #[arg(long)]
@@ -38,30 +27,21 @@ pub struct SamplerArgs {
 }
 
 impl SamplerArgs {
-    /// Loads the map and builds the chosen sampler. Warnings (replaced pixels, a map without
-    /// energy sampled uniformly) go to stderr.
+    /// Builds the chosen sampler for the map. Warnings (replaced pixels, a map without energy
+    /// sampled uniformly, a model trained on another file) go to stderr.
     pub fn build(&self, map_path: &Path) -> Result<Box<dyn EnvSampler>> {
-        match (self.sampler, &self.model) {
-            (SamplerKind::Neural, Some(dir)) => return build_neural(map_path, dir),
-            (SamplerKind::Neural, None) => anyhow::bail!("--sampler neural needs --model DIR"),
-            (_, Some(_)) => anyhow::bail!("--model is only for --sampler neural"),
-            _ => {}
-        }
-        let loaded = super::load_map_for_cli(map_path, self.replace_invalid)?;
-        let (sampler, fallback): (Box<dyn EnvSampler>, bool) = match self.sampler {
-            SamplerKind::Pc => {
-                let s = PiecewiseConstant2D::new(&loaded.map);
-                let f = s.is_fallback();
-                (Box::new(s), f)
-            }
-            SamplerKind::Hier => {
-                let s = Hierarchical2D::new(&loaded.map);
-                let f = s.is_fallback();
-                (Box::new(s), f)
-            }
-            SamplerKind::Neural => unreachable!("handled above"),
+        let inputs = CliInputs {
+            args: self,
+            map_path,
+            model_used: OnceLock::new(),
         };
-        if fallback {
+        let sampler = build_sampler(self.sampler, &inputs)?;
+        if self.model.is_some() && inputs.model_used.get().is_none() {
+            anyhow::bail!(
+                "--model is only for samplers that use a trained model (--sampler neural)"
+            );
+        }
+        if sampler.is_fallback() {
             eprintln!(
                 "warning: {}: the map has no energy; sampling the sphere uniformly",
                 map_path.display()
@@ -71,20 +51,40 @@ impl SamplerArgs {
     }
 }
 
-/// The flow of a model folder. The map is not read, only hashed: a model trained on another
-/// file gets a warning (it still samples its own density).
-fn build_neural(map_path: &Path, dir: &Path) -> Result<Box<dyn EnvSampler>> {
-    let sampler = NeuralSampler::load(dir)?;
-    let want = &sampler.model().manifest().source.sha256;
-    let have = sha256_file(map_path)?;
-    if !want.eq_ignore_ascii_case(&have) {
-        eprintln!(
-            "warning: {}: the model in {} was trained on another file (sha256 {want}, this map {have})",
-            map_path.display(),
-            dir.display()
-        );
+/// The map argument and `--model`, loaded when the method asks for them.
+struct CliInputs<'a> {
+    args: &'a SamplerArgs,
+    map_path: &'a Path,
+    model_used: OnceLock<()>,
+}
+
+impl Inputs for CliInputs<'_> {
+    fn map(&self, _method: &str) -> nenv_core::Result<Arc<EnvMap>> {
+        let loaded = super::load_map_for_cli(self.map_path, self.args.replace_invalid)?;
+        Ok(Arc::new(loaded.map))
     }
-    Ok(Box::new(sampler))
+
+    /// The model of `--model`. The map is not read, only hashed: a model trained on another file
+    /// gets a warning (it still samples its own density).
+    fn model(&self, method: &str) -> nenv_core::Result<Arc<NeuralModel>> {
+        let dir = self
+            .args
+            .model
+            .as_ref()
+            .ok_or_else(|| NenvError::InvalidArgument(format!("{method} needs --model DIR")))?;
+        let _ = self.model_used.set(());
+        let model = NeuralModel::load(dir)?;
+        let want = &model.manifest().source.sha256;
+        let have = sha256_file(self.map_path)?;
+        if !want.eq_ignore_ascii_case(&have) {
+            eprintln!(
+                "warning: {}: the model in {} was trained on another file (sha256 {want}, this map {have})",
+                self.map_path.display(),
+                dir.display()
+            );
+        }
+        Ok(Arc::new(model))
+    }
 }
 
 /// Parses `WxH` (e.g. `512x256`).

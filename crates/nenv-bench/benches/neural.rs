@@ -18,7 +18,6 @@ use nenv_core::equirect::{dir_from_uv, pixel_centre_uv};
 use nenv_core::lookup::{Filter, ImageRadiance};
 use nenv_core::neural::{LoadOptions, NeuralModel, NeuralRadiance, NeuralSampler};
 use nenv_core::stats::uniform_points;
-use nenv_core::tabular::{build, TabularKind};
 use nenv_core::{EnvMap, EnvRadiance, EnvSampler, UniformSphere};
 use rayon::prelude::*;
 use std::hint::black_box;
@@ -82,9 +81,13 @@ fn neural(c: &mut Criterion) {
     eprintln!("neural bench: model {}", dir.display());
     let radiance = NeuralRadiance::new(model.clone());
     let map = tabulate(&radiance, 1024, 512);
-    let mut samplers: Vec<(String, Box<dyn EnvSampler>)> = TabularKind::ALL
+    let inputs = nenv_core::Loaded::map(map.clone());
+    let mut samplers: Vec<(String, Box<dyn EnvSampler>)> = nenv_core::SamplerKind::TABULAR
         .iter()
-        .map(|&k| (k.to_string(), build(k, &map)))
+        .map(|&k| {
+            let s = nenv_core::build_sampler(k, &inputs).expect("tabular samplers build");
+            (k.to_string(), s)
+        })
         .collect();
     samplers.push(("neural".into(), Box::new(NeuralSampler::new(model.clone()))));
 

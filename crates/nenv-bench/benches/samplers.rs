@@ -20,8 +20,7 @@ use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Through
 use glam::{Vec2, Vec3};
 use nenv_bench::{load_asset_map, uniform_dirs, uniform_points, BENCH_MAP};
 use nenv_core::prepare::resample_area;
-use nenv_core::tabular::{build, TabularKind};
-use nenv_core::{EnvMap, EnvSampler};
+use nenv_core::{build_sampler, EnvMap, EnvSampler, Loaded, SamplerKind};
 use rayon::prelude::*;
 use std::hint::black_box;
 use std::sync::OnceLock;
@@ -57,8 +56,9 @@ fn matrix<M: Measurement>(c: &mut Criterion<M>, t1_name: &str, parallel: bool) {
     let u = uniform_points(*BATCHES.iter().max().unwrap(), 1);
     let d = uniform_dirs(u.len(), 2);
     for (label, map) in maps() {
-        for kind in TabularKind::ALL {
-            let s = build(kind, map);
+        let inputs = Loaded::map(map.clone());
+        for kind in SamplerKind::TABULAR {
+            let s = build_sampler(kind, &inputs).expect("tabular samplers build from a map");
             let s = s.as_ref();
             for op in ["sample", "pdf"] {
                 let mut g = c.benchmark_group(format!("{label}/{kind}/{op}"));

@@ -5,7 +5,9 @@
 //! - [`io`]: loading (`.hdr`, `.exr`) with validation, and writing EXR / PNG pictures.
 //! - [`npy`]: NumPy `.npy` files, the exchange format with the Python trainer.
 //! - [`prepare`]: area resampling and the rotation that puts the brightest column at u = 1/2.
-//! - [`lookup`]: [`lookup::ImageRadiance`], radiance looked up in the image (nearest, bilinear).
+//! - [`lookup`]: [`lookup::ImageRadiance`], radiance looked up in the image (bilinear, nearest).
+//! - [`method`]: the names of every sampler and radiance source ([`SamplerKind`],
+//!   [`RadianceKind`]) and the one factory that builds them.
 //! - [`summary`]: range, energy and brightest pixel of a map (what `nenv info` shows).
 //! - [`neural`]: NEnv models (flow + SIREN) through ONNX Runtime.
 //! - [`sampler`]: the batched [`EnvSampler`] and [`EnvRadiance`] traits every method implements.
@@ -20,6 +22,7 @@ pub mod error;
 pub mod io;
 pub mod lookup;
 pub mod map;
+pub mod method;
 pub mod neural;
 pub mod npy;
 pub mod prepare;
@@ -30,4 +33,5 @@ pub mod tabular;
 
 pub use error::{NenvError, Result};
 pub use map::EnvMap;
+pub use method::{build_radiance, build_sampler, Inputs, Loaded, RadianceKind, SamplerKind};
 pub use sampler::{ConstantRadiance, EnvRadiance, EnvSampler, Samples, UniformSphere};

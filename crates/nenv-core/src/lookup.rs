@@ -1,12 +1,17 @@
 //! Radiance from an equirectangular image: the first [`EnvRadiance`] implementation.
 //!
-//! - [`Filter::Nearest`] returns the pixel that contains the direction's `(u, v)`
-//!   ([`crate::equirect::pixel_of_uv`]). It is exactly the piecewise-constant function the tabular
-//!   samplers importance-sample, so it is the right choice for unbiased MIS against them.
-//! - [`Filter::Bilinear`] interpolates between the four nearest pixel centres
+//! - [`Filter::Bilinear`] (the default) interpolates between the four nearest pixel centres
 //!   (`((j + 0.5) / W, (i + 0.5) / H)`), wrapping in `u` across the seam at `u = 0 = 1` and
 //!   clamping in `v`: above the first row's centres and below the last row's, the value is
-//!   constant in `v` (so at a pole it still varies with `u`, as the image does).
+//!   constant in `v` (so at a pole it still varies with `u`, as the image does). It is what a
+//!   renderer user expects to see (a smooth background, no blocky texels when the map is seen
+//!   directly at a higher resolution than its own) and what Mitsuba 3's `envmap` does, so renders
+//!   compare with it directly.
+//! - [`Filter::Nearest`] returns the pixel that contains the direction's `(u, v)`
+//!   ([`crate::equirect::pixel_of_uv`]). It is exactly the piecewise-constant function the tabular
+//!   samplers importance-sample, so `radiance / pdf` of a light sample is constant inside a pixel
+//!   (up to `sin(theta)`): the lowest-variance choice for direct light from `pc` / `hier`, and what
+//!   pbrt-v4's image infinite light does. Both are unbiased under MIS with any sampler.
 //!
 //! A zero-length or non-finite direction has no radiance (black).
 
@@ -14,31 +19,26 @@ use glam::{Vec2, Vec3};
 use rayon::prelude::*;
 
 use crate::equirect::{pixel_of_uv, uv_from_dir};
+use crate::method::kinds;
 use crate::{EnvMap, EnvRadiance, Result};
+use std::sync::Arc;
 
-/// How [`ImageRadiance`] reconstructs the image between pixels.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub enum Filter {
-    #[default]
-    Nearest,
-    Bilinear,
-}
-
-impl std::str::FromStr for Filter {
-    type Err = String;
-    fn from_str(s: &str) -> std::result::Result<Self, String> {
-        match s {
-            "nearest" => Ok(Filter::Nearest),
-            "bilinear" => Ok(Filter::Bilinear),
-            other => Err(format!("unknown filter {other:?} (nearest or bilinear)")),
-        }
+kinds! {
+    /// How [`ImageRadiance`] reconstructs the image between pixels (see the module documentation).
+    #[derive(Default)]
+    pub enum Filter ("filter") {
+        /// Interpolation between the four nearest pixel centres (the default).
+        #[default]
+        Bilinear = "bilinear",
+        /// The pixel that contains the direction.
+        Nearest = "nearest",
     }
 }
 
 /// An image lookup of a map, in world directions.
 #[derive(Clone, Debug)]
 pub struct ImageRadiance {
-    map: EnvMap,
+    map: Arc<EnvMap>,
     filter: Filter,
 }
 
@@ -46,8 +46,12 @@ pub struct ImageRadiance {
 const PAR_MIN: usize = 4096;
 
 impl ImageRadiance {
-    pub fn new(map: EnvMap, filter: Filter) -> Self {
-        ImageRadiance { map, filter }
+    /// A lookup in `map` (owned, or shared with a sampler built from the same map).
+    pub fn new(map: impl Into<Arc<EnvMap>>, filter: Filter) -> Self {
+        ImageRadiance {
+            map: map.into(),
+            filter,
+        }
     }
 
     pub fn map(&self) -> &EnvMap {

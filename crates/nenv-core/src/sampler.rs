@@ -45,6 +45,12 @@ pub trait EnvSampler: Send + Sync {
     fn is_invertible(&self) -> bool {
         false
     }
+
+    /// Whether the method gave up on its input and samples the sphere uniformly instead (a
+    /// tabular sampler of a map with no energy).
+    fn is_fallback(&self) -> bool {
+        false
+    }
 }
 
 /// Radiance of the environment along directions.

@@ -6,8 +6,7 @@ use nenv_core::io::{load_map, LoadOptions};
 use nenv_core::stats::{
     cell_integrals, chi2_test, uniform_points, valid_sample, Chi2Config, Quadrature,
 };
-use nenv_core::tabular::{build, TabularKind};
-use nenv_core::EnvMap;
+use nenv_core::{build_sampler, EnvMap, Loaded, SamplerKind};
 use std::path::PathBuf;
 
 const MAPS: [&str; 3] = [
@@ -27,14 +26,15 @@ fn load(name: &str) -> EnvMap {
 
 #[test]
 fn real_maps_pass_every_check() {
-    let tests = MAPS.len() * TabularKind::ALL.len();
+    let tests = MAPS.len() * SamplerKind::TABULAR.len();
     for name in MAPS {
         let map = load(name);
         assert_eq!((map.width(), map.height()), (1024, 512), "{name}");
+        let inputs = Loaded::map(map);
         // 64x32 cells of 16x16 pixels, one midpoint per pixel: exact for these densities.
         let quad = Quadrature { sub: 16, order: 1 };
-        for kind in TabularKind::ALL {
-            let s = build(kind, &map);
+        for kind in SamplerKind::TABULAR {
+            let s = build_sampler(kind, &inputs).unwrap();
             let label = format!("{name}/{kind}");
             let total: f64 = cell_integrals(s.as_ref(), 64, 32, quad)
                 .unwrap()

@@ -11,87 +11,18 @@
 
 use crate::{RenderError, Result};
 use glam::{Quat, Vec2, Vec3};
-use nenv_core::lookup::{Filter, ImageRadiance};
-use nenv_core::neural::{NeuralModel, NeuralRadiance, NeuralSampler};
-use nenv_core::tabular::{self, TabularKind};
-use nenv_core::{ConstantRadiance, EnvRadiance, EnvSampler, Samples, UniformSphere};
-use serde::Deserialize;
+use nenv_core::io::LoadOptions;
+use nenv_core::lookup::Filter;
+use nenv_core::method::RadianceOptions;
+use nenv_core::neural::NeuralModel;
+use nenv_core::{
+    build_radiance, build_sampler, EnvMap, EnvRadiance, EnvSampler, Inputs, NenvError,
+    RadianceKind, SamplerKind, Samples,
+};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 use std::time::Instant;
-
-/// Which importance sampler to use.
-#[derive(Clone, Copy, Debug, Deserialize, PartialEq, Eq)]
-#[serde(rename_all = "lowercase")]
-pub enum SamplerKind {
-    /// Piecewise-constant 2D (marginal and conditionals), built from the map.
-    Pc,
-    /// Hierarchical warping, built from the map.
-    Hier,
-    /// The trained flow of a model folder.
-    Neural,
-    /// Uniform on the sphere (ignores the map).
-    Uniform,
-}
-
-/// Where radiance comes from.
-#[derive(Clone, Copy, Debug, Deserialize, PartialEq, Eq)]
-#[serde(rename_all = "lowercase")]
-pub enum RadianceKind {
-    /// Bilinear lookup in the map.
-    Image,
-    /// The trained radiance network of a model folder.
-    Neural,
-    /// The same radiance everywhere (`constant`): white-furnace scenes.
-    Constant,
-}
-
-impl std::str::FromStr for SamplerKind {
-    type Err = String;
-    fn from_str(s: &str) -> std::result::Result<Self, String> {
-        match s {
-            "pc" => Ok(SamplerKind::Pc),
-            "hier" => Ok(SamplerKind::Hier),
-            "neural" => Ok(SamplerKind::Neural),
-            "uniform" => Ok(SamplerKind::Uniform),
-            _ => Err(format!("unknown sampler `{s}` (pc, hier, neural, uniform)")),
-        }
-    }
-}
-
-impl std::str::FromStr for RadianceKind {
-    type Err = String;
-    fn from_str(s: &str) -> std::result::Result<Self, String> {
-        match s {
-            "image" => Ok(RadianceKind::Image),
-            "neural" => Ok(RadianceKind::Neural),
-            "constant" => Ok(RadianceKind::Constant),
-            _ => Err(format!("unknown radiance `{s}` (image, neural, constant)")),
-        }
-    }
-}
-
-impl SamplerKind {
-    pub fn as_str(self) -> &'static str {
-        match self {
-            SamplerKind::Pc => "pc",
-            SamplerKind::Hier => "hier",
-            SamplerKind::Neural => "neural",
-            SamplerKind::Uniform => "uniform",
-        }
-    }
-}
-
-impl RadianceKind {
-    pub fn as_str(self) -> &'static str {
-        match self {
-            RadianceKind::Image => "image",
-            RadianceKind::Neural => "neural",
-            RadianceKind::Constant => "constant",
-        }
-    }
-}
 
 /// A resolved `[environment]` table: paths are absolute (or relative to the working directory).
 #[derive(Clone, Debug)]
@@ -109,60 +40,68 @@ pub struct EnvSpec {
     pub scene_path: PathBuf,
 }
 
-/// Builds the environment a scene asks for. Loads the map only for `pc`, `hier` or `image`, and the
-/// neural model only for `neural`.
+/// Builds the environment a scene asks for, through [`nenv_core::method`]'s factory. The map is
+/// loaded only if the sampler or the radiance needs it, the model likewise, and each once.
 pub fn build_environment(spec: &EnvSpec) -> Result<Environment> {
-    let needs_map = matches!(spec.sampler, SamplerKind::Pc | SamplerKind::Hier)
-        || spec.radiance == RadianceKind::Image;
-    let needs_model = spec.sampler == SamplerKind::Neural || spec.radiance == RadianceKind::Neural;
-    let map = if needs_map {
-        let path = spec.map.as_ref().ok_or_else(|| {
-            RenderError::scene(
-                &spec.scene_path,
-                format!(
-                    "environment.map: required by sampler `{}` / radiance `{}`",
-                    spec.sampler.as_str(),
-                    spec.radiance.as_str()
-                ),
-            )
-        })?;
-        Some(load_map(path)?)
-    } else {
-        None
+    let inputs = SceneInputs {
+        spec,
+        map: OnceLock::new(),
+        model: OnceLock::new(),
     };
-    if needs_model && spec.model.is_none() {
-        return Err(RenderError::scene(
-            &spec.scene_path,
-            "environment.model: required by the neural sampler or radiance",
-        ));
-    }
-    // One model shared by the neural sampler and radiance when both are chosen.
-    let model = if needs_model {
-        let dir = spec.model.as_ref().expect("checked above");
-        Some(Arc::new(NeuralModel::load(dir)?))
-    } else {
-        None
+    let sampler = build_sampler(spec.sampler, &inputs)?;
+    let options = RadianceOptions {
+        filter: spec.filter,
+        constant: Vec3::from(spec.constant),
     };
-    let sampler: Box<dyn EnvSampler> = match spec.sampler {
-        SamplerKind::Uniform => Box::new(UniformSphere),
-        SamplerKind::Pc => tabular::build(TabularKind::Pc, map.as_ref().expect("loaded above")),
-        SamplerKind::Hier => tabular::build(TabularKind::Hier, map.as_ref().expect("loaded above")),
-        SamplerKind::Neural => Box::new(NeuralSampler::new(model.clone().expect("loaded above"))),
-    };
-    let radiance: Box<dyn EnvRadiance> = match spec.radiance {
-        RadianceKind::Constant => Box::new(ConstantRadiance(Vec3::from(spec.constant))),
-        RadianceKind::Image => {
-            Box::new(ImageRadiance::new(map.expect("loaded above"), spec.filter))
-        }
-        RadianceKind::Neural => Box::new(NeuralRadiance::new(model.expect("loaded above"))),
-    };
+    let radiance = build_radiance(spec.radiance, &inputs, &options)?;
     Ok(Environment::new(sampler, radiance)
         .with_scale(spec.scale)
         .with_rotation_deg(spec.rotation_deg))
 }
 
-fn load_map(path: &std::path::Path) -> Result<nenv_core::EnvMap> {
-    Ok(nenv_core::io::load_map(path, &nenv_core::io::LoadOptions::default())?.map)
+/// The `[environment]` table's files, loaded on first use; a missing key is an error naming the
+/// scene file and the key.
+struct SceneInputs<'a> {
+    spec: &'a EnvSpec,
+    map: OnceLock<Arc<EnvMap>>,
+    model: OnceLock<Arc<NeuralModel>>,
+}
+
+impl SceneInputs<'_> {
+    fn missing(&self, key: &str, method: &str) -> NenvError {
+        NenvError::format(
+            &self.spec.scene_path,
+            format!("environment.{key}: required by {method}"),
+        )
+    }
+}
+
+impl Inputs for SceneInputs<'_> {
+    fn map(&self, method: &str) -> nenv_core::Result<Arc<EnvMap>> {
+        if let Some(m) = self.map.get() {
+            return Ok(m.clone());
+        }
+        let path = self
+            .spec
+            .map
+            .as_ref()
+            .ok_or_else(|| self.missing("map", method))?;
+        let map = Arc::new(nenv_core::io::load_map(path, &LoadOptions::default())?.map);
+        Ok(self.map.get_or_init(|| map).clone())
+    }
+
+    fn model(&self, method: &str) -> nenv_core::Result<Arc<NeuralModel>> {
+        if let Some(m) = self.model.get() {
+            return Ok(m.clone());
+        }
+        let dir = self
+            .spec
+            .model
+            .as_ref()
+            .ok_or_else(|| self.missing("model", method))?;
+        let model = Arc::new(NeuralModel::load(dir)?);
+        Ok(self.model.get_or_init(|| model).clone())
+    }
 }
 
 /// Time spent in, and work done by, the environment's queries (summed over threads).
@@ -402,6 +341,7 @@ mod tests {
         };
         let e = build_environment(&spec).err().unwrap().to_string();
         assert!(e.contains("s.toml") && e.contains("environment.map"), "{e}");
+        assert!(e.contains("required by sampler `pc`"), "{e}");
         let spec = EnvSpec {
             sampler: SamplerKind::Uniform,
             radiance: RadianceKind::Neural,

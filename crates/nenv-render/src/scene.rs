@@ -29,7 +29,7 @@
 //! constant = [1.0, 1.0, 1.0]    # the radiance when radiance = "constant"
 //! scale = 1.0
 //! rotation = 0.0                # degrees about +Y
-//! filter = "nearest"            # image lookup: nearest | bilinear
+//! filter = "bilinear"           # image lookup: bilinear | nearest
 //!
 //! [integrator]
 //! spp = 16
@@ -44,12 +44,14 @@
 
 use crate::accel::Geometry;
 use crate::camera::Camera;
-use crate::env::{build_environment, EnvSpec, Environment, RadianceKind, SamplerKind};
+use crate::env::{build_environment, EnvSpec, Environment};
 use crate::integrator::{RenderSettings, Strategy};
 use crate::material::Material;
 use crate::mesh::{transform_matrix, TriMesh};
 use crate::{RenderError, Result};
 use glam::Vec3;
+use nenv_core::lookup::Filter;
+use nenv_core::{RadianceKind, SamplerKind};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 
@@ -138,9 +140,9 @@ pub enum MaterialDesc {
 pub struct EnvironmentDesc {
     pub map: Option<PathBuf>,
     pub model: Option<PathBuf>,
-    #[serde(default = "default_sampler")]
+    #[serde(default)]
     pub sampler: SamplerKind,
-    #[serde(default = "default_radiance")]
+    #[serde(default)]
     pub radiance: RadianceKind,
     #[serde(default = "default_constant")]
     pub constant: [f32; 3],
@@ -148,18 +150,9 @@ pub struct EnvironmentDesc {
     pub scale: f32,
     #[serde(default)]
     pub rotation: f32,
-    /// `nearest` (default: exactly the function the tabular samplers are built from) or
-    /// `bilinear`.
+    /// Image lookup: `bilinear` (default) or `nearest` (see [`nenv_core::lookup`]).
     #[serde(default)]
-    pub filter: FilterDesc,
-}
-
-#[derive(Clone, Copy, Debug, Default, Deserialize, PartialEq, Eq)]
-#[serde(rename_all = "lowercase")]
-pub enum FilterDesc {
-    #[default]
-    Nearest,
-    Bilinear,
+    pub filter: Filter,
 }
 
 #[derive(Clone, Debug, Deserialize)]
@@ -222,12 +215,6 @@ fn default_f0() -> [f32; 3] {
 }
 fn default_alpha() -> f32 {
     0.2
-}
-fn default_sampler() -> SamplerKind {
-    SamplerKind::Pc
-}
-fn default_radiance() -> RadianceKind {
-    RadianceKind::Image
 }
 fn default_constant() -> [f32; 3] {
     [1.0; 3]
@@ -452,10 +439,7 @@ impl Scene {
             constant: e.constant,
             scale: e.scale,
             rotation_deg: e.rotation,
-            filter: match e.filter {
-                FilterDesc::Nearest => nenv_core::lookup::Filter::Nearest,
-                FilterDesc::Bilinear => nenv_core::lookup::Filter::Bilinear,
-            },
+            filter: e.filter,
             scene_path: path.to_path_buf(),
         };
         let environment = build_environment(&spec)?;

@@ -2,7 +2,9 @@
 //! strategies, independence from the number of threads.
 
 use glam::{Vec2, Vec3};
-use nenv_core::{ConstantRadiance, EnvRadiance, EnvSampler, UniformSphere};
+use nenv_core::{
+    build_sampler, ConstantRadiance, EnvRadiance, EnvSampler, Loaded, SamplerKind, UniformSphere,
+};
 use nenv_render::mesh::sphere;
 use nenv_render::{
     render, Camera, Environment, Material, RenderSettings, Scene, Strategy, TriMesh,
@@ -240,6 +242,11 @@ fn environment_queries_are_batched_per_tile_and_bounce() {
 
 /// A map with a bright blob and a dark half: the tabular samplers built from it are far from the
 /// constant radiance they are asked to integrate.
+/// A tabular sampler of a map, through the factory.
+fn tabular(kind: SamplerKind, map: &nenv_core::EnvMap) -> Box<dyn EnvSampler> {
+    build_sampler(kind, &Loaded::map(map.clone())).unwrap()
+}
+
 fn blob_map() -> nenv_core::EnvMap {
     nenv_core::EnvMap::from_fn(64, 32, |r, c| {
         let (u, v) = ((c as f32 + 0.5) / 64.0, (r as f32 + 0.5) / 32.0);
@@ -252,14 +259,16 @@ fn blob_map() -> nenv_core::EnvMap {
 
 #[test]
 fn white_furnace_piecewise_constant_sampler() {
-    use nenv_core::tabular::{build, TabularKind};
-    assert_white_furnace(build(TabularKind::Pc, &blob_map()), &white_sphere(), 8192);
+    assert_white_furnace(tabular(SamplerKind::Pc, &blob_map()), &white_sphere(), 8192);
 }
 
 #[test]
 fn white_furnace_hierarchical_sampler() {
-    use nenv_core::tabular::{build, TabularKind};
-    assert_white_furnace(build(TabularKind::Hier, &blob_map()), &white_sphere(), 8192);
+    assert_white_furnace(
+        tabular(SamplerKind::Hier, &blob_map()),
+        &white_sphere(),
+        8192,
+    );
 }
 
 /// The neural sampler: the tiny model shipped under assets/models when there is one, and the
@@ -288,7 +297,6 @@ fn white_furnace_neural_sampler() {
 #[test]
 fn rotated_map_light_and_bsdf_agree() {
     use nenv_core::lookup::{Filter, ImageRadiance};
-    use nenv_core::tabular::{build, TabularKind};
     // A bright blob on a dim sphere: nearly all light comes from one small region.
     let map = nenv_core::EnvMap::from_fn(64, 32, |r, c| {
         let (u, v) = ((c as f32 + 0.5) / 64.0, (r as f32 + 0.5) / 32.0);
@@ -300,7 +308,7 @@ fn rotated_map_light_and_bsdf_agree() {
         let means: Vec<f64> = (0..8)
             .map(|seed| {
                 let env = Environment::new(
-                    build(TabularKind::Pc, &map),
+                    tabular(SamplerKind::Pc, &map),
                     Box::new(ImageRadiance::new(map.clone(), Filter::Nearest)),
                 )
                 .with_rotation_deg(160.0);

@@ -10,7 +10,6 @@ use glam::{Vec2, Vec3};
 use nenv_bench::{load_asset_map, BENCH_MAP};
 use nenv_core::equirect::{dir_from_uv, luminance, pixel_centre_uv, pixel_solid_angle};
 use nenv_core::lookup::{Filter, ImageRadiance};
-use nenv_core::tabular::{build, TabularKind};
 use nenv_core::{EnvRadiance, EnvSampler};
 use rand::{Rng, SeedableRng};
 
@@ -54,8 +53,11 @@ fn main() -> nenv_core::Result<()> {
             e
         })
         .collect();
-    let samplers: Vec<Box<dyn EnvSampler>> =
-        TabularKind::ALL.iter().map(|&k| build(k, &map)).collect();
+    let inputs = nenv_core::Loaded::map(map.clone());
+    let samplers: Vec<Box<dyn EnvSampler>> = nenv_core::SamplerKind::TABULAR
+        .iter()
+        .map(|&k| nenv_core::build_sampler(k, &inputs).expect("tabular samplers build"))
+        .collect();
     let radiance = ImageRadiance::new(map, Filter::Nearest);
 
     println!("| normal | N | points | pc rel. RMSE | hier rel. RMSE | hier / pc |");

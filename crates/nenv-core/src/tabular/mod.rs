@@ -2,7 +2,7 @@
 //! representation in nenv is measured against.
 //!
 //! Both samplers draw pixel `(row, col)` with probability proportional to its sampling weight
-//! `Y * sin(theta_centre)` ([`EnvMap::sampling_weights`]) and then place the point uniformly inside
+//! `Y * sin(theta_centre)` ([`crate::EnvMap::sampling_weights`]) and then place the point uniformly inside
 //! the pixel in `(u, v)`. They therefore have *exactly the same density*:
 //!
 //! ```text
@@ -104,6 +104,10 @@ macro_rules! impl_env_sampler {
             fn is_invertible(&self) -> bool {
                 true
             }
+
+            fn is_fallback(&self) -> bool {
+                self.table.is_none()
+            }
         }
     };
 }
@@ -116,58 +120,7 @@ pub use hierarchical::Hierarchical2D;
 pub use piecewise::PiecewiseConstant2D;
 
 use crate::equirect::{dir_from_uv, pdf_omega_from_uv, pixel_of_uv, sin_theta, uv_from_dir};
-use crate::{EnvMap, EnvSampler, NenvError, Result};
 use glam::{Vec2, Vec3};
-use std::fmt;
-use std::str::FromStr;
-
-/// The tabular sampling methods, as named on the command line.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub enum TabularKind {
-    /// [`PiecewiseConstant2D`]: `pc`.
-    Pc,
-    /// [`Hierarchical2D`]: `hier`.
-    Hier,
-}
-
-impl TabularKind {
-    pub const ALL: [TabularKind; 2] = [TabularKind::Pc, TabularKind::Hier];
-
-    pub fn name(self) -> &'static str {
-        match self {
-            TabularKind::Pc => "pc",
-            TabularKind::Hier => "hier",
-        }
-    }
-}
-
-impl fmt::Display for TabularKind {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl FromStr for TabularKind {
-    type Err = NenvError;
-
-    fn from_str(s: &str) -> Result<Self> {
-        match s.to_ascii_lowercase().as_str() {
-            "pc" | "piecewise" => Ok(TabularKind::Pc),
-            "hier" | "hierarchical" => Ok(TabularKind::Hier),
-            _ => Err(NenvError::InvalidArgument(format!(
-                "unknown tabular sampler '{s}' (expected 'pc' or 'hier')"
-            ))),
-        }
-    }
-}
-
-/// Builds the sampler of the given kind for a map.
-pub fn build(kind: TabularKind, map: &EnvMap) -> Box<dyn EnvSampler> {
-    match kind {
-        TabularKind::Pc => Box::new(PiecewiseConstant2D::new(map)),
-        TabularKind::Hier => Box::new(Hierarchical2D::new(map)),
-    }
-}
 
 /// Clamps a point of the unit square (NaN counts as 0) and widens it to f64.
 #[inline]

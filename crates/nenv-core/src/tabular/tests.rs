@@ -5,7 +5,7 @@ use crate::stats::{
     cell_integrals, chi2_test, integrate_pdf_over_sphere, uniform_points, valid_sample, Chi2Config,
     Quadrature,
 };
-use crate::UniformSphere;
+use crate::{EnvMap, EnvSampler, UniformSphere};
 use rand::{Rng, SeedableRng};
 
 /// Number of chi-square tests in this file, for the Sidak correction.
@@ -303,17 +303,6 @@ fn hierarchical_pads_to_powers_of_two() {
         assert_eq!(s.levels(), levels, "{w}x{h}");
         let pc = PiecewiseConstant2D::new(&m);
         assert!(s.memory_bytes() > 0 && pc.memory_bytes() > 0);
-    }
-}
-
-#[test]
-fn kinds_parse_and_build() {
-    assert_eq!("pc".parse::<TabularKind>().unwrap(), TabularKind::Pc);
-    assert_eq!("HIER".parse::<TabularKind>().unwrap(), TabularKind::Hier);
-    assert!("neural".parse::<TabularKind>().is_err());
-    let m = EnvMap::constant(2, 2, [1.0; 3]).unwrap();
-    for k in TabularKind::ALL {
-        assert_eq!(build(k, &m).name(), k.to_string());
     }
 }
 

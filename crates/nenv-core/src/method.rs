@@ -1,0 +1,260 @@
+//! The methods nenv offers, named once, and the one factory that builds them.
+//!
+//! [`SamplerKind`] names every importance sampler and [`RadianceKind`] every radiance source. The
+//! command line (clap), scene files (serde) and tables all use these two enums and their
+//! [`SamplerKind::name`] / [`RadianceKind::name`]; [`build_sampler`] and [`build_radiance`] hold
+//! the one `match` that turns a kind into an implementation. Adding a method is one variant and
+//! one arm.
+//!
+//! What a method is built from (a map, a trained model) comes through [`Inputs`], asked only when
+//! the chosen method needs it: a scene that samples `uniform` with `constant` radiance never opens
+//! its map, and ONNX Runtime is loaded only for a neural choice. [`Loaded`] is the plain
+//! implementation (already-loaded inputs); the renderer and the CLI implement it to load lazily and
+//! name the scene key or flag that is missing.
+
+use crate::lookup::{Filter, ImageRadiance};
+use crate::neural::{NeuralModel, NeuralRadiance, NeuralSampler};
+use crate::tabular::{Hierarchical2D, PiecewiseConstant2D};
+use crate::{ConstantRadiance, EnvMap, EnvRadiance, EnvSampler, NenvError, Result, UniformSphere};
+use glam::Vec3;
+use std::sync::Arc;
+
+/// Declares a kind enum with its names: the name (command line, scene files, tables) and any
+/// aliases accepted when parsing, once per variant. Generates the serde and clap derives,
+/// [`std::fmt::Display`], [`std::str::FromStr`], `name()` and `all()`.
+macro_rules! kinds {
+    (
+        $(#[$meta:meta])*
+        pub enum $ty:ident ($what:literal) {
+            $( $(#[$vmeta:meta])* $var:ident = $name:literal $(| $alias:literal)* ),+ $(,)?
+        }
+    ) => {
+        $(#[$meta])*
+        #[derive(
+            Clone, Copy, Debug, PartialEq, Eq, Hash,
+            ::serde::Serialize, ::serde::Deserialize, ::clap::ValueEnum,
+        )]
+        pub enum $ty {
+            $(
+                $(#[$vmeta])*
+                #[serde(rename = $name $(, alias = $alias)*)]
+                #[value(name = $name $(, alias = $alias)*)]
+                $var,
+            )+
+        }
+
+        impl $ty {
+            /// Every kind, in declaration order.
+            pub fn all() -> &'static [$ty] {
+                &[$($ty::$var),+]
+            }
+
+            /// The name used on the command line, in scene files and in tables.
+            pub fn name(self) -> &'static str {
+                match self {
+                    $($ty::$var => $name),+
+                }
+            }
+        }
+
+        impl ::std::fmt::Display for $ty {
+            fn fmt(&self, f: &mut ::std::fmt::Formatter<'_>) -> ::std::fmt::Result {
+                f.write_str(self.name())
+            }
+        }
+
+        impl ::std::str::FromStr for $ty {
+            type Err = $crate::NenvError;
+
+            fn from_str(s: &str) -> $crate::Result<Self> {
+                <$ty as ::clap::ValueEnum>::from_str(s, true).map_err(|_| {
+                    let names: Vec<&str> = Self::all().iter().map(|k| k.name()).collect();
+                    $crate::NenvError::InvalidArgument(format!(
+                        "unknown {} '{s}' (expected one of: {})",
+                        $what,
+                        names.join(", ")
+                    ))
+                })
+            }
+        }
+    };
+}
+
+pub(crate) use kinds;
+
+kinds! {
+    /// An importance sampler of directions (`pc` by default).
+    #[derive(Default)]
+    pub enum SamplerKind ("sampler") {
+        /// Piecewise-constant 2D (marginal over rows, conditional per row), built from the map.
+        #[default]
+        Pc = "pc" | "piecewise",
+        /// Hierarchical warping over a MIP pyramid of the map's weights.
+        Hier = "hier" | "hierarchical",
+        /// The trained flow of a model folder, through ONNX Runtime.
+        Neural = "neural",
+        /// Uniform on the sphere (ignores the map).
+        Uniform = "uniform",
+    }
+}
+
+kinds! {
+    /// A source of radiance (`image` by default).
+    #[derive(Default)]
+    pub enum RadianceKind ("radiance") {
+        /// A lookup in the map, reconstructed with a [`Filter`] (bilinear by default).
+        #[default]
+        Image = "image",
+        /// The trained radiance network (SIREN) of a model folder, through ONNX Runtime.
+        Neural = "neural",
+        /// The same radiance in every direction (white-furnace scenes).
+        Constant = "constant",
+    }
+}
+
+impl SamplerKind {
+    /// The exact samplers built from the map's pixels (the ground truth of every comparison).
+    pub const TABULAR: [SamplerKind; 2] = [SamplerKind::Pc, SamplerKind::Hier];
+}
+
+/// What a method is built from, asked for only when the method needs it. `method` names the
+/// method that asks (``sampler `pc` ``), for error messages.
+pub trait Inputs {
+    /// The environment map.
+    fn map(&self, method: &str) -> Result<Arc<EnvMap>>;
+    /// The trained model folder, loaded.
+    fn model(&self, method: &str) -> Result<Arc<NeuralModel>>;
+}
+
+/// Inputs that are already loaded; a missing one is an error naming the method that needs it.
+#[derive(Clone, Debug, Default)]
+pub struct Loaded {
+    pub map: Option<Arc<EnvMap>>,
+    pub model: Option<Arc<NeuralModel>>,
+}
+
+impl Loaded {
+    /// Only a map.
+    pub fn map(map: impl Into<Arc<EnvMap>>) -> Self {
+        Loaded {
+            map: Some(map.into()),
+            model: None,
+        }
+    }
+
+    /// Only a model.
+    pub fn model(model: impl Into<Arc<NeuralModel>>) -> Self {
+        Loaded {
+            map: None,
+            model: Some(model.into()),
+        }
+    }
+}
+
+impl Inputs for Loaded {
+    fn map(&self, method: &str) -> Result<Arc<EnvMap>> {
+        self.map
+            .clone()
+            .ok_or_else(|| NenvError::InvalidArgument(format!("{method} needs a map")))
+    }
+
+    fn model(&self, method: &str) -> Result<Arc<NeuralModel>> {
+        self.model
+            .clone()
+            .ok_or_else(|| NenvError::InvalidArgument(format!("{method} needs a trained model")))
+    }
+}
+
+/// Settings of the radiance sources that have any.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RadianceOptions {
+    /// Reconstruction between pixel centres for [`RadianceKind::Image`].
+    pub filter: Filter,
+    /// The radiance of [`RadianceKind::Constant`].
+    pub constant: Vec3,
+}
+
+impl Default for RadianceOptions {
+    fn default() -> Self {
+        RadianceOptions {
+            filter: Filter::default(),
+            constant: Vec3::ONE,
+        }
+    }
+}
+
+/// Builds the sampler of a kind. Asks `inputs` only for what that kind needs.
+pub fn build_sampler(kind: SamplerKind, inputs: &dyn Inputs) -> Result<Box<dyn EnvSampler>> {
+    let who = format!("sampler `{kind}`");
+    Ok(match kind {
+        SamplerKind::Pc => Box::new(PiecewiseConstant2D::new(&*inputs.map(&who)?)),
+        SamplerKind::Hier => Box::new(Hierarchical2D::new(&*inputs.map(&who)?)),
+        SamplerKind::Neural => Box::new(NeuralSampler::new(inputs.model(&who)?)),
+        SamplerKind::Uniform => Box::new(UniformSphere),
+    })
+}
+
+/// Builds the radiance source of a kind. Asks `inputs` only for what that kind needs.
+pub fn build_radiance(
+    kind: RadianceKind,
+    inputs: &dyn Inputs,
+    options: &RadianceOptions,
+) -> Result<Box<dyn EnvRadiance>> {
+    let who = format!("radiance `{kind}`");
+    Ok(match kind {
+        RadianceKind::Image => Box::new(ImageRadiance::new(inputs.map(&who)?, options.filter)),
+        RadianceKind::Neural => Box::new(NeuralRadiance::new(inputs.model(&who)?)),
+        RadianceKind::Constant => Box::new(ConstantRadiance(options.constant)),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_parse_back_and_aliases_are_accepted() {
+        for &k in SamplerKind::all() {
+            assert_eq!(k.name().parse::<SamplerKind>().unwrap(), k);
+            assert_eq!(k.to_string(), k.name());
+        }
+        for &k in RadianceKind::all() {
+            assert_eq!(k.name().parse::<RadianceKind>().unwrap(), k);
+        }
+        assert_eq!("HIER".parse::<SamplerKind>().unwrap(), SamplerKind::Hier);
+        assert_eq!("piecewise".parse::<SamplerKind>().unwrap(), SamplerKind::Pc);
+        let e = "sobol".parse::<SamplerKind>().unwrap_err().to_string();
+        assert!(e.contains("sobol") && e.contains("pc, hier"), "{e}");
+        // Scene files use the same names.
+        let k: SamplerKind = serde_json::from_str("\"hierarchical\"").unwrap();
+        assert_eq!(k, SamplerKind::Hier);
+        assert_eq!(
+            serde_json::to_string(&RadianceKind::Image).unwrap(),
+            "\"image\""
+        );
+    }
+
+    #[test]
+    fn the_factory_asks_only_for_what_a_method_needs() {
+        let none = Loaded::default();
+        assert_eq!(
+            build_sampler(SamplerKind::Uniform, &none).unwrap().name(),
+            "uniform"
+        );
+        assert!(build_radiance(RadianceKind::Constant, &none, &RadianceOptions::default()).is_ok());
+        let e = build_sampler(SamplerKind::Pc, &none)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("sampler `pc` needs a map"), "{e}");
+        let e = build_radiance(RadianceKind::Neural, &none, &RadianceOptions::default())
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("radiance `neural` needs a trained model"), "{e}");
+        let map = Loaded::map(EnvMap::constant(8, 4, [1.0; 3]).unwrap());
+        for &k in &SamplerKind::TABULAR {
+            assert_eq!(build_sampler(k, &map).unwrap().name(), k.name());
+        }
+    }
+}
