@@ -208,3 +208,45 @@ fn neural_needs_a_model_and_a_model_needs_neural() {
         "no-such-model",
     );
 }
+
+/// The binary, hard-linked (or copied) outside the checkout, run from a folder outside it: neither
+/// `.venv` nor `train_py` can be found, and both lookups say so the same way (one rule,
+/// `nenv_core::project`), before anything is written.
+#[test]
+fn outside_a_checkout_the_project_files_are_not_found_clearly() {
+    let tmp = tempfile::tempdir().unwrap();
+    let bin = tmp.path().join("bin");
+    std::fs::create_dir(&bin).unwrap();
+    let exe = bin.join("nenv");
+    if std::fs::hard_link(env!("CARGO_BIN_EXE_nenv"), &exe).is_err() {
+        std::fs::copy(env!("CARGO_BIN_EXE_nenv"), &exe).unwrap();
+    }
+    let run = |args: &[&str]| {
+        Command::new(&exe)
+            .args(args)
+            .current_dir(tmp.path())
+            .env_remove("ORT_DYLIB_PATH")
+            .env_remove("NENV_PYTHON")
+            .output()
+            .unwrap()
+    };
+    let out = tmp.path().join("model");
+    let r = run(&["train", &map(), "--config", "tiny", "--out", s(&out)]);
+    fails_with(&r, "train_py/nenv_train not found");
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(
+        err.contains(&tmp.path().display().to_string()) && err.contains("ancestors"),
+        "{err}"
+    );
+    assert!(
+        !out.exists(),
+        "nothing is written when the trainer is not found"
+    );
+    let r = run(&["info", &fixture()]);
+    fails_with(&r, "ONNX Runtime library not found");
+    assert!(
+        String::from_utf8_lossy(&r.stderr).contains("scripts/setup.sh runtime"),
+        "{}",
+        String::from_utf8_lossy(&r.stderr)
+    );
+}

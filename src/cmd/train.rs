@@ -1,8 +1,10 @@
 //! `nenv train MAP --config NAME --out DIR [--res WxH]`: one map in, one NEnv model folder out.
 //!
 //! 1. Runs `nenv prepare` into `DIR/.prepared` (the trainer never decodes HDR files itself).
-//! 2. Runs the PyTorch trainer, `python -m nenv_train`, with the repository's `.venv` Python and
-//!    `PYTHONPATH=<repo>/train_py` (override the interpreter with `--python` or `NENV_PYTHON`).
+//! 2. Runs the PyTorch trainer, `python -m nenv_train`, with the checkout's `.venv` Python and
+//!    `PYTHONPATH=<checkout>/train_py` (override the interpreter with `--python` or `NENV_PYTHON`).
+//!    The checkout is the one `nenv_core::project` finds (the current directory, the executable's
+//!    folder, and their ancestors), not the folder the binary was compiled in.
 //! 3. Checks the exported folder from Rust: loads it with `NeuralModel::load` (manifest, files,
 //!    graph interfaces) and reproduces every golden vector in ONNX Runtime within the tolerance
 //!    the manifest states (`NeuralModel::check_golden`).
@@ -61,18 +63,23 @@ fn default_res(config: &str) -> Resolution {
     }
 }
 
-fn repo_root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+/// The checkout that holds the trainer, found by the project's one rule
+/// (`nenv_core::project`: the current directory, the executable's folder, and their ancestors).
+fn project_root() -> Result<PathBuf> {
+    Ok(nenv_core::project::find(
+        "train_py/nenv_train",
+        "run nenv inside the nenv checkout, or a binary built there (the trainer is its train_py folder)",
+    )?)
 }
 
-fn python(explicit: Option<&Path>) -> Result<PathBuf> {
+fn python(explicit: Option<&Path>, root: &Path) -> Result<PathBuf> {
     if let Some(p) = explicit {
         return Ok(p.to_path_buf());
     }
     if let Some(p) = std::env::var_os("NENV_PYTHON") {
         return Ok(PathBuf::from(p));
     }
-    let p = repo_root().join(".venv/bin/python");
+    let p = root.join(".venv/bin/python");
     if !p.exists() {
         bail!(
             "{}: not found; run `scripts/setup.sh dev` or pass --python",
@@ -90,7 +97,8 @@ pub fn run(args: Args) -> Result<()> {
             CONFIGS.join(", ")
         );
     }
-    let py = python(args.python.as_deref())?;
+    let root = project_root()?;
+    let py = python(args.python.as_deref(), &root)?;
     let res = args.res.unwrap_or_else(|| default_res(&args.config));
     let prepared = args.out.join(".prepared");
     super::prepare::run(super::prepare::Args {
@@ -117,7 +125,7 @@ pub fn run(args: Args) -> Result<()> {
     if args.quiet {
         cmd.arg("--quiet");
     }
-    let train_py = repo_root().join("train_py");
+    let train_py = root.join("train_py");
     let pythonpath = match std::env::var_os("PYTHONPATH") {
         Some(old) if !old.is_empty() => {
             let mut v = train_py.into_os_string();
@@ -191,6 +199,10 @@ pub fn check_model(dir: &Path) -> Result<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn repo_root() -> PathBuf {
+        PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+    }
 
     #[test]
     fn shipped_tiny_model_passes_the_check() {

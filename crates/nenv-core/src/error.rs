@@ -27,6 +27,10 @@ pub enum NenvError {
         method: String,
         operation: &'static str,
     },
+    /// A file the project needs at run time (its `.venv`, `train_py`) is not where it is looked
+    /// for (see [`crate::project`]).
+    #[error("{0}")]
+    NotFound(String),
     /// A neural model or ONNX Runtime failed.
     #[error("{0}")]
     Model(String),

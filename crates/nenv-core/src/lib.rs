@@ -5,6 +5,7 @@
 //! - [`io`]: loading (`.hdr`, `.exr`) with validation, and writing EXR / PNG pictures.
 //! - [`npy`]: NumPy `.npy` files, the exchange format with the Python trainer.
 //! - [`prepare`]: area resampling and the rotation that puts the brightest column at u = 1/2.
+//! - [`project`]: where the checkout's `.venv` and `train_py` are found at run time (one rule).
 //! - [`lookup`]: [`lookup::ImageRadiance`], radiance looked up in the image (bilinear, nearest).
 //! - [`method`]: the names of every sampler and radiance source ([`SamplerKind`],
 //!   [`RadianceKind`]) and the one factory that builds them.
@@ -26,6 +27,7 @@ pub mod method;
 pub mod neural;
 pub mod npy;
 pub mod prepare;
+pub mod project;
 pub mod sampler;
 pub mod stats;
 pub mod summary;

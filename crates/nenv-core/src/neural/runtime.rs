@@ -7,8 +7,9 @@
 //! 2. the `ORT_DYLIB_PATH` environment variable (`scripts/test.sh` exports it);
 //! 3. the repository's `.venv`: the file `.venv/ort-dylib-path` written by `scripts/setup.sh`, or
 //!    failing that the library inside `.venv/lib/python*/site-packages/onnxruntime/capi/`. The
-//!    `.venv` is looked for in the current directory and its ancestors, then in the ancestors of
-//!    the running executable (so `target/debug/nenv` finds the checkout it was built in).
+//!    `.venv` is found by the project's one rule ([`crate::project`]): the current directory and
+//!    its ancestors, then the running executable's folder and its ancestors (so
+//!    `target/debug/nenv` finds the checkout it was built in).
 //!
 //! A path from 1 or 2 that is missing or wrong is an error (it is never silently skipped). Before
 //! the path is handed to `ort` it is checked here: it must be a regular file, start like a shared
@@ -103,20 +104,15 @@ fn runtime_error(path: &Path, cause: impl fmt::Display) -> NenvError {
     NenvError::Model(format!("{}: {cause}; {SETUP_HINT}", path.display()))
 }
 
-/// Finds the library in the documented order, looking for `.venv` from the current directory
-/// and the executable. Checks the file (see [`check_library`]) but does not load it.
+/// Finds the library in the documented order, looking for `.venv` by the project's one rule
+/// ([`crate::project`]: the current directory, the executable's folder, and their ancestors).
+/// Checks the file (see [`check_library`]) but does not load it.
 pub fn find_library(explicit: Option<&Path>) -> Result<RuntimeLibrary> {
-    let mut starts = Vec::new();
-    if let Ok(cwd) = std::env::current_dir() {
-        starts.push(cwd);
-    }
-    if let Some(dir) = std::env::current_exe()
-        .ok()
-        .and_then(|e| e.parent().map(Path::to_path_buf))
-    {
-        starts.push(dir);
-    }
-    find_library_from(explicit, std::env::var_os("ORT_DYLIB_PATH"), &starts)
+    find_library_from(
+        explicit,
+        std::env::var_os("ORT_DYLIB_PATH"),
+        &crate::project::search_starts(),
+    )
 }
 
 /// [`find_library`] with its inputs spelled out: the explicit path, the value of
@@ -133,16 +129,14 @@ pub fn find_library_from(
         return check_library(Path::new(&v), LibrarySource::EnvVar);
     }
     let mut looked = Vec::new();
-    for start in venv_starts {
-        for dir in start.ancestors() {
-            let venv = dir.join(".venv");
-            if !venv.is_dir() {
-                continue;
-            }
-            looked.push(venv.display().to_string());
-            if let Some(lib) = library_in_venv(&venv)? {
-                return check_library(&lib, LibrarySource::Venv(venv));
-            }
+    for dir in crate::project::candidates_from(Path::new(".venv"), venv_starts) {
+        let venv = dir.join(".venv");
+        if !venv.is_dir() {
+            continue;
+        }
+        looked.push(venv.display().to_string());
+        if let Some(lib) = library_in_venv(&venv)? {
+            return check_library(&lib, LibrarySource::Venv(venv));
         }
     }
     let where_ = if looked.is_empty() {

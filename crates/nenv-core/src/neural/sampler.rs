@@ -1,0 +1,175 @@
+//! The two traits on a loaded model: [`NeuralSampler`] (the flow) and [`NeuralRadiance`] (the
+//! SIREN), in world directions and solid-angle densities.
+
+use super::model::NeuralModel;
+use crate::equirect::{dir_from_uv, pdf_omega_from_uv, sin_theta, to_world_u};
+use crate::sampler::{EnvRadiance, EnvSampler, Samples};
+use crate::Result;
+use glam::{Vec2, Vec3};
+use std::borrow::Cow;
+use std::path::Path;
+use std::sync::Arc;
+
+/// How far `sample` keeps the model-frame `u` and `v` from the edges of the unit square: 2^-21.
+///
+/// A flow's density on the square need not match across its edges (`u = 0` and `u = 1` are the
+/// same meridian, the model's seam; `v = 0` or `1` is a pole, where `u` is lost). A direction on
+/// the seam or a pole would map back, in `pdf`, to either side, and get either density. Kept this
+/// far inside, the direction maps back (within f32 rounding, about 1e-7) to the side it came from.
+/// Samples move by at most 5e-7 in `u` or `v`, and those that moved report the density `pdf` gives
+/// at their direction (a trained flow's log-density can change by 1e3 per unit of `u`, so the
+/// flow's value at the edge would be off by up to 5e-4). `sin(theta)` stays above 1.4e-6, beyond
+/// [`crate::equirect::SIN_THETA_MIN`].
+pub const EDGE_MARGIN: f32 = 1.0 / (1u32 << 21) as f32;
+
+fn vec2_as_f32(v: &[Vec2]) -> &[f32] {
+    const _: () = assert!(std::mem::size_of::<Vec2>() == 8);
+    // SAFETY: glam's Vec2 is `#[repr(C)] struct { x: f32, y: f32 }` with no padding (size 8,
+    // checked above), so a slice of n of them is 2n contiguous, initialized f32 values.
+    unsafe { std::slice::from_raw_parts(v.as_ptr().cast::<f32>(), v.len() * 2) }
+}
+
+/// `exp(log_pdf)` as a usable density: NaN gives 0, overflow gives the largest finite value.
+#[inline]
+fn density(log_pdf: f32) -> f32 {
+    if log_pdf.is_nan() {
+        0.0
+    } else {
+        log_pdf.exp().min(f32::MAX)
+    }
+}
+
+#[inline]
+fn is_direction(d: Vec3) -> bool {
+    d.is_finite() && d != Vec3::ZERO
+}
+
+/// The flow of a model as an [`EnvSampler`]: `sample` runs `flow_sample.onnx`, `pdf` runs
+/// `flow_pdf.onnx`; directions are world directions and densities are per solid angle
+/// (`pdf_omega = pdf_uv / (2 pi^2 sin(theta))`, via [`crate::equirect`]).
+///
+/// The flow is not inverted (the exported graphs have no inverse), so `invert` is unsupported.
+/// Points `u` outside `[0, 1]^2` are clamped into it and NaN is taken as 0; directions that are
+/// zero or not finite have density 0.
+#[derive(Clone, Debug)]
+pub struct NeuralSampler {
+    model: Arc<NeuralModel>,
+}
+
+impl NeuralSampler {
+    pub fn new(model: Arc<NeuralModel>) -> Self {
+        NeuralSampler { model }
+    }
+
+    /// Loads the folder (see [`NeuralModel::load`]) and wraps its flow.
+    pub fn load(dir: impl AsRef<Path>) -> Result<Self> {
+        Ok(Self::new(Arc::new(NeuralModel::load(dir)?)))
+    }
+
+    pub fn model(&self) -> &Arc<NeuralModel> {
+        &self.model
+    }
+}
+
+impl EnvSampler for NeuralSampler {
+    fn name(&self) -> &str {
+        "neural"
+    }
+
+    fn sample(&self, u: &[Vec2]) -> Result<Samples> {
+        let inside = |x: f32| (0.0..=1.0).contains(&x);
+        let z: Cow<[f32]> = if u.iter().all(|p| inside(p.x) && inside(p.y)) {
+            // The caller's points are handed to ONNX Runtime as they are, without a copy.
+            Cow::Borrowed(vec2_as_f32(u))
+        } else {
+            let clamp = |x: f32| if x.is_nan() { 0.0 } else { x.clamp(0.0, 1.0) };
+            Cow::Owned(u.iter().flat_map(|p| [clamp(p.x), clamp(p.y)]).collect())
+        };
+        let (uv, lp) = self.model.flow_sample_flat(&z)?;
+        let off = self.model.u_offset();
+        let mut dirs = Vec::with_capacity(u.len());
+        let mut pdf = Vec::with_capacity(u.len());
+        let keep_inside = |x: f32, nan: f32| {
+            if x.is_nan() {
+                nan
+            } else {
+                x.clamp(EDGE_MARGIN, 1.0 - EDGE_MARGIN)
+            }
+        };
+        let mut moved = Vec::new();
+        for (i, (m, &l)) in uv.chunks_exact(2).zip(&lp).enumerate() {
+            let um = keep_inside(m[0], EDGE_MARGIN);
+            let vm = keep_inside(m[1], 0.5);
+            if um != m[0] || vm != m[1] {
+                moved.push(i);
+            }
+            let d = dir_from_uv(Vec2::new(to_world_u(um, off), vm));
+            dirs.push(d);
+            pdf.push(pdf_omega_from_uv(density(l), sin_theta(d)));
+        }
+        // A sample moved inside the margin (rare: z on the square's edge, or a flow that maps
+        // onto the edge) takes its density from `pdf` at its direction, where a steep flow may
+        // differ from the density at the edge by more than rounding.
+        if !moved.is_empty() {
+            let at: Vec<Vec3> = moved.iter().map(|&i| dirs[i]).collect();
+            for (&i, p) in moved.iter().zip(self.pdf(&at)?) {
+                pdf[i] = p;
+            }
+        }
+        Ok(Samples { dirs, pdf })
+    }
+
+    fn pdf(&self, dirs: &[Vec3]) -> Result<Vec<f32>> {
+        let lp = self.model.flow_pdf(&self.model.model_uv(dirs))?;
+        Ok(dirs
+            .iter()
+            .zip(lp)
+            .map(|(&d, l)| {
+                if is_direction(d) {
+                    pdf_omega_from_uv(density(l), sin_theta(d))
+                } else {
+                    0.0
+                }
+            })
+            .collect())
+    }
+}
+
+/// The SIREN of a model as an [`EnvRadiance`] (runs `radiance.onnx`). Negative or NaN channels
+/// become 0; zero or non-finite directions get black.
+#[derive(Clone, Debug)]
+pub struct NeuralRadiance {
+    model: Arc<NeuralModel>,
+}
+
+impl NeuralRadiance {
+    pub fn new(model: Arc<NeuralModel>) -> Self {
+        NeuralRadiance { model }
+    }
+
+    pub fn load(dir: impl AsRef<Path>) -> Result<Self> {
+        Ok(Self::new(Arc::new(NeuralModel::load(dir)?)))
+    }
+
+    pub fn model(&self) -> &Arc<NeuralModel> {
+        &self.model
+    }
+}
+
+impl EnvRadiance for NeuralRadiance {
+    fn eval(&self, dirs: &[Vec3]) -> Result<Vec<Vec3>> {
+        let rgb = self.model.radiance(&self.model.model_uv(dirs))?;
+        let clean = |x: f32| if x > 0.0 { x.min(f32::MAX) } else { 0.0 };
+        Ok(dirs
+            .iter()
+            .zip(rgb)
+            .map(|(&d, c)| {
+                if is_direction(d) {
+                    Vec3::new(clean(c[0]), clean(c[1]), clean(c[2]))
+                } else {
+                    Vec3::ZERO
+                }
+            })
+            .collect())
+    }
+}
