@@ -1,22 +1,27 @@
-//! The neural sampler and radiance (ONNX through ort) next to the tabular samplers, in the same
-//! criterion groups, so their ratio is read from one run.
+//! The neural sampler and radiance on both engines (ONNX Runtime through ort, and the native
+//! evaluator) next to the tabular samplers, in the same criterion groups, so their ratios are
+//! read from one run.
 //!
-//! Model: the first folder under `assets/models/` with a `nenv.json` (the shipped tiny model), or
-//! the analytic test fixture when none is there (printed at start). Tabular samplers are built on
-//! the model's own radiance tabulated at 1024x512, so every method samples the same content.
+//! Model: `$NENV_BENCH_MODEL` if set, else the first folder under `assets/models/` whose manifest
+//! says `"config": "fast"`, else the first with a `nenv.json` (the shipped tiny model), else the
+//! analytic test fixture (printed at start; the fixture runs on ONNX Runtime only). Tabular
+//! samplers are built on the model's own radiance tabulated at 1024x512, so every method samples
+//! the same content.
 //!
-//! Groups `neural/sample`, `neural/pdf` (methods `pc`, `hier`, `neural`) and `neural/radiance`
-//! (`siren` next to `bilinear`, a lookup in the tabulated map), each over batch sizes 1, 64, 625 (a 25x25 tile), 4096 and 65536; `t1` is one call
-//! on the calling thread (the model loaded with `split_long_batches: false`), `tN` the batch split
-//! into one rayon chunk per thread of the global pool. Throughput is in elements per second.
+//! Groups `neural/sample`, `neural/pdf` (methods `pc`, `hier`, `neural-ort`, `neural-native`) and
+//! `neural/radiance` (`siren-ort`, `siren-native` next to `bilinear`, a lookup in the tabulated
+//! map), each over batch sizes 1, 64, 625 (a 25x25 tile), 4096 and 65536; `t1` is one call on the
+//! calling thread (the model loaded with `split_long_batches: false`), `tN` the batch split into
+//! one rayon chunk per thread of the global pool. Throughput is in elements per second.
 //!
-//! `cargo bench -p nenv-bench --bench neural`
+//! `cargo bench -p nenv-bench --bench neural` (criterion's name filter selects a part, e.g.
+//! `-- 'neural/sample/neural'`).
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use glam::{Vec2, Vec3};
 use nenv_core::equirect::{dir_from_uv, pixel_centre_uv};
 use nenv_core::lookup::{Filter, ImageRadiance};
-use nenv_core::neural::{LoadOptions, NeuralModel, NeuralRadiance, NeuralSampler};
+use nenv_core::neural::{Engine, LoadOptions, NeuralModel, NeuralRadiance, NeuralSampler};
 use nenv_core::stats::uniform_points;
 use nenv_core::{EnvMap, EnvRadiance, EnvSampler, UniformSphere};
 use rayon::prelude::*;
@@ -28,6 +33,9 @@ use std::time::Duration;
 const BATCHES: [usize; 5] = [1, 64, 625, 4096, 65536];
 
 fn model_dir() -> PathBuf {
+    if let Some(d) = std::env::var_os("NENV_BENCH_MODEL") {
+        return PathBuf::from(d);
+    }
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
     let mut shipped: Vec<PathBuf> = std::fs::read_dir(root.join("assets/models"))
         .map(|rd| {
@@ -38,9 +46,17 @@ fn model_dir() -> PathBuf {
         })
         .unwrap_or_default();
     shipped.sort();
+    let is_fast = |p: &PathBuf| {
+        std::fs::read_to_string(p.join("nenv.json"))
+            .ok()
+            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+            .is_some_and(|m| m["config"] == "fast")
+    };
     shipped
-        .into_iter()
-        .next()
+        .iter()
+        .find(|p| is_fast(p))
+        .or(shipped.first())
+        .cloned()
         .unwrap_or_else(|| root.join("tests/fixtures/neural/analytic"))
 }
 
@@ -73,13 +89,26 @@ fn par_eval(r: &dyn EnvRadiance, d: &[Vec3], chunk: usize) -> usize {
 
 fn neural(c: &mut Criterion) {
     let dir = model_dir();
-    let opts = LoadOptions {
-        split_long_batches: false,
-        ..Default::default()
+    let load = |engine| {
+        let opts = LoadOptions {
+            split_long_batches: false,
+            engine,
+            ..Default::default()
+        };
+        NeuralModel::load_with(&dir, &opts).map(Arc::new)
     };
-    let model = Arc::new(NeuralModel::load_with(&dir, &opts).expect("the benchmark model loads"));
+    let ort = load(Engine::Ort).expect("the benchmark model loads on ONNX Runtime");
+    let native = match load(Engine::Native) {
+        Ok(m) => Some(m),
+        Err(e) => {
+            eprintln!("neural bench: no native engine for this model: {e}");
+            None
+        }
+    };
     eprintln!("neural bench: model {}", dir.display());
-    let radiance = NeuralRadiance::new(model.clone());
+    let mut models = vec![("ort", ort.clone())];
+    models.extend(native.map(|m| ("native", m)));
+    let radiance = NeuralRadiance::new(models[models.len() - 1].1.clone());
     let map = tabulate(&radiance, 1024, 512);
     let inputs = nenv_core::Loaded::map(map.clone());
     let mut samplers: Vec<(String, Box<dyn EnvSampler>)> = nenv_core::SamplerKind::TABULAR
@@ -89,7 +118,12 @@ fn neural(c: &mut Criterion) {
             (k.to_string(), s)
         })
         .collect();
-    samplers.push(("neural".into(), Box::new(NeuralSampler::new(model.clone()))));
+    for (engine, m) in &models {
+        samplers.push((
+            format!("neural-{engine}"),
+            Box::new(NeuralSampler::new(m.clone())),
+        ));
+    }
 
     let threads = rayon::current_num_threads();
     let nmax = *BATCHES.iter().max().unwrap_or(&1);
@@ -132,13 +166,21 @@ fn neural(c: &mut Criterion) {
     }
 
     let lookup = ImageRadiance::new(map, Filter::Bilinear);
-    let radiances: [(&str, &dyn EnvRadiance); 2] = [("bilinear", &lookup), ("siren", &radiance)];
+    let mut radiances: Vec<(String, Box<dyn EnvRadiance>)> =
+        vec![("bilinear".into(), Box::new(lookup))];
+    for (engine, m) in &models {
+        radiances.push((
+            format!("siren-{engine}"),
+            Box::new(NeuralRadiance::new(m.clone())),
+        ));
+    }
     let mut g = c.benchmark_group("neural/radiance");
     for &n in &BATCHES {
         g.throughput(Throughput::Elements(n as u64));
         let chunk = n.div_ceil(threads).max(1);
         let d = &d[..n];
-        for (name, r) in radiances {
+        for (name, r) in &radiances {
+            let r = r.as_ref();
             g.bench_with_input(BenchmarkId::new(format!("{name}/t1"), n), &n, |b, _| {
                 b.iter(|| black_box(r.eval(black_box(d)).unwrap()))
             });

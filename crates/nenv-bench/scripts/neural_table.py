@@ -37,8 +37,13 @@ for key in sorted(rows, key=lambda k: (order.get(k[0], 9), k[1], int(k[2][1:])))
 print()
 print("Million elements (samples, densities or radiance values) per second; median of criterion's samples.")
 for op, base in (("sample", "pc"), ("pdf", "pc"), ("radiance", "bilinear")):
-    new = "siren" if op == "radiance" else "neural"
-    a, b = rows.get((op, new, "t1")), rows.get((op, base, "t1"))
+    net = "siren" if op == "radiance" else "neural"
+    for new in (f"{net}-ort", f"{net}-native"):
+        a, b = rows.get((op, new, "t1")), rows.get((op, base, "t1"))
+        if a and b:
+            ratios = ", ".join(f"{n}: {b[n] / a[n]:.1f}x" for n in cols if n in a and n in b)
+            print(f"- {op}: {base} is faster than {new} by (one thread, per batch size) {ratios}")
+    a, b = rows.get((op, f"{net}-native", "t1")), rows.get((op, f"{net}-ort", "t1"))
     if a and b:
-        ratios = ", ".join(f"{n}: {b[n] / a[n]:.0f}x" for n in cols if n in a and n in b)
-        print(f"{op}: {base} is faster than {new} by (one thread, per batch size) {ratios}")
+        ratios = ", ".join(f"{n}: {a[n] / b[n]:.1f}x" for n in cols if n in a and n in b)
+        print(f"- {op}: native is faster than ONNX Runtime by (one thread, per batch size) {ratios}")

@@ -1,11 +1,13 @@
-//! Tests of the ONNX models through ort: golden vectors, normalization, sample/pdf agreement,
-//! chi-square, extremes, folder validation and runtime discovery.
+//! Tests of the neural models on both engines (ONNX Runtime through ort, and the native
+//! evaluator): golden vectors, agreement between the engines, normalization, sample/pdf
+//! agreement, chi-square, extremes, folder validation, engine choice and runtime discovery.
 //!
 //! The ONNX Runtime library comes from `ORT_DYLIB_PATH` (exported by scripts/test.sh) or the
 //! checkout's `.venv`. The main fixture, `tests/fixtures/neural/analytic`, is written by
 //! `train_py/tools/make_fixture_model.py`: its "flow" is an exact warp with a closed-form density,
-//! so the Rust side can be checked against formulas, not only against itself. Every shipped model
-//! under `assets/models/` is checked as well.
+//! so the Rust side can be checked against formulas, not only against itself (it is no coupling
+//! flow, so it runs on ONNX Runtime only). Every shipped model under `assets/models/` is checked
+//! on both engines.
 
 // Parallel arrays (inputs, outputs, references) read most clearly with one index.
 #![allow(clippy::needless_range_loop)]
@@ -13,7 +15,7 @@
 use glam::{Vec2, Vec3};
 use nenv_core::equirect::{self, dir_from_uv, to_model_u, uv_from_dir};
 use nenv_core::neural::runtime::{self, find_library_from, LibrarySource};
-use nenv_core::neural::{NeuralModel, NeuralRadiance, NeuralSampler};
+use nenv_core::neural::{Engine, LoadOptions, NeuralModel, NeuralRadiance, NeuralSampler};
 use nenv_core::{stats, EnvRadiance, EnvSampler};
 use rand::{Rng, SeedableRng};
 use std::path::{Path, PathBuf};
@@ -33,23 +35,51 @@ fn fixture() -> Arc<NeuralModel> {
         .clone()
 }
 
-/// Every model folder the tests know: the fixture and the shipped ones.
-fn all_models() -> Vec<Arc<NeuralModel>> {
-    let mut v = vec![fixture()];
-    if let Ok(rd) = std::fs::read_dir(repo().join("assets/models")) {
-        let mut dirs: Vec<PathBuf> = rd
-            .flatten()
-            .map(|e| e.path())
-            .filter(|p| p.join("nenv.json").is_file())
-            .collect();
-        dirs.sort();
-        for d in dirs {
-            v.push(Arc::new(
-                NeuralModel::load(&d).unwrap_or_else(|e| panic!("{e}")),
-            ));
+fn load_on(dir: &Path, engine: Engine) -> nenv_core::Result<NeuralModel> {
+    NeuralModel::load_with(
+        dir,
+        &LoadOptions {
+            engine,
+            ..Default::default()
+        },
+    )
+}
+
+/// The shipped model folders.
+fn shipped_dirs() -> Vec<PathBuf> {
+    let mut dirs: Vec<PathBuf> = std::fs::read_dir(repo().join("assets/models"))
+        .map(|rd| {
+            rd.flatten()
+                .map(|e| e.path())
+                .filter(|p| p.join("nenv.json").is_file())
+                .collect()
+        })
+        .unwrap_or_default();
+    dirs.sort();
+    assert!(!dirs.is_empty(), "a model is shipped under assets/models");
+    dirs
+}
+
+/// Every model the tests know, on every engine it runs on: the fixture (ONNX Runtime), and
+/// each shipped model on ONNX Runtime and on the native evaluator.
+fn all_models() -> &'static [Arc<NeuralModel>] {
+    static ALL: OnceLock<Vec<Arc<NeuralModel>>> = OnceLock::new();
+    ALL.get_or_init(|| {
+        let mut v = vec![fixture()];
+        for d in shipped_dirs() {
+            for e in [Engine::Ort, Engine::Native] {
+                let m = load_on(&d, e).unwrap_or_else(|err| panic!("{e}: {err}"));
+                assert_eq!(m.engines(), [e; 3], "{}", d.display());
+                v.push(Arc::new(m));
+            }
         }
-    }
-    v
+        v
+    })
+}
+
+/// A model's folder and engine, for messages.
+fn name(m: &NeuralModel) -> String {
+    format!("{} ({})", m.dir().display(), m.engines()[0])
 }
 
 /// The fixture's density on the model's unit square, from the constants in its manifest.
@@ -71,8 +101,9 @@ fn close(a: f32, b: f32, rel: f32) -> bool {
 #[test]
 fn golden_vectors_reproduce() {
     for m in all_models() {
-        let name = m.dir().display().to_string();
+        let name = name(m);
         let checks = m.check_golden().unwrap();
+        assert_eq!(&checks[..], m.golden(), "{name}: the checks run at load");
         assert_eq!(
             checks.len(),
             4,
@@ -224,11 +255,7 @@ fn pdf_integrates_to_one_over_the_sphere() {
     for m in all_models() {
         let s = NeuralSampler::new(m.clone());
         let total = adaptive_integral(&s, 3e-3, 6);
-        assert!(
-            (total - 1.0).abs() <= 1e-3,
-            "{}: integral {total}",
-            m.dir().display()
-        );
+        assert!((total - 1.0).abs() <= 1e-3, "{}: integral {total}", name(m));
     }
 }
 
@@ -267,14 +294,14 @@ fn sample_pdf_equals_pdf_at_the_sample() {
             assert!(
                 a.is_finite() && a > 0.0,
                 "{}: sample pdf {a} at {}",
-                m.dir().display(),
+                name(m),
                 u[i]
             );
             assert!((out.dirs[i].length() - 1.0).abs() < 1e-5);
             assert!(
                 (a - b).abs() <= 1e-4 * b,
                 "{}: u {} dir {}: {a} vs {b}",
-                m.dir().display(),
+                name(m),
                 u[i],
                 out.dirs[i]
             );
@@ -285,7 +312,7 @@ fn sample_pdf_equals_pdf_at_the_sample() {
 #[test]
 fn chi_square_of_samples_against_the_pdf() {
     let models = all_models();
-    for m in &models {
+    for m in models {
         let s = NeuralSampler::new(m.clone());
         let cfg = stats::Chi2Config {
             cols: 32,
@@ -297,23 +324,19 @@ fn chi_square_of_samples_against_the_pdf() {
             ..Default::default()
         };
         let r = stats::chi2_test(&s, &cfg).unwrap();
-        eprintln!("{}: {r}", m.dir().display());
-        assert!(r.passes(0.01, models.len()), "{}: {r}", m.dir().display());
+        eprintln!("{}: {r}", name(m));
+        assert!(r.passes(0.01, models.len()), "{}: {r}", name(m));
         // This guards the grid rule behind the expected counts, not the model: the model's own
         // integral is held to 1e-3 by the adaptive rule of `pdf_integrates_to_one_over_the_sphere`.
         // At the sun of the shipped model the 32x16 grid (8x8 sub-cells, order 3) reads 1.0031.
-        assert!(
-            (r.pdf_integral - 1.0).abs() < 1e-2,
-            "{}: {r}",
-            m.dir().display()
-        );
+        assert!((r.pdf_integral - 1.0).abs() < 1e-2, "{}: {r}", name(m));
     }
 }
 
 #[test]
 fn extremes_give_finite_densities() {
     for m in all_models() {
-        extremes_of(m);
+        extremes_of(m.clone());
     }
 }
 
@@ -625,7 +648,7 @@ fn runtime_discovery_order_and_errors() {
 }
 
 #[test]
-fn a_wrong_golden_value_is_caught() {
+fn a_wrong_golden_value_is_caught_at_load() {
     let tmp = tempfile::tempdir().unwrap();
     let d = tmp.path().join("m");
     copy_fixture(&d);
@@ -635,11 +658,176 @@ fn a_wrong_golden_value_is_caught() {
     let x = v["golden"]["flow_pdf"]["log_pdf_uv"][2].as_f64().unwrap();
     v["golden"]["flow_pdf"]["log_pdf_uv"][2] = serde_json::json!(x + 1e-3);
     std::fs::write(&p, serde_json::to_string(&v).unwrap()).unwrap();
-    let m = NeuralModel::load(&d).unwrap();
-    let checks = m.check_golden().unwrap();
-    let bad: Vec<_> = checks.iter().filter(|c| !c.passes()).collect();
-    assert_eq!(bad.len(), 1, "{checks:?}");
+    // Loading checks the golden vectors: the model does not load.
+    let e = load_err(&d);
+    assert!(
+        e.contains("nenv.json")
+            && e.contains("golden flow_pdf.log_pdf_uv not reproduced by ONNX Runtime")
+            && e.contains("1 of"),
+        "{e}"
+    );
+    assert_eq!(e.lines().count(), 1, "{e}");
+    // Asked to load anyway, it says what failed.
+    let opts = LoadOptions {
+        require_golden: false,
+        ..Default::default()
+    };
+    let m = NeuralModel::load_with(&d, &opts).unwrap();
+    let bad: Vec<_> = m.golden().iter().filter(|c| !c.passes()).collect();
+    assert_eq!(bad.len(), 1, "{:?}", m.golden());
     assert_eq!(bad[0].output, "flow_pdf.log_pdf_uv");
     assert_eq!(bad[0].failures, 1);
     assert!((bad[0].max_abs_diff - 1e-3).abs() < 1e-5);
+}
+
+fn copy_model(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap().flatten() {
+        if e.path().is_file() {
+            std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
+        }
+    }
+}
+
+fn edit_manifest(dir: &Path, f: impl FnOnce(&mut serde_json::Value)) {
+    let p = dir.join("nenv.json");
+    let mut v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap();
+    f(&mut v);
+    std::fs::write(&p, serde_json::to_string(&v).unwrap()).unwrap();
+}
+
+#[test]
+fn a_golden_failure_on_a_shipped_model_is_caught_on_both_engines() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("m");
+    copy_model(&shipped_dirs()[0], &d);
+    edit_manifest(&d, |v| {
+        let x = v["golden"]["flow_sample"]["uv"][4][0].as_f64().unwrap();
+        v["golden"]["flow_sample"]["uv"][4][0] = serde_json::json!(x + 1e-3);
+    });
+    // Auto tries the native evaluator, then ONNX Runtime; both fail and the error says so.
+    let e = load_err(&d);
+    assert!(
+        e.contains("golden flow_sample.uv not reproduced by ONNX Runtime")
+            && e.contains("native engine")
+            && e.contains("the native evaluator"),
+        "{e}"
+    );
+    let e = load_on(&d, Engine::Native).unwrap_err().to_string();
+    assert!(
+        e.contains("golden flow_sample.uv not reproduced by the native evaluator"),
+        "{e}"
+    );
+}
+
+/// Points over the whole square: a stratified grid, the edges and corners, and knots.
+fn many_points() -> Vec<[f32; 2]> {
+    let mut p: Vec<[f32; 2]> = stratified(64).iter().map(|u| [u.x, u.y]).collect();
+    let one_m = 1.0 - f32::EPSILON / 2.0;
+    for a in [0.0, 1e-7, 0.5, one_m, 1.0] {
+        for b in [0.0, 1e-7, 0.25, one_m, 1.0] {
+            p.push([a, b]);
+        }
+    }
+    p
+}
+
+#[test]
+fn the_engines_agree_everywhere_not_only_at_the_golden_points() {
+    for d in shipped_dirs() {
+        let (o, n) = (
+            load_on(&d, Engine::Ort).unwrap(),
+            load_on(&d, Engine::Native).unwrap(),
+        );
+        let m = o.manifest();
+        // Each engine is within the manifest's tolerance of PyTorch, so within twice that of
+        // the other.
+        let close = |what: &str, a: f32, b: f32| {
+            let t = m.tolerance(what);
+            let lim = 2.0 * (t.abs + t.rel * b.abs() as f64);
+            assert!(
+                a.is_finite() && ((a - b).abs() as f64) <= lim,
+                "{}: {what} {a} vs {b}",
+                d.display()
+            );
+        };
+        let x = many_points();
+        let (uo, lo) = o.flow_sample(&x).unwrap();
+        let (un, ln) = n.flow_sample(&x).unwrap();
+        for i in 0..x.len() {
+            close("uv", un[i][0], uo[i][0]);
+            close("uv", un[i][1], uo[i][1]);
+            close("log_pdf_uv", ln[i], lo[i]);
+        }
+        let (po, pn) = (o.flow_pdf(&x).unwrap(), n.flow_pdf(&x).unwrap());
+        for i in 0..x.len() {
+            close("log_pdf_uv", pn[i], po[i]);
+        }
+        let (ro, rn) = (o.radiance(&x).unwrap(), n.radiance(&x).unwrap());
+        for i in 0..x.len() {
+            for c in 0..3 {
+                close("rgb", rn[i][c], ro[i][c]);
+            }
+        }
+        assert_eq!((o.nonfinite_outputs(), n.nonfinite_outputs()), (0, 0));
+    }
+}
+
+#[test]
+fn auto_picks_the_native_engine_where_it_runs_the_model() {
+    let tiny = &shipped_dirs()[0];
+    let m = NeuralModel::load(tiny).unwrap();
+    assert_eq!(m.engines(), [Engine::Native; 3]);
+    assert_eq!(m.sessions_created(), 0, "ONNX Runtime is not used");
+    // The analytic fixture is no coupling flow: ONNX Runtime runs it, and asking for the native
+    // engine says why it cannot.
+    assert_eq!(fixture().engines(), [Engine::Ort; 3]);
+    let e = load_on(&fixture_dir(), Engine::Native)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("flow_sample.onnx") && e.contains("native engine cannot run this model"),
+        "{e}"
+    );
+    assert_eq!("native".parse::<Engine>().unwrap(), Engine::Native);
+    assert!("gpu".parse::<Engine>().is_err());
+}
+
+#[test]
+fn native_weights_are_checked_against_the_manifest() {
+    fixture();
+    let tmp = tempfile::tempdir().unwrap();
+    let tiny = &shipped_dirs()[0];
+    // A manifest that describes another architecture than the weights: the native evaluator
+    // names the file and the tensor; Auto falls back to ONNX Runtime for the flow graphs.
+    let d = tmp.path().join("hidden");
+    copy_model(tiny, &d);
+    let hidden = {
+        let mut h = 0;
+        edit_manifest(&d, |v| {
+            h = v["flow"]["hidden"].as_u64().unwrap();
+            v["flow"]["hidden"] = serde_json::json!(h + 1);
+        });
+        h
+    };
+    let e = load_on(&d, Engine::Native).unwrap_err().to_string();
+    assert!(
+        e.contains("flow_sample.onnx")
+            && e.contains("initializer `flow.couplings.0.cond.")
+            && e.contains(&format!("has shape [{hidden}, {hidden}]")),
+        "{e}"
+    );
+    let m = NeuralModel::load(&d).unwrap();
+    assert_eq!(m.engines(), [Engine::Ort, Engine::Ort, Engine::Native]);
+    // A truncated graph is an error on either engine, naming the file.
+    let d = tmp.path().join("cut");
+    copy_model(tiny, &d);
+    let p = d.join("flow_pdf.onnx");
+    let b = std::fs::read(&p).unwrap();
+    std::fs::write(&p, &b[..b.len() / 3]).unwrap();
+    let e = load_on(&d, Engine::Native).unwrap_err().to_string();
+    assert!(e.contains("flow_pdf.onnx"), "{e}");
+    let e = load_err(&d);
+    assert!(e.contains("flow_pdf.onnx") && e.contains("native engine"), "{e}");
 }

@@ -1,7 +1,7 @@
 //! Golden vectors: the manifest's input/output pairs, reproduced by the loaded graphs.
 
-use super::manifest::Tolerance;
-use super::model::NeuralModel;
+use super::manifest::{Manifest, Tolerance};
+use super::model::Engine;
 use crate::Result;
 
 /// How one output of one graph compares with the manifest's golden values.
@@ -16,16 +16,19 @@ pub struct GoldenCheck {
     pub tolerance: Tolerance,
     /// Numbers outside the tolerance (or not finite).
     pub failures: usize,
+    /// The engine that computed the values.
+    pub engine: Engine,
 }
 
 impl GoldenCheck {
-    fn new(output: &str, tol: Tolerance, got: &[f32], want: &[f32]) -> Self {
+    fn new(output: &str, engine: Engine, tol: Tolerance, got: &[f32], want: &[f32]) -> Self {
         let mut c = GoldenCheck {
             output: output.to_string(),
             values: want.len(),
             max_abs_diff: 0.0,
             tolerance: tol,
             failures: 0,
+            engine,
         };
         for (&g, &w) in got.iter().zip(want) {
             let d = (g as f64 - w as f64).abs();
@@ -45,48 +48,86 @@ impl GoldenCheck {
     pub fn passes(&self) -> bool {
         self.failures == 0
     }
+
+
+    /// One line: what failed, how many values, by how much, on which engine.
+    pub fn describe(&self) -> String {
+        format!(
+            "golden {} not reproduced by {} ({} of {} values outside |diff| <= {:e} + {:e} |golden|, \
+             largest |diff| {:.3e})",
+            self.output,
+            self.engine.describe(),
+            self.failures,
+            self.values,
+            self.tolerance.abs,
+            self.tolerance.rel,
+            self.max_abs_diff
+        )
+    }
 }
 
-impl NeuralModel {
-    /// Runs the three graphs on the manifest's golden inputs and compares with its outputs (the
-    /// tolerance per output from [`Manifest::tolerance`]). Graphs without golden values are left
-    /// out of the list.
-    pub fn check_golden(&self) -> Result<Vec<GoldenCheck>> {
-        let m = self.manifest();
-        let mut out = Vec::new();
-        if let Some(g) = &m.golden.flow_sample {
-            let (uv, lp) = self.flow_sample(&g.z)?;
-            out.push(GoldenCheck::new(
-                "flow_sample.uv",
-                m.tolerance("uv"),
-                uv.as_flattened(),
-                g.uv.as_flattened(),
-            ));
-            out.push(GoldenCheck::new(
-                "flow_sample.log_pdf_uv",
-                m.tolerance("log_pdf_uv"),
-                &lp,
-                &g.log_pdf_uv,
-            ));
-        }
-        if let Some(g) = &m.golden.flow_pdf {
-            let lp = self.flow_pdf(&g.uv)?;
-            out.push(GoldenCheck::new(
-                "flow_pdf.log_pdf_uv",
-                m.tolerance("log_pdf_uv"),
-                &lp,
-                &g.log_pdf_uv,
-            ));
-        }
-        if let Some(g) = &m.golden.radiance {
-            let rgb = self.radiance(&g.uv)?;
-            out.push(GoldenCheck::new(
-                "radiance.rgb",
-                m.tolerance("rgb"),
-                rgb.as_flattened(),
-                g.rgb.as_flattened(),
-            ));
-        }
-        Ok(out)
-    }
+/// The checks of `flow_sample` (`uv`, `log_pdf_uv`), `run` mapping flat `z` to `(uv, log_pdf)`.
+pub(crate) fn check_flow_sample(
+    m: &Manifest,
+    engine: Engine,
+    run: impl FnOnce(&[f32]) -> Result<(Vec<f32>, Vec<f32>)>,
+) -> Result<Vec<GoldenCheck>> {
+    let Some(g) = &m.golden.flow_sample else {
+        return Ok(Vec::new());
+    };
+    let (uv, lp) = run(g.z.as_flattened())?;
+    Ok(vec![
+        GoldenCheck::new(
+            "flow_sample.uv",
+            engine,
+            m.tolerance("uv"),
+            &uv,
+            g.uv.as_flattened(),
+        ),
+        GoldenCheck::new(
+            "flow_sample.log_pdf_uv",
+            engine,
+            m.tolerance("log_pdf_uv"),
+            &lp,
+            &g.log_pdf_uv,
+        ),
+    ])
+}
+
+/// The checks of `flow_pdf` (`log_pdf_uv`), `run` mapping flat `uv` to `log_pdf`.
+pub(crate) fn check_flow_pdf(
+    m: &Manifest,
+    engine: Engine,
+    run: impl FnOnce(&[f32]) -> Result<Vec<f32>>,
+) -> Result<Vec<GoldenCheck>> {
+    let Some(g) = &m.golden.flow_pdf else {
+        return Ok(Vec::new());
+    };
+    let lp = run(g.uv.as_flattened())?;
+    Ok(vec![GoldenCheck::new(
+        "flow_pdf.log_pdf_uv",
+        engine,
+        m.tolerance("log_pdf_uv"),
+        &lp,
+        &g.log_pdf_uv,
+    )])
+}
+
+/// The checks of `radiance` (`rgb`), `run` mapping flat `uv` to flat `rgb`.
+pub(crate) fn check_radiance(
+    m: &Manifest,
+    engine: Engine,
+    run: impl FnOnce(&[f32]) -> Result<Vec<f32>>,
+) -> Result<Vec<GoldenCheck>> {
+    let Some(g) = &m.golden.radiance else {
+        return Ok(Vec::new());
+    };
+    let rgb = run(g.uv.as_flattened())?;
+    Ok(vec![GoldenCheck::new(
+        "radiance.rgb",
+        engine,
+        m.tolerance("rgb"),
+        &rgb,
+        g.rgb.as_flattened(),
+    )])
 }

@@ -138,8 +138,8 @@ impl Manifest {
 }
 
 impl Manifest {
-    /// Reads and checks `path` (a `nenv.json`): format name and version, a finite `u_offset`,
-    /// golden vectors of matching lengths.
+    /// Reads and checks `path` (a `nenv.json`): format name and version, a `u_offset` in
+    /// `[0, 1)`, golden vectors of matching lengths.
     pub fn read(path: &Path) -> Result<Manifest> {
         let text = std::fs::read_to_string(path).map_err(|e| NenvError::io(path, e))?;
         // Check the format before the full structure, so an unrelated JSON file gets a clear cause.
@@ -184,8 +184,17 @@ impl Manifest {
         }
         let m: Manifest = serde_json::from_value(value)
             .map_err(|e| NenvError::format(path, format!("bad manifest: {e}")))?;
-        if !m.u_offset.is_finite() {
-            return Err(NenvError::format(path, "u_offset is not finite"));
+        // The rotation is a fraction of a turn in [0, 1) (what `nenv prepare` writes). Anything
+        // else is no rotation the trainer made: far outside, float32 keeps no fraction at all
+        // (1e30 + u is 1e30 for every u), so it is refused rather than reduced.
+        if !(0.0..1.0).contains(&m.u_offset) {
+            return Err(NenvError::format(
+                path,
+                format!(
+                    "u_offset is {}, outside [0, 1) (the rotation of the model's frame, a fraction of a turn)",
+                    m.u_offset
+                ),
+            ));
         }
         let g = &m.golden;
         let bad = |what: &str| {

@@ -22,12 +22,13 @@
 mod golden;
 pub mod manifest;
 mod model;
+pub mod native;
 pub mod runtime;
 mod sampler;
 mod session;
 
 pub use golden::GoldenCheck;
 pub use manifest::Manifest;
-pub use model::{LoadOptions, NeuralModel};
+pub use model::{Engine, LoadOptions, NeuralModel};
 pub use runtime::{ExecutionProvider, OrtRuntime};
 pub use sampler::{NeuralRadiance, NeuralSampler, EDGE_MARGIN};

@@ -1,13 +1,70 @@
-//! Loading a trained model folder: the manifest, the three graphs behind their checked
-//! interfaces, and the calls that run them in the model's frame.
+//! Loading a trained model folder: the manifest, the three graphs on the engine that runs each
+//! (native or ONNX Runtime, checked against the golden vectors), and the calls that run them in
+//! the model's frame.
 
+use super::golden::{self, GoldenCheck};
 use super::manifest::Manifest;
+use super::native::{NativeFlow, NativeSiren, OnnxGraph, Unsupported};
 use super::runtime::{ExecutionProvider, OrtRuntime};
-use super::session::{Graph, FLOW_PDF, FLOW_SAMPLE, RADIANCE};
+use super::session::{Graph, Interface, FLOW_PDF, FLOW_SAMPLE, RADIANCE};
 use crate::equirect::{to_model_u, uv_from_dir};
 use crate::{NenvError, Result};
 use glam::Vec3;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+/// Which implementation evaluates a model's graphs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Engine {
+    /// Per graph, the native evaluator where it implements the model and reproduces the golden
+    /// vectors, else ONNX Runtime (the native one is the faster: README "Neural next to
+    /// tabular"). With a non-CPU execution provider, ONNX Runtime.
+    #[default]
+    Auto,
+    /// ONNX Runtime (the reference).
+    Ort,
+    /// The native evaluator ([`super::native`]); a model it cannot run is an error.
+    Native,
+}
+
+impl Engine {
+    /// The command-line names.
+    pub const NAMES: [&'static str; 3] = ["auto", "ort", "native"];
+
+    pub(crate) fn describe(self) -> &'static str {
+        match self {
+            Engine::Auto => "auto",
+            Engine::Ort => "ONNX Runtime",
+            Engine::Native => "the native evaluator",
+        }
+    }
+}
+
+impl std::fmt::Display for Engine {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Engine::Auto => "auto",
+            Engine::Ort => "ort",
+            Engine::Native => "native",
+        })
+    }
+}
+
+impl std::str::FromStr for Engine {
+    type Err = NenvError;
+
+    fn from_str(s: &str) -> Result<Engine> {
+        match s {
+            "auto" => Ok(Engine::Auto),
+            "ort" => Ok(Engine::Ort),
+            "native" => Ok(Engine::Native),
+            _ => Err(NenvError::InvalidArgument(format!(
+                "engine `{s}`: expected auto, ort or native"
+            ))),
+        }
+    }
+}
 
 /// Options for [`NeuralModel::load_with`].
 #[derive(Clone, Debug)]
@@ -15,9 +72,15 @@ pub struct LoadOptions {
     /// The ONNX Runtime library; `None` follows the search order of [`super::runtime`].
     pub library: Option<PathBuf>,
     pub provider: ExecutionProvider,
+    /// Which engine runs the graphs (default [`Engine::Auto`]).
+    pub engine: Engine,
     /// Split batches longer than 8192 into chunks run in parallel on rayon's workers (default
     /// true). Off, every call runs on the calling thread only (benchmarks of one thread).
     pub split_long_batches: bool,
+    /// Fail to load when a graph does not reproduce the manifest's golden vectors (default true).
+    /// Off, the model loads anyway and [`NeuralModel::golden`] says what failed (`nenv info`
+    /// shows the table, then exits non-zero).
+    pub require_golden: bool,
 }
 
 impl Default for LoadOptions {
@@ -25,22 +88,64 @@ impl Default for LoadOptions {
         LoadOptions {
             library: None,
             provider: ExecutionProvider::Cpu,
+            engine: Engine::Auto,
             split_long_batches: true,
+            require_golden: true,
+        }
+    }
+}
+
+/// One graph on the engine that runs it.
+enum Backend {
+    Ort(Graph),
+    NativeFlow(Box<NativeFlow>),
+    NativeSiren(Box<NativeSiren>),
+}
+
+impl Backend {
+    fn engine(&self) -> Engine {
+        match self {
+            Backend::Ort(_) => Engine::Ort,
+            _ => Engine::Native,
+        }
+    }
+}
+
+/// Which of the three graphs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Which {
+    FlowSample,
+    FlowPdf,
+    Radiance,
+}
+
+impl Which {
+    fn interface(self) -> &'static Interface {
+        match self {
+            Which::FlowSample => &FLOW_SAMPLE,
+            Which::FlowPdf => &FLOW_PDF,
+            Which::Radiance => &RADIANCE,
         }
     }
 }
 
 /// A trained NEnv model folder, loaded and checked: `nenv.json` plus `flow_sample.onnx`,
-/// `flow_pdf.onnx` and `radiance.onnx` (names from the manifest's `files`).
+/// `flow_pdf.onnx` and `radiance.onnx` (names from the manifest's `files`), each graph on the
+/// engine [`LoadOptions::engine`] picks, and each reproducing the manifest's golden vectors.
 ///
 /// The methods named after the graphs work in the model's rotated frame on the unit square; the
-/// [`NeuralSampler`](super::NeuralSampler) and [`NeuralRadiance`](super::NeuralRadiance) built on it work in world directions.
+/// [`NeuralSampler`](super::NeuralSampler) and [`NeuralRadiance`](super::NeuralRadiance) built on
+/// it work in world directions. Outputs that are not finite are counted
+/// ([`Self::nonfinite_outputs`]) for the caller to report.
 pub struct NeuralModel {
     dir: PathBuf,
     manifest: Manifest,
-    flow_sample: Graph,
-    flow_pdf: Graph,
-    radiance: Graph,
+    flow_sample: Backend,
+    flow_pdf: Backend,
+    radiance: Backend,
+    golden: Vec<GoldenCheck>,
+    split: bool,
+    nonfinite: AtomicU64,
 }
 
 impl std::fmt::Debug for NeuralModel {
@@ -48,6 +153,7 @@ impl std::fmt::Debug for NeuralModel {
         f.debug_struct("NeuralModel")
             .field("dir", &self.dir)
             .field("u_offset", &self.manifest.u_offset)
+            .field("engines", &self.engines())
             .finish_non_exhaustive()
     }
 }
@@ -56,15 +162,82 @@ fn flat2(v: &[[f32; 2]]) -> &[f32] {
     v.as_flattened()
 }
 
+/// Runs one graph on flat input (`[n, 2]`): flow_sample gives `(uv, log_pdf)`, flow_pdf
+/// `(log_pdf, [])`, radiance `(rgb, [])`.
+fn run_backend(
+    b: &Backend,
+    which: Which,
+    input: &[f32],
+    split: bool,
+) -> Result<(Vec<f32>, Vec<f32>)> {
+    match (b, which) {
+        (Backend::Ort(g), Which::FlowSample) => {
+            let mut out = g.run("z", input, 2, &[("uv", 2), ("log_pdf_uv", 1)])?;
+            let lp = out.pop().unwrap_or_default();
+            Ok((out.pop().unwrap_or_default(), lp))
+        }
+        (Backend::Ort(g), Which::FlowPdf) => {
+            let mut out = g.run("uv", input, 2, &[("log_pdf_uv", 1)])?;
+            Ok((out.pop().unwrap_or_default(), Vec::new()))
+        }
+        (Backend::Ort(g), Which::Radiance) => {
+            let mut out = g.run("uv", input, 2, &[("rgb", 3)])?;
+            Ok((out.pop().unwrap_or_default(), Vec::new()))
+        }
+        (Backend::NativeFlow(f), Which::FlowSample) => Ok(f.run_sample(input, split)),
+        (Backend::NativeFlow(f), Which::FlowPdf) => Ok((f.run_pdf(input, split).0, Vec::new())),
+        (Backend::NativeSiren(s), Which::Radiance) => Ok((s.run(input, split), Vec::new())),
+        _ => unreachable!("backends are built for their graph"),
+    }
+}
+
+fn golden_of(m: &Manifest, b: &Backend, which: Which, split: bool) -> Result<Vec<GoldenCheck>> {
+    let e = b.engine();
+    match which {
+        Which::FlowSample => {
+            golden::check_flow_sample(m, e, |z| run_backend(b, which, z, split))
+        }
+        Which::FlowPdf => golden::check_flow_pdf(m, e, |uv| {
+            run_backend(b, which, uv, split).map(|r| r.0)
+        }),
+        Which::Radiance => golden::check_radiance(m, e, |uv| {
+            run_backend(b, which, uv, split).map(|r| r.0)
+        }),
+    }
+}
+
+/// Builds the native evaluator of one graph: `Ok(Err(why))` where it does not implement the
+/// model, `Err` where the file cannot be read as the model it should be.
+fn build_native(
+    path: &Path,
+    m: &Manifest,
+    which: Which,
+) -> Result<std::result::Result<Backend, Unsupported>> {
+    let bytes = std::fs::read(path).map_err(|e| NenvError::io(path, e))?;
+    let g = OnnxGraph::decode(path, &bytes)?;
+    Ok(match which {
+        Which::FlowSample | Which::FlowPdf => match NativeFlow::from_graph(&g, &m.flow) {
+            Ok(f) => Ok(Backend::NativeFlow(Box::new(f?))),
+            Err(u) => Err(u),
+        },
+        Which::Radiance => match NativeSiren::from_graph(&g, &m.radiance) {
+            Ok(s) => Ok(Backend::NativeSiren(Box::new(s?))),
+            Err(u) => Err(u),
+        },
+    })
+}
+
 impl NeuralModel {
     /// Loads a model folder on the CPU, with the ONNX Runtime library found as documented in
-    /// [`super::runtime`].
+    /// [`super::runtime`] (loaded only if a graph needs it).
     pub fn load(dir: impl AsRef<Path>) -> Result<NeuralModel> {
         Self::load_with(dir, &LoadOptions::default())
     }
 
     /// Loads a model folder: reads `nenv.json`, checks every required file is there, opens each
-    /// graph and checks its input and output names, types and shapes. Errors name the file.
+    /// graph on its engine (ONNX Runtime checks input and output names, types and shapes; the
+    /// native evaluator the weights' names and shapes) and runs the golden vectors. Errors name
+    /// the file.
     pub fn load_with(dir: impl AsRef<Path>, opts: &LoadOptions) -> Result<NeuralModel> {
         let dir = dir.as_ref().to_path_buf();
         if !dir.is_dir() {
@@ -92,20 +265,112 @@ impl NeuralModel {
             }
             Ok(p)
         };
-        let (ps, pp, pr) = (
+        let paths = [
             path_of(&files.flow_sample)?,
             path_of(&files.flow_pdf)?,
             path_of(&files.radiance)?,
-        );
-        OrtRuntime::init(opts.library.as_deref())?;
-        let graph = |p, iface| Graph::load(p, iface, opts.provider, opts.split_long_batches);
+        ];
+        let engine = match (opts.engine, opts.provider) {
+            (e, ExecutionProvider::Cpu) => e,
+            (Engine::Native, p) => {
+                return Err(NenvError::InvalidArgument(format!(
+                    "the native engine runs on the CPU only, not on {p}; use --engine ort"
+                )))
+            }
+            (_, _) => Engine::Ort,
+        };
+        let split = opts.split_long_batches;
+        let mut golden = Vec::new();
+        let mut backends = Vec::with_capacity(3);
+        for (which, path) in [Which::FlowSample, Which::FlowPdf, Which::Radiance]
+            .into_iter()
+            .zip(&paths)
+        {
+            let (b, checks) = Self::open_graph(&manifest, which, path, engine, opts)?;
+            golden.extend(checks);
+            backends.push(b);
+        }
+        let mut it = backends.into_iter();
+        let (Some(flow_sample), Some(flow_pdf), Some(radiance)) = (it.next(), it.next(), it.next())
+        else {
+            unreachable!("three graphs were opened")
+        };
         Ok(NeuralModel {
-            flow_sample: graph(ps, &FLOW_SAMPLE)?,
-            flow_pdf: graph(pp, &FLOW_PDF)?,
-            radiance: graph(pr, &RADIANCE)?,
+            flow_sample,
+            flow_pdf,
+            radiance,
+            golden,
+            split,
+            nonfinite: AtomicU64::new(0),
             dir,
             manifest,
         })
+    }
+
+    /// Opens one graph on the engine `engine` asks for, with its golden checks. With `Auto`, the
+    /// native evaluator where it builds and passes, else ONNX Runtime.
+    fn open_graph(
+        m: &Manifest,
+        which: Which,
+        path: &Path,
+        engine: Engine,
+        opts: &LoadOptions,
+    ) -> Result<(Backend, Vec<GoldenCheck>)> {
+        let split = opts.split_long_batches;
+        let fail = |checks: &[GoldenCheck]| -> Option<NenvError> {
+            checks.iter().find(|c| !c.passes()).map(|c| {
+                NenvError::Model(format!(
+                    "{}: {}",
+                    m_path(path).display(),
+                    c.describe()
+                ))
+            })
+        };
+        let mut native_note = None;
+        if engine != Engine::Ort {
+            let built = match build_native(path, m, which) {
+                Ok(Ok(b)) => Ok(b),
+                Ok(Err(Unsupported(why))) => Err(NenvError::Model(format!(
+                    "{}: the native engine cannot run this model: {why}",
+                    path.display()
+                ))),
+                Err(e) => Err(e),
+            };
+            match built {
+                Ok(b) => {
+                    let checks = golden_of(m, &b, which, split)?;
+                    match fail(&checks) {
+                        None => return Ok((b, checks)),
+                        Some(_) if engine == Engine::Native && !opts.require_golden => {
+                            return Ok((b, checks))
+                        }
+                        Some(e) if engine == Engine::Native => return Err(e),
+                        Some(e) => native_note = Some(e.to_string()),
+                    }
+                }
+                Err(e) if engine == Engine::Native => return Err(e),
+                Err(e) => native_note = Some(e.to_string()),
+            }
+        }
+        let ort = (|| -> Result<(Backend, Vec<GoldenCheck>)> {
+            OrtRuntime::init(opts.library.as_deref())?;
+            let g = Graph::load(path.to_path_buf(), which.interface(), opts.provider, split)?;
+            let b = Backend::Ort(g);
+            let checks = golden_of(m, &b, which, split)?;
+            Ok((b, checks))
+        })();
+        let with_note = |e: NenvError| match &native_note {
+            // Both engines failed: the ONNX Runtime error first, then why native was not used.
+            Some(n) => NenvError::Model(format!("{e} (native engine: {n})")),
+            None => e,
+        };
+        let (b, checks) = ort.map_err(with_note)?;
+        if opts.require_golden {
+            if let Some(e) = fail(&checks) {
+                return Err(with_note(e));
+            }
+        }
+        Ok((b, checks))
     }
 
     pub fn dir(&self) -> &Path {
@@ -121,42 +386,80 @@ impl NeuralModel {
         self.manifest.u_offset
     }
 
+    /// The engine running `flow_sample`, `flow_pdf` and `radiance`.
+    pub fn engines(&self) -> [Engine; 3] {
+        [
+            self.flow_sample.engine(),
+            self.flow_pdf.engine(),
+            self.radiance.engine(),
+        ]
+    }
+
+    /// The golden checks run at load, one per output, on the engine that runs each graph.
+    pub fn golden(&self) -> &[GoldenCheck] {
+        &self.golden
+    }
+
+    /// Runs the golden vectors again on the loaded graphs (the same checks as at load).
+    pub fn check_golden(&self) -> Result<Vec<GoldenCheck>> {
+        let m = &self.manifest;
+        let mut out = golden_of(m, &self.flow_sample, Which::FlowSample, self.split)?;
+        out.extend(golden_of(m, &self.flow_pdf, Which::FlowPdf, self.split)?);
+        out.extend(golden_of(m, &self.radiance, Which::Radiance, self.split)?);
+        Ok(out)
+    }
+
     /// ONNX Runtime sessions opened so far over the three graphs (one per graph at load, then at
-    /// most one more per thread that ran a graph concurrently with others).
+    /// most one more per thread that ran a graph concurrently with others; none for graphs on the
+    /// native engine).
     pub fn sessions_created(&self) -> usize {
         [&self.flow_sample, &self.flow_pdf, &self.radiance]
             .iter()
-            .map(|g| g.sessions_created())
+            .map(|b| match b {
+                Backend::Ort(g) => g.sessions_created(),
+                _ => 0,
+            })
             .sum()
     }
 
-    /// Runs `flow_sample.onnx`: `z` in `[0, 1]^2` to `(uv, log_pdf_uv)` in the model frame.
+    /// Outputs (numbers) that were NaN or infinite since the model was loaded, over every call.
+    /// The sampler and radiance replace them (density 0, black), so a caller that writes results
+    /// should report a count above zero.
+    pub fn nonfinite_outputs(&self) -> u64 {
+        self.nonfinite.load(Ordering::Relaxed)
+    }
+
+    fn count_nonfinite(&self, values: &[f32]) {
+        let n = values.iter().filter(|v| !v.is_finite()).count();
+        if n > 0 {
+            self.nonfinite.fetch_add(n as u64, Ordering::Relaxed);
+        }
+    }
+
+    /// Runs `flow_sample`: `z` in `[0, 1]^2` to `(uv, log_pdf_uv)` in the model frame.
     pub fn flow_sample(&self, z: &[[f32; 2]]) -> Result<(Vec<[f32; 2]>, Vec<f32>)> {
         let (uv, lp) = self.flow_sample_flat(flat2(z))?;
         Ok((pairs(&uv), lp))
     }
 
     pub(crate) fn flow_sample_flat(&self, z: &[f32]) -> Result<(Vec<f32>, Vec<f32>)> {
-        let mut out = self
-            .flow_sample
-            .run("z", z, 2, &[("uv", 2), ("log_pdf_uv", 1)])?;
-        let lp = out.pop().unwrap_or_default();
-        let uv = out.pop().unwrap_or_default();
+        let (uv, lp) = run_backend(&self.flow_sample, Which::FlowSample, z, self.split)?;
+        self.count_nonfinite(&uv);
+        self.count_nonfinite(&lp);
         Ok((uv, lp))
     }
 
-    /// Runs `flow_pdf.onnx`: `log_pdf_uv` at points of the model frame's unit square.
+    /// Runs `flow_pdf`: `log_pdf_uv` at points of the model frame's unit square.
     pub fn flow_pdf(&self, uv: &[[f32; 2]]) -> Result<Vec<f32>> {
-        let mut out = self
-            .flow_pdf
-            .run("uv", flat2(uv), 2, &[("log_pdf_uv", 1)])?;
-        Ok(out.pop().unwrap_or_default())
+        let (lp, _) = run_backend(&self.flow_pdf, Which::FlowPdf, flat2(uv), self.split)?;
+        self.count_nonfinite(&lp);
+        Ok(lp)
     }
 
-    /// Runs `radiance.onnx`: linear RGB at points of the model frame, as the network gives it.
+    /// Runs `radiance`: linear RGB at points of the model frame, as the network gives it.
     pub fn radiance(&self, uv: &[[f32; 2]]) -> Result<Vec<[f32; 3]>> {
-        let mut out = self.radiance.run("uv", flat2(uv), 2, &[("rgb", 3)])?;
-        let rgb = out.pop().unwrap_or_default();
+        let (rgb, _) = run_backend(&self.radiance, Which::Radiance, flat2(uv), self.split)?;
+        self.count_nonfinite(&rgb);
         Ok(rgb.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect())
     }
 
@@ -170,6 +473,11 @@ impl NeuralModel {
             })
             .collect()
     }
+}
+
+/// The manifest beside a graph file (golden values live there).
+fn m_path(graph: &Path) -> PathBuf {
+    graph.with_file_name("nenv.json")
 }
 
 fn pairs(flat: &[f32]) -> Vec<[f32; 2]> {

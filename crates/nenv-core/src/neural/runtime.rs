@@ -250,11 +250,111 @@ pub fn check_library(path: &Path, source: LibrarySource) -> Result<RuntimeLibrar
             ));
         }
     }
+    if magic[..n] == *b"\x7fELF" {
+        // A truncated library would be mapped past its end and crash the process (SIGBUS) when
+        // the loader touches the missing pages: check its tables against its size first.
+        check_elf_complete(&abs, meta.len()).map_err(|why| runtime_error(path, why))?;
+    }
     Ok(RuntimeLibrary {
         path: abs,
         version_from_name: version,
         source,
     })
+}
+
+/// Checks that an ELF file holds everything its headers point at: the program header table and
+/// every segment's file bytes (what the loader maps), and the section header table and every
+/// section with file contents. `Err` says what lies past the end.
+pub fn check_elf_complete(path: &Path, len: u64) -> std::result::Result<(), String> {
+    use std::io::{Seek, SeekFrom};
+    let mut f = std::fs::File::open(path).map_err(|e| e.to_string())?;
+    let mut h = [0u8; 64];
+    f.read_exact(&mut h[..52.min(len as usize)])
+        .map_err(|_| format!("truncated: {len} bytes, shorter than an ELF header"))?;
+    let wide = match h[4] {
+        1 => false,
+        2 => true,
+        c => return Err(format!("not a valid ELF file (class {c})")),
+    };
+    let little = match h[5] {
+        1 => true,
+        2 => false,
+        d => return Err(format!("not a valid ELF file (data encoding {d})")),
+    };
+    if wide {
+        f.read_exact(&mut h[52..64])
+            .map_err(|_| format!("truncated: {len} bytes, shorter than an ELF header"))?;
+    }
+    let get = |b: &[u8], at: usize, size: usize| -> u64 {
+        let bytes = &b[at..at + size];
+        let mut v = 0u64;
+        for i in 0..size {
+            let byte = if little { bytes[size - 1 - i] } else { bytes[i] };
+            v = (v << 8) | byte as u64;
+        }
+        v
+    };
+    // (offset, entry size, count) of the program and section header tables.
+    let (ph, phent, phnum, sh, shent, shnum) = if wide {
+        (
+            get(&h, 32, 8),
+            get(&h, 54, 2),
+            get(&h, 56, 2),
+            get(&h, 40, 8),
+            get(&h, 58, 2),
+            get(&h, 60, 2),
+        )
+    } else {
+        (
+            get(&h, 28, 4),
+            get(&h, 42, 2),
+            get(&h, 44, 2),
+            get(&h, 32, 4),
+            get(&h, 46, 2),
+            get(&h, 48, 2),
+        )
+    };
+    let short = |what: &str, end: u64| {
+        format!("truncated: {len} bytes, but its {what} ends at byte {end} (an incomplete copy?)")
+    };
+    let mut table = |what: &str, off: u64, ent: u64, num: u64| -> std::result::Result<Vec<u8>, String> {
+        let end = off.saturating_add(ent.saturating_mul(num));
+        if end > len {
+            return Err(short(what, end));
+        }
+        let mut buf = vec![0u8; (ent * num) as usize];
+        f.seek(SeekFrom::Start(off))
+            .and_then(|_| f.read_exact(&mut buf))
+            .map_err(|e| e.to_string())?;
+        Ok(buf)
+    };
+    let phs = table("program header table", ph, phent, phnum)?;
+    let shs = table("section header table", sh, shent, shnum)?;
+    for e in phs.chunks_exact(phent.max(1) as usize) {
+        let (off, filesz) = if wide {
+            (get(e, 8, 8), get(e, 32, 8))
+        } else {
+            (get(e, 4, 4), get(e, 16, 4))
+        };
+        let end = off.saturating_add(filesz);
+        if end > len {
+            return Err(short("segment", end));
+        }
+    }
+    const SHT_NOBITS: u64 = 8;
+    for e in shs.chunks_exact(shent.max(1) as usize) {
+        let kind = get(e, 4, 4);
+        let (off, size) = if wide {
+            (get(e, 24, 8), get(e, 32, 8))
+        } else {
+            (get(e, 16, 4), get(e, 20, 4))
+        };
+        let end = off.saturating_add(size);
+        if kind != SHT_NOBITS && end > len {
+            return Err(short("section", end));
+        }
+    }
+    Ok(())
 }
 
 fn looks_like_shared_library(magic: &[u8]) -> bool {
@@ -379,6 +479,26 @@ mod tests {
         );
         assert_eq!(version_from_file_name("libonnxruntime.so"), None);
         assert_eq!(version_from_file_name("onnxruntime.dll"), None);
+    }
+
+    #[test]
+    fn truncated_elf_files_are_found_out() {
+        // This test binary is a complete ELF file; cut copies of it are not.
+        let exe = std::env::current_exe().unwrap();
+        let len = std::fs::metadata(&exe).unwrap().len();
+        check_elf_complete(&exe, len).unwrap();
+        let bytes = std::fs::read(&exe).unwrap();
+        let tmp = tempfile::tempdir().unwrap();
+        for cut in [10, 63, 4096, (len / 2) as usize, len as usize - 1] {
+            let p = tmp.path().join(format!("cut{cut}"));
+            std::fs::write(&p, &bytes[..cut]).unwrap();
+            let e = check_elf_complete(&p, cut as u64).unwrap_err();
+            assert!(e.contains("truncated"), "{cut}: {e}");
+            let e = check_library(&p, LibrarySource::Explicit)
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("truncated") && e.contains(SETUP_HINT), "{e}");
+        }
     }
 
     #[test]

@@ -1,0 +1,325 @@
+//! The coupling flow (`train_py/nenv_train/flow.py`) evaluated natively on a batch: each
+//! coupling's conditioner (a residual MLP with batch norm folded to affine maps) runs as one
+//! matrix product per layer over the batch (activations feature-major, see
+//! [`Dense`]), then the fused spline moves one coordinate.
+
+use super::kernels::{add_assign, affine_relu, relu, Dense};
+use super::onnx::OnnxGraph;
+use super::spline::{forward_batch, inverse_batch, Mins, LANES};
+use super::Unsupported;
+use crate::Result;
+
+/// The conditioner's input features of the kept coordinate `c`: `2c - 1`, then (with the
+/// `fourier` encoding) `sin(2 pi k c)` for `k = 1..F`, then `cos(2 pi k c)`.
+#[derive(Clone, Debug)]
+enum Encoding {
+    Linear,
+    Fourier { freqs: Vec<f32> },
+}
+
+/// A batch-norm layer in eval mode: `x * scale + shift` per channel.
+#[derive(Clone, Debug)]
+struct Affine {
+    scale: Vec<f32>,
+    shift: Vec<f32>,
+}
+
+#[derive(Clone, Debug)]
+struct Block {
+    /// `bn0` (before the first ReLU); `None` without batch norm (then only the ReLU).
+    bn0: Option<Affine>,
+    /// `lin0` with `bn1` folded in.
+    lin0: Dense,
+    lin1: Dense,
+}
+
+#[derive(Clone, Debug)]
+struct Conditioner {
+    encoding: Encoding,
+    inp: Dense,
+    blocks: Vec<Block>,
+    out: Dense,
+}
+
+#[derive(Clone, Debug)]
+struct Coupling {
+    /// The coordinate this coupling moves (0 = u, 1 = v); the other conditions it.
+    transformed: usize,
+    cond: Conditioner,
+}
+
+/// A trained flow read from an exported graph's weights.
+#[derive(Clone, Debug)]
+pub(crate) struct NativeFlow {
+    couplings: Vec<Coupling>,
+    bins: usize,
+    hidden: usize,
+    mins: Mins,
+}
+
+/// Working memory for one batch.
+pub(crate) struct Scratch {
+    feats: Vec<f32>,
+    h: Vec<f32>,
+    t: Vec<f32>,
+    t2: Vec<f32>,
+    params: Vec<f32>,
+    xk: Vec<[f64; LANES]>,
+    yk: Vec<[f64; LANES]>,
+}
+
+fn config_usize(cfg: &serde_json::Value, key: &str) -> std::result::Result<usize, Unsupported> {
+    cfg.get(key)
+        .and_then(|v| v.as_u64())
+        .map(|v| v as usize)
+        .ok_or_else(|| Unsupported(format!("the manifest's flow has no integer `{key}`")))
+}
+
+fn config_f64(cfg: &serde_json::Value, key: &str) -> std::result::Result<f64, Unsupported> {
+    cfg.get(key)
+        .and_then(|v| v.as_f64())
+        .ok_or_else(|| Unsupported(format!("the manifest's flow has no number `{key}`")))
+}
+
+/// Batch-norm `prefix` of `g` as an affine map, its epsilon from the graph's node.
+fn batch_norm(g: &OnnxGraph, prefix: &str, width: usize) -> Result<Affine> {
+    let w = g.weight(&format!("{prefix}.weight"), &[width])?;
+    let b = g.weight(&format!("{prefix}.bias"), &[width])?;
+    let mean = g.weight(&format!("{prefix}.running_mean"), &[width])?;
+    let var = g.weight(&format!("{prefix}.running_var"), &[width])?;
+    let eps = g
+        .node_with_input("BatchNormalization", 1, &format!("{prefix}.weight"))
+        .map_or(1e-5, |n| n.float_attr("epsilon", 1e-5));
+    let mut scale = Vec::with_capacity(width);
+    let mut shift = Vec::with_capacity(width);
+    for j in 0..width {
+        let s = (w.data[j] as f64 / (var.data[j] as f64 + eps as f64).sqrt()) as f32;
+        scale.push(s);
+        shift.push(((b.data[j] as f64) - (mean.data[j] as f64) * s as f64) as f32);
+    }
+    Ok(Affine { scale, shift })
+}
+
+fn dense(g: &OnnxGraph, prefix: &str, n_in: usize, n_out: usize) -> Result<Dense> {
+    let w = g.weight(&format!("{prefix}.weight"), &[n_out, n_in])?;
+    let b = g.weight(&format!("{prefix}.bias"), &[n_out])?;
+    Ok(Dense::new(n_in, n_out, &w.data, b.data.clone()))
+}
+
+impl NativeFlow {
+    /// Reads the flow described by the manifest's `flow` config from the weights of `g` (either
+    /// flow graph: both hold the same parameters). `Err(Unsupported)` where the config asks for
+    /// something this evaluator does not implement; `Ok(Err(..))` where the graph lacks weights.
+    pub fn from_graph(
+        g: &OnnxGraph,
+        cfg: &serde_json::Value,
+    ) -> std::result::Result<Result<NativeFlow>, Unsupported> {
+        let couplings = config_usize(cfg, "couplings")?;
+        let hidden = config_usize(cfg, "hidden")?;
+        let blocks = config_usize(cfg, "blocks")?;
+        let bins = config_usize(cfg, "bins")?;
+        if couplings == 0 || hidden == 0 || bins < 2 {
+            return Err(Unsupported(format!(
+                "flow of {couplings} couplings, {hidden} hidden, {bins} bins"
+            )));
+        }
+        let mins = Mins {
+            width: config_f64(cfg, "min_bin_width")?,
+            height: config_f64(cfg, "min_bin_height")?,
+            derivative: config_f64(cfg, "min_derivative")?,
+        };
+        let with_bn = cfg
+            .get("batch_norm")
+            .and_then(|v| v.as_bool())
+            .unwrap_or(true);
+        let encoding = match cfg.get("encoding").and_then(|v| v.as_str()).unwrap_or("linear") {
+            "linear" => Encoding::Linear,
+            "fourier" => {
+                let f = config_usize(cfg, "fourier_features")?;
+                let two_pi = (2.0 * std::f64::consts::PI) as f32;
+                Encoding::Fourier {
+                    freqs: (1..=f).map(|k| two_pi * k as f32).collect(),
+                }
+            }
+            other => {
+                return Err(Unsupported(format!(
+                    "conditioner encoding `{other}` is not implemented natively"
+                )))
+            }
+        };
+        if let Some(kind) = cfg.get("u_spline").and_then(|v| v.as_str()) {
+            if kind != "bounded" {
+                return Err(Unsupported(format!(
+                    "u spline `{kind}` is not implemented natively"
+                )));
+            }
+        }
+        let n_in = match &encoding {
+            Encoding::Linear => 1,
+            Encoding::Fourier { freqs } => 1 + 2 * freqs.len(),
+        };
+        let build = || -> Result<NativeFlow> {
+            let mut cs = Vec::with_capacity(couplings);
+            for i in 0..couplings {
+                let p = format!("flow.couplings.{i}.cond");
+                let mut bs = Vec::with_capacity(blocks);
+                for b in 0..blocks {
+                    let q = format!("{p}.blocks.{b}");
+                    let mut lin0 = dense(g, &format!("{q}.lin0"), hidden, hidden)?;
+                    let (bn0, bn1) = if with_bn {
+                        (
+                            Some(batch_norm(g, &format!("{q}.bn0"), hidden)?),
+                            Some(batch_norm(g, &format!("{q}.bn1"), hidden)?),
+                        )
+                    } else {
+                        (None, None)
+                    };
+                    if let Some(bn1) = bn1 {
+                        lin0.fold_affine(&bn1.scale, &bn1.shift);
+                    }
+                    bs.push(Block {
+                        bn0,
+                        lin0,
+                        lin1: dense(g, &format!("{q}.lin1"), hidden, hidden)?,
+                    });
+                }
+                cs.push(Coupling {
+                    transformed: (1 + i) % 2,
+                    cond: Conditioner {
+                        encoding: encoding.clone(),
+                        inp: dense(g, &format!("{p}.inp"), n_in, hidden)?,
+                        blocks: bs,
+                        out: dense(g, &format!("{p}.out"), hidden, 3 * bins + 1)?,
+                    },
+                });
+            }
+            Ok(NativeFlow {
+                couplings: cs,
+                bins,
+                hidden,
+                mins,
+            })
+        };
+        Ok(build())
+    }
+
+    pub fn scratch(&self, n: usize) -> Scratch {
+        let n_in = self.couplings[0].cond.inp.n_in;
+        Scratch {
+            feats: vec![0.0; n * n_in],
+            h: vec![0.0; n * self.hidden],
+            t: vec![0.0; n * self.hidden],
+            t2: vec![0.0; n * self.hidden],
+            params: vec![0.0; n * (3 * self.bins + 1)],
+            xk: vec![[0.0; LANES]; self.bins + 1],
+            yk: vec![[0.0; LANES]; self.bins + 1],
+        }
+    }
+
+    /// The conditioner of coupling `c` on the kept coordinates `kept`, into `s.params`.
+    fn condition(&self, c: &Coupling, kept: &[f32], s: &mut Scratch) {
+        let n = kept.len();
+        let cond = &c.cond;
+        let n_in = cond.inp.n_in;
+        // Feature-major: row l of `feats` is feature l of every point.
+        let feats = &mut s.feats[..n * n_in];
+        for (f, &x) in feats[..n].iter_mut().zip(kept) {
+            *f = 2.0 * x - 1.0;
+        }
+        if let Encoding::Fourier { freqs } = &cond.encoding {
+            let m = freqs.len();
+            for (k, &w) in freqs.iter().enumerate() {
+                for (i, &x) in kept.iter().enumerate() {
+                    let a = (x * w) as f64;
+                    feats[(1 + k) * n + i] = a.sin() as f32;
+                    feats[(1 + m + k) * n + i] = a.cos() as f32;
+                }
+            }
+        }
+        let hn = n * self.hidden;
+        cond.inp.forward(feats, &mut s.h, n);
+        for b in &cond.blocks {
+            match &b.bn0 {
+                Some(a) => affine_relu(&s.h[..hn], &a.scale, &a.shift, &mut s.t[..hn]),
+                None => {
+                    s.t[..hn].copy_from_slice(&s.h[..hn]);
+                    relu(&mut s.t[..hn]);
+                }
+            }
+            b.lin0.forward(&s.t, &mut s.t2, n);
+            relu(&mut s.t2[..hn]);
+            b.lin1.forward(&s.t2, &mut s.t, n);
+            add_assign(&mut s.h[..hn], &s.t[..hn]);
+        }
+        cond.out.forward(&s.h, &mut s.params, n);
+    }
+
+    /// Density direction (`flow_pdf.onnx`): `uv` as two coordinate arrays, moved to `z` in place;
+    /// returns nothing, `log_pdf` receives `log p(uv)`.
+    pub fn log_prob(&self, coords: &mut [Vec<f32>; 2], log_pdf: &mut [f32], s: &mut Scratch) {
+        let n = log_pdf.len();
+        for c in coords.iter_mut() {
+            for x in c.iter_mut() {
+                *x = clamp01_f32(*x);
+            }
+        }
+        log_pdf.fill(0.0);
+        for c in &self.couplings {
+            let t = c.transformed;
+            let [a, b] = coords;
+            let (moved, kept) = if t == 0 { (a, &*b) } else { (b, &*a) };
+            self.condition(c, kept, s);
+            forward_batch(
+                &mut moved[..n],
+                log_pdf,
+                &s.params[..n * (3 * self.bins + 1)],
+                self.bins,
+                &self.mins,
+                &mut s.xk,
+                &mut s.yk,
+            );
+        }
+    }
+
+    /// Sampling direction (`flow_sample.onnx`): `z` as two coordinate arrays, moved to `uv` in
+    /// place; `log_pdf` receives `log p(uv)`.
+    pub fn sample(&self, coords: &mut [Vec<f32>; 2], log_pdf: &mut [f32], s: &mut Scratch) {
+        let n = log_pdf.len();
+        for c in coords.iter_mut() {
+            for x in c.iter_mut() {
+                *x = clamp01_f32(*x);
+            }
+        }
+        log_pdf.fill(0.0);
+        for c in self.couplings.iter().rev() {
+            let t = c.transformed;
+            let [a, b] = coords;
+            let (moved, kept) = if t == 0 { (a, &*b) } else { (b, &*a) };
+            self.condition(c, kept, s);
+            inverse_batch(
+                &mut moved[..n],
+                log_pdf,
+                &s.params[..n * (3 * self.bins + 1)],
+                self.bins,
+                &self.mins,
+                &mut s.xk,
+                &mut s.yk,
+            );
+        }
+        for l in log_pdf.iter_mut() {
+            *l = -*l;
+        }
+    }
+}
+
+/// Clamp to [0, 1] keeping NaN (the graphs' `Clip`).
+#[inline]
+fn clamp01_f32(x: f32) -> f32 {
+    if x < 0.0 {
+        0.0
+    } else if x > 1.0 {
+        1.0
+    } else {
+        x
+    }
+}

@@ -1,0 +1,353 @@
+//! The arithmetic under the native evaluator: dense layers as one matrix product per batch
+//! (`matrixmultiply`, which picks its AVX2/FMA or AVX-512 kernels at run time), and
+//! branch-free `exp` (float64) and `sin` (float32) that the compiler vectorizes over a batch.
+//!
+//! The loops are written once (`#[inline(always)]` bodies) and compiled three times: for the
+//! baseline target and, behind a run-time check, with AVX2 and FMA or with AVX-512 enabled
+//! ([`simd!`]). All give the same numbers: Rust never contracts `a * b + c` into a fused
+//! multiply-add on its own.
+
+/// Runs `$body` (an expression using only its arguments) compiled with AVX-512 or AVX2 and FMA
+/// where the CPU has them, else for the baseline target.
+macro_rules! simd {
+    (fn $name:ident($($arg:ident : $ty:ty),* $(,)?) $body:block) => {
+        pub(crate) fn $name($($arg: $ty),*) {
+            #[inline(always)]
+            fn body($($arg: $ty),*) $body
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma")]
+                unsafe fn avx512($($arg: $ty),*) {
+                    body($($arg),*)
+                }
+                #[target_feature(enable = "avx2,fma")]
+                unsafe fn avx2($($arg: $ty),*) {
+                    body($($arg),*)
+                }
+                if $crate::neural::native::kernels::has_avx512() {
+                    // SAFETY: the CPU has the features `avx512` was compiled for (checked).
+                    return unsafe { avx512($($arg),*) };
+                }
+                if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
+                {
+                    // SAFETY: the CPU has the features `avx2` was compiled for (checked above).
+                    return unsafe { avx2($($arg),*) };
+                }
+            }
+            body($($arg),*)
+        }
+    };
+}
+pub(crate) use simd;
+
+/// Whether the CPU has the AVX-512 subsets the kernels are compiled for.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+pub(crate) fn has_avx512() -> bool {
+    std::is_x86_feature_detected!("avx512f")
+        && std::is_x86_feature_detected!("avx512vl")
+        && std::is_x86_feature_detected!("avx512dq")
+        && std::is_x86_feature_detected!("avx2")
+        && std::is_x86_feature_detected!("fma")
+}
+
+/// A dense layer `y = W x + b` (`W` is `[n_out, n_in]`, PyTorch's layout), on a batch held
+/// feature-major: `x` is `[n_in, n]` (each input channel's values over the batch in one row).
+///
+/// Feature-major activations and the transposed weights kept here make every operand of the
+/// product contiguous the way `matrixmultiply` packs it (its fast copy path), so packing is a
+/// memcpy rather than a gather.
+#[derive(Clone, Debug)]
+pub(crate) struct Dense {
+    pub n_in: usize,
+    pub n_out: usize,
+    /// `W^T`, `[n_in, n_out]` row-major: `wt[l * n_out + j] = W[j, l]`.
+    wt: Vec<f32>,
+    b: Vec<f32>,
+}
+
+impl Dense {
+    /// From PyTorch's `weight` (`[n_out, n_in]`, row-major) and `bias` (`[n_out]`).
+    pub fn new(n_in: usize, n_out: usize, w: &[f32], b: Vec<f32>) -> Dense {
+        assert_eq!(w.len(), n_in * n_out);
+        assert_eq!(b.len(), n_out);
+        let mut wt = vec![0.0; n_in * n_out];
+        for j in 0..n_out {
+            for l in 0..n_in {
+                wt[l * n_out + j] = w[j * n_in + l];
+            }
+        }
+        Dense { n_in, n_out, wt, b }
+    }
+
+    /// Scales output channel `j` (its weights and bias) by `scale[j]` and adds `shift[j]` to its
+    /// bias: a following per-channel affine map (batch norm in eval mode) folded in.
+    pub fn fold_affine(&mut self, scale: &[f32], shift: &[f32]) {
+        for row in self.wt.chunks_exact_mut(self.n_out) {
+            for (w, s) in row.iter_mut().zip(scale) {
+                *w *= s;
+            }
+        }
+        for ((b, s), t) in self.b.iter_mut().zip(scale).zip(shift) {
+            *b = *b * s + t;
+        }
+    }
+
+    /// Feature-major in and out: `x` is `[n_in, n]`, `y` is `[n_out, n]`.
+    pub fn forward(&self, x: &[f32], y: &mut [f32], n: usize) {
+        let (k, m) = (self.n_in, self.n_out);
+        assert!(x.len() >= n * k && y.len() >= n * m);
+        for (row, &b) in y[..n * m].chunks_exact_mut(n.max(1)).zip(&self.b) {
+            row.fill(b);
+        }
+        if n == 0 {
+            return;
+        }
+        if k <= 4 {
+            // A product this thin is cheaper as plain loops than packed for a kernel.
+            for (j, row) in y[..n * m].chunks_exact_mut(n).enumerate() {
+                for l in 0..k {
+                    axpy(self.wt[l * m + j], &x[l * n..(l + 1) * n], row);
+                }
+            }
+            return;
+        }
+        // Y (m x n) = W (m x k, stored transposed: row stride 1, column stride m) times
+        // X (k x n, row stride n): both packed by straight copies.
+        // SAFETY: `wt` holds m * k values, `x` at least k * n, `y` at least m * n (checked
+        // above); the strides stay inside them; `y` does not overlap the inputs.
+        unsafe {
+            matrixmultiply::sgemm(
+                m,
+                k,
+                n,
+                1.0,
+                self.wt.as_ptr(),
+                1,
+                m as isize,
+                x.as_ptr(),
+                n as isize,
+                1,
+                1.0,
+                y.as_mut_ptr(),
+                n as isize,
+                1,
+            );
+        }
+    }
+
+    /// Feature-major in, batch-major out: `x` is `[n_in, n]`, `y` is `[n, n_out]` (one point's
+    /// outputs together, as the spline reads them).
+    pub fn forward_to_rows(&self, x: &[f32], y: &mut [f32], n: usize) {
+        let (k, m) = (self.n_in, self.n_out);
+        assert!(x.len() >= n * k && y.len() >= n * m);
+        for row in y[..n * m].chunks_exact_mut(m) {
+            row.copy_from_slice(&self.b);
+        }
+        if n == 0 {
+            return;
+        }
+        // Y (n x m) = X^T (n x k: row stride 1, column stride n) times W^T (k x m, row stride m).
+        // SAFETY: as in `forward`, with the operands' roles swapped.
+        unsafe {
+            matrixmultiply::sgemm(
+                n,
+                k,
+                m,
+                1.0,
+                x.as_ptr(),
+                1,
+                n as isize,
+                self.wt.as_ptr(),
+                m as isize,
+                1,
+                1.0,
+                y.as_mut_ptr(),
+                m as isize,
+                1,
+            );
+        }
+    }
+}
+
+simd! {
+    fn axpy(a: f32, x: &[f32], y: &mut [f32]) {
+        for (v, &u) in y.iter_mut().zip(x) {
+            *v += a * u;
+        }
+    }
+}
+
+simd! {
+    fn relu(x: &mut [f32]) {
+        for v in x.iter_mut() {
+            // NaN stays NaN (as in the graphs' Relu).
+            *v = if *v < 0.0 { 0.0 } else { *v };
+        }
+    }
+}
+
+simd! {
+    fn affine_relu(x: &[f32], scale: &[f32], shift: &[f32], y: &mut [f32]) {
+        // Feature-major: row j of x (one channel over the batch) to
+        // relu(x * scale[j] + shift[j]).
+        let n = x.len() / scale.len();
+        for (j, (xr, yr)) in x.chunks_exact(n).zip(y.chunks_exact_mut(n)).enumerate() {
+            let (a, b) = (scale[j], shift[j]);
+            for (u, v) in xr.iter().zip(yr.iter_mut()) {
+                let t = u * a + b;
+                *v = if t < 0.0 { 0.0 } else { t };
+            }
+        }
+    }
+}
+
+simd! {
+    fn add_assign(x: &mut [f32], y: &[f32]) {
+        for (a, b) in x.iter_mut().zip(y) {
+            *a += *b;
+        }
+    }
+}
+
+simd! {
+    fn sin_scaled(x: &mut [f32], omega: f32) {
+        // x = sin(omega * x), the product rounded to float32 first (as the graphs compute it).
+        for v in x.iter_mut() {
+            *v = sin_f32(omega * *v);
+        }
+    }
+}
+
+// 1.5 * 2^52 (2^23): adding and subtracting it rounds a float64 (float32) of magnitude below
+// 2^51 (2^22) to an integer.
+const ROUND: f64 = 6_755_399_441_055_744.0;
+const ROUND_F32: f32 = 12_582_912.0;
+// pi / 2 in three float32 parts (Cephes' split of pi / 4, doubled): the first two have few
+// significant bits, so `q * PIO2_1` and `q * PIO2_2` are exact for the quadrants that occur.
+const PIO2_1: f32 = 1.570_312_5;
+const PIO2_2: f32 = 4.837_513e-4;
+const PIO2_3: f32 =
+    (std::f64::consts::FRAC_PI_2 - PIO2_1 as f64 - PIO2_2 as f64) as f32;
+
+/// `sin(x)` in float32 without branches (vectorizable): Cody-Waite reduction to
+/// `|r| <= pi / 4` and Cephes' minimax polynomials (`sinf`, `cosf`). About 1 ulp (an absolute
+/// error below 2.5e-7) for |x| < 8192, the range a SIREN's pre-activations stay far inside.
+#[inline(always)]
+pub(crate) fn sin_f32(x: f32) -> f32 {
+    let t = x * std::f32::consts::FRAC_2_PI + ROUND_F32;
+    let q = t.to_bits(); // the quadrant in its low bits
+    let j = t - ROUND_F32;
+    let r = ((x - j * PIO2_1) - j * PIO2_2) - j * PIO2_3;
+    let z = r * r;
+    let s = ((-1.951_529_6e-4 * z + 8.332_161e-3) * z - 1.666_665_5e-1) * z * r + r;
+    let c = ((2.443_315_7e-5 * z - 1.388_731_6e-3) * z + 4.166_664_6e-2) * z * z - 0.5 * z + 1.0;
+    let v = if q & 1 == 0 { s } else { c };
+    if q & 2 == 0 {
+        v
+    } else {
+        -v
+    }
+}
+
+const LOG2E: f64 = std::f64::consts::LOG2_E;
+const LN2_HI: f64 = 0.693_147_180_369_123_8;
+const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+
+/// `exp(x)` for `x <= 0` to about 2e-16 relative, without branches (vectorizable). Below -708
+/// it returns `exp(-708)` (1e-308) instead of a subnormal or 0, which no sum of a softmax can
+/// tell apart; NaN gives NaN.
+#[inline(always)]
+pub(crate) fn exp_neg_f64(x: f64) -> f64 {
+    let x = if x < -708.0 { -708.0 } else { x };
+    let t = x * LOG2E + ROUND;
+    // Wrapping integer arithmetic: no overflow check, so the loops that call this vectorize.
+    let n = (t.to_bits() as i64).wrapping_sub(ROUND.to_bits() as i64);
+    let j = t - ROUND;
+    let r = (x - j * LN2_HI) - j * LN2_LO;
+    // Taylor series on |r| <= ln(2) / 2: the first omitted term is below 5e-18.
+    let p = 1.0
+        + r * (1.0
+            + r * (1.0 / 2.0
+                + r * (1.0 / 6.0
+                    + r * (1.0 / 24.0
+                        + r * (1.0 / 120.0
+                            + r * (1.0 / 720.0
+                                + r * (1.0 / 5040.0
+                                    + r * (1.0 / 40_320.0
+                                        + r * (1.0 / 362_880.0
+                                            + r * (1.0 / 3_628_800.0
+                                                + r * (1.0 / 39_916_800.0
+                                                    + r * (1.0 / 479_001_600.0
+                                                        + r * (1.0 / 6_227_020_800.0)))))))))))));
+    let scale = f64::from_bits((n.wrapping_add(1023) as u64) << 52);
+    p * scale
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sin_and_exp_match_the_standard_library() {
+        let mut worst_sin = 0.0f64;
+        let mut worst_exp = 0.0f64;
+        for i in 0..200_001 {
+            let x = (i as f32 - 100_000.0) * 1e-3 * 1.7; // [-170, 170]
+            worst_sin = worst_sin.max((sin_f32(x) as f64 - (x as f64).sin()).abs());
+            let y = -(i as f64) * 3.5e-3; // [0, -700]
+            worst_exp = worst_exp.max(((exp_neg_f64(y) - y.exp()) / y.exp()).abs());
+        }
+        assert!(worst_sin < 2.5e-7, "sin: {worst_sin}");
+        assert!(worst_exp < 5e-16, "exp: {worst_exp}");
+        assert_eq!(exp_neg_f64(0.0), 1.0);
+        assert!(exp_neg_f64(-1e6) > 0.0 && exp_neg_f64(-1e6) < 1e-300);
+        assert!(exp_neg_f64(f64::NAN).is_nan() && sin_f32(f32::NAN).is_nan());
+        assert!((sin_f32(8000.0) as f64 - 8000f64.sin()).abs() < 1e-6);
+    }
+
+    #[test]
+    fn dense_layers_match_a_plain_product() {
+        for (k, m, n) in [(1, 5, 3), (3, 7, 4), (16, 9, 33), (64, 193, 100), (8, 3, 1)] {
+            let w: Vec<f32> = (0..k * m).map(|i| ((i * 37 % 101) as f32 - 50.0) / 64.0).collect();
+            let b: Vec<f32> = (0..m).map(|j| j as f32 * 0.25 - 1.0).collect();
+            // x feature-major: x[l * n + i] is input l of point i.
+            let x: Vec<f32> = (0..n * k).map(|i| ((i * 13 % 29) as f32 - 14.0) / 8.0).collect();
+            let d = Dense::new(k, m, &w, b.clone());
+            let mut y = vec![0.0; n * m];
+            let mut rows = vec![0.0; n * m];
+            d.forward(&x, &mut y, n);
+            d.forward_to_rows(&x, &mut rows, n);
+            for i in 0..n {
+                for j in 0..m {
+                    let want: f64 = b[j] as f64
+                        + (0..k)
+                            .map(|l| x[l * n + i] as f64 * w[j * k + l] as f64)
+                            .sum::<f64>();
+                    for got in [y[j * n + i], rows[i * m + j]] {
+                        let got = got as f64;
+                        assert!((got - want).abs() <= 1e-4 * want.abs().max(1.0), "{got} {want}");
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn elementwise_kernels() {
+        let mut x = vec![-1.0, 0.5, f32::NAN, 2.0];
+        relu(&mut x);
+        assert_eq!(x[0], 0.0);
+        assert_eq!(x[1], 0.5);
+        assert!(x[2].is_nan());
+        let mut y = vec![0.0; 4];
+        // Two channels of two points each.
+        affine_relu(&[1.0, -2.0, 3.0, 4.0], &[2.0, 1.0], &[-1.0, 0.5], &mut y);
+        assert_eq!(y, [1.0, 0.0, 3.5, 4.5]);
+        let mut s = vec![0.1f32, -0.3, 2.0];
+        sin_scaled(&mut s, 30.0);
+        for (v, x) in s.iter().zip([0.1f32, -0.3, 2.0]) {
+            assert!((v - (30.0 * x).sin()).abs() < 1e-6);
+        }
+    }
+}

@@ -1,0 +1,372 @@
+//! The rational-quadratic spline of the flow's couplings, fused: for each point, its network's
+//! raw outputs become knots, the bin is found, and the spline (or its inverse) and its
+//! log-derivative are evaluated in one pass, in float64 as in the exported graphs.
+//!
+//! The arithmetic follows `train_py/nenv_train/spline.py` step by step (the same clamps, the
+//! same root formula of the inverse, knots as cumulative sums with the first and last exactly 0
+//! and 1, a point on a knot in the bin to its right), so that the results agree with the graphs
+//! to float32 rounding. Clamps keep NaN, as the graphs' `Clip` does, so a model that computes NaN
+//! is reported (see [`super`]) rather than turned into a plausible number.
+
+use super::kernels::{exp_neg_f64, simd};
+
+/// Floors of the spline's bin widths, heights and knot derivatives (from the manifest).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct Mins {
+    pub width: f64,
+    pub height: f64,
+    pub derivative: f64,
+}
+
+const TINY: f64 = 1e-30;
+
+#[inline(always)]
+fn clamp01(x: f64) -> f64 {
+    if x < 0.0 {
+        0.0
+    } else if x > 1.0 {
+        1.0
+    } else {
+        x
+    }
+}
+
+#[inline(always)]
+fn at_least(x: f64, lo: f64) -> f64 {
+    if x < lo {
+        lo
+    } else {
+        x
+    }
+}
+
+/// Points evaluated together: every loop over a bin runs across this many points at once (one
+/// AVX-512 register of float64), so the knots' running sums are one dependency chain per group.
+pub(crate) const LANES: usize = 32;
+
+type Lanes = [f64; LANES];
+
+/// The `K + 1` knots of one axis for the `LANES` points `i0..i0 + LANES` of a feature-major
+/// parameter block (`raw` row `j` is raw size `j` of every point, rows `n` long): a softmax
+/// floored at `min`, summed up, the first knot 0 and the last 1.
+#[inline(always)]
+fn knots(raw: &[f32], n: usize, i0: usize, k: usize, min: f64, knots: &mut [Lanes]) {
+    let knots = &mut knots[..k + 1];
+    // As arrays, so the loops over lanes carry no bounds checks (and vectorize).
+    let row = |j: usize| -> &[f32; LANES] {
+        let s = j * n + i0;
+        raw[s..s + LANES].try_into().expect("a whole group of lanes")
+    };
+    let mut max = [f64::NEG_INFINITY; LANES];
+    for j in 0..k {
+        let r = row(j);
+        for l in 0..LANES {
+            let v = r[l] as f64;
+            max[l] = if v > max[l] { v } else { max[l] };
+        }
+    }
+    // e_j = exp(r_j - max), kept in knots[1..] until the sums below overwrite them.
+    let mut total = [0.0f64; LANES];
+    for j in 0..k {
+        let r = row(j);
+        let e = &mut knots[j + 1];
+        for l in 0..LANES {
+            e[l] = exp_neg_f64(r[l] as f64 - max[l]);
+            total[l] += e[l];
+        }
+    }
+    let mut scale = [0.0f64; LANES];
+    for l in 0..LANES {
+        scale[l] = (1.0 - min * k as f64) / total[l];
+    }
+    let mut acc = [0.0f64; LANES];
+    knots[0] = [0.0; LANES];
+    for kj in knots[1..k].iter_mut() {
+        for l in 0..LANES {
+            acc[l] += min + scale[l] * kj[l];
+            kj[l] = acc[l];
+        }
+    }
+    knots[k] = [1.0; LANES];
+}
+
+/// For each lane, the bin of `t[l]` among `knots` (`K + 1`): the number of interior knots
+/// `<= t`, at most `K - 1`.
+#[inline(always)]
+fn bins(t: &Lanes, knots: &[Lanes], k: usize) -> [usize; LANES] {
+    let mut n = [0u64; LANES];
+    for kj in &knots[1..k] {
+        for l in 0..LANES {
+            n[l] = n[l].wrapping_add((t[l] >= kj[l]) as u64);
+        }
+    }
+    let mut idx = [0usize; LANES];
+    for l in 0..LANES {
+        idx[l] = (n[l] as usize).min(k - 1);
+    }
+    idx
+}
+
+/// Knot derivative from its raw value: `min + softplus(raw)`, softplus written as the graphs
+/// write it (`relu(r) + log(1 + exp(-|r|))`).
+#[inline(always)]
+fn derivative(raw: f32, min: f64) -> f64 {
+    let r = raw as f64;
+    min + (if r < 0.0 { 0.0 } else { r }) + (1.0 + (-r.abs()).exp()).ln()
+}
+
+#[inline(always)]
+fn log_derivative(s: f64, d0: f64, d1: f64, theta: f64, one_m: f64, den: f64) -> f64 {
+    let num = s * s * (d1 * theta * theta + 2.0 * s * theta * one_m + d0 * one_m * one_m);
+    at_least(num, TINY).ln() - 2.0 * at_least(den, TINY).ln()
+}
+
+/// One bin of the spline: its left knot and width in x and y, its end derivatives and slope.
+struct Bin {
+    x0: f64,
+    w: f64,
+    y0: f64,
+    h: f64,
+    d0: f64,
+    d1: f64,
+    s: f64,
+}
+
+/// Bin `idx` of lane `l`; `rd` is the feature-major block's first derivative row.
+#[inline(always)]
+fn bin_params(
+    idx: usize,
+    l: usize,
+    xk: &[Lanes],
+    yk: &[Lanes],
+    rd: &[f32],
+    n: usize,
+    i: usize,
+    mins: &Mins,
+) -> Bin {
+    let w = xk[idx + 1][l] - xk[idx][l];
+    let h = yk[idx + 1][l] - yk[idx][l];
+    Bin {
+        x0: xk[idx][l],
+        w,
+        y0: yk[idx][l],
+        h,
+        d0: derivative(rd[idx * n + i], mins.derivative),
+        d1: derivative(rd[(idx + 1) * n + i], mins.derivative),
+        s: h / w,
+    }
+}
+
+/// `y = s(x)` and `log |dy/dx|` in bin `b`.
+#[inline(always)]
+fn forward_in(x: f64, b: &Bin) -> (f32, f32) {
+    let theta = clamp01((x - b.x0) / b.w);
+    let one_m = 1.0 - theta;
+    let t1m = theta * one_m;
+    let den = b.s + (b.d0 + b.d1 - 2.0 * b.s) * t1m;
+    let y = clamp01(b.y0 + b.h * (b.s * theta * theta + b.d0 * t1m) / den);
+    let ld = log_derivative(b.s, b.d0, b.d1, theta, one_m, den);
+    (y as f32, ld as f32)
+}
+
+/// `x = s^-1(y)` and `log |dx/dy|` in bin `b`.
+#[inline(always)]
+fn inverse_in(y: f64, b: &Bin) -> (f32, f32) {
+    let dy = y - b.y0;
+    let dsum = b.d0 + b.d1 - 2.0 * b.s;
+    let a = b.h * (b.s - b.d0) + dy * dsum;
+    let bb = b.h * b.d0 - dy * dsum;
+    let c = -b.s * dy;
+    let disc = at_least(bb * bb - 4.0 * a * c, 0.0);
+    let root_den = -bb - disc.sqrt();
+    let root_den = if root_den > -TINY { -TINY } else { root_den };
+    let theta = clamp01(2.0 * c / root_den);
+    let x = clamp01(b.x0 + theta * b.w);
+    let one_m = 1.0 - theta;
+    let den = b.s + dsum * theta * one_m;
+    let ld = -log_derivative(b.s, b.d0, b.d1, theta, one_m, den);
+    (x as f32, ld as f32)
+}
+
+/// Knots of both axes for each group of `LANES` points, then each point's bin and spline.
+/// `params` is feature-major, `[3K + 1, n]` with `n` a multiple of `LANES`; `moved` and
+/// `logdet` hold `n` values (points past the real batch are padding, computed and ignored).
+#[inline(always)]
+fn spline_batch(
+    inverse: bool,
+    moved: &mut [f32],
+    logdet: &mut [f32],
+    params: &[f32],
+    k: usize,
+    mins: &Mins,
+    xk: &mut [Lanes],
+    yk: &mut [Lanes],
+) {
+    let n = moved.len();
+    debug_assert!(n % LANES == 0 && params.len() >= (3 * k + 1) * n);
+    let (rw, rest) = params.split_at(k * n);
+    let (rh, rd) = rest.split_at(k * n);
+    for i0 in (0..n).step_by(LANES) {
+        knots(rw, n, i0, k, mins.width, xk);
+        knots(rh, n, i0, k, mins.height, yk);
+        let mut t = [0.0f64; LANES];
+        let m: &[f32; LANES] = moved[i0..i0 + LANES].try_into().expect("whole groups");
+        for l in 0..LANES {
+            t[l] = clamp01(m[l] as f64);
+        }
+        let idx = bins(&t, if inverse { yk } else { xk }, k);
+        for l in 0..LANES {
+            let i = i0 + l;
+            let b = bin_params(idx[l], l, xk, yk, rd, n, i, mins);
+            let (v, ld) = if inverse {
+                inverse_in(t[l], &b)
+            } else {
+                forward_in(t[l], &b)
+            };
+            moved[i] = v;
+            logdet[i] += ld;
+        }
+    }
+}
+
+simd! {
+    fn forward_batch(
+        moved: &mut [f32],
+        logdet: &mut [f32],
+        params: &[f32],
+        k: usize,
+        mins: &Mins,
+        xk: &mut [[f64; LANES]],
+        yk: &mut [[f64; LANES]],
+    ) {
+        // Each point's coordinate replaced by the spline of it; its log-derivative added (in
+        // float32, as the graphs add them).
+        spline_batch(false, moved, logdet, params, k, mins, xk, yk)
+    }
+}
+
+simd! {
+    fn inverse_batch(
+        moved: &mut [f32],
+        logdet: &mut [f32],
+        params: &[f32],
+        k: usize,
+        mins: &Mins,
+        xk: &mut [[f64; LANES]],
+        yk: &mut [[f64; LANES]],
+    ) {
+        spline_batch(true, moved, logdet, params, k, mins, xk, yk)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MINS: Mins = Mins {
+        width: 1e-3,
+        height: 1e-3,
+        derivative: 1e-3,
+    };
+
+    fn params(k: usize, seed: u32) -> Vec<f32> {
+        let mut s = seed;
+        (0..3 * k + 1)
+            .map(|_| {
+                s = s.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                ((s >> 8) as f32 / (1u32 << 24) as f32 - 0.5) * 6.0
+            })
+            .collect()
+    }
+
+    /// The spline of one point (`p` its raw parameters), through the batch code: the point
+    /// repeated over one group of lanes.
+    fn one(inverse: bool, x: f32, p: &[f32], k: usize) -> (f32, f32) {
+        let n = LANES;
+        let fm: Vec<f32> = p.iter().flat_map(|&v| [v; LANES]).collect();
+        let mut moved = vec![x; n];
+        let mut ld = vec![0.0; n];
+        let (mut xk, mut yk) = (vec![[0.0; LANES]; k + 1], vec![[0.0; LANES]; k + 1]);
+        if inverse {
+            inverse_batch(&mut moved, &mut ld, &fm, k, &MINS, &mut xk, &mut yk);
+        } else {
+            forward_batch(&mut moved, &mut ld, &fm, k, &MINS, &mut xk, &mut yk);
+        }
+        assert!(moved.iter().all(|&m| m.to_bits() == moved[0].to_bits()));
+        (moved[0], ld[0])
+    }
+
+    #[test]
+    fn inverse_undoes_forward_and_log_derivatives_cancel() {
+        let k = 16;
+        for seed in 0..20 {
+            let p = params(k, seed);
+            for i in 0..=100 {
+                let x = i as f32 / 100.0;
+                let (y, ld) = one(false, x, &p, k);
+                assert!((0.0..=1.0).contains(&y) && ld.is_finite());
+                let (x2, ld2) = one(true, y, &p, k);
+                // y is rounded to float32 (6e-8 near 1): x comes back within that times dx/dy.
+                let tol = 1e-6 + 1.2e-7 * (-ld as f64).exp() as f32;
+                assert!((x2 - x).abs() < tol, "seed {seed}: {x} -> {y} -> {x2}");
+                assert!((ld + ld2).abs() < 1e-3, "seed {seed} at {x}: {ld} {ld2}");
+            }
+            // The ends are fixed points.
+            assert_eq!(one(false, 0.0, &p, k).0, 0.0);
+            assert_eq!(one(false, 1.0, &p, k).0, 1.0);
+        }
+    }
+
+    #[test]
+    fn log_derivative_matches_a_finite_difference_and_integrates() {
+        let k = 8;
+        let p = params(k, 3);
+        let n = 20_000;
+        let mut integral = 0.0f64;
+        for i in 0..n {
+            let x = (i as f32 + 0.5) / n as f32;
+            let (_, ld) = one(false, x, &p, k);
+            integral += (ld as f64).exp() / n as f64;
+            if i % 997 == 500 {
+                let h = 1e-4f32;
+                let (a, _) = one(false, x - h, &p, k);
+                let (b, _) = one(false, x + h, &p, k);
+                let fd = (b - a) as f64 / ((x + h) - (x - h)) as f64;
+                assert!((fd.ln() - ld as f64).abs() < 0.05, "at {x}: {fd} vs {}", ld.exp());
+            }
+        }
+        // The derivative of a map of [0, 1] onto itself integrates to 1.
+        assert!((integral - 1.0).abs() < 1e-3, "{integral}");
+    }
+
+    #[test]
+    fn lanes_are_independent() {
+        // Eight different points with different parameters in one group give what each gives
+        // alone.
+        let k = 5;
+        let ps: Vec<Vec<f32>> = (0..LANES as u32).map(|s| params(k, s + 40)).collect();
+        let mut fm = vec![0.0f32; (3 * k + 1) * LANES];
+        for (l, p) in ps.iter().enumerate() {
+            for (j, &v) in p.iter().enumerate() {
+                fm[j * LANES + l] = v;
+            }
+        }
+        let xs: Vec<f32> = (0..LANES).map(|l| l as f32 / 7.5).collect();
+        let mut moved = xs.clone();
+        let mut ld = vec![0.0; LANES];
+        let (mut xk, mut yk) = (vec![[0.0; LANES]; k + 1], vec![[0.0; LANES]; k + 1]);
+        forward_batch(&mut moved, &mut ld, &fm, k, &MINS, &mut xk, &mut yk);
+        for l in 0..LANES {
+            assert_eq!((moved[l], ld[l]), one(false, xs[l], &ps[l], k), "lane {l}");
+        }
+    }
+
+    #[test]
+    fn nan_parameters_give_nan_not_a_number_that_looks_right() {
+        let k = 4;
+        let mut p = params(k, 1);
+        p[1] = f32::NAN;
+        let (y, ld) = one(false, 0.3, &p, k);
+        assert!(y.is_nan() || ld.is_nan(), "{y} {ld}");
+    }
+}
