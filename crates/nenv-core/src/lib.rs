@@ -1,5 +1,7 @@
 //! nenv-core: environment maps and the samplers that importance-sample them.
 //!
+//! - [`baseline`]: spherical harmonics and spherical Gaussians (the compact baselines), and the
+//!   exact sampler of a tabulated approximation.
 //! - [`equirect`]: the one equirectangular parameterization shared by Rust, Python and the models.
 //! - [`map`]: HDR maps in memory (loading, validation and preparation live beside it).
 //! - [`io`]: loading (`.hdr`, `.exr`) with validation, and writing EXR / PNG pictures.
@@ -17,6 +19,7 @@
 //! Conventions are fixed in `DESIGN.md` (the copy in `docs/DESIGN.md`): +Y up, `u = phi / 2pi`,
 //! `v = theta / pi`, row 0 at the top, densities reported per unit solid angle.
 
+pub mod baseline;
 pub mod equirect;
 pub mod error;
 pub mod io;
@@ -33,5 +36,7 @@ pub mod tabular;
 
 pub use error::{NenvError, Result};
 pub use map::EnvMap;
-pub use method::{build_radiance, build_sampler, Inputs, Loaded, RadianceKind, SamplerKind};
+pub use method::{
+    build_radiance, build_sampler, build_sampler_with, Inputs, Loaded, RadianceKind, SamplerKind,
+};
 pub use sampler::{ConstantRadiance, EnvRadiance, EnvSampler, Samples, UniformSphere};

@@ -12,6 +12,7 @@
 //! implementation (already-loaded inputs); the renderer and the CLI implement it to load lazily and
 //! name the scene key or flag that is missing.
 
+use crate::baseline::{SgRadiance, ShRadiance, Tabulated, DEFAULT_SG_LOBES, DEFAULT_SH_BANDS};
 use crate::lookup::{Filter, ImageRadiance};
 use crate::neural::{NeuralModel, NeuralRadiance, NeuralSampler};
 use crate::tabular::{Hierarchical2D, PiecewiseConstant2D};
@@ -95,6 +96,12 @@ kinds! {
         Neural = "neural",
         /// Uniform on the sphere (ignores the map).
         Uniform = "uniform",
+        /// The map's spherical-harmonics approximation ([`RadianceKind::Sh`]), tabulated on the
+        /// map's grid and sampled exactly (see [`crate::baseline::Tabulated`]).
+        Sh = "sh",
+        /// The map's spherical-Gaussian approximation ([`RadianceKind::Sg`]), tabulated on the
+        /// map's grid and sampled exactly.
+        Sg = "sg",
     }
 }
 
@@ -109,6 +116,12 @@ kinds! {
         Neural = "neural",
         /// The same radiance in every direction (white-furnace scenes).
         Constant = "constant",
+        /// Spherical harmonics projected from the map ([`RadianceOptions::sh_bands`] bands),
+        /// clamped at 0 (see [`crate::baseline::ShRadiance`]).
+        Sh = "sh",
+        /// A spherical-Gaussian mixture fitted to the map ([`RadianceOptions::sg_lobes`] lobes;
+        /// see [`crate::baseline::SgRadiance`]).
+        Sg = "sg",
     }
 }
 
@@ -124,6 +137,19 @@ pub trait Inputs {
     fn map(&self, method: &str) -> Result<Arc<EnvMap>>;
     /// The trained model folder, loaded.
     fn model(&self, method: &str) -> Result<Arc<NeuralModel>>;
+
+    /// The map's spherical-harmonics projection with `bands` bands. By default projected from
+    /// [`Inputs::map`] on every call; an implementation may keep it (the `sh` sampler and the
+    /// `sh` radiance share one projection).
+    fn sh(&self, method: &str, bands: usize) -> Result<Arc<ShRadiance>> {
+        Ok(Arc::new(ShRadiance::project(&*self.map(method)?, bands)?))
+    }
+
+    /// The map's spherical-Gaussian fit with `lobes` lobes. By default fitted from
+    /// [`Inputs::map`] on every call; an implementation may keep it.
+    fn sg(&self, method: &str, lobes: usize) -> Result<Arc<SgRadiance>> {
+        Ok(Arc::new(SgRadiance::fit(&*self.map(method)?, lobes)?))
+    }
 }
 
 /// Inputs that are already loaded; a missing one is an error naming the method that needs it.
@@ -165,13 +191,18 @@ impl Inputs for Loaded {
     }
 }
 
-/// Settings of the radiance sources that have any.
+/// Settings of the methods that have any. The samplers that tabulate an approximation (`sh`,
+/// `sg`) sample the radiance these same settings build.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RadianceOptions {
     /// Reconstruction between pixel centres for [`RadianceKind::Image`].
     pub filter: Filter,
     /// The radiance of [`RadianceKind::Constant`].
     pub constant: Vec3,
+    /// Band count of the spherical-harmonics methods (`bands^2` coefficients per channel).
+    pub sh_bands: usize,
+    /// Lobe count of the spherical-Gaussian methods.
+    pub sg_lobes: usize,
 }
 
 impl Default for RadianceOptions {
@@ -179,18 +210,40 @@ impl Default for RadianceOptions {
         RadianceOptions {
             filter: Filter::default(),
             constant: Vec3::ONE,
+            sh_bands: DEFAULT_SH_BANDS,
+            sg_lobes: DEFAULT_SG_LOBES,
         }
     }
 }
 
-/// Builds the sampler of a kind. Asks `inputs` only for what that kind needs.
+/// Builds the sampler of a kind with default settings. Asks `inputs` only for what that kind
+/// needs.
 pub fn build_sampler(kind: SamplerKind, inputs: &dyn Inputs) -> Result<Box<dyn EnvSampler>> {
+    build_sampler_with(kind, inputs, &RadianceOptions::default())
+}
+
+/// Builds the sampler of a kind with `options` (used by the samplers of an approximation).
+pub fn build_sampler_with(
+    kind: SamplerKind,
+    inputs: &dyn Inputs,
+    options: &RadianceOptions,
+) -> Result<Box<dyn EnvSampler>> {
     let who = format!("sampler `{kind}`");
     Ok(match kind {
         SamplerKind::Pc => Box::new(PiecewiseConstant2D::new(&*inputs.map(&who)?)),
         SamplerKind::Hier => Box::new(Hierarchical2D::new(&*inputs.map(&who)?)),
         SamplerKind::Neural => Box::new(NeuralSampler::new(inputs.model(&who)?)),
         SamplerKind::Uniform => Box::new(UniformSphere),
+        SamplerKind::Sh => {
+            let map = inputs.map(&who)?;
+            let sh = inputs.sh(&who, options.sh_bands)?;
+            Box::new(Tabulated::new("sh", &*sh, map.width(), map.height())?)
+        }
+        SamplerKind::Sg => {
+            let map = inputs.map(&who)?;
+            let sg = inputs.sg(&who, options.sg_lobes)?;
+            Box::new(Tabulated::new("sg", &*sg, map.width(), map.height())?)
+        }
     })
 }
 
@@ -205,6 +258,8 @@ pub fn build_radiance(
         RadianceKind::Image => Box::new(ImageRadiance::new(inputs.map(&who)?, options.filter)),
         RadianceKind::Neural => Box::new(NeuralRadiance::new(inputs.model(&who)?)),
         RadianceKind::Constant => Box::new(ConstantRadiance(options.constant)),
+        RadianceKind::Sh => Box::new((*inputs.sh(&who, options.sh_bands)?).clone()),
+        RadianceKind::Sg => Box::new((*inputs.sg(&who, options.sg_lobes)?).clone()),
     })
 }
 
@@ -256,5 +311,40 @@ mod tests {
         for &k in &SamplerKind::TABULAR {
             assert_eq!(build_sampler(k, &map).unwrap().name(), k.name());
         }
+    }
+
+    #[test]
+    fn the_baselines_build_from_a_map_with_their_settings() {
+        let map = Loaded::map(
+            EnvMap::from_fn(32, 16, |r, c| [1.0 + (r * c) as f32 * 0.01, 1.0, 0.5]).unwrap(),
+        );
+        let options = RadianceOptions {
+            sh_bands: 3,
+            sg_lobes: 4,
+            ..RadianceOptions::default()
+        };
+        for kind in [SamplerKind::Sh, SamplerKind::Sg] {
+            let s = build_sampler_with(kind, &map, &options).unwrap();
+            assert_eq!(s.name(), kind.name());
+            let out = s.sample(&[glam::Vec2::splat(0.3)]).unwrap();
+            assert_eq!(s.pdf(&out.dirs).unwrap(), out.pdf);
+        }
+        for kind in [RadianceKind::Sh, RadianceKind::Sg] {
+            let r = build_radiance(kind, &map, &options).unwrap();
+            let v = r.eval(&[Vec3::Y]).unwrap()[0];
+            assert!(v.min_element() > 0.0 && v.is_finite(), "{kind}: {v}");
+        }
+        let e = build_radiance(
+            RadianceKind::Sh,
+            &map,
+            &RadianceOptions {
+                sh_bands: 0,
+                ..options
+            },
+        )
+        .err()
+        .unwrap()
+        .to_string();
+        assert!(e.contains("band count 0"), "{e}");
     }
 }

@@ -16,7 +16,7 @@ use nenv_core::lookup::Filter;
 use nenv_core::method::RadianceOptions;
 use nenv_core::neural::NeuralModel;
 use nenv_core::{
-    build_radiance, build_sampler, EnvMap, EnvRadiance, EnvSampler, Inputs, NenvError,
+    build_radiance, build_sampler_with, EnvMap, EnvRadiance, EnvSampler, Inputs, NenvError,
     RadianceKind, SamplerKind, Samples,
 };
 use std::path::PathBuf;
@@ -48,11 +48,12 @@ pub fn build_environment(spec: &EnvSpec) -> Result<Environment> {
         map: OnceLock::new(),
         model: OnceLock::new(),
     };
-    let sampler = build_sampler(spec.sampler, &inputs)?;
     let options = RadianceOptions {
         filter: spec.filter,
         constant: Vec3::from(spec.constant),
+        ..RadianceOptions::default()
     };
+    let sampler = build_sampler_with(spec.sampler, &inputs, &options)?;
     let radiance = build_radiance(spec.radiance, &inputs, &options)?;
     Ok(Environment::new(sampler, radiance)
         .with_scale(spec.scale)
