@@ -1,15 +1,22 @@
 //! The two traits every environment representation implements, batched.
 //!
 //! A renderer asks for many samples, densities or radiance values at once (one call per tile and
-//! bounce), so every method takes a slice and returns vectors. Directions are world directions
-//! (+Y up, see [`crate::equirect`]); densities are per unit solid angle.
+//! bounce), so every method works on slices. The required methods write into buffers the caller
+//! owns (`sample_into`, `pdf_into`, `eval_into`: a renderer that keeps its buffers allocates
+//! nothing per bounce); `sample`, `pdf` and `eval` are the allocating conveniences built on them.
+//! Directions are world directions (+Y up, see [`crate::equirect`]); densities are per unit
+//! solid angle.
 //!
-//! Contract, shared by every implementation and checked by its tests:
+//! Contract, shared by every implementation and checked by its tests (`stats::check_sampler`):
 //! - `sample(u)` maps each `u` in `[0, 1]^2` (both ends included) to a unit direction and the
-//!   solid-angle density of that direction, finite and positive.
+//!   solid-angle density of that direction, finite and positive. Points outside the square are
+//!   clamped into it and NaN counts as 0 ([`sanitize`]).
 //! - `pdf(d)` is the same density as a function of direction; a zero-length or non-finite direction
-//!   has density 0. Directions need not be normalized.
-//! - `invert(d)`, where the method is a bijection, returns the `u` that `sample` maps to `d`.
+//!   has density 0 ([`usable_dir`]). Directions need not be normalized.
+//! - `invert(d)`, where the method offers it, returns for each direction a point `u` that `sample`
+//!   maps to `d`, or `None` where there is none (a zero-weight pixel, a zero or non-finite
+//!   direction).
+//! - Every output slice has the length of the input; a different length is an error.
 
 use crate::equirect::{dir_from_uv, uv_from_dir};
 use crate::{NenvError, Result};
@@ -22,23 +29,73 @@ pub struct Samples {
     pub pdf: Vec<f32>,
 }
 
+/// Clamps a point of the unit square into `[0, 1]^2`; NaN counts as 0 (every sampler's rule).
+#[inline]
+pub fn sanitize(u: Vec2) -> Vec2 {
+    let c = |x: f32| if x.is_nan() { 0.0 } else { x.clamp(0.0, 1.0) };
+    Vec2::new(c(u.x), c(u.y))
+}
+
+/// Whether a direction has a density: finite and not zero (however short; it need not be
+/// normalized). Every sampler's `pdf` gives 0 where this is false.
+#[inline]
+pub fn usable_dir(d: Vec3) -> bool {
+    d.is_finite() && d != Vec3::ZERO
+}
+
+/// Fails unless every output buffer has the input's length `n`.
+pub fn check_batch(method: &str, n: usize, outputs: &[usize]) -> Result<()> {
+    match outputs.iter().find(|&&m| m != n) {
+        None => Ok(()),
+        Some(m) => Err(NenvError::InvalidArgument(format!(
+            "{method}: output buffer of length {m} for {n} inputs"
+        ))),
+    }
+}
+
 /// Importance sampling of directions on the sphere.
 pub trait EnvSampler: Send + Sync {
-    /// A short name for tables and logs (`pc`, `hier`, `neural`, `uniform`).
+    /// A short name for tables and logs (`pc`, `hier`, `alias`, `neural`, `uniform`).
     fn name(&self) -> &str;
 
-    /// Warps uniform points of the unit square to directions; returns them with `pdf_omega`.
-    fn sample(&self, u: &[Vec2]) -> Result<Samples>;
+    /// Warps uniform points of the unit square to directions (into `dirs`) and their `pdf_omega`
+    /// (into `pdf`); both buffers have the length of `u`.
+    fn sample_into(&self, u: &[Vec2], dirs: &mut [Vec3], pdf: &mut [f32]) -> Result<()>;
 
-    /// Solid-angle density at each direction.
-    fn pdf(&self, dirs: &[Vec3]) -> Result<Vec<f32>>;
+    /// Solid-angle density at each direction, into `pdf` (the length of `dirs`).
+    fn pdf_into(&self, dirs: &[Vec3], pdf: &mut [f32]) -> Result<()>;
 
-    /// The inverse of `sample`, where the method is a bijection (see [`Self::is_invertible`]).
-    fn invert(&self, _dirs: &[Vec3]) -> Result<Vec<Vec2>> {
+    /// A preimage under `sample` of each direction, into `out` (the length of `dirs`); `None`
+    /// where there is none. See [`Self::is_invertible`].
+    fn invert_into(&self, _dirs: &[Vec3], _out: &mut [Option<Vec2>]) -> Result<()> {
         Err(NenvError::Unsupported {
             method: self.name().to_string(),
             operation: "invert",
         })
+    }
+
+    /// [`Self::sample_into`] into new vectors.
+    fn sample(&self, u: &[Vec2]) -> Result<Samples> {
+        let mut s = Samples {
+            dirs: vec![Vec3::ZERO; u.len()],
+            pdf: vec![0.0; u.len()],
+        };
+        self.sample_into(u, &mut s.dirs, &mut s.pdf)?;
+        Ok(s)
+    }
+
+    /// [`Self::pdf_into`] into a new vector.
+    fn pdf(&self, dirs: &[Vec3]) -> Result<Vec<f32>> {
+        let mut p = vec![0.0; dirs.len()];
+        self.pdf_into(dirs, &mut p)?;
+        Ok(p)
+    }
+
+    /// [`Self::invert_into`] into a new vector.
+    fn invert(&self, dirs: &[Vec3]) -> Result<Vec<Option<Vec2>>> {
+        let mut out = vec![None; dirs.len()];
+        self.invert_into(dirs, &mut out)?;
+        Ok(out)
     }
 
     /// Whether [`Self::invert`] is available.
@@ -56,8 +113,15 @@ pub trait EnvSampler: Send + Sync {
 /// Radiance of the environment along directions.
 pub trait EnvRadiance: Send + Sync {
     /// Linear RGB radiance arriving from each direction (the direction points away from the
-    /// receiver, towards the environment).
-    fn eval(&self, dirs: &[Vec3]) -> Result<Vec<Vec3>>;
+    /// receiver, towards the environment), into `out` (the length of `dirs`).
+    fn eval_into(&self, dirs: &[Vec3], out: &mut [Vec3]) -> Result<()>;
+
+    /// [`Self::eval_into`] into a new vector.
+    fn eval(&self, dirs: &[Vec3]) -> Result<Vec<Vec3>> {
+        let mut out = vec![Vec3::ZERO; dirs.len()];
+        self.eval_into(dirs, &mut out)?;
+        Ok(out)
+    }
 }
 
 /// Uniform sampling of the sphere, `pdf = 1 / (4 pi)`: the fallback for maps with no energy, and
@@ -72,45 +136,36 @@ impl EnvSampler for UniformSphere {
         "uniform"
     }
 
-    fn sample(&self, u: &[Vec2]) -> Result<Samples> {
-        let dirs = u
-            .iter()
-            .map(|p| {
-                // NaN counts as 0, like the tabular samplers; everything else is clamped.
-                let clean = |x: f32| if x.is_nan() { 0.0 } else { x.clamp(0.0, 1.0) };
-                let cos_t = (1.0 - 2.0 * clean(p.y) as f64).clamp(-1.0, 1.0);
-                let v = cos_t.acos() / std::f64::consts::PI;
-                dir_from_uv(Vec2::new(clean(p.x), v as f32))
-            })
-            .collect();
-        Ok(Samples {
-            dirs,
-            pdf: vec![INV_FOUR_PI; u.len()],
-        })
+    fn sample_into(&self, u: &[Vec2], dirs: &mut [Vec3], pdf: &mut [f32]) -> Result<()> {
+        check_batch(self.name(), u.len(), &[dirs.len(), pdf.len()])?;
+        for ((p, d), q) in u.iter().zip(dirs.iter_mut()).zip(pdf.iter_mut()) {
+            let p = sanitize(*p);
+            let cos_t = (1.0 - 2.0 * p.y as f64).clamp(-1.0, 1.0);
+            let v = cos_t.acos() / std::f64::consts::PI;
+            *d = dir_from_uv(Vec2::new(p.x, v as f32));
+            *q = INV_FOUR_PI;
+        }
+        Ok(())
     }
 
-    fn pdf(&self, dirs: &[Vec3]) -> Result<Vec<f32>> {
-        Ok(dirs
-            .iter()
-            .map(|d| {
-                if d.is_finite() && *d != Vec3::ZERO {
-                    INV_FOUR_PI
-                } else {
-                    0.0
-                }
-            })
-            .collect())
+    fn pdf_into(&self, dirs: &[Vec3], pdf: &mut [f32]) -> Result<()> {
+        check_batch(self.name(), dirs.len(), &[pdf.len()])?;
+        for (d, p) in dirs.iter().zip(pdf.iter_mut()) {
+            *p = if usable_dir(*d) { INV_FOUR_PI } else { 0.0 };
+        }
+        Ok(())
     }
 
-    fn invert(&self, dirs: &[Vec3]) -> Result<Vec<Vec2>> {
-        Ok(dirs
-            .iter()
-            .map(|&d| {
+    fn invert_into(&self, dirs: &[Vec3], out: &mut [Option<Vec2>]) -> Result<()> {
+        check_batch(self.name(), dirs.len(), &[out.len()])?;
+        for (&d, o) in dirs.iter().zip(out.iter_mut()) {
+            *o = usable_dir(d).then(|| {
                 let uv = uv_from_dir(d);
                 let cos_t = (std::f64::consts::PI * uv.y as f64).cos();
                 Vec2::new(uv.x, ((1.0 - cos_t) / 2.0) as f32)
-            })
-            .collect())
+            });
+        }
+        Ok(())
     }
 
     fn is_invertible(&self) -> bool {
@@ -123,8 +178,10 @@ impl EnvSampler for UniformSphere {
 pub struct ConstantRadiance(pub Vec3);
 
 impl EnvRadiance for ConstantRadiance {
-    fn eval(&self, dirs: &[Vec3]) -> Result<Vec<Vec3>> {
-        Ok(vec![self.0; dirs.len()])
+    fn eval_into(&self, dirs: &[Vec3], out: &mut [Vec3]) -> Result<()> {
+        check_batch("constant", dirs.len(), &[out.len()])?;
+        out.fill(self.0);
+        Ok(())
     }
 }
 
@@ -141,10 +198,11 @@ mod tests {
         let out = s.sample(&u).unwrap();
         let back = s.invert(&out.dirs).unwrap();
         for ((a, b), d) in u.iter().zip(&back).zip(&out.dirs) {
+            let b = b.expect("every unit direction has a preimage");
             assert!((d.length() - 1.0).abs() < 1e-5);
             // u.x = 1 and u.x = 0 are the same direction; poles forget u.x.
             if a.x < 1.0 && a.y > 0.0 && a.y < 1.0 {
-                assert!((*a - *b).abs().max_element() < 1e-5, "{a} {b}");
+                assert!((*a - b).abs().max_element() < 1e-5, "{a} {b}");
             }
         }
         assert!(out.pdf.iter().all(|&p| (p - INV_FOUR_PI).abs() < 1e-9));

@@ -521,14 +521,15 @@ mod tests {
         fn name(&self) -> &str {
             "wrong"
         }
-        fn sample(&self, u: &[Vec2]) -> Result<crate::Samples> {
-            Ok(crate::Samples {
-                dirs: u.iter().map(|&p| dir_from_uv(p)).collect(),
-                pdf: vec![1.0 / (4.0 * std::f32::consts::PI); u.len()],
-            })
+        fn sample_into(&self, u: &[Vec2], dirs: &mut [Vec3], pdf: &mut [f32]) -> Result<()> {
+            for ((p, d), q) in u.iter().zip(dirs.iter_mut()).zip(pdf.iter_mut()) {
+                *d = dir_from_uv(*p);
+                *q = 1.0 / (4.0 * std::f32::consts::PI);
+            }
+            Ok(())
         }
-        fn pdf(&self, d: &[Vec3]) -> Result<Vec<f32>> {
-            UniformSphere.pdf(d)
+        fn pdf_into(&self, d: &[Vec3], pdf: &mut [f32]) -> Result<()> {
+            UniformSphere.pdf_into(d, pdf)
         }
     }
 

@@ -56,7 +56,8 @@ fn real_maps_pass_every_check() {
                 assert!(valid_sample(out.dirs[k], out.pdf[k]), "{label}: {}", u[k]);
                 assert_eq!(out.pdf[k].to_bits(), pdf[k].to_bits(), "{label}: {}", u[k]);
                 if u[k].x < 1.0 - 1e-6 && out.dirs[k].y.abs() < 1.0 {
-                    worst = worst.max((back[k] - u[k]).abs().max_element());
+                    let b = back[k].expect("a sampled direction has a preimage");
+                    worst = worst.max((b - u[k]).abs().max_element());
                 }
             }
             assert!(worst <= 1e-5, "{label}: invert error {worst}");

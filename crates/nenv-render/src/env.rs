@@ -290,22 +290,30 @@ mod tests {
         fn name(&self) -> &str {
             "pointy"
         }
-        fn sample(&self, u: &[Vec2]) -> nenv_core::Result<Samples> {
-            Ok(Samples {
-                dirs: vec![Vec3::X; u.len()],
-                pdf: vec![1.0; u.len()],
-            })
+        fn sample_into(
+            &self,
+            _u: &[Vec2],
+            dirs: &mut [Vec3],
+            pdf: &mut [f32],
+        ) -> nenv_core::Result<()> {
+            dirs.fill(Vec3::X);
+            pdf.fill(1.0);
+            Ok(())
         }
-        fn pdf(&self, d: &[Vec3]) -> nenv_core::Result<Vec<f32>> {
-            Ok(d.iter()
-                .map(|d| if d.x > 0.99 { 2.0 } else { 0.5 })
-                .collect())
+        fn pdf_into(&self, d: &[Vec3], pdf: &mut [f32]) -> nenv_core::Result<()> {
+            for (d, p) in d.iter().zip(pdf.iter_mut()) {
+                *p = if d.x > 0.99 { 2.0 } else { 0.5 };
+            }
+            Ok(())
         }
     }
     struct XRadiance;
     impl EnvRadiance for XRadiance {
-        fn eval(&self, d: &[Vec3]) -> nenv_core::Result<Vec<Vec3>> {
-            Ok(d.iter().map(|d| Vec3::splat(d.x.max(0.0))).collect())
+        fn eval_into(&self, d: &[Vec3], out: &mut [Vec3]) -> nenv_core::Result<()> {
+            for (d, o) in d.iter().zip(out.iter_mut()) {
+                *o = Vec3::splat(d.x.max(0.0));
+            }
+            Ok(())
         }
     }
 

@@ -67,10 +67,9 @@ impl EnvSampler for Lopsided {
     fn name(&self) -> &str {
         "lopsided"
     }
-    fn sample(&self, u: &[Vec2]) -> nenv_core::Result<nenv_core::Samples> {
+    fn sample_into(&self, u: &[Vec2], dirs: &mut [Vec3], pdf: &mut [f32]) -> nenv_core::Result<()> {
         // cos(theta) from +X with density (1 + 0.9 c) / (4 pi).
-        let mut s = nenv_core::Samples::default();
-        for p in u {
+        for ((p, out_d), out_p) in u.iter().zip(dirs.iter_mut()).zip(pdf.iter_mut()) {
             let a = 0.9f32;
             // Invert the CDF of c in [-1, 1]: F(c) = ((c + 1) + a (c^2 - 1) / 2) / 2.
             let t = p.x.clamp(0.0, 1.0);
@@ -79,16 +78,16 @@ impl EnvSampler for Lopsided {
             let r = (1.0 - c * c).max(0.0).sqrt();
             let phi = 2.0 * std::f32::consts::PI * p.y;
             let d = Vec3::new(c, r * phi.cos(), r * phi.sin());
-            s.dirs.push(d);
-            s.pdf.push((1.0 + a * c) / (4.0 * std::f32::consts::PI));
+            *out_d = d;
+            *out_p = (1.0 + a * c) / (4.0 * std::f32::consts::PI);
         }
-        Ok(s)
+        Ok(())
     }
-    fn pdf(&self, dirs: &[Vec3]) -> nenv_core::Result<Vec<f32>> {
-        Ok(dirs
-            .iter()
-            .map(|d| (1.0 + 0.9 * d.normalize().x) / (4.0 * std::f32::consts::PI))
-            .collect())
+    fn pdf_into(&self, dirs: &[Vec3], pdf: &mut [f32]) -> nenv_core::Result<()> {
+        for (d, p) in dirs.iter().zip(pdf.iter_mut()) {
+            *p = (1.0 + 0.9 * d.normalize().x) / (4.0 * std::f32::consts::PI);
+        }
+        Ok(())
     }
 }
 
@@ -112,15 +111,13 @@ fn white_furnace_non_convex_mesh() {
 /// Radiance with a bright lobe, so direct light matters and the strategies differ in noise.
 struct Lobe;
 impl EnvRadiance for Lobe {
-    fn eval(&self, dirs: &[Vec3]) -> nenv_core::Result<Vec<Vec3>> {
+    fn eval_into(&self, dirs: &[Vec3], out: &mut [Vec3]) -> nenv_core::Result<()> {
         let s = Vec3::new(0.4, 0.8, 0.3).normalize();
-        Ok(dirs
-            .iter()
-            .map(|d| {
-                let c = d.normalize().dot(s).max(0.0);
-                Vec3::new(0.2, 0.25, 0.3) + Vec3::new(6.0, 5.0, 4.0) * c.powi(8)
-            })
-            .collect())
+        for (d, o) in dirs.iter().zip(out.iter_mut()) {
+            let c = d.normalize().dot(s).max(0.0);
+            *o = Vec3::new(0.2, 0.25, 0.3) + Vec3::new(6.0, 5.0, 4.0) * c.powi(8);
+        }
+        Ok(())
     }
 }
 

@@ -5,7 +5,7 @@ use super::runtime::{ExecutionProvider, OrtRuntime};
 use crate::equirect::{
     dir_from_uv, pdf_omega_from_uv, sin_theta, to_model_u, to_world_u, uv_from_dir,
 };
-use crate::sampler::{EnvRadiance, EnvSampler, Samples};
+use crate::sampler::{check_batch, EnvRadiance, EnvSampler};
 use crate::{NenvError, Result};
 use glam::{Vec2, Vec3};
 use ort::session::builder::GraphOptimizationLevel;
@@ -568,7 +568,8 @@ impl EnvSampler for NeuralSampler {
         "neural"
     }
 
-    fn sample(&self, u: &[Vec2]) -> Result<Samples> {
+    fn sample_into(&self, u: &[Vec2], dirs: &mut [Vec3], pdf: &mut [f32]) -> Result<()> {
+        check_batch(self.name(), u.len(), &[dirs.len(), pdf.len()])?;
         let inside = |x: f32| (0.0..=1.0).contains(&x);
         let z: Cow<[f32]> = if u.iter().all(|p| inside(p.x) && inside(p.y)) {
             // The caller's points are handed to ONNX Runtime as they are, without a copy.
@@ -579,8 +580,6 @@ impl EnvSampler for NeuralSampler {
         };
         let (uv, lp) = self.model.flow_sample_flat(&z)?;
         let off = self.model.u_offset();
-        let mut dirs = Vec::with_capacity(u.len());
-        let mut pdf = Vec::with_capacity(u.len());
         let keep_inside = |x: f32, nan: f32| {
             if x.is_nan() {
                 nan
@@ -596,8 +595,8 @@ impl EnvSampler for NeuralSampler {
                 moved.push(i);
             }
             let d = dir_from_uv(Vec2::new(to_world_u(um, off), vm));
-            dirs.push(d);
-            pdf.push(pdf_omega_from_uv(density(l), sin_theta(d)));
+            dirs[i] = d;
+            pdf[i] = pdf_omega_from_uv(density(l), sin_theta(d));
         }
         // A sample moved inside the margin (rare: z on the square's edge, or a flow that maps
         // onto the edge) takes its density from `pdf` at its direction, where a steep flow may
@@ -608,22 +607,20 @@ impl EnvSampler for NeuralSampler {
                 pdf[i] = p;
             }
         }
-        Ok(Samples { dirs, pdf })
+        Ok(())
     }
 
-    fn pdf(&self, dirs: &[Vec3]) -> Result<Vec<f32>> {
+    fn pdf_into(&self, dirs: &[Vec3], pdf: &mut [f32]) -> Result<()> {
+        check_batch(self.name(), dirs.len(), &[pdf.len()])?;
         let lp = self.model.flow_pdf(&self.model.model_uv(dirs))?;
-        Ok(dirs
-            .iter()
-            .zip(lp)
-            .map(|(&d, l)| {
-                if is_direction(d) {
-                    pdf_omega_from_uv(density(l), sin_theta(d))
-                } else {
-                    0.0
-                }
-            })
-            .collect())
+        for ((&d, l), p) in dirs.iter().zip(lp).zip(pdf.iter_mut()) {
+            *p = if is_direction(d) {
+                pdf_omega_from_uv(density(l), sin_theta(d))
+            } else {
+                0.0
+            };
+        }
+        Ok(())
     }
 }
 
@@ -649,19 +646,17 @@ impl NeuralRadiance {
 }
 
 impl EnvRadiance for NeuralRadiance {
-    fn eval(&self, dirs: &[Vec3]) -> Result<Vec<Vec3>> {
+    fn eval_into(&self, dirs: &[Vec3], out: &mut [Vec3]) -> Result<()> {
+        check_batch("neural radiance", dirs.len(), &[out.len()])?;
         let rgb = self.model.radiance(&self.model.model_uv(dirs))?;
         let clean = |x: f32| if x > 0.0 { x.min(f32::MAX) } else { 0.0 };
-        Ok(dirs
-            .iter()
-            .zip(rgb)
-            .map(|(&d, c)| {
-                if is_direction(d) {
-                    Vec3::new(clean(c[0]), clean(c[1]), clean(c[2]))
-                } else {
-                    Vec3::ZERO
-                }
-            })
-            .collect())
+        for ((&d, c), o) in dirs.iter().zip(rgb).zip(out.iter_mut()) {
+            *o = if is_direction(d) {
+                Vec3::new(clean(c[0]), clean(c[1]), clean(c[2]))
+            } else {
+                Vec3::ZERO
+            };
+        }
+        Ok(())
     }
 }

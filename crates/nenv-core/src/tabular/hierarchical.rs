@@ -185,10 +185,11 @@ impl Hierarchical2D {
     }
 
     #[inline]
-    fn invert_one(&self, table: &PixelTable, d: Vec3) -> Vec2 {
-        let Some((row, col, mut sx, mut sy)) = table.locate(d) else {
-            return Vec2::ZERO;
-        };
+    fn invert_one(&self, table: &PixelTable, d: Vec3) -> Option<Vec2> {
+        let (row, col, mut sx, mut sy) = table.locate(d)?;
+        if table.pdf_uv[row * self.width + col] == 0.0 {
+            return None;
+        }
         let (mut x, mut y) = (col, row);
         for l in 0..self.levels.len() - 1 {
             let (px, py) = (
@@ -229,7 +230,10 @@ impl Hierarchical2D {
             x = px;
             y = py;
         }
-        Vec2::new(sx.clamp(0.0, 1.0) as f32, sy.clamp(0.0, 1.0) as f32)
+        Some(Vec2::new(
+            sx.clamp(0.0, 1.0) as f32,
+            sy.clamp(0.0, 1.0) as f32,
+        ))
     }
 }
 

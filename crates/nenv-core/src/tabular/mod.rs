@@ -55,9 +55,8 @@
 //!   pulled towards the pixel centre by the smallest of 1e-7, 1e-6, ... of a pixel that keeps the
 //!   direction inside. So a sampled direction never lies in a zero-weight pixel and its density is
 //!   always finite and positive.
-//! - `invert(d)` returns the point of the unit square that `sample` maps to `d`; for directions in
-//!   zero-weight pixels (density 0), where no such point exists, it returns the point on the CDF
-//!   boundary of that pixel.
+//! - `invert(d)` returns the point of the unit square that `sample` maps to `d`, and `None` for
+//!   directions in zero-weight pixels (density 0), where no such point exists.
 //! - Maps whose weights sum to zero (or are not finite) use [`crate::UniformSphere`] instead;
 //!   `is_fallback()` says so.
 
@@ -71,33 +70,49 @@ macro_rules! impl_env_sampler {
                 $name
             }
 
-            fn sample(&self, u: &[glam::Vec2]) -> crate::Result<crate::Samples> {
+            fn sample_into(
+                &self,
+                u: &[glam::Vec2],
+                dirs: &mut [glam::Vec3],
+                pdf: &mut [f32],
+            ) -> crate::Result<()> {
                 let Some(table) = &self.table else {
-                    return super::piecewise::fallback_sample(u);
+                    return super::piecewise::fallback_sample(u, dirs, pdf);
                 };
-                let mut out = crate::Samples {
-                    dirs: Vec::with_capacity(u.len()),
-                    pdf: Vec::with_capacity(u.len()),
-                };
-                for &p in u {
-                    let (d, pdf) = self.sample_one(table, p);
-                    out.dirs.push(d);
-                    out.pdf.push(pdf);
+                crate::sampler::check_batch($name, u.len(), &[dirs.len(), pdf.len()])?;
+                for ((&p, d), q) in u.iter().zip(dirs.iter_mut()).zip(pdf.iter_mut()) {
+                    (*d, *q) = self.sample_one(table, p);
                 }
-                Ok(out)
+                Ok(())
             }
 
-            fn pdf(&self, dirs: &[glam::Vec3]) -> crate::Result<Vec<f32>> {
+            fn pdf_into(&self, dirs: &[glam::Vec3], pdf: &mut [f32]) -> crate::Result<()> {
                 match &self.table {
-                    Some(table) => Ok(dirs.iter().map(|&d| table.pdf(d)).collect()),
-                    None => Ok(super::fallback_pdf(dirs)),
+                    Some(table) => {
+                        crate::sampler::check_batch($name, dirs.len(), &[pdf.len()])?;
+                        for (&d, p) in dirs.iter().zip(pdf.iter_mut()) {
+                            *p = table.pdf(d);
+                        }
+                        Ok(())
+                    }
+                    None => crate::EnvSampler::pdf_into(&crate::UniformSphere, dirs, pdf),
                 }
             }
 
-            fn invert(&self, dirs: &[glam::Vec3]) -> crate::Result<Vec<glam::Vec2>> {
+            fn invert_into(
+                &self,
+                dirs: &[glam::Vec3],
+                out: &mut [Option<glam::Vec2>],
+            ) -> crate::Result<()> {
                 match &self.table {
-                    Some(table) => Ok(dirs.iter().map(|&d| self.invert_one(table, d)).collect()),
-                    None => crate::EnvSampler::invert(&crate::UniformSphere, dirs),
+                    Some(table) => {
+                        crate::sampler::check_batch($name, dirs.len(), &[out.len()])?;
+                        for (&d, o) in dirs.iter().zip(out.iter_mut()) {
+                            *o = self.invert_one(table, d);
+                        }
+                        Ok(())
+                    }
+                    None => crate::EnvSampler::invert_into(&crate::UniformSphere, dirs, out),
                 }
             }
 
@@ -120,6 +135,7 @@ pub use hierarchical::Hierarchical2D;
 pub use piecewise::PiecewiseConstant2D;
 
 use crate::equirect::{dir_from_uv, pdf_omega_from_uv, pixel_of_uv, sin_theta, uv_from_dir};
+use crate::sampler::usable_dir;
 use glam::{Vec2, Vec3};
 
 /// Clamps a point of the unit square (NaN counts as 0) and widens it to f64.
@@ -243,21 +259,6 @@ impl PixelTable {
         let (row, col) = pixel_of_uv(uv_from_dir(d), self.width, self.height);
         pdf_omega_from_uv(self.pdf_uv[row * self.width + col], sin_theta(d))
     }
-}
-
-/// A direction that has a density: finite and not zero (however short; the conversions in
-/// [`crate::equirect`] normalize in f64).
-#[inline]
-pub(crate) fn usable_dir(d: Vec3) -> bool {
-    d.is_finite() && d != Vec3::ZERO
-}
-
-/// Solid-angle density of the uniform fallback at a direction.
-pub(crate) fn fallback_pdf(dirs: &[Vec3]) -> Vec<f32> {
-    let p = (1.0 / (4.0 * std::f64::consts::PI)) as f32;
-    dirs.iter()
-        .map(|&d| if usable_dir(d) { p } else { 0.0 })
-        .collect()
 }
 
 /// Sum of the weights if they make a usable distribution (positive and finite).

@@ -2,7 +2,7 @@
 //! See the module documentation of [`crate::tabular`] for the trade-offs and the boundary rules.
 
 use super::{sanitize, usable_total, PixelTable};
-use crate::{EnvMap, EnvSampler, Result, Samples, UniformSphere};
+use crate::{EnvMap, EnvSampler, Result, UniformSphere};
 use glam::{Vec2, Vec3};
 
 /// Importance sampling of a map by rows, then columns (pbrt's `PiecewiseConstant2D`).
@@ -124,27 +124,21 @@ impl PiecewiseConstant2D {
     }
 
     #[inline]
-    fn invert_one(&self, table: &PixelTable, d: Vec3) -> Vec2 {
-        let Some((row, col, tx, ty)) = table.locate(d) else {
-            return Vec2::ZERO;
-        };
+    fn invert_one(&self, table: &PixelTable, d: Vec3) -> Option<Vec2> {
+        let (row, col, tx, ty) = table.locate(d)?;
+        if table.pdf_uv[row * self.width + col] == 0.0 {
+            return None;
+        }
         let lerp = |cdf: &[f64], i: usize, t: f64| cdf[i] + t * (cdf[i + 1] - cdf[i]);
         let uy = lerp(&self.marginal, row, ty);
         let ux = lerp(self.row_cdf(row), col, tx);
-        Vec2::new(ux as f32, uy as f32)
+        Some(Vec2::new(ux as f32, uy as f32))
     }
 }
 
 super::impl_env_sampler!(PiecewiseConstant2D, "pc");
 
-/// Uniform sphere sampling of sanitized points (the fallback of both tabular samplers).
-pub(crate) fn fallback_sample(u: &[Vec2]) -> Result<Samples> {
-    let clean: Vec<Vec2> = u
-        .iter()
-        .map(|&p| {
-            let (x, y) = sanitize(p);
-            Vec2::new(x as f32, y as f32)
-        })
-        .collect();
-    UniformSphere.sample(&clean)
+/// Uniform sphere sampling (the fallback of both tabular samplers).
+pub(crate) fn fallback_sample(u: &[Vec2], dirs: &mut [Vec3], pdf: &mut [f32]) -> Result<()> {
+    UniformSphere.sample_into(u, dirs, pdf)
 }

@@ -79,13 +79,9 @@ fn check_map(label: &str, map: &EnvMap, expect_fallback: bool, chi2_samples: usi
             // preimages; elsewhere it returns the input.
             let on_seam_or_pole = u[k].x >= 1.0 - 1e-6 || d.y.abs() >= 1.0;
             if !on_seam_or_pole && !fallback {
-                let err = (back[k] - u[k]).abs().max_element();
-                assert!(
-                    err <= 1e-5,
-                    "{name}: u {} -> {d} -> {} ({err})",
-                    u[k],
-                    back[k]
-                );
+                let b = back[k].expect("a sampled direction has a preimage");
+                let err = (b - u[k]).abs().max_element();
+                assert!(err <= 1e-5, "{name}: u {} -> {d} -> {} ({err})", u[k], b);
             }
         }
 
@@ -207,7 +203,9 @@ fn nan_and_inf_inputs_do_not_panic() {
             assert_eq!(&p[..3], &[0.0, 0.0, 0.0], "{}", s.name());
             assert!(p[3] > 0.0 && p[3].is_finite() && p[4] > 0.0 && p[4].is_finite());
             let inv = s.invert(&dirs).unwrap();
-            assert!(inv.iter().all(|q| q.is_finite()));
+            // No preimage for a direction without density; a preimage for every other.
+            assert_eq!(&inv[..3], &[None, None, None], "{}", s.name());
+            assert!(inv[3..].iter().all(|q| q.is_some_and(|q| q.is_finite())));
         }
     }
 }
