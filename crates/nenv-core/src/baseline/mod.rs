@@ -16,7 +16,7 @@ pub use sh::{ShRadiance, MAX_BANDS};
 
 use crate::equirect::{dir_from_uv, pixel_centre_uv};
 use crate::tabular::PiecewiseConstant2D;
-use crate::{EnvMap, EnvRadiance, EnvSampler, Result, Samples};
+use crate::{EnvMap, EnvRadiance, EnvSampler, Result};
 use glam::{Vec2, Vec3};
 
 /// The default band count of [`crate::SamplerKind::Sh`] / [`crate::RadianceKind::Sh`]: 32 bands,
@@ -91,16 +91,16 @@ impl EnvSampler for Tabulated {
         &self.name
     }
 
-    fn sample(&self, u: &[Vec2]) -> Result<Samples> {
-        self.inner.sample(u)
+    fn sample_into(&self, u: &[Vec2], dirs: &mut [Vec3], pdf: &mut [f32]) -> Result<()> {
+        self.inner.sample_into(u, dirs, pdf)
     }
 
-    fn pdf(&self, dirs: &[Vec3]) -> Result<Vec<f32>> {
-        self.inner.pdf(dirs)
+    fn pdf_into(&self, dirs: &[Vec3], pdf: &mut [f32]) -> Result<()> {
+        self.inner.pdf_into(dirs, pdf)
     }
 
-    fn invert(&self, dirs: &[Vec3]) -> Result<Vec<Vec2>> {
-        self.inner.invert(dirs)
+    fn invert_into(&self, dirs: &[Vec3], out: &mut [Option<Vec2>]) -> Result<()> {
+        self.inner.invert_into(dirs, out)
     }
 
     fn is_invertible(&self) -> bool {

@@ -343,12 +343,18 @@ impl SgRadiance {
 }
 
 impl EnvRadiance for SgRadiance {
-    fn eval(&self, dirs: &[Vec3]) -> Result<Vec<Vec3>> {
-        Ok(if dirs.len() >= PAR_MIN {
-            dirs.par_iter().map(|&d| self.eval_one(d)).collect()
+    fn eval_into(&self, dirs: &[Vec3], out: &mut [Vec3]) -> Result<()> {
+        crate::sampler::check_batch("sg", dirs.len(), &[out.len()])?;
+        if dirs.len() >= PAR_MIN {
+            out.par_iter_mut()
+                .zip(dirs)
+                .for_each(|(o, &d)| *o = self.eval_one(d));
         } else {
-            dirs.iter().map(|&d| self.eval_one(d)).collect()
-        })
+            for (o, &d) in out.iter_mut().zip(dirs) {
+                *o = self.eval_one(d);
+            }
+        }
+        Ok(())
     }
 }
 

@@ -307,12 +307,17 @@ impl ShRadiance {
 
 impl EnvRadiance for ShRadiance {
     /// The expansion, each channel clamped at 0.
-    fn eval(&self, dirs: &[Vec3]) -> Result<Vec<Vec3>> {
-        let mut v = self.eval_signed(dirs);
-        for x in &mut v {
-            *x = x.max(Vec3::ZERO);
+    fn eval_into(&self, dirs: &[Vec3], out: &mut [Vec3]) -> Result<()> {
+        crate::sampler::check_batch("sh", dirs.len(), &[out.len()])?;
+        let one = |d: Vec3| self.eval_signed_one(d).max(Vec3::ZERO);
+        if dirs.len() >= PAR_MIN {
+            out.par_iter_mut().zip(dirs).for_each(|(o, &d)| *o = one(d));
+        } else {
+            for (o, &d) in out.iter_mut().zip(dirs) {
+                *o = one(d);
+            }
         }
-        Ok(v)
+        Ok(())
     }
 }
 
