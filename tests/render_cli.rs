@@ -221,6 +221,55 @@ fn bad_scenes_fail_clearly_and_write_nothing() {
     assert!(files_in(work.path()).is_empty());
 }
 
+/// Values out of their bounds fail before any work, with the bound in the message; a value
+/// given on the command line is blamed on the option, not on the scene file.
+#[test]
+fn bounds_are_checked_and_blamed_on_their_source() {
+    let dir = scene_dir(FURNACE);
+    let scene = dir.path().join("scene.toml");
+    let work = tempfile::tempdir().unwrap();
+    for (args, want) in [
+        (
+            &["--spp", "0"][..],
+            "error: --spp 0: must be in 1..=1048576",
+        ),
+        (
+            &["--threads", "18446744073709551615"],
+            "error: --threads 18446744073709551615: must be in 0..=",
+        ),
+        (
+            &["--width", "100000"],
+            "error: --width 100000: must be in 1..=16384",
+        ),
+    ] {
+        let mut all = vec!["render", scene.to_str().unwrap(), "-q"];
+        all.extend_from_slice(args);
+        let out = nenv(&all, work.path());
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{args:?}: {stderr}");
+        assert!(stderr.starts_with(want), "{args:?}: {stderr}");
+        assert!(!stderr.contains("scene.toml"), "{stderr}");
+        assert_eq!(stderr.lines().count(), 1, "{stderr}");
+        assert!(files_in(work.path()).is_empty());
+    }
+    assert_fails(
+        &FURNACE.replace(
+            "threads = 2",
+            "threads = 2
+tile_size = 100000",
+        ),
+        &[],
+        "scene.toml: line 23: integrator.tile_size: 100000: must be in 1..=256",
+        "",
+    );
+    assert_fails(
+        &FURNACE.replace("spp = 16", "spp = 0"),
+        &[],
+        "scene.toml: line 21: integrator.spp: 0: must be in 1..=1048576",
+        "",
+    );
+}
+
 /// The shipped default scene renders (tiny) with both tabular samplers, and never touches ONNX
 /// Runtime doing so: with `ORT_DYLIB_PATH` pointing at nothing, a neural scene would fail.
 #[test]

@@ -113,7 +113,7 @@ impl Geometry {
         }
         let id = hit.primitive_id as usize;
         let tri = &self.tris[id];
-        let bary: Vec2 = tri.compute_barycentric(&ray);
+        let bary = barycentric(tri, &ray);
         let ng: Vec3 = Vec3::from(tri.compute_normal());
         let side = if ng.dot(dir) > 0.0 { -1.0 } else { 1.0 };
         let ng = ng * side;
@@ -146,6 +146,18 @@ impl Geometry {
             }
         }
     }
+}
+
+/// The weights `(b1, b2)` of `v1` and `v2` at the point where `ray` meets `tri` (the same
+/// Möller-Trumbore terms as `Triangle::intersect`; obvhs 0.4's `compute_barycentric` divides by
+/// the unit normal instead of the edge cross product, which scales them by twice the area).
+#[inline]
+fn barycentric(tri: &Triangle, ray: &Ray) -> Vec2 {
+    let e1 = tri.v0 - tri.v1;
+    let e2 = tri.v2 - tri.v0;
+    let n = e1.cross(e2);
+    let r = ray.direction.cross(tri.v0 - ray.origin);
+    Vec2::new(r.dot(e2), r.dot(e1)) / n.dot(ray.direction)
 }
 
 /// An obvhs ray. Negative zeros in the direction are made positive: the wide BVH's traversal
@@ -221,6 +233,30 @@ mod tests {
             .unwrap();
         assert!(h1.shading_normal.x > 0.5, "{}", h1.shading_normal);
         assert!(h2.shading_normal.x < 0.1, "{}", h2.shading_normal);
+    }
+
+    /// With angle-weighted vertex normals a coarse sphere shades like a sphere: the shading
+    /// normal at a hit is close to the radial direction, much closer than the facet's normal.
+    #[test]
+    fn smooth_sphere_shading_normals_are_radial() {
+        let m = Material::Diffuse { albedo: Vec3::ONE };
+        let faceted = Geometry::new(&[sphere(Vec3::ZERO, 1.0, 1, m)]);
+        let mut smooth = sphere(Vec3::ZERO, 1.0, 1, m);
+        smooth.smooth_normals();
+        let smooth = Geometry::new(&[smooth]);
+        let (mut err_f, mut err_s) = (0.0f32, 0.0f32);
+        for k in 0..64 {
+            let a = k as f32 * 0.37;
+            let target = Vec3::new(0.3 * a.cos(), 0.3 * a.sin(), 0.0);
+            let o = Vec3::new(0.0, 0.0, 4.0);
+            let d = (target - o).normalize();
+            let hf = faceted.intersect(o, d, f32::INFINITY).unwrap();
+            let hs = smooth.intersect(o, d, f32::INFINITY).unwrap();
+            assert!((hf.shading_normal - hf.geo_normal).length() < 1e-5);
+            err_f = err_f.max(1.0 - hf.shading_normal.dot(hf.position.normalize()));
+            err_s = err_s.max(1.0 - hs.shading_normal.dot(hs.position.normalize()));
+        }
+        assert!(err_s < 0.25 * err_f, "{err_s} vs {err_f}");
     }
 
     #[test]

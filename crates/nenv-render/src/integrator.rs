@@ -10,7 +10,7 @@
 //! ONE `sample` call (the light samples of every path that hit a surface), ONE `pdf` call (every
 //! escaped BSDF ray) and ONE radiance call (those escaped rays and the unoccluded light samples
 //! together), as NEnv does on the GPU. When `pixels x spp` of a tile exceeds
-//! [`RenderSettings::max_wave`], the tile's samples run in several such waves.
+//! [`crate::RenderSettings::max_wave`], the tile's samples run in several such waves.
 //!
 //! Depth: `max_depth` is the largest number of surface interactions on a path; both strategies
 //! stop at the same lengths, so their combination stays unbiased. Russian roulette starts after
@@ -24,75 +24,15 @@ use crate::env::EnvStats;
 use crate::film::Image;
 use crate::material::Frame;
 use crate::scene::Scene;
+use crate::settings::Strategy;
 use crate::{RenderError, Result};
 use glam::{Vec2, Vec3};
 use indicatif::{ProgressBar, ProgressStyle};
 use rand::Rng;
 use rand_pcg::Pcg32;
 use rayon::prelude::*;
-use serde::Deserialize;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
-
-/// How direct light from the environment is estimated.
-#[derive(Clone, Copy, Debug, Default, Deserialize, PartialEq, Eq)]
-#[serde(rename_all = "lowercase")]
-pub enum Strategy {
-    /// Light and BSDF sampling, power heuristic.
-    #[default]
-    Mis,
-    /// Light sampling only (escaped BSDF rays after the first bounce count zero).
-    Light,
-    /// BSDF sampling only.
-    Bsdf,
-}
-
-impl std::str::FromStr for Strategy {
-    type Err = String;
-    fn from_str(s: &str) -> std::result::Result<Self, String> {
-        match s {
-            "mis" => Ok(Strategy::Mis),
-            "light" => Ok(Strategy::Light),
-            "bsdf" => Ok(Strategy::Bsdf),
-            _ => Err(format!("unknown strategy `{s}` (mis, light, bsdf)")),
-        }
-    }
-}
-
-/// Integrator settings (the scene's `[integrator]` table).
-#[derive(Clone, Debug, PartialEq)]
-pub struct RenderSettings {
-    pub spp: u32,
-    pub max_depth: u32,
-    pub russian_roulette: bool,
-    pub rr_depth: u32,
-    pub seed: u64,
-    pub tile_size: u32,
-    /// Worker threads; 0 uses every core.
-    pub threads: usize,
-    pub strategy: Strategy,
-    /// Largest number of paths in one wave (bounds memory; larger waves mean larger batches).
-    pub max_wave: usize,
-    /// Draw a progress bar on stderr.
-    pub progress: bool,
-}
-
-impl Default for RenderSettings {
-    fn default() -> Self {
-        RenderSettings {
-            spp: 16,
-            max_depth: 16,
-            russian_roulette: true,
-            rr_depth: 3,
-            seed: 0,
-            tile_size: 25,
-            threads: 0,
-            strategy: Strategy::Mis,
-            max_wave: 1 << 16,
-            progress: false,
-        }
-    }
-}
 
 /// What a render cost.
 #[derive(Clone, Debug, Default)]
@@ -126,11 +66,7 @@ struct Tile {
 pub fn render(scene: &Scene) -> Result<(Image, RenderStats)> {
     let s = &scene.settings;
     let (width, height) = (scene.camera.width(), scene.camera.height());
-    if s.spp == 0 || s.tile_size == 0 || width == 0 || height == 0 {
-        return Err(RenderError::Other(
-            "spp, tile_size, width and height must be positive".into(),
-        ));
-    }
+    s.check(width, height).map_err(RenderError::Other)?;
     let ts = s.tile_size;
     let mut tiles = Vec::new();
     for y0 in (0..height).step_by(ts as usize) {

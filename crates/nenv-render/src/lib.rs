@@ -1,8 +1,12 @@
 //! The path tracer of nenv: meshes lit only by an environment map.
 //!
-//! - [`scene`]: the TOML scene file (typed, with defaults; unknown keys are errors) and its loading.
+//! - [`desc`]: the TOML scene file as written (typed, with defaults; unknown keys are errors).
+//! - [`scene`]: the build step (every value checked against its bound, then meshes, map and model
+//!   loaded) and the [`Scene`] it makes.
+//! - [`settings`]: what the integrator is asked to do ([`RenderSettings`], [`Strategy`]) and the
+//!   bounds of every value.
 //! - [`camera`], [`mesh`], [`accel`] (a BVH over all triangles, built with `obvhs`), [`material`].
-//! - [`env`]: the environment as the renderer sees it (any [`nenv_core::EnvSampler`] with any
+//! - [`env`](mod@env): the environment as the renderer sees it (any [`nenv_core::EnvSampler`] with any
 //!   [`nenv_core::EnvRadiance`], a scale and a rotation), with timers around every query.
 //! - [`integrator`]: unidirectional path tracing with next-event estimation of the environment and
 //!   BSDF sampling, combined with the power heuristic; a wavefront per tile, so that the environment
@@ -11,20 +15,24 @@
 
 pub mod accel;
 pub mod camera;
+pub mod desc;
 pub mod env;
 pub mod film;
 pub mod integrator;
 pub mod material;
 pub mod mesh;
 pub mod scene;
+pub mod settings;
 
 pub use camera::Camera;
+pub use desc::SceneDesc;
 pub use env::{EnvStats, Environment};
 pub use film::Image;
-pub use integrator::{render, RenderSettings, RenderStats, Strategy};
+pub use integrator::{render, RenderStats};
 pub use material::Material;
 pub use mesh::TriMesh;
 pub use scene::{Scene, SceneOverrides};
+pub use settings::{RenderSettings, Strategy};
 
 use std::path::PathBuf;
 
@@ -34,6 +42,9 @@ pub enum RenderError {
     /// A scene or mesh file is wrong: the message names the file and, where there is one, the key.
     #[error("{}: {reason}", path.display())]
     Scene { path: PathBuf, reason: String },
+    /// A command-line value out of its bound: the message names the option and the bound.
+    #[error("{0}")]
+    Option(String),
     /// A failure inside nenv-core (map loading, a sampler, a model, writing an image).
     #[error(transparent)]
     Core(#[from] nenv_core::NenvError),

@@ -6,6 +6,9 @@ use glam::{Mat4, Vec3};
 use std::path::Path;
 
 /// Triangles in world space, with optional per-vertex normals, and one material.
+///
+/// Shading: a mesh with normals is shaded with their barycentric interpolation (normals of
+/// zero length fall back to the triangle's own); without them, it is faceted.
 #[derive(Clone, Debug)]
 pub struct TriMesh {
     pub positions: Vec<Vec3>,
@@ -123,6 +126,41 @@ impl TriMesh {
     pub fn triangle_count(&self) -> usize {
         self.indices.len()
     }
+
+    /// Gives the mesh angle-weighted vertex normals (Thürmer and Wüthrich 1998: each triangle
+    /// adds its unit normal weighted by its angle at the vertex) if it has no normals. Vertices
+    /// at the same position share one normal, so that seams where a file splits a vertex (for
+    /// texture coordinates) stay smooth.
+    pub fn smooth_normals(&mut self) {
+        if self.normals.is_some() {
+            return;
+        }
+        let mut group = std::collections::HashMap::with_capacity(self.positions.len());
+        let ids: Vec<usize> = self
+            .positions
+            .iter()
+            .map(|p| {
+                let key = p.to_array().map(|c| (c + 0.0).to_bits());
+                let next = group.len();
+                *group.entry(key).or_insert(next)
+            })
+            .collect();
+        let mut sum = vec![Vec3::ZERO; group.len()];
+        for t in &self.indices {
+            let p = t.map(|i| self.positions[i as usize]);
+            let n = (p[1] - p[0]).cross(p[2] - p[0]).normalize_or_zero();
+            if n == Vec3::ZERO {
+                continue;
+            }
+            for k in 0..3 {
+                let a = (p[(k + 1) % 3] - p[k]).normalize_or_zero();
+                let b = (p[(k + 2) % 3] - p[k]).normalize_or_zero();
+                let angle = a.dot(b).clamp(-1.0, 1.0).acos();
+                sum[ids[t[k] as usize]] += n * angle;
+            }
+        }
+        self.normals = Some(ids.iter().map(|&g| sum[g].normalize_or_zero()).collect());
+    }
 }
 
 /// `translate * rotate * scale`, rotation in degrees about X, then Y, then Z.
@@ -174,5 +212,61 @@ pub fn sphere(centre: Vec3, radius: f32, subdivisions: u32, material: Material) 
         normals: None,
         indices,
         material,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn diffuse() -> Material {
+        Material::Diffuse { albedo: Vec3::ONE }
+    }
+
+    /// On a subdivided sphere the angle-weighted normal of every vertex is close to the radial
+    /// direction, and the split vertices of one position get the same normal.
+    #[test]
+    fn smooth_normals_of_a_sphere_are_radial() {
+        let mut m = sphere(Vec3::new(1.0, 2.0, 3.0), 2.0, 3, diffuse());
+        assert!(m.normals.is_none());
+        m.smooth_normals();
+        let n = m.normals.as_ref().unwrap();
+        assert_eq!(n.len(), m.positions.len());
+        for (p, n) in m.positions.iter().zip(n) {
+            let radial = (*p - Vec3::new(1.0, 2.0, 3.0)).normalize();
+            assert!(n.dot(radial) > 0.995, "{n} vs {radial}");
+            assert!((n.length() - 1.0).abs() < 1e-5);
+        }
+        // The sphere's triangles are all split (3 vertices each): equal positions, equal normals.
+        let key = |p: Vec3| p.to_array().map(f32::to_bits);
+        let mut seen = std::collections::HashMap::new();
+        for (p, n) in m.positions.iter().zip(n) {
+            let first = *seen.entry(key(*p)).or_insert(*n);
+            assert_eq!(first, *n);
+        }
+    }
+
+    /// A corner of a cube: the angle weights make the normal the diagonal whatever the
+    /// triangulation (one face split into two triangles, the others not).
+    #[test]
+    fn angle_weights_do_not_depend_on_triangulation() {
+        let o = Vec3::ZERO;
+        let (x, y, z) = (Vec3::X, Vec3::Y, Vec3::Z);
+        let mut m = TriMesh {
+            positions: vec![o, x, y, z, x + y],
+            normals: None,
+            // Face z = 0 (two triangles, normals -Z), face y = 0 (one, -Y), face x = 0 (one, -X).
+            indices: vec![[0, 2, 4], [0, 4, 1], [0, 1, 3], [0, 3, 2]],
+            material: diffuse(),
+        };
+        m.smooth_normals();
+        let n0 = m.normals.as_ref().unwrap()[0];
+        let want = -Vec3::ONE.normalize();
+        assert!((n0 - want).length() < 1e-5, "{n0}");
+        // Normals given by a file are kept.
+        let given = vec![Vec3::Z; 5];
+        m.normals = Some(given.clone());
+        m.smooth_normals();
+        assert_eq!(m.normals, Some(given));
     }
 }

@@ -1,244 +1,31 @@
-//! The scene file (TOML) and the scene built from it.
-//!
-//! ```toml
-//! [camera]                      # pinhole
-//! origin = [0.0, 1.0, 4.0]
-//! target = [0.0, 0.5, 0.0]
-//! up = [0.0, 1.0, 0.0]          # default +Y
-//! fov = 40.0                    # horizontal, degrees (default 45)
-//! width = 320                   # default 320
-//! height = 240                  # default 240
-//!
-//! [[objects]]                   # an OBJ mesh ...
-//! mesh = "../meshes/spot.obj"   # relative paths start at the scene file's folder
-//! translate = [0.0, 0.0, 0.0]   # transform: scale, then rotate (degrees about X, Y, Z), then translate
-//! rotate = [0.0, 30.0, 0.0]
-//! scale = 1.0                   # or [x, y, z]
-//! material = { type = "conductor", f0 = [0.95, 0.64, 0.54], alpha = 0.2 }
-//!
-//! [[objects]]                   # ... or a quad in the XZ plane, facing +Y
-//! shape = "quad"                # "plane" is the same
-//! size = [10.0, 10.0]
-//! material = { type = "diffuse", albedo = [0.5, 0.5, 0.5] }
-//!
-//! [environment]
-//! map = "../envmaps/noon_grass_1k.hdr"  # needed by pc, hier and image
-//! model = "../models/noon_grass_1k-tiny" # needed by neural (sampler or radiance)
-//! sampler = "pc"                # pc | hier | neural | uniform (default pc)
-//! radiance = "image"            # image | neural | constant (default image)
-//! constant = [1.0, 1.0, 1.0]    # the radiance when radiance = "constant"
-//! scale = 1.0
-//! rotation = 0.0                # degrees about +Y
-//! filter = "bilinear"           # image lookup: bilinear | nearest
-//!
-//! [integrator]
-//! spp = 16
-//! max_depth = 16
-//! russian_roulette = true
-//! rr_depth = 3
-//! seed = 0
-//! tile_size = 25
-//! threads = 0                   # 0: every core
-//! strategy = "mis"              # mis | light | bsdf
-//! ```
+//! The scene ready to render, and the step that builds it from a [`SceneDesc`]: every value is
+//! checked against its bound (with the file, the line and the key, or the command-line option it
+//! came from) before any mesh, map or model is loaded.
+
+pub use crate::desc::SceneDesc;
 
 use crate::accel::Geometry;
 use crate::camera::Camera;
+use crate::desc::{MaterialDesc, ObjectDesc};
 use crate::env::{build_environment, EnvSpec, Environment};
-use crate::integrator::{RenderSettings, Strategy};
 use crate::material::Material;
 use crate::mesh::{transform_matrix, TriMesh};
+use crate::settings::{self, RenderSettings, Strategy, MAX_DEPTH, MAX_SPP, MAX_TILE};
 use crate::{RenderError, Result};
 use glam::Vec3;
-use nenv_core::lookup::Filter;
 use nenv_core::{RadianceKind, SamplerKind};
-use serde::Deserialize;
-use std::path::{Path, PathBuf};
+use std::fmt::Display;
+use std::ops::RangeInclusive;
+use std::path::Path;
 
-#[derive(Clone, Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct SceneDesc {
-    pub camera: CameraDesc,
-    #[serde(default)]
-    pub objects: Vec<ObjectDesc>,
-    pub environment: EnvironmentDesc,
-    #[serde(default)]
-    pub integrator: IntegratorDesc,
-}
+/// Largest coordinate of a transformed vertex: beyond it, `f32` positions are too coarse for
+/// rays to leave a surface cleanly.
+pub const MAX_COORD: f32 = 1e7;
+/// Largest environment `scale` and `constant` radiance (radiance stays finite in `f32`).
+pub const MAX_RADIANCE_SCALE: f32 = 1e12;
 
-#[derive(Clone, Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct CameraDesc {
-    pub origin: [f32; 3],
-    pub target: [f32; 3],
-    #[serde(default = "default_up")]
-    pub up: [f32; 3],
-    #[serde(default = "default_fov")]
-    pub fov: f32,
-    #[serde(default = "default_width")]
-    pub width: u32,
-    #[serde(default = "default_height")]
-    pub height: u32,
-}
-
-#[derive(Clone, Copy, Debug, Deserialize, PartialEq, Eq)]
-#[serde(rename_all = "lowercase")]
-pub enum Shape {
-    Quad,
-    Plane,
-}
-
-#[derive(Clone, Copy, Debug, Deserialize, PartialEq)]
-#[serde(untagged)]
-pub enum Scale {
-    Uniform(f32),
-    PerAxis([f32; 3]),
-}
-
-impl Scale {
-    fn xyz(self) -> [f32; 3] {
-        match self {
-            Scale::Uniform(s) => [s; 3],
-            Scale::PerAxis(v) => v,
-        }
-    }
-}
-
-#[derive(Clone, Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ObjectDesc {
-    pub mesh: Option<PathBuf>,
-    pub shape: Option<Shape>,
-    /// Size of a quad along X and Z.
-    pub size: Option<[f32; 2]>,
-    #[serde(default)]
-    pub translate: [f32; 3],
-    #[serde(default)]
-    pub rotate: [f32; 3],
-    #[serde(default = "default_scale")]
-    pub scale: Scale,
-    pub material: MaterialDesc,
-}
-
-#[derive(Clone, Debug, Deserialize)]
-#[serde(tag = "type", rename_all = "lowercase", deny_unknown_fields)]
-pub enum MaterialDesc {
-    Diffuse {
-        #[serde(default = "default_albedo")]
-        albedo: [f32; 3],
-    },
-    Conductor {
-        #[serde(default = "default_f0")]
-        f0: [f32; 3],
-        #[serde(default = "default_alpha")]
-        alpha: f32,
-    },
-}
-
-#[derive(Clone, Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct EnvironmentDesc {
-    pub map: Option<PathBuf>,
-    pub model: Option<PathBuf>,
-    #[serde(default)]
-    pub sampler: SamplerKind,
-    #[serde(default)]
-    pub radiance: RadianceKind,
-    #[serde(default = "default_constant")]
-    pub constant: [f32; 3],
-    #[serde(default = "default_one")]
-    pub scale: f32,
-    #[serde(default)]
-    pub rotation: f32,
-    /// Image lookup: `bilinear` (default) or `nearest` (see [`nenv_core::lookup`]).
-    #[serde(default)]
-    pub filter: Filter,
-}
-
-#[derive(Clone, Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct IntegratorDesc {
-    #[serde(default = "default_spp")]
-    pub spp: u32,
-    #[serde(default = "default_max_depth")]
-    pub max_depth: u32,
-    #[serde(default = "default_true")]
-    pub russian_roulette: bool,
-    #[serde(default = "default_rr_depth")]
-    pub rr_depth: u32,
-    #[serde(default)]
-    pub seed: u64,
-    #[serde(default = "default_tile")]
-    pub tile_size: u32,
-    #[serde(default)]
-    pub threads: usize,
-    #[serde(default)]
-    pub strategy: Strategy,
-}
-
-impl Default for IntegratorDesc {
-    fn default() -> Self {
-        let s = RenderSettings::default();
-        IntegratorDesc {
-            spp: s.spp,
-            max_depth: s.max_depth,
-            russian_roulette: s.russian_roulette,
-            rr_depth: s.rr_depth,
-            seed: s.seed,
-            tile_size: s.tile_size,
-            threads: s.threads,
-            strategy: s.strategy,
-        }
-    }
-}
-
-fn default_up() -> [f32; 3] {
-    [0.0, 1.0, 0.0]
-}
-fn default_fov() -> f32 {
-    45.0
-}
-fn default_width() -> u32 {
-    320
-}
-fn default_height() -> u32 {
-    240
-}
-fn default_scale() -> Scale {
-    Scale::Uniform(1.0)
-}
-fn default_albedo() -> [f32; 3] {
-    [0.8; 3]
-}
-fn default_f0() -> [f32; 3] {
-    [0.9; 3]
-}
-fn default_alpha() -> f32 {
-    0.2
-}
-fn default_constant() -> [f32; 3] {
-    [1.0; 3]
-}
-fn default_one() -> f32 {
-    1.0
-}
-fn default_spp() -> u32 {
-    RenderSettings::default().spp
-}
-fn default_max_depth() -> u32 {
-    RenderSettings::default().max_depth
-}
-fn default_true() -> bool {
-    true
-}
-fn default_rr_depth() -> u32 {
-    RenderSettings::default().rr_depth
-}
-fn default_tile() -> u32 {
-    RenderSettings::default().tile_size
-}
-
-/// Settings given on the command line, applied over the file's.
+/// Settings given on the command line, applied over the file's. An error about one of them
+/// names the option (`--spp 0`), not the scene file.
 #[derive(Clone, Debug, Default)]
 pub struct SceneOverrides {
     pub sampler: Option<SamplerKind>,
@@ -259,6 +46,45 @@ pub struct Scene {
     pub settings: RenderSettings,
 }
 
+/// Errors of the build step: `FILE: line N: KEY = VALUE: REASON`, or `--OPTION VALUE: REASON`
+/// for a command-line value.
+struct Checker<'a> {
+    desc: &'a SceneDesc,
+    path: &'a Path,
+}
+
+impl Checker<'_> {
+    fn err(&self, key: &str, msg: impl Display) -> RenderError {
+        let reason = match self.desc.lines.line(key) {
+            Some(line) => format!("line {line}: {key}: {msg}"),
+            None => format!("{key}: {msg}"),
+        };
+        RenderError::scene(self.path, reason)
+    }
+
+    /// The value of a bounded setting: the command line's if given, else the file's; out of
+    /// `range`, an error naming where it came from and the bound.
+    fn bounded<T: PartialOrd + Display + Copy>(
+        &self,
+        key: &str,
+        file: T,
+        flag: &str,
+        cli: Option<T>,
+        range: RangeInclusive<T>,
+        note: &str,
+    ) -> Result<T> {
+        let v = cli.unwrap_or(file);
+        if range.contains(&v) {
+            return Ok(v);
+        }
+        let bound = format!("must be in {}..={}{note}", range.start(), range.end());
+        Err(match cli {
+            Some(v) => RenderError::Option(format!("{flag} {v}: {bound}")),
+            None => self.err(key, format!("{v}: {bound}")),
+        })
+    }
+}
+
 impl Scene {
     /// A scene from parts (tests and programs that build scenes in code).
     pub fn new(
@@ -275,14 +101,16 @@ impl Scene {
         }
     }
 
-    /// Reads, checks and builds a scene file. Errors name the file and the key.
+    /// Reads, checks and builds a scene file. Errors name the file, the line and the key.
     pub fn load(path: &Path, overrides: &SceneOverrides) -> Result<Scene> {
         let desc = SceneDesc::read(path)?;
         Scene::from_desc(desc, path, overrides)
     }
 
-    /// Builds a parsed scene; `path` is the scene file (relative paths start at its folder).
-    pub fn from_desc(mut desc: SceneDesc, path: &Path, ov: &SceneOverrides) -> Result<Scene> {
+    /// Checks and builds a parsed scene; `path` is the scene file (relative paths start at its
+    /// folder). Every value is checked before the first file is opened.
+    pub fn from_desc(desc: SceneDesc, path: &Path, ov: &SceneOverrides) -> Result<Scene> {
+        let ck = Checker { desc: &desc, path };
         let base = path.parent().unwrap_or(Path::new("")).to_path_buf();
         let resolve = |p: &Path| {
             if p.is_absolute() {
@@ -291,151 +119,60 @@ impl Scene {
                 base.join(p)
             }
         };
-        let err = |key: &str, msg: &str| RenderError::scene(path, format!("{key}: {msg}"));
 
-        if let Some(v) = ov.sampler {
-            desc.environment.sampler = v;
-        }
-        if let Some(v) = ov.radiance {
-            desc.environment.radiance = v;
-        }
-        if let Some(v) = ov.spp {
-            desc.integrator.spp = v;
-        }
-        if let Some(v) = ov.threads {
-            desc.integrator.threads = v;
-        }
-        if let Some(v) = ov.seed {
-            desc.integrator.seed = v;
-        }
-        if let Some(v) = ov.width {
-            desc.camera.width = v;
-        }
-        if let Some(v) = ov.height {
-            desc.camera.height = v;
-        }
-        if let Some(v) = ov.strategy {
-            desc.integrator.strategy = v;
-        }
-
-        // Camera.
-        let c = &desc.camera;
-        let (origin, target, up) = (Vec3::from(c.origin), Vec3::from(c.target), Vec3::from(c.up));
-        if !(origin.is_finite() && target.is_finite() && up.is_finite()) {
-            return Err(err("camera", "origin, target and up must be finite"));
-        }
-        let forward = target - origin;
-        if forward.length() <= 1e-12 {
-            return Err(err("camera.target", "must differ from camera.origin"));
-        }
-        if forward.normalize().cross(up).length() <= 1e-6 {
-            return Err(err(
-                "camera.up",
-                "must not be parallel to the view direction",
-            ));
-        }
-        if !(c.fov > 0.0 && c.fov < 180.0) {
-            return Err(err("camera.fov", "must be in (0, 180) degrees"));
-        }
-        if c.width == 0 || c.height == 0 || c.width > 16384 || c.height > 16384 {
-            return Err(err("camera.width/height", "must be in 1..=16384"));
-        }
-        let camera = Camera::new(origin, target, up, c.fov, c.width, c.height);
-
-        // Integrator.
-        let it = &desc.integrator;
-        if it.spp == 0 {
-            return Err(err("integrator.spp", "must be positive"));
-        }
-        if it.tile_size == 0 {
-            return Err(err("integrator.tile_size", "must be positive"));
-        }
-        if it.max_depth > 1024 {
-            return Err(err("integrator.max_depth", "must be at most 1024"));
-        }
-        let settings = RenderSettings {
-            spp: it.spp,
-            max_depth: it.max_depth,
-            russian_roulette: it.russian_roulette,
-            rr_depth: it.rr_depth,
-            seed: it.seed,
-            tile_size: it.tile_size,
-            threads: it.threads,
-            strategy: it.strategy,
-            ..RenderSettings::default()
-        };
-
-        // Objects.
-        let mut meshes = Vec::with_capacity(desc.objects.len());
-        for (k, o) in desc.objects.iter().enumerate() {
-            let key = format!("objects[{k}]");
-            let material = match o.material {
-                MaterialDesc::Diffuse { albedo } => {
-                    if !albedo.iter().all(|a| (0.0..=1.0).contains(a)) {
-                        return Err(err(&format!("{key}.material.albedo"), "must be in [0, 1]"));
-                    }
-                    Material::Diffuse {
-                        albedo: albedo.into(),
-                    }
-                }
-                MaterialDesc::Conductor { f0, alpha } => {
-                    if !f0.iter().all(|a| (0.0..=1.0).contains(a)) {
-                        return Err(err(&format!("{key}.material.f0"), "must be in [0, 1]"));
-                    }
-                    if !(alpha > 0.0 && alpha <= 1.0) {
-                        return Err(err(&format!("{key}.material.alpha"), "must be in (0, 1]"));
-                    }
-                    Material::Conductor {
-                        f0: f0.into(),
-                        alpha,
-                    }
-                }
-            };
-            let scale = o.scale.xyz();
-            if !(o.translate.iter().chain(&o.rotate).all(|v| v.is_finite())
-                && scale.iter().all(|s| s.is_finite() && *s != 0.0))
-            {
-                return Err(err(
-                    &key,
-                    "translate, rotate and scale must be finite (scale non-zero)",
-                ));
-            }
-            let mut mesh = match (&o.mesh, o.shape) {
-                (Some(m), None) => {
-                    if o.size.is_some() {
-                        return Err(err(&format!("{key}.size"), "only quads have a size"));
-                    }
-                    TriMesh::load_obj(&resolve(m), material)?
-                }
-                (None, Some(_)) => {
-                    let size = o.size.unwrap_or([1.0, 1.0]);
-                    if !size.iter().all(|s| s.is_finite() && *s > 0.0) {
-                        return Err(err(&format!("{key}.size"), "must be positive"));
-                    }
-                    TriMesh::quad(size, material)
-                }
-                _ => return Err(err(&key, "needs exactly one of `mesh` and `shape`")),
-            };
-            mesh.transform(&transform_matrix(o.translate, o.rotate, scale));
-            meshes.push(mesh);
-        }
-
-        // Environment.
+        let (camera, settings) = check_camera_and_settings(&ck, ov)?;
+        let objects: Vec<(Material, [f32; 3])> = desc
+            .objects
+            .iter()
+            .enumerate()
+            .map(|(k, o)| check_object(&ck, k, o))
+            .collect::<Result<_>>()?;
         let e = &desc.environment;
-        if !(e.scale.is_finite() && e.scale >= 0.0) {
-            return Err(err("environment.scale", "must be finite and >= 0"));
+        if !(e.scale.is_finite() && (0.0..=MAX_RADIANCE_SCALE).contains(&e.scale)) {
+            let msg = format!("{}: must be in 0..={MAX_RADIANCE_SCALE:e}", e.scale);
+            return Err(ck.err("environment.scale", msg));
         }
         if !e.rotation.is_finite() {
-            return Err(err("environment.rotation", "must be finite"));
+            return Err(ck.err("environment.rotation", "must be finite"));
         }
-        if !e.constant.iter().all(|c| c.is_finite() && *c >= 0.0) {
-            return Err(err("environment.constant", "must be finite and >= 0"));
+        if !e
+            .constant
+            .iter()
+            .all(|c| c.is_finite() && (0.0..=MAX_RADIANCE_SCALE).contains(c))
+        {
+            let msg = format!("each must be in 0..={MAX_RADIANCE_SCALE:e}");
+            return Err(ck.err("environment.constant", msg));
+        }
+
+        // Only now are files opened: meshes, then the map and the model.
+        let mut meshes = Vec::with_capacity(objects.len());
+        for (k, (o, (material, scale))) in desc.objects.iter().zip(objects).enumerate() {
+            let mut mesh = match &o.mesh {
+                Some(m) => TriMesh::load_obj(&resolve(m), material)?,
+                None => TriMesh::quad(o.size.unwrap_or([1.0, 1.0]), material),
+            };
+            mesh.transform(&transform_matrix(o.translate, o.rotate, scale));
+            if mesh
+                .positions
+                .iter()
+                .any(|p| !(p.is_finite() && p.abs().max_element() <= MAX_COORD))
+            {
+                let msg =
+                    format!("transformed vertices must lie within {MAX_COORD:e} of the origin");
+                return Err(ck.err(&format!("objects[{k}]"), msg));
+            }
+            if o.smooth {
+                mesh.smooth_normals();
+            } else {
+                mesh.normals = None;
+            }
+            meshes.push(mesh);
         }
         let spec = EnvSpec {
             map: e.map.as_deref().map(resolve),
             model: e.model.as_deref().map(resolve),
-            sampler: e.sampler,
-            radiance: e.radiance,
+            sampler: ov.sampler.unwrap_or(e.sampler),
+            radiance: ov.radiance.unwrap_or(e.radiance),
             constant: e.constant,
             scale: e.scale,
             rotation_deg: e.rotation,
@@ -447,29 +184,136 @@ impl Scene {
     }
 }
 
-impl SceneDesc {
-    /// Reads and parses a scene file (no files it names are opened).
-    pub fn read(path: &Path) -> Result<SceneDesc> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| RenderError::Core(nenv_core::NenvError::io(path, e)))?;
-        SceneDesc::parse(&text, path)
+fn check_camera_and_settings(
+    ck: &Checker,
+    ov: &SceneOverrides,
+) -> Result<(Camera, RenderSettings)> {
+    let c = &ck.desc.camera;
+    let (origin, target, up) = (Vec3::from(c.origin), Vec3::from(c.target), Vec3::from(c.up));
+    if !(origin.is_finite() && target.is_finite() && up.is_finite()) {
+        return Err(ck.err("camera", "origin, target and up must be finite"));
+    }
+    let forward = target - origin;
+    if forward.length() <= 1e-12 {
+        return Err(ck.err("camera.target", "must differ from camera.origin"));
+    }
+    if forward.normalize().cross(up).length() <= 1e-6 {
+        return Err(ck.err("camera.up", "must not be parallel to the view direction"));
+    }
+    if !(c.fov > 0.0 && c.fov < 180.0) {
+        return Err(ck.err(
+            "camera.fov",
+            format!("{}: must be in (0, 180) degrees", c.fov),
+        ));
+    }
+    let side = 1..=settings::MAX_SIDE;
+    let width = ck.bounded(
+        "camera.width",
+        c.width,
+        "--width",
+        ov.width,
+        side.clone(),
+        "",
+    )?;
+    let height = ck.bounded("camera.height", c.height, "--height", ov.height, side, "")?;
+    if let Err(msg) = settings::check_size(width, height) {
+        return Err(if ov.width.is_some() || ov.height.is_some() {
+            RenderError::Option(format!("--width/--height: {msg}"))
+        } else {
+            ck.err("camera.width", msg)
+        });
     }
 
-    pub fn parse(text: &str, path: &Path) -> Result<SceneDesc> {
-        toml::from_str(text).map_err(|e: toml::de::Error| {
-            let msg = e.message().trim_end().replace('\n', " ");
-            let reason = match e.span() {
-                Some(span) => {
-                    let before = &text[..span.start.min(text.len())];
-                    let line = before.matches('\n').count() + 1;
-                    let col = before.len() - before.rfind('\n').map_or(0, |i| i + 1) + 1;
-                    let src = text.lines().nth(line - 1).unwrap_or("").trim();
-                    format!("line {line}, column {col} (`{src}`): {msg}")
-                }
-                None => msg,
-            };
-            RenderError::scene(path, reason)
-        })
+    let it = &ck.desc.integrator;
+    let spp = ck.bounded("integrator.spp", it.spp, "--spp", ov.spp, 1..=MAX_SPP, "")?;
+    let tile_size = ck.bounded(
+        "integrator.tile_size",
+        it.tile_size,
+        "",
+        None,
+        1..=MAX_TILE,
+        " (memory grows with tile pixels)",
+    )?;
+    let threads = ck.bounded(
+        "integrator.threads",
+        it.threads,
+        "--threads",
+        ov.threads,
+        0..=settings::max_threads(),
+        " (0: every core)",
+    )?;
+    let max_depth = ck.bounded(
+        "integrator.max_depth",
+        it.max_depth,
+        "",
+        None,
+        0..=MAX_DEPTH,
+        "",
+    )?;
+    let settings = RenderSettings {
+        spp,
+        max_depth,
+        russian_roulette: it.russian_roulette,
+        rr_depth: it.rr_depth,
+        seed: ov.seed.unwrap_or(it.seed),
+        tile_size,
+        threads,
+        strategy: ov.strategy.unwrap_or(it.strategy),
+        ..RenderSettings::default()
+    };
+    let camera = Camera::new(origin, target, up, c.fov, width, height);
+    Ok((camera, settings))
+}
+
+/// The material and scale of `objects[k]`, checked (nothing is loaded).
+fn check_object(ck: &Checker, k: usize, o: &ObjectDesc) -> Result<(Material, [f32; 3])> {
+    let key = format!("objects[{k}]");
+    let unit = |v: &[f32; 3]| v.iter().all(|a| (0.0..=1.0).contains(a));
+    let material = match &o.material {
+        MaterialDesc::Diffuse(d) => {
+            if !unit(&d.albedo) {
+                return Err(ck.err(&format!("{key}.material.albedo"), "must be in [0, 1]"));
+            }
+            Material::Diffuse {
+                albedo: d.albedo.into(),
+            }
+        }
+        MaterialDesc::Conductor(c) => {
+            if !unit(&c.f0) {
+                return Err(ck.err(&format!("{key}.material.f0"), "must be in [0, 1]"));
+            }
+            if !(c.alpha > 0.0 && c.alpha <= 1.0) {
+                let msg = format!("{}: must be in (0, 1]", c.alpha);
+                return Err(ck.err(&format!("{key}.material.alpha"), msg));
+            }
+            Material::Conductor {
+                f0: c.f0.into(),
+                alpha: c.alpha,
+            }
+        }
+    };
+    let scale = o.scale.xyz();
+    if !(o.translate.iter().chain(&o.rotate).all(|v| v.is_finite())
+        && scale.iter().all(|s| s.is_finite() && *s != 0.0))
+    {
+        return Err(ck.err(
+            &key,
+            "translate, rotate and scale must be finite (scale non-zero)",
+        ));
+    }
+    match (&o.mesh, o.shape) {
+        (Some(_), None) if o.size.is_some() => {
+            Err(ck.err(&format!("{key}.size"), "only quads have a size"))
+        }
+        (Some(_), None) => Ok((material, scale)),
+        (None, Some(_)) => {
+            let size = o.size.unwrap_or([1.0, 1.0]);
+            if !size.iter().all(|s| s.is_finite() && *s > 0.0) {
+                return Err(ck.err(&format!("{key}.size"), "must be positive"));
+            }
+            Ok((material, scale))
+        }
+        _ => Err(ck.err(&key, "needs exactly one of `mesh` and `shape`")),
     }
 }
 
@@ -486,58 +330,137 @@ sampler = "uniform"
 radiance = "constant"
 "#;
 
+    fn build(text: &str, ov: &SceneOverrides) -> Result<Scene> {
+        let d = SceneDesc::parse(text, Path::new("bad.toml")).unwrap();
+        Scene::from_desc(d, Path::new("bad.toml"), ov)
+    }
+
     #[test]
-    fn defaults_fill_what_is_left_out() {
-        let d = SceneDesc::parse(MIN, Path::new("s.toml")).unwrap();
-        assert_eq!(
-            (d.camera.width, d.camera.height, d.camera.fov),
-            (320, 240, 45.0)
-        );
-        assert_eq!(d.integrator.max_depth, 16);
-        assert_eq!(d.integrator.tile_size, 25);
-        assert_eq!(d.environment.scale, 1.0);
-        assert!(d.objects.is_empty());
-        let s = Scene::from_desc(d, Path::new("s.toml"), &SceneOverrides::default()).unwrap();
+    fn defaults_build() {
+        let s = build(MIN, &SceneOverrides::default()).unwrap();
         assert_eq!(s.settings.spp, 16);
+        assert_eq!(s.settings.tile_size, 25);
+        assert_eq!((s.camera.width(), s.camera.height()), (320, 240));
         assert_eq!(s.environment.sampler_name(), "uniform");
     }
 
     #[test]
-    fn unknown_keys_are_named() {
-        for (text, key) in [
-            (format!("{MIN}\n[integrator]\nspp = 4\nsamples = 3\n"), "samples"),
-            (MIN.replace("[camera]", "[camera]\nfocal = 3"), "focal"),
+    fn semantic_errors_name_the_line_and_key() {
+        let ov = SceneOverrides::default();
+        for (text, want) in [
             (
-                format!("{MIN}\n[[objects]]\nshape = \"quad\"\nmaterial = {{ type = \"diffuse\", color = [1, 1, 1] }}\n"),
-                "color",
+                MIN.replace("target = [0, 0, 0]", "target = [0, 0, 3]"),
+                "line 4: camera.target: must differ",
             ),
-            (MIN.replace("\"uniform\"", "\"fancy\""), "fancy"),
-        ] {
-            let e = SceneDesc::parse(&text, Path::new("bad.toml")).unwrap_err().to_string();
-            assert!(e.starts_with("bad.toml: ") && e.contains(key), "{e}");
-        }
-    }
-
-    #[test]
-    fn semantic_errors_name_the_key() {
-        for (text, key) in [
-            (MIN.replace("target = [0, 0, 0]", "target = [0, 0, 3]"), "camera.target"),
-            (format!("{MIN}\n[integrator]\nspp = 0\n"), "integrator.spp"),
+            (
+                format!("{MIN}\n[integrator]\nspp = 0\n"),
+                "line 10: integrator.spp: 0: must be in 1..=1048576",
+            ),
+            (
+                format!("{MIN}\n[integrator]\nthreads = 1000000\n"),
+                "line 10: integrator.threads: 1000000: must be in 0..=",
+            ),
+            (
+                format!("{MIN}\n[integrator]\nseed = 3\ntile_size = 100000\n"),
+                "line 11: integrator.tile_size: 100000: must be in 1..=256 (memory grows",
+            ),
+            (
+                MIN.replace("[camera]", "[camera]\nwidth = 16384\nheight = 16384"),
+                "line 3: camera.width: 16384x16384 is 268435456 pixels: at most 67108864",
+            ),
+            (
+                MIN.replace("[camera]", "[camera]\nheight = 0"),
+                "line 3: camera.height: 0: must be in 1..=16384",
+            ),
             (
                 format!("{MIN}\n[[objects]]\nmaterial = {{ type = \"diffuse\" }}\n"),
-                "objects[0]",
+                "line 9: objects[0]: needs exactly one",
             ),
             (
                 format!("{MIN}\n[[objects]]\nshape = \"quad\"\nmaterial = {{ type = \"conductor\", alpha = 0 }}\n"),
-                "objects[0].material.alpha",
+                "line 11: objects[0].material.alpha: 0: must be in (0, 1]",
+            ),
+            (
+                format!("{MIN}scale = 1e30\n"),
+                "line 8: environment.scale: 1000000000000000000000000000000: must be in 0..=1e12",
+            ),
+            (
+                format!("{MIN}\n[[objects]]\nshape = \"quad\"\nscale = 1e30\nmaterial = {{ type = \"diffuse\" }}\n"),
+                "line 9: objects[0]: transformed vertices must lie within 1e7",
             ),
         ] {
-            let d = SceneDesc::parse(&text, Path::new("bad.toml")).unwrap();
-            let e = Scene::from_desc(d, Path::new("bad.toml"), &SceneOverrides::default())
-                .err()
-                .unwrap()
-                .to_string();
-            assert!(e.starts_with("bad.toml: ") && e.contains(key), "{e}");
+            let e = build(&text, &ov).err().unwrap().to_string();
+            assert!(e.starts_with(&format!("bad.toml: {want}")), "{e}\nwant: {want}");
         }
+    }
+
+    /// A bad value given on the command line is blamed on the option, not on the file.
+    #[test]
+    fn override_errors_name_the_option() {
+        let text = format!("{MIN}\n[integrator]\nspp = 4\n");
+        for (ov, want) in [
+            (
+                SceneOverrides {
+                    spp: Some(0),
+                    ..Default::default()
+                },
+                "--spp 0: must be in 1..=1048576",
+            ),
+            (
+                SceneOverrides {
+                    threads: Some(usize::MAX),
+                    ..Default::default()
+                },
+                "--threads 18446744073709551615: must be in 0..=",
+            ),
+            (
+                SceneOverrides {
+                    width: Some(16384),
+                    height: Some(16384),
+                    ..Default::default()
+                },
+                "--width/--height: 16384x16384 is 268435456 pixels",
+            ),
+            (
+                SceneOverrides {
+                    height: Some(20000),
+                    ..Default::default()
+                },
+                "--height 20000: must be in 1..=16384",
+            ),
+        ] {
+            let e = build(&text, &ov).err().unwrap().to_string();
+            assert!(e.starts_with(want), "{e}");
+            assert!(!e.contains("bad.toml"), "{e}");
+        }
+        // A good override replaces a bad value of the file.
+        let text = format!("{MIN}\n[integrator]\nspp = 0\n");
+        let ov = SceneOverrides {
+            spp: Some(2),
+            ..Default::default()
+        };
+        assert_eq!(build(&text, &ov).unwrap().settings.spp, 2);
+    }
+
+    /// Values are checked before any file is opened: a bad value after a missing mesh is what
+    /// the error names.
+    #[test]
+    fn checks_come_before_loading() {
+        let text = format!(
+            "{MIN}\n[[objects]]\nmesh = \"absent.obj\"\nmaterial = {{ type = \"diffuse\" }}\n[integrator]\nspp = 0\n"
+        );
+        let e = build(&text, &SceneOverrides::default())
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("integrator.spp"), "{e}");
+        let text = format!(
+            "{MIN}\n[[objects]]\nmesh = \"absent.obj\"\nmaterial = {{ type = \"diffuse\" }}\n"
+        );
+        let e = build(&text, &SceneOverrides::default())
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("absent.obj") && e.contains("not found"), "{e}");
     }
 }
