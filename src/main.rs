@@ -46,7 +46,17 @@ fn main() {
         }
         Err(e) => e.exit(),
     };
-    if let Err(e) = run(cli) {
+    let result = run(cli);
+    // Outputs of a neural model that were NaN or infinite were replaced (density 0, black):
+    // never silently.
+    let bad = nenv_core::neural::nonfinite_outputs_total();
+    if bad > 0 {
+        eprintln!(
+            "warning: {bad} outputs of the neural model were NaN or infinite and were replaced \
+             (density 0, black radiance); the model is broken where it was queried"
+        );
+    }
+    if let Err(e) = result {
         eprintln!("error: {}", error_chain(&e));
         std::process::exit(1);
     }

@@ -17,11 +17,14 @@ pub struct Args {
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
+    /// For a model folder: the engine that runs its graphs (auto, ort, native).
+    #[arg(long, value_enum, default_value_t = nenv_core::neural::Engine::Auto)]
+    pub engine: nenv_core::neural::Engine,
 }
 
 pub fn run(args: Args) -> Result<()> {
     if args.map.is_dir() {
-        return super::model_info::run(&args.map, args.json);
+        return super::model_info::run(&args.map, args.json, args.engine);
     }
     let loaded = super::load_map_for_cli(&args.map, args.replace_invalid)?;
     let s = MapSummary::of(&loaded.map);

@@ -1,7 +1,7 @@
 //! `nenv info MODEL_DIR`: what a trained model folder holds, after loading and checking it.
 
 use anyhow::Result;
-use nenv_core::neural::{NeuralModel, OrtRuntime};
+use nenv_core::neural::{Engine, LoadOptions, NeuralModel, OrtRuntime};
 use serde_json::Value;
 use std::path::Path;
 
@@ -26,13 +26,30 @@ fn compact(v: &Value) -> String {
     }
 }
 
-/// Prints the manifest summary, the files, the metrics and the golden-vector check (as text, or
-/// with `json` as one JSON object). Fails, naming the file, when the folder does not load.
-pub fn run(dir: &Path, json: bool) -> Result<()> {
-    let model = NeuralModel::load(dir)?;
+/// Prints the manifest summary, the files, the metrics, the engine of each graph and the
+/// golden-vector check (as text, or with `json` as one JSON object). Fails, naming the file, when
+/// the folder does not load, and (after printing) when a golden vector is not reproduced.
+pub fn run(dir: &Path, json: bool, engine: Engine) -> Result<()> {
+    let opts = LoadOptions {
+        engine,
+        require_golden: false,
+        ..LoadOptions::default()
+    };
+    let model = NeuralModel::load_with(dir, &opts)?;
     let m = model.manifest();
-    let golden = model.check_golden()?;
-    let lib = OrtRuntime::global()?.library();
+    let golden = model.golden().to_vec();
+    let engines = model.engines();
+    // ONNX Runtime is loaded only when a graph runs on it.
+    let lib = engines
+        .contains(&Engine::Ort)
+        .then(|| OrtRuntime::global().map(|r| r.library().clone()))
+        .transpose()?;
+    let failed = || -> Result<()> {
+        match golden.iter().find(|c| !c.passes()) {
+            Some(c) => anyhow::bail!("{}: {}", dir.join("nenv.json").display(), c.describe()),
+            None => Ok(()),
+        }
+    };
     if json {
         let files: serde_json::Map<String, Value> = [
             ("flow_sample", &m.files.flow_sample),
@@ -67,12 +84,13 @@ pub fn run(dir: &Path, json: bool) -> Result<()> {
             "golden": golden.iter().map(|c| serde_json::json!({
                 "output": c.output, "values": c.values, "max_abs_diff": c.max_abs_diff,
                 "tolerance": {"abs": c.tolerance.abs, "rel": c.tolerance.rel},
-                "failures": c.failures,
+                "failures": c.failures, "engine": c.engine,
             })).collect::<Vec<_>>(),
-            "onnx_runtime": lib.path.display().to_string(),
+            "engines": {"flow_sample": engines[0], "flow_pdf": engines[1], "radiance": engines[2]},
+            "onnx_runtime": lib.as_ref().map(|l| l.path.display().to_string()),
         });
         println!("{}", serde_json::to_string_pretty(&v)?);
-        return Ok(());
+        return failed();
     }
     println!("model folder: {}", dir.display());
     println!(
@@ -124,9 +142,16 @@ pub fn run(dir: &Path, json: bool) -> Result<()> {
         );
     }
     println!(
-        "  onnx runtime: {} (from {})",
-        lib.path.display(),
-        lib.source
+        "  engines: flow_sample {}, flow_pdf {}, radiance {}",
+        engines[0], engines[1], engines[2]
     );
-    Ok(())
+    match &lib {
+        Some(lib) => println!(
+            "  onnx runtime: {} (from {})",
+            lib.path.display(),
+            lib.source
+        ),
+        None => println!("  onnx runtime: not loaded (every graph runs on the native engine)"),
+    }
+    failed()
 }

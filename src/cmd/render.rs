@@ -21,6 +21,9 @@ pub struct RenderArgs {
     /// Override the scene's radiance.
     #[arg(long, value_enum)]
     radiance: Option<RadianceKind>,
+    /// Override the scene's engine for a neural model: auto, ort (ONNX Runtime), native.
+    #[arg(long, value_enum)]
+    engine: Option<nenv_core::neural::Engine>,
     /// Override samples per pixel.
     #[arg(long)]
     spp: Option<u32>,
@@ -53,6 +56,7 @@ pub fn run(args: RenderArgs) -> Result<()> {
     let radiance = args.radiance.unwrap_or(desc.environment.radiance);
     let overrides = SceneOverrides {
         sampler: args.sampler,
+        engine: args.engine,
         radiance: args.radiance,
         spp: args.spp,
         threads: args.threads,

@@ -7,7 +7,7 @@
 use anyhow::{Context, Result};
 use clap::Args;
 use nenv_core::io::sha256_file;
-use nenv_core::neural::NeuralModel;
+use nenv_core::neural::{Engine, LoadOptions, NeuralModel};
 use nenv_core::{build_sampler, EnvMap, EnvSampler, Inputs, NenvError, SamplerKind};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, OnceLock};
@@ -24,6 +24,10 @@ pub struct SamplerArgs {
     /// Trained model folder (nenv.json + ONNX files), for `--sampler neural`.
     #[arg(long, value_name = "DIR")]
     pub model: Option<PathBuf>,
+    /// Which engine runs the model: auto (the native evaluator where it reproduces the golden
+    /// vectors, else ONNX Runtime), ort, native.
+    #[arg(long, value_enum, default_value_t = Engine::Auto)]
+    pub engine: Engine,
 }
 
 impl SamplerArgs {
@@ -73,7 +77,11 @@ impl Inputs for CliInputs<'_> {
             .as_ref()
             .ok_or_else(|| NenvError::InvalidArgument(format!("{method} needs --model DIR")))?;
         let _ = self.model_used.set(());
-        let model = NeuralModel::load(dir)?;
+        let opts = LoadOptions {
+            engine: self.args.engine,
+            ..LoadOptions::default()
+        };
+        let model = NeuralModel::load_with(dir, &opts)?;
         let want = &model.manifest().source.sha256;
         let have = sha256_file(self.map_path)?;
         if !want.eq_ignore_ascii_case(&have) {

@@ -389,7 +389,17 @@ fn extremes_of(m: Arc<NeuralModel>) {
     // Empty batches are fine.
     assert!(s.sample(&[]).unwrap().dirs.is_empty());
     assert!(s.pdf(&[]).unwrap().is_empty());
-    assert!(!s.is_invertible() && s.invert(&[Vec3::Y]).is_err());
+    // Native models invert (the round trip is its own test); ONNX Runtime needs a `z` output.
+    if m.engines()[1] == Engine::Native {
+        assert!(s.is_invertible());
+        let back = s
+            .invert(&[Vec3::ZERO, Vec3::NAN, Vec3::Y, -Vec3::Y])
+            .unwrap();
+        assert_eq!(back[..2], [None, None]);
+        assert!(back[2].is_some() && back[3].is_some());
+    } else {
+        assert!(!s.is_invertible() && s.invert(&[Vec3::Y]).is_err());
+    }
 }
 
 #[test]
@@ -829,5 +839,38 @@ fn native_weights_are_checked_against_the_manifest() {
     let e = load_on(&d, Engine::Native).unwrap_err().to_string();
     assert!(e.contains("flow_pdf.onnx"), "{e}");
     let e = load_err(&d);
-    assert!(e.contains("flow_pdf.onnx") && e.contains("native engine"), "{e}");
+    assert!(
+        e.contains("flow_pdf.onnx") && e.contains("native engine"),
+        "{e}"
+    );
+}
+
+#[test]
+fn invert_undoes_sample() {
+    for m in all_models().iter().filter(|m| m.has_inverse()) {
+        let s = NeuralSampler::new(m.clone());
+        let mut u = stratified(40);
+        u.extend([Vec2::new(0.5, 0.5), Vec2::new(1e-3, 0.999)]);
+        let out = s.sample(&u).unwrap();
+        let back = s.invert(&out.dirs).unwrap();
+        let again = s
+            .sample(&back.iter().map(|b| b.unwrap()).collect::<Vec<_>>())
+            .unwrap();
+        for i in 0..u.len() {
+            let z = back[i].unwrap();
+            // The same direction again (to float32 rounding through a steep flow)...
+            let gap = (out.dirs[i] - again.dirs[i]).length();
+            assert!(gap < 1e-4, "{}: u {} -> {z}: {gap}", name(m), u[i]);
+            // ... and, away from the poles and the seam, the same point.
+            let uv = uv_from_dir(out.dirs[i]);
+            if uv.y > 0.01 && uv.y < 0.99 {
+                assert!(
+                    (z - u[i]).abs().max_element() < 2e-4,
+                    "{}: {} vs {z}",
+                    name(m),
+                    u[i]
+                );
+            }
+        }
+    }
 }

@@ -25,6 +25,7 @@
 //! [environment]
 //! map = "../envmaps/noon_grass_1k.hdr"  # needed by pc, hier and image
 //! model = "../models/noon_grass_1k-tiny" # needed by neural (sampler or radiance)
+//! engine = "auto"               # neural models: auto | ort | native (default auto)
 //! sampler = "pc"                # pc | hier | neural | uniform (default pc)
 //! radiance = "image"            # image | neural | constant (default image)
 //! constant = [1.0, 1.0, 1.0]    # the radiance when radiance = "constant"
@@ -48,6 +49,7 @@
 use crate::settings::{RenderSettings, Strategy};
 use crate::{RenderError, Result};
 use nenv_core::lookup::Filter;
+use nenv_core::neural::Engine;
 use nenv_core::{RadianceKind, SamplerKind};
 use serde::Deserialize;
 use std::collections::HashMap;
@@ -192,6 +194,8 @@ impl Default for ConductorDesc {
 pub struct EnvironmentDesc {
     pub map: Option<PathBuf>,
     pub model: Option<PathBuf>,
+    /// Which engine runs a neural model (see [`nenv_core::neural::Engine`]).
+    pub engine: Engine,
     pub sampler: SamplerKind,
     pub radiance: RadianceKind,
     pub constant: [f32; 3],
@@ -206,6 +210,7 @@ impl Default for EnvironmentDesc {
         EnvironmentDesc {
             map: None,
             model: None,
+            engine: Engine::default(),
             sampler: SamplerKind::default(),
             radiance: RadianceKind::default(),
             constant: [1.0; 3],

@@ -14,7 +14,7 @@ use glam::{Quat, Vec2, Vec3};
 use nenv_core::io::LoadOptions;
 use nenv_core::lookup::Filter;
 use nenv_core::method::RadianceOptions;
-use nenv_core::neural::NeuralModel;
+use nenv_core::neural::{Engine, LoadOptions as ModelOptions, NeuralModel};
 use nenv_core::{
     build_radiance, build_sampler_with, EnvMap, EnvRadiance, EnvSampler, Inputs, NenvError,
     RadianceKind, SamplerKind, Samples,
@@ -29,6 +29,8 @@ use std::time::Instant;
 pub struct EnvSpec {
     pub map: Option<PathBuf>,
     pub model: Option<PathBuf>,
+    /// Which engine runs the neural model.
+    pub engine: Engine,
     pub sampler: SamplerKind,
     pub radiance: RadianceKind,
     pub constant: [f32; 3],
@@ -100,7 +102,11 @@ impl Inputs for SceneInputs<'_> {
             .model
             .as_ref()
             .ok_or_else(|| self.missing("model", method))?;
-        let model = Arc::new(NeuralModel::load(dir)?);
+        let opts = ModelOptions {
+            engine: self.spec.engine,
+            ..ModelOptions::default()
+        };
+        let model = Arc::new(NeuralModel::load_with(dir, &opts)?);
         Ok(self.model.get_or_init(|| model).clone())
     }
 }
@@ -340,6 +346,7 @@ mod tests {
         let spec = EnvSpec {
             map: None,
             model: None,
+            engine: Engine::Auto,
             sampler: SamplerKind::Pc,
             radiance: RadianceKind::Constant,
             constant: [1.0; 3],

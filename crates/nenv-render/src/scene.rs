@@ -29,6 +29,7 @@ pub const MAX_RADIANCE_SCALE: f32 = 1e12;
 #[derive(Clone, Debug, Default)]
 pub struct SceneOverrides {
     pub sampler: Option<SamplerKind>,
+    pub engine: Option<nenv_core::neural::Engine>,
     pub radiance: Option<RadianceKind>,
     pub spp: Option<u32>,
     pub threads: Option<usize>,
@@ -171,6 +172,7 @@ impl Scene {
         let spec = EnvSpec {
             map: e.map.as_deref().map(resolve),
             model: e.model.as_deref().map(resolve),
+            engine: ov.engine.unwrap_or(e.engine),
             sampler: ov.sampler.unwrap_or(e.sampler),
             radiance: ov.radiance.unwrap_or(e.radiance),
             constant: e.constant,

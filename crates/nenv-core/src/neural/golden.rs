@@ -49,7 +49,6 @@ impl GoldenCheck {
         self.failures == 0
     }
 
-
     /// One line: what failed, how many values, by how much, on which engine.
     pub fn describe(&self) -> String {
         format!(

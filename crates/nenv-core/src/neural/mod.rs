@@ -1,19 +1,26 @@
-//! NEnv models (a normalizing flow for sampling and PDF, a SIREN for radiance) run through ONNX
-//! Runtime, as an [`EnvSampler`](crate::EnvSampler) and an [`EnvRadiance`](crate::EnvRadiance).
+//! NEnv models (a normalizing flow for sampling and PDF, a SIREN for radiance), as an
+//! [`EnvSampler`](crate::EnvSampler) and an [`EnvRadiance`](crate::EnvRadiance), on two engines:
+//! ONNX Runtime (the reference; the ONNX files are the interchange format) and a native evaluator
+//! of the same graphs in Rust ([`native`]), several times faster on the CPU. [`Engine::Auto`]
+//! (the default) runs each graph natively where the native evaluator implements the model and
+//! reproduces the manifest's golden vectors, else on ONNX Runtime, which is then loaded.
 //!
 //! - [`runtime`]: finding and loading the ONNX Runtime library once per process (search order,
 //!   version checks, the error that names the set-up command), and the execution provider.
 //! - [`manifest`]: `nenv.json`, the manifest of a model folder.
-//! - `session`: one ONNX graph, the interface it must have, and its pool of sessions.
-//! - [`NeuralModel`] (`model`): a loaded, validated folder and the calls that run its graphs.
+//! - `session`: one ONNX graph on ONNX Runtime, the interface it must have, its session pool.
+//! - [`native`]: the native evaluator (weights read from the ONNX files).
+//! - [`NeuralModel`] (`model`): a loaded folder, each graph on its engine, checked against the
+//!   golden vectors at every load; the calls that run the graphs; non-finite outputs counted.
 //! - [`GoldenCheck`] (`golden`): the manifest's golden vectors reproduced by the loaded graphs.
 //! - [`NeuralSampler`] and [`NeuralRadiance`] (`sampler`): the two traits, in world directions.
 //!
-//! Threads: ONNX Runtime sessions are not shared between concurrent calls. Each graph keeps a
-//! pool of sessions with one intra-op thread each; a call borrows one (creating it only when all
-//! are busy), so a render with `T` rayon workers ends up with at most `T` sessions per graph,
-//! made once, reused for every tile. A long batch is split into chunks over rayon's workers.
-//! Inputs that need no conversion (the `z` of `sample`) are passed to ONNX Runtime without a copy.
+//! Threads: both engines run a call on the calling thread and split batches longer than 8192
+//! into chunks over rayon's workers. ONNX Runtime sessions are not shared between concurrent
+//! calls: each graph keeps a pool of sessions with one intra-op thread each; a call borrows one
+//! (creating it only when all are busy), so a render with `T` rayon workers ends up with at most
+//! `T` sessions per graph, made once, reused for every tile. The native evaluator shares its
+//! weights between threads and needs nothing per thread but a call's working memory.
 //!
 //! Frames: the graphs work on the unit square of the model's rotated frame
 //! (`u_model = wrap(u_world + u_offset)`, [`crate::equirect::to_model_u`]); everything outside
@@ -29,6 +36,6 @@ mod session;
 
 pub use golden::GoldenCheck;
 pub use manifest::Manifest;
-pub use model::{Engine, LoadOptions, NeuralModel};
+pub use model::{nonfinite_outputs_total, Engine, LoadOptions, NeuralModel};
 pub use runtime::{ExecutionProvider, OrtRuntime};
 pub use sampler::{NeuralRadiance, NeuralSampler, EDGE_MARGIN};

@@ -14,7 +14,17 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 
 /// Which implementation evaluates a model's graphs.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum Engine {
     /// Per graph, the native evaluator where it implements the model and reproduces the golden
@@ -194,15 +204,13 @@ fn run_backend(
 fn golden_of(m: &Manifest, b: &Backend, which: Which, split: bool) -> Result<Vec<GoldenCheck>> {
     let e = b.engine();
     match which {
-        Which::FlowSample => {
-            golden::check_flow_sample(m, e, |z| run_backend(b, which, z, split))
+        Which::FlowSample => golden::check_flow_sample(m, e, |z| run_backend(b, which, z, split)),
+        Which::FlowPdf => {
+            golden::check_flow_pdf(m, e, |uv| run_backend(b, which, uv, split).map(|r| r.0))
         }
-        Which::FlowPdf => golden::check_flow_pdf(m, e, |uv| {
-            run_backend(b, which, uv, split).map(|r| r.0)
-        }),
-        Which::Radiance => golden::check_radiance(m, e, |uv| {
-            run_backend(b, which, uv, split).map(|r| r.0)
-        }),
+        Which::Radiance => {
+            golden::check_radiance(m, e, |uv| run_backend(b, which, uv, split).map(|r| r.0))
+        }
     }
 }
 
@@ -318,13 +326,10 @@ impl NeuralModel {
     ) -> Result<(Backend, Vec<GoldenCheck>)> {
         let split = opts.split_long_batches;
         let fail = |checks: &[GoldenCheck]| -> Option<NenvError> {
-            checks.iter().find(|c| !c.passes()).map(|c| {
-                NenvError::Model(format!(
-                    "{}: {}",
-                    m_path(path).display(),
-                    c.describe()
-                ))
-            })
+            checks
+                .iter()
+                .find(|c| !c.passes())
+                .map(|c| NenvError::Model(format!("{}: {}", m_path(path).display(), c.describe())))
         };
         let mut native_note = None;
         if engine != Engine::Ort {
@@ -433,6 +438,7 @@ impl NeuralModel {
         let n = values.iter().filter(|v| !v.is_finite()).count();
         if n > 0 {
             self.nonfinite.fetch_add(n as u64, Ordering::Relaxed);
+            NONFINITE_TOTAL.fetch_add(n as u64, Ordering::Relaxed);
         }
     }
 
@@ -456,6 +462,29 @@ impl NeuralModel {
         Ok(lp)
     }
 
+    /// Whether [`Self::flow_inverse`] is available: the native evaluator computes `z` with every
+    /// density; ONNX Runtime needs a `flow_pdf` graph that outputs it.
+    pub fn has_inverse(&self) -> bool {
+        matches!(self.flow_pdf, Backend::NativeFlow(_))
+    }
+
+    /// The flow's inverse, `z = T(uv)`: the point of the unit square that `flow_sample` maps to
+    /// each `uv` (computed with the density, by `flow_pdf`).
+    pub fn flow_inverse(&self, uv: &[[f32; 2]]) -> Result<Vec<[f32; 2]>> {
+        match &self.flow_pdf {
+            Backend::NativeFlow(f) => {
+                let (lp, z) = f.run_pdf(flat2(uv), self.split);
+                self.count_nonfinite(&lp);
+                self.count_nonfinite(&z);
+                Ok(pairs(&z))
+            }
+            _ => Err(NenvError::Unsupported {
+                method: format!("{} on ONNX Runtime", self.dir.display()),
+                operation: "invert (its flow_pdf graph has no `z` output)",
+            }),
+        }
+    }
+
     /// Runs `radiance`: linear RGB at points of the model frame, as the network gives it.
     pub fn radiance(&self, uv: &[[f32; 2]]) -> Result<Vec<[f32; 3]>> {
         let (rgb, _) = run_backend(&self.radiance, Which::Radiance, flat2(uv), self.split)?;
@@ -473,6 +502,14 @@ impl NeuralModel {
             })
             .collect()
     }
+}
+
+static NONFINITE_TOTAL: AtomicU64 = AtomicU64::new(0);
+
+/// Outputs that were NaN or infinite over every model of this process since it started (see
+/// [`NeuralModel::nonfinite_outputs`]): what a command reports before it exits.
+pub fn nonfinite_outputs_total() -> u64 {
+    NONFINITE_TOTAL.load(Ordering::Relaxed)
 }
 
 /// The manifest beside a graph file (golden values live there).

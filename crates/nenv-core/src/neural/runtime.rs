@@ -289,7 +289,11 @@ pub fn check_elf_complete(path: &Path, len: u64) -> std::result::Result<(), Stri
         let bytes = &b[at..at + size];
         let mut v = 0u64;
         for i in 0..size {
-            let byte = if little { bytes[size - 1 - i] } else { bytes[i] };
+            let byte = if little {
+                bytes[size - 1 - i]
+            } else {
+                bytes[i]
+            };
             v = (v << 8) | byte as u64;
         }
         v
@@ -317,17 +321,18 @@ pub fn check_elf_complete(path: &Path, len: u64) -> std::result::Result<(), Stri
     let short = |what: &str, end: u64| {
         format!("truncated: {len} bytes, but its {what} ends at byte {end} (an incomplete copy?)")
     };
-    let mut table = |what: &str, off: u64, ent: u64, num: u64| -> std::result::Result<Vec<u8>, String> {
-        let end = off.saturating_add(ent.saturating_mul(num));
-        if end > len {
-            return Err(short(what, end));
-        }
-        let mut buf = vec![0u8; (ent * num) as usize];
-        f.seek(SeekFrom::Start(off))
-            .and_then(|_| f.read_exact(&mut buf))
-            .map_err(|e| e.to_string())?;
-        Ok(buf)
-    };
+    let mut table =
+        |what: &str, off: u64, ent: u64, num: u64| -> std::result::Result<Vec<u8>, String> {
+            let end = off.saturating_add(ent.saturating_mul(num));
+            if end > len {
+                return Err(short(what, end));
+            }
+            let mut buf = vec![0u8; (ent * num) as usize];
+            f.seek(SeekFrom::Start(off))
+                .and_then(|_| f.read_exact(&mut buf))
+                .map_err(|e| e.to_string())?;
+            Ok(buf)
+        };
     let phs = table("program header table", ph, phent, phnum)?;
     let shs = table("section header table", sh, shent, shnum)?;
     for e in phs.chunks_exact(phent.max(1) as usize) {

@@ -48,9 +48,11 @@ fn is_direction(d: Vec3) -> bool {
 /// `flow_pdf.onnx`; directions are world directions and densities are per solid angle
 /// (`pdf_omega = pdf_uv / (2 pi^2 sin(theta))`, via [`crate::equirect`]).
 ///
-/// The flow is not inverted (the exported graphs have no inverse), so `invert` is unsupported.
-/// Points `u` outside `[0, 1]^2` are clamped into it and NaN is taken as 0; directions that are
-/// zero or not finite have density 0.
+/// `invert` maps a direction to the point `z = T(uv)` that `sample` takes to it (the flow's
+/// density direction); it is available where the model's `flow_pdf` gives `z`
+/// ([`NeuralModel::has_inverse`]: always on the native engine). Points `u` outside `[0, 1]^2`
+/// are clamped into it and NaN is taken as 0; directions that are zero or not finite have density
+/// 0 and no preimage.
 #[derive(Clone, Debug)]
 pub struct NeuralSampler {
     model: Arc<NeuralModel>,
@@ -116,6 +118,20 @@ impl EnvSampler for NeuralSampler {
             }
         }
         Ok(())
+    }
+
+    fn invert_into(&self, dirs: &[Vec3], out: &mut [Option<Vec2>]) -> Result<()> {
+        check_batch(self.name(), dirs.len(), &[out.len()])?;
+        let z = self.model.flow_inverse(&self.model.model_uv(dirs))?;
+        for ((&d, z), o) in dirs.iter().zip(z).zip(out.iter_mut()) {
+            *o = (is_direction(d) && z[0].is_finite() && z[1].is_finite())
+                .then(|| Vec2::new(z[0], z[1]));
+        }
+        Ok(())
+    }
+
+    fn is_invertible(&self) -> bool {
+        self.model.has_inverse()
     }
 
     fn pdf_into(&self, dirs: &[Vec3], pdf: &mut [f32]) -> Result<()> {

@@ -5,7 +5,7 @@
 
 use super::kernels::{add_assign, affine_relu, relu, Dense};
 use super::onnx::OnnxGraph;
-use super::spline::{forward_batch, inverse_batch, Mins, LANES};
+use super::spline::{forward_batch, inverse_batch, Knots, Mins};
 use super::Unsupported;
 use crate::Result;
 
@@ -64,8 +64,7 @@ pub(crate) struct Scratch {
     t: Vec<f32>,
     t2: Vec<f32>,
     params: Vec<f32>,
-    xk: Vec<[f64; LANES]>,
-    yk: Vec<[f64; LANES]>,
+    knots: Knots,
 }
 
 fn config_usize(cfg: &serde_json::Value, key: &str) -> std::result::Result<usize, Unsupported> {
@@ -132,7 +131,11 @@ impl NativeFlow {
             .get("batch_norm")
             .and_then(|v| v.as_bool())
             .unwrap_or(true);
-        let encoding = match cfg.get("encoding").and_then(|v| v.as_str()).unwrap_or("linear") {
+        let encoding = match cfg
+            .get("encoding")
+            .and_then(|v| v.as_str())
+            .unwrap_or("linear")
+        {
             "linear" => Encoding::Linear,
             "fourier" => {
                 let f = config_usize(cfg, "fourier_features")?;
@@ -211,8 +214,7 @@ impl NativeFlow {
             t: vec![0.0; n * self.hidden],
             t2: vec![0.0; n * self.hidden],
             params: vec![0.0; n * (3 * self.bins + 1)],
-            xk: vec![[0.0; LANES]; self.bins + 1],
-            yk: vec![[0.0; LANES]; self.bins + 1],
+            knots: Knots::new(self.bins),
         }
     }
 
@@ -273,10 +275,8 @@ impl NativeFlow {
                 &mut moved[..n],
                 log_pdf,
                 &s.params[..n * (3 * self.bins + 1)],
-                self.bins,
                 &self.mins,
-                &mut s.xk,
-                &mut s.yk,
+                &mut s.knots,
             );
         }
     }
@@ -300,10 +300,8 @@ impl NativeFlow {
                 &mut moved[..n],
                 log_pdf,
                 &s.params[..n * (3 * self.bins + 1)],
-                self.bins,
                 &self.mins,
-                &mut s.xk,
-                &mut s.yk,
+                &mut s.knots,
             );
         }
         for l in log_pdf.iter_mut() {
@@ -315,11 +313,5 @@ impl NativeFlow {
 /// Clamp to [0, 1] keeping NaN (the graphs' `Clip`).
 #[inline]
 fn clamp01_f32(x: f32) -> f32 {
-    if x < 0.0 {
-        0.0
-    } else if x > 1.0 {
-        1.0
-    } else {
-        x
-    }
+    x.clamp(0.0, 1.0)
 }

@@ -227,8 +227,7 @@ const ROUND_F32: f32 = 12_582_912.0;
 // significant bits, so `q * PIO2_1` and `q * PIO2_2` are exact for the quadrants that occur.
 const PIO2_1: f32 = 1.570_312_5;
 const PIO2_2: f32 = 4.837_513e-4;
-const PIO2_3: f32 =
-    (std::f64::consts::FRAC_PI_2 - PIO2_1 as f64 - PIO2_2 as f64) as f32;
+const PIO2_3: f32 = (std::f64::consts::FRAC_PI_2 - PIO2_1 as f64 - PIO2_2 as f64) as f32;
 
 /// `sin(x)` in float32 without branches (vectorizable): Cody-Waite reduction to
 /// `|r| <= pi / 4` and Cephes' minimax polynomials (`sinf`, `cosf`). About 1 ulp (an absolute
@@ -266,6 +265,8 @@ pub(crate) fn exp_neg_f64(x: f64) -> f64 {
     let j = t - ROUND;
     let r = (x - j * LN2_HI) - j * LN2_LO;
     // Taylor series on |r| <= ln(2) / 2: the first omitted term is below 5e-18.
+    // (Not formatted: rustfmt's layout search on this nesting depth does not finish.)
+    #[rustfmt::skip]
     let p = 1.0
         + r * (1.0
             + r * (1.0 / 2.0
@@ -309,10 +310,14 @@ mod tests {
     #[test]
     fn dense_layers_match_a_plain_product() {
         for (k, m, n) in [(1, 5, 3), (3, 7, 4), (16, 9, 33), (64, 193, 100), (8, 3, 1)] {
-            let w: Vec<f32> = (0..k * m).map(|i| ((i * 37 % 101) as f32 - 50.0) / 64.0).collect();
+            let w: Vec<f32> = (0..k * m)
+                .map(|i| ((i * 37 % 101) as f32 - 50.0) / 64.0)
+                .collect();
             let b: Vec<f32> = (0..m).map(|j| j as f32 * 0.25 - 1.0).collect();
             // x feature-major: x[l * n + i] is input l of point i.
-            let x: Vec<f32> = (0..n * k).map(|i| ((i * 13 % 29) as f32 - 14.0) / 8.0).collect();
+            let x: Vec<f32> = (0..n * k)
+                .map(|i| ((i * 13 % 29) as f32 - 14.0) / 8.0)
+                .collect();
             let d = Dense::new(k, m, &w, b.clone());
             let mut y = vec![0.0; n * m];
             let mut rows = vec![0.0; n * m];
@@ -326,7 +331,10 @@ mod tests {
                             .sum::<f64>();
                     for got in [y[j * n + i], rows[i * m + j]] {
                         let got = got as f64;
-                        assert!((got - want).abs() <= 1e-4 * want.abs().max(1.0), "{got} {want}");
+                        assert!(
+                            (got - want).abs() <= 1e-4 * want.abs().max(1.0),
+                            "{got} {want}"
+                        );
                     }
                 }
             }

@@ -35,9 +35,12 @@ pub(crate) struct Unsupported(pub String);
 
 /// Points per block of work (activations of a block stay in the L2 cache).
 pub(crate) const BLOCK: usize = 256;
-const _: () = assert!(BLOCK % spline::LANES == 0);
+const _: () = assert!(BLOCK.is_multiple_of(spline::LANES));
 const PARALLEL_ABOVE: usize = 8192;
 const CHUNK: usize = 4096;
+
+/// The work on one block: its flat input, its slices of the outputs, the scratch memory.
+type BlockFn<'a, S> = &'a (dyn Fn(&[f32], &mut [&mut [f32]], &mut S) + Sync);
 
 /// Runs `f` on blocks of `BLOCK` points of a flat batch of `n` points, input width `w_in`, writing
 /// `[n, w_out]` outputs; long batches go over rayon's workers in chunks when `split`.
@@ -48,7 +51,7 @@ fn blocked<S>(
     w_outs: &[usize],
     split: bool,
     scratch: &(dyn Fn() -> S + Sync),
-    f: &(dyn Fn(&[f32], &mut [&mut [f32]], &mut S) + Sync),
+    f: BlockFn<'_, S>,
 ) {
     let n = input.len() / w_in;
     if split && n > PARALLEL_ABOVE {

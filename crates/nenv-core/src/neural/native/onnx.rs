@@ -191,7 +191,10 @@ mod tests {
             .err()
             .unwrap()
             .to_string();
-        assert!(e.contains("x.onnx") && e.contains("not an ONNX model"), "{e}");
+        assert!(
+            e.contains("x.onnx") && e.contains("not an ONNX model"),
+            "{e}"
+        );
         // An empty message decodes but has no graph.
         let e = OnnxGraph::decode(p, b"").err().unwrap().to_string();
         assert!(e.contains("no graph"), "{e}");
@@ -204,7 +207,10 @@ mod tests {
             data_type: FLOAT,
             float_data: vec![],
             name: "a".into(),
-            raw_data: [1.5f32, -2.0].iter().flat_map(|v| v.to_le_bytes()).collect(),
+            raw_data: [1.5f32, -2.0]
+                .iter()
+                .flat_map(|v| v.to_le_bytes())
+                .collect(),
             data_location: 0,
         };
         let t2 = TensorProto {

@@ -102,14 +102,8 @@ impl NativeSiren {
         // Feature-major input: row 0 is every u, row 1 every v.
         for (i, p) in uv.chunks_exact(2).enumerate() {
             for (c, &u) in p.iter().enumerate() {
-                let u = if u < 0.0 {
-                    0.0
-                } else if u > 1.0 {
-                    1.0
-                } else {
-                    u
-                };
-                s.x[c * n + i] = 2.0 * u - 1.0;
+                // NaN stays NaN (the graph's `Clip`).
+                s.x[c * n + i] = 2.0 * u.clamp(0.0, 1.0) - 1.0;
             }
         }
         let hn = n * self.hidden;

@@ -20,15 +20,10 @@ pub(crate) struct Mins {
 
 const TINY: f64 = 1e-30;
 
+/// Clamp to [0, 1]; NaN stays NaN.
 #[inline(always)]
 fn clamp01(x: f64) -> f64 {
-    if x < 0.0 {
-        0.0
-    } else if x > 1.0 {
-        1.0
-    } else {
-        x
-    }
+    x.clamp(0.0, 1.0)
 }
 
 #[inline(always)]
@@ -50,12 +45,14 @@ type Lanes = [f64; LANES];
 /// parameter block (`raw` row `j` is raw size `j` of every point, rows `n` long): a softmax
 /// floored at `min`, summed up, the first knot 0 and the last 1.
 #[inline(always)]
-fn knots(raw: &[f32], n: usize, i0: usize, k: usize, min: f64, knots: &mut [Lanes]) {
+fn fill_knots(raw: &[f32], n: usize, i0: usize, k: usize, min: f64, knots: &mut [Lanes]) {
     let knots = &mut knots[..k + 1];
     // As arrays, so the loops over lanes carry no bounds checks (and vectorize).
     let row = |j: usize| -> &[f32; LANES] {
         let s = j * n + i0;
-        raw[s..s + LANES].try_into().expect("a whole group of lanes")
+        raw[s..s + LANES]
+            .try_into()
+            .expect("a whole group of lanes")
     };
     let mut max = [f64::NEG_INFINITY; LANES];
     for j in 0..k {
@@ -83,8 +80,9 @@ fn knots(raw: &[f32], n: usize, i0: usize, k: usize, min: f64, knots: &mut [Lane
     knots[0] = [0.0; LANES];
     for kj in knots[1..k].iter_mut() {
         for l in 0..LANES {
-            acc[l] += min + scale[l] * kj[l];
-            kj[l] = acc[l];
+            let v = acc[l] + (min + scale[l] * kj[l]);
+            acc[l] = v;
+            kj[l] = v;
         }
     }
     knots[k] = [1.0; LANES];
@@ -132,18 +130,10 @@ struct Bin {
     s: f64,
 }
 
-/// Bin `idx` of lane `l`; `rd` is the feature-major block's first derivative row.
+/// Bin `idx` of lane `l`, `raw_d` the raw derivatives at its two ends.
 #[inline(always)]
-fn bin_params(
-    idx: usize,
-    l: usize,
-    xk: &[Lanes],
-    yk: &[Lanes],
-    rd: &[f32],
-    n: usize,
-    i: usize,
-    mins: &Mins,
-) -> Bin {
+fn bin_params(idx: usize, l: usize, knots: &Knots, raw_d: [f32; 2], mins: &Mins) -> Bin {
+    let (xk, yk) = (&knots.x, &knots.y);
     let w = xk[idx + 1][l] - xk[idx][l];
     let h = yk[idx + 1][l] - yk[idx][l];
     Bin {
@@ -151,9 +141,24 @@ fn bin_params(
         w,
         y0: yk[idx][l],
         h,
-        d0: derivative(rd[idx * n + i], mins.derivative),
-        d1: derivative(rd[(idx + 1) * n + i], mins.derivative),
+        d0: derivative(raw_d[0], mins.derivative),
+        d1: derivative(raw_d[1], mins.derivative),
         s: h / w,
+    }
+}
+
+/// Working memory of the spline: the knots in x and y of one group of lanes.
+pub(crate) struct Knots {
+    x: Vec<Lanes>,
+    y: Vec<Lanes>,
+}
+
+impl Knots {
+    pub fn new(bins: usize) -> Knots {
+        Knots {
+            x: vec![[0.0; LANES]; bins + 1],
+            y: vec![[0.0; LANES]; bins + 1],
+        }
     }
 }
 
@@ -197,27 +202,27 @@ fn spline_batch(
     moved: &mut [f32],
     logdet: &mut [f32],
     params: &[f32],
-    k: usize,
     mins: &Mins,
-    xk: &mut [Lanes],
-    yk: &mut [Lanes],
+    knots: &mut Knots,
 ) {
+    let k = knots.x.len() - 1;
     let n = moved.len();
-    debug_assert!(n % LANES == 0 && params.len() >= (3 * k + 1) * n);
+    debug_assert!(n.is_multiple_of(LANES) && params.len() >= (3 * k + 1) * n);
     let (rw, rest) = params.split_at(k * n);
     let (rh, rd) = rest.split_at(k * n);
     for i0 in (0..n).step_by(LANES) {
-        knots(rw, n, i0, k, mins.width, xk);
-        knots(rh, n, i0, k, mins.height, yk);
+        fill_knots(rw, n, i0, k, mins.width, &mut knots.x);
+        fill_knots(rh, n, i0, k, mins.height, &mut knots.y);
         let mut t = [0.0f64; LANES];
         let m: &[f32; LANES] = moved[i0..i0 + LANES].try_into().expect("whole groups");
         for l in 0..LANES {
             t[l] = clamp01(m[l] as f64);
         }
-        let idx = bins(&t, if inverse { yk } else { xk }, k);
+        let idx = bins(&t, if inverse { &knots.y } else { &knots.x }, k);
         for l in 0..LANES {
             let i = i0 + l;
-            let b = bin_params(idx[l], l, xk, yk, rd, n, i, mins);
+            let raw_d = [rd[idx[l] * n + i], rd[(idx[l] + 1) * n + i]];
+            let b = bin_params(idx[l], l, knots, raw_d, mins);
             let (v, ld) = if inverse {
                 inverse_in(t[l], &b)
             } else {
@@ -234,14 +239,12 @@ simd! {
         moved: &mut [f32],
         logdet: &mut [f32],
         params: &[f32],
-        k: usize,
         mins: &Mins,
-        xk: &mut [[f64; LANES]],
-        yk: &mut [[f64; LANES]],
+        knots: &mut Knots,
     ) {
         // Each point's coordinate replaced by the spline of it; its log-derivative added (in
         // float32, as the graphs add them).
-        spline_batch(false, moved, logdet, params, k, mins, xk, yk)
+        spline_batch(false, moved, logdet, params, mins, knots)
     }
 }
 
@@ -250,12 +253,10 @@ simd! {
         moved: &mut [f32],
         logdet: &mut [f32],
         params: &[f32],
-        k: usize,
         mins: &Mins,
-        xk: &mut [[f64; LANES]],
-        yk: &mut [[f64; LANES]],
+        knots: &mut Knots,
     ) {
-        spline_batch(true, moved, logdet, params, k, mins, xk, yk)
+        spline_batch(true, moved, logdet, params, mins, knots)
     }
 }
 
@@ -286,11 +287,11 @@ mod tests {
         let fm: Vec<f32> = p.iter().flat_map(|&v| [v; LANES]).collect();
         let mut moved = vec![x; n];
         let mut ld = vec![0.0; n];
-        let (mut xk, mut yk) = (vec![[0.0; LANES]; k + 1], vec![[0.0; LANES]; k + 1]);
+        let mut knots = Knots::new(k);
         if inverse {
-            inverse_batch(&mut moved, &mut ld, &fm, k, &MINS, &mut xk, &mut yk);
+            inverse_batch(&mut moved, &mut ld, &fm, &MINS, &mut knots);
         } else {
-            forward_batch(&mut moved, &mut ld, &fm, k, &MINS, &mut xk, &mut yk);
+            forward_batch(&mut moved, &mut ld, &fm, &MINS, &mut knots);
         }
         assert!(moved.iter().all(|&m| m.to_bits() == moved[0].to_bits()));
         (moved[0], ld[0])
@@ -332,7 +333,11 @@ mod tests {
                 let (a, _) = one(false, x - h, &p, k);
                 let (b, _) = one(false, x + h, &p, k);
                 let fd = (b - a) as f64 / ((x + h) - (x - h)) as f64;
-                assert!((fd.ln() - ld as f64).abs() < 0.05, "at {x}: {fd} vs {}", ld.exp());
+                assert!(
+                    (fd.ln() - ld as f64).abs() < 0.05,
+                    "at {x}: {fd} vs {}",
+                    ld.exp()
+                );
             }
         }
         // The derivative of a map of [0, 1] onto itself integrates to 1.
@@ -354,8 +359,7 @@ mod tests {
         let xs: Vec<f32> = (0..LANES).map(|l| l as f32 / 7.5).collect();
         let mut moved = xs.clone();
         let mut ld = vec![0.0; LANES];
-        let (mut xk, mut yk) = (vec![[0.0; LANES]; k + 1], vec![[0.0; LANES]; k + 1]);
-        forward_batch(&mut moved, &mut ld, &fm, k, &MINS, &mut xk, &mut yk);
+        forward_batch(&mut moved, &mut ld, &fm, &MINS, &mut Knots::new(k));
         for l in 0..LANES {
             assert_eq!((moved[l], ld[l]), one(false, xs[l], &ps[l], k), "lane {l}");
         }
