@@ -1,5 +1,6 @@
 //! One module per subcommand.
 
+pub mod bench;
 pub mod conventions;
 pub mod info;
 pub mod model_info;

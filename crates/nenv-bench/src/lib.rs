@@ -2,6 +2,8 @@
 //!
 //! Shared helpers: the shipped maps and the inputs every benchmark uses.
 
+pub mod throughput;
+
 use glam::{Vec2, Vec3};
 use nenv_core::io::{load_map, LoadOptions};
 use nenv_core::{EnvMap, EnvSampler, Result, UniformSphere};

@@ -11,6 +11,8 @@
 //!   [`SIN_THETA_MIN`], so the density stays finite at the poles; the clamp touches a cap of solid
 //!   angle about `pi * SIN_THETA_MIN^2`, far below anything a test or a render can see.
 
+pub mod fast;
+
 use glam::{Vec2, Vec3};
 use std::f64::consts::PI;
 
@@ -19,6 +21,9 @@ pub const SIN_THETA_MIN: f32 = 1e-6;
 
 /// `2 pi^2`, the Jacobian `d(omega) = 2 pi^2 sin(theta) du dv`.
 pub const TWO_PI_SQ: f64 = 2.0 * PI * PI;
+
+/// `1 / (2 pi^2)` in f32, the factor of [`pdf_omega_from_uv`].
+pub const INV_TWO_PI_SQ: f32 = (1.0 / TWO_PI_SQ) as f32;
 
 /// Rec. 709 luminance of a linear RGB triple.
 #[inline]
@@ -67,26 +72,25 @@ pub fn uv_from_dir(d: Vec3) -> Vec2 {
 }
 
 /// `sin(theta)` of a direction (need not be normalized); 0 for a zero or non-finite direction.
+/// The same f32 operations as the samplers' batch kernels ([`fast::locate`]), so a density
+/// computed from it matches theirs bit for bit.
 #[inline]
 pub fn sin_theta(d: Vec3) -> f32 {
-    let (x, y, z) = (d.x as f64, d.y as f64, d.z as f64);
-    let len = (x * x + y * y + z * z).sqrt();
-    if !(len.is_finite() && len > 0.0) {
-        return 0.0;
-    }
-    ((x * x + z * z).sqrt() / len) as f32
+    fast::locate(d.x, d.y, d.z).map_or(0.0, |(_, _, s)| s)
 }
 
-/// Solid-angle density from a density on the unit square, at a point with the given `sin(theta)`.
+/// Solid-angle density from a density on the unit square, at a point with the given `sin(theta)`:
+/// `pdf_uv * (1 / (2 pi^2)) / max(sin(theta), SIN_THETA_MIN)` in f32 (the operations of the
+/// tabular samplers' density lookup).
 #[inline]
 pub fn pdf_omega_from_uv(pdf_uv: f32, sin_theta: f32) -> f32 {
-    (pdf_uv as f64 / (TWO_PI_SQ * sin_theta.max(SIN_THETA_MIN) as f64)) as f32
+    pdf_uv * INV_TWO_PI_SQ / sin_theta.max(SIN_THETA_MIN)
 }
 
 /// Density on the unit square from a solid-angle density (inverse of [`pdf_omega_from_uv`]).
 #[inline]
 pub fn pdf_uv_from_omega(pdf_omega: f32, sin_theta: f32) -> f32 {
-    (pdf_omega as f64 * TWO_PI_SQ * sin_theta.max(SIN_THETA_MIN) as f64) as f32
+    pdf_omega * sin_theta.max(SIN_THETA_MIN) / INV_TWO_PI_SQ
 }
 
 /// The pixel `(row, col)` that contains `uv` in a `width x height` image. Coordinates on the far

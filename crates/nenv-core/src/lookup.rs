@@ -7,19 +7,29 @@
 //!   renderer user expects to see (a smooth background, no blocky texels when the map is seen
 //!   directly at a higher resolution than its own) and what Mitsuba 3's `envmap` does, so renders
 //!   compare with it directly.
-//! - [`Filter::Nearest`] returns the pixel that contains the direction's `(u, v)`
-//!   ([`crate::equirect::pixel_of_uv`]). It is exactly the piecewise-constant function the tabular
+//! - [`Filter::Nearest`] returns the pixel that contains the direction's `(u, v)` (the far
+//!   edges u = 1, v = 1 belong to the last column and row). It is exactly the piecewise-constant function the tabular
 //!   samplers importance-sample, so `radiance / pdf` of a light sample is constant inside a pixel
 //!   (up to `sin(theta)`): the lowest-variance choice for direct light from `pc` / `hier`, and what
 //!   pbrt-v4's image infinite light does. Both are unbiased under MIS with any sampler.
 //!
+//! Texel convention: pixel `(i, j)` of a `W x H` map has its centre at `u = (j + 0.5) / W`,
+//! `v = (i + 0.5) / H` (Mitsuba 3 places columns the same way but rows at `v = i / (H - 1)`, so
+//! its row 0 lies on the pole; see `docs/DESIGN.md`).
+//!
+//! Lookups run in f32 on batches that the compiler vectorizes (the direction is located with
+//! [`crate::equirect::fast`]; AVX-512, AVX2 or baseline chosen at run time), so `nearest` finds
+//! exactly the pixel whose density the tabular samplers report for the same direction.
+//!
 //! A zero-length or non-finite direction has no radiance (black).
 
 use glam::{Vec2, Vec3};
+use multiversion::multiversion;
 use rayon::prelude::*;
 
-use crate::equirect::{pixel_of_uv, uv_from_dir};
+use crate::equirect::fast;
 use crate::method::kinds;
+use crate::sampler::check_batch;
 use crate::{EnvMap, EnvRadiance, Result};
 use std::sync::Arc;
 
@@ -62,54 +72,95 @@ impl ImageRadiance {
         self.filter
     }
 
-    /// Radiance at texture coordinates `uv` (`u` is wrapped, `v` clamped to `[0, 1]`).
+    /// Radiance at texture coordinates `uv` (`u` is wrapped, `v` clamped to `[0, 1]`); black for
+    /// non-finite coordinates.
     pub fn eval_uv(&self, uv: Vec2) -> Vec3 {
-        let (w, h) = (self.map.width(), self.map.height());
+        if !uv.is_finite() {
+            return Vec3::ZERO;
+        }
+        let u = uv.x - uv.x.floor();
+        let u = if u >= 1.0 { 0.0 } else { u };
         match self.filter {
-            Filter::Nearest => {
-                let u = crate::equirect::wrap01(uv.x);
-                let (r, c) = pixel_of_uv(Vec2::new(u, uv.y), w, h);
-                Vec3::from_array(self.map.get(r, c))
-            }
-            Filter::Bilinear => {
-                let x = uv.x as f64 * w as f64 - 0.5;
-                let y = (uv.y as f64).clamp(0.0, 1.0) * h as f64 - 0.5;
-                if !(x.is_finite() && y.is_finite()) {
-                    return Vec3::ZERO;
-                }
-                let (x0, y0) = (x.floor(), y.floor());
-                let (fx, fy) = ((x - x0) as f32, (y - y0) as f32);
-                let wrap = |i: f64| i.rem_euclid(w as f64) as usize % w;
-                let clamp = |i: f64| i.clamp(0.0, (h - 1) as f64) as usize;
-                let (c0, c1) = (wrap(x0), wrap(x0 + 1.0));
-                let (r0, r1) = (clamp(y0), clamp(y0 + 1.0));
-                let p = |r, c| Vec3::from_array(self.map.get(r, c));
-                let top = p(r0, c0) * (1.0 - fx) + p(r0, c1) * fx;
-                let bottom = p(r1, c0) * (1.0 - fx) + p(r1, c1) * fx;
-                top * (1.0 - fy) + bottom * fy
-            }
+            Filter::Nearest => self.nearest(u, uv.y),
+            Filter::Bilinear => self.bilinear(u, uv.y),
         }
     }
 
-    fn eval_one(&self, d: Vec3) -> Vec3 {
-        if !(d.is_finite() && d.length_squared() > 0.0) {
-            return Vec3::ZERO;
+    /// The pixel at `(r, c)` (both in range).
+    #[inline(always)]
+    fn texel(&self, r: u32, c: u32) -> Vec3 {
+        let px = self.map.pixels();
+        let i = (r * self.map.width() as u32 + c) as usize;
+        debug_assert!(i < px.len());
+        // SAFETY: callers pass r < height and c < width, so i < width * height = px.len().
+        Vec3::from_array(unsafe { *px.get_unchecked(i) })
+    }
+
+    /// The pixel containing `(u, v)`, `u` in `[0, 1)`: the same rule as the tabular samplers'
+    /// density lookup.
+    #[inline(always)]
+    fn nearest(&self, u: f32, v: f32) -> Vec3 {
+        let (w, h) = (self.map.width() as u32, self.map.height() as u32);
+        let col = ((u * w as f32) as u32).min(w - 1);
+        let row = ((v.clamp(0.0, 1.0) * h as f32) as u32).min(h - 1);
+        self.texel(row, col)
+    }
+
+    /// Bilinear interpolation between pixel centres at `(u, v)`, `u` in `[0, 1)`: wraps in `u`,
+    /// clamps in `v`.
+    #[inline(always)]
+    fn bilinear(&self, u: f32, v: f32) -> Vec3 {
+        let (w, h) = (self.map.width() as i32, self.map.height() as i32);
+        let x = u * w as f32 - 0.5;
+        let y = v.clamp(0.0, 1.0) * h as f32 - 0.5;
+        let (x0, y0) = (x.floor(), y.floor());
+        let (fx, fy) = (x - x0, y - y0);
+        // x0 in [-1, w - 1], y0 in [-1, h - 1].
+        let c0 = x0 as i32;
+        let c0 = if c0 < 0 { c0 + w } else { c0.min(w - 1) };
+        let c1 = if c0 + 1 >= w { 0 } else { c0 + 1 };
+        let r = y0 as i32;
+        // max/min, not clamp: clamp's check of its bounds would keep the loop from vectorizing.
+        let (r0, r1) = (r.max(0).min(h - 1), (r + 1).max(0).min(h - 1));
+        let (c0, c1, r0, r1) = (c0 as u32, c1 as u32, r0 as u32, r1 as u32);
+        let top = self.texel(r0, c0) * (1.0 - fx) + self.texel(r0, c1) * fx;
+        let bottom = self.texel(r1, c0) * (1.0 - fx) + self.texel(r1, c1) * fx;
+        top * (1.0 - fy) + bottom * fy
+    }
+
+    fn eval_chunk(&self, dirs: &[Vec3], out: &mut [Vec3]) {
+        match self.filter {
+            Filter::Nearest => lookup_batch::<false>(self, dirs, out),
+            Filter::Bilinear => lookup_batch::<true>(self, dirs, out),
         }
-        self.eval_uv(uv_from_dir(d))
+    }
+}
+
+#[multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512vl+avx512dq+avx2+fma+bmi1+bmi2+lzcnt+popcnt",
+    "x86_64+avx2+fma+bmi1+bmi2+lzcnt+popcnt",
+))]
+fn lookup_batch<const BILINEAR: bool>(l: &ImageRadiance, dirs: &[Vec3], out: &mut [Vec3]) {
+    for (d, o) in dirs.iter().zip(out.iter_mut()) {
+        let (u, v, _, ok) = fast::locate_lanes(d.x, d.y, d.z);
+        let rgb = if BILINEAR {
+            l.bilinear(u, v)
+        } else {
+            l.nearest(u, v)
+        };
+        *o = if ok { rgb } else { Vec3::ZERO };
     }
 }
 
 impl EnvRadiance for ImageRadiance {
     fn eval_into(&self, dirs: &[Vec3], out: &mut [Vec3]) -> Result<()> {
-        crate::sampler::check_batch("image radiance", dirs.len(), &[out.len()])?;
+        check_batch("image radiance", dirs.len(), &[out.len()])?;
         if dirs.len() >= PAR_MIN {
-            out.par_iter_mut()
-                .zip(dirs.par_iter())
-                .for_each(|(o, &d)| *o = self.eval_one(d));
+            out.par_chunks_mut(1024)
+                .zip(dirs.par_chunks(1024))
+                .for_each(|(o, d)| self.eval_chunk(d, o));
         } else {
-            for (o, &d) in out.iter_mut().zip(dirs) {
-                *o = self.eval_one(d);
-            }
+            self.eval_chunk(dirs, out);
         }
         Ok(())
     }

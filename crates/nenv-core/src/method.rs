@@ -14,7 +14,7 @@
 
 use crate::lookup::{Filter, ImageRadiance};
 use crate::neural::{NeuralModel, NeuralRadiance, NeuralSampler};
-use crate::tabular::{Hierarchical2D, PiecewiseConstant2D};
+use crate::tabular::{Alias2D, Hierarchical2D, PiecewiseConstant2D};
 use crate::{ConstantRadiance, EnvMap, EnvRadiance, EnvSampler, NenvError, Result, UniformSphere};
 use glam::Vec3;
 use std::sync::Arc;
@@ -91,6 +91,8 @@ kinds! {
         Pc = "pc" | "piecewise",
         /// Hierarchical warping over a MIP pyramid of the map's weights.
         Hier = "hier" | "hierarchical",
+        /// Alias tables (Walker / Vose) over rows, then columns: O(1) per sample.
+        Alias = "alias",
         /// The trained flow of a model folder, through ONNX Runtime.
         Neural = "neural",
         /// Uniform on the sphere (ignores the map).
@@ -114,7 +116,7 @@ kinds! {
 
 impl SamplerKind {
     /// The exact samplers built from the map's pixels (the ground truth of every comparison).
-    pub const TABULAR: [SamplerKind; 2] = [SamplerKind::Pc, SamplerKind::Hier];
+    pub const TABULAR: [SamplerKind; 3] = [SamplerKind::Pc, SamplerKind::Hier, SamplerKind::Alias];
 }
 
 /// What a method is built from, asked for only when the method needs it. `method` names the
@@ -189,6 +191,7 @@ pub fn build_sampler(kind: SamplerKind, inputs: &dyn Inputs) -> Result<Box<dyn E
     Ok(match kind {
         SamplerKind::Pc => Box::new(PiecewiseConstant2D::new(&*inputs.map(&who)?)),
         SamplerKind::Hier => Box::new(Hierarchical2D::new(&*inputs.map(&who)?)),
+        SamplerKind::Alias => Box::new(Alias2D::new(&*inputs.map(&who)?)),
         SamplerKind::Neural => Box::new(NeuralSampler::new(inputs.model(&who)?)),
         SamplerKind::Uniform => Box::new(UniformSphere),
     })

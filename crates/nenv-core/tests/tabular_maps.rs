@@ -1,11 +1,9 @@
-//! Both tabular samplers on the shipped real maps: density integral, sample/pdf consistency,
-//! sample/invert round trip, and the chi-square test.
+//! Every tabular sampler on the shipped real maps, through the shared contract check
+//! (`stats::check_sampler`: density integral, sample/pdf consistency, sample/invert round trip,
+//! chi-square).
 
-use glam::Vec2;
 use nenv_core::io::{load_map, LoadOptions};
-use nenv_core::stats::{
-    cell_integrals, chi2_test, uniform_points, valid_sample, Chi2Config, Quadrature,
-};
+use nenv_core::stats::{check_sampler, CheckConfig, Quadrature};
 use nenv_core::{build_sampler, EnvMap, Loaded, SamplerKind};
 use std::path::PathBuf;
 
@@ -31,47 +29,21 @@ fn real_maps_pass_every_check() {
         let map = load(name);
         assert_eq!((map.width(), map.height()), (1024, 512), "{name}");
         let inputs = Loaded::map(map);
-        // 64x32 cells of 16x16 pixels, one midpoint per pixel: exact for these densities.
-        let quad = Quadrature { sub: 16, order: 1 };
         for kind in SamplerKind::TABULAR {
             let s = build_sampler(kind, &inputs).unwrap();
-            let label = format!("{name}/{kind}");
-            let total: f64 = cell_integrals(s.as_ref(), 64, 32, quad)
-                .unwrap()
-                .iter()
-                .sum();
-            assert!((total - 1.0).abs() <= 1e-4, "{label}: integral {total}");
-
-            let mut u = uniform_points(20_000, 5);
-            u.extend([
-                Vec2::ZERO,
-                Vec2::ONE,
-                Vec2::new(1.0 - f32::EPSILON / 2.0, 0.5),
-            ]);
-            let out = s.sample(&u).unwrap();
-            let pdf = s.pdf(&out.dirs).unwrap();
-            let back = s.invert(&out.dirs).unwrap();
-            let mut worst = 0.0f32;
-            for k in 0..u.len() {
-                assert!(valid_sample(out.dirs[k], out.pdf[k]), "{label}: {}", u[k]);
-                assert_eq!(out.pdf[k].to_bits(), pdf[k].to_bits(), "{label}: {}", u[k]);
-                if u[k].x < 1.0 - 1e-6 && out.dirs[k].y.abs() < 1.0 {
-                    let b = back[k].expect("a sampled direction has a preimage");
-                    worst = worst.max((b - u[k]).abs().max_element());
-                }
-            }
-            assert!(worst <= 1e-5, "{label}: invert error {worst}");
-
-            let cfg = Chi2Config {
+            let cfg = CheckConfig {
+                // 64x32 cells of 16x16 pixels, one midpoint per pixel: exact for these densities.
                 cols: 64,
                 rows: 32,
-                samples: 200_000,
+                quad: Quadrature { sub: 16, order: 1 },
+                points: 20_000,
+                chi2_samples: 200_000,
                 seed: 17,
-                quad,
-                ..Chi2Config::default()
+                tests,
+                ..CheckConfig::default()
             };
-            let r = chi2_test(s.as_ref(), &cfg).unwrap();
-            assert!(r.passes(0.01, tests), "{label}: {r}");
+            let r = check_sampler(s.as_ref(), &cfg).unwrap();
+            assert!(r.passed(), "{name}/{kind}: {r}");
         }
     }
 }

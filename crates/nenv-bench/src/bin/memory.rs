@@ -1,4 +1,4 @@
-//! Memory and build time of the tabular samplers per map: prints a Markdown table.
+//! Memory and build time of the tabular samplers (pc, hier, alias) per map: prints a Markdown table.
 //!
 //! `cargo run --release -p nenv-bench --bin memory`
 //!
@@ -8,7 +8,7 @@
 
 use nenv_bench::{load_asset_map, BENCH_MAP};
 use nenv_core::prepare::resample_area;
-use nenv_core::tabular::{Hierarchical2D, PiecewiseConstant2D};
+use nenv_core::tabular::{Alias2D, Hierarchical2D, PiecewiseConstant2D};
 use nenv_core::EnvMap;
 use std::time::Instant;
 
@@ -37,9 +37,14 @@ fn row(label: &str, map: &EnvMap) {
     let px = (map.width() * map.height()) as f64;
     let (t_pc, pc) = fastest_ms(|| PiecewiseConstant2D::new(map));
     let (t_h, h) = fastest_ms(|| Hierarchical2D::new(map));
-    let (m_pc, m_h) = (pc.memory_bytes() as f64, h.memory_bytes() as f64);
+    let (t_a, a) = fastest_ms(|| Alias2D::new(map));
+    let (m_pc, m_h, m_a) = (
+        pc.memory_bytes() as f64,
+        h.memory_bytes() as f64,
+        a.memory_bytes() as f64,
+    );
     println!(
-        "| {label} | {}x{} | {} | {:.1} | {:.1} | {} | {:.1} | {:.1} |",
+        "| {label} | {}x{} | {} | {:.1} | {:.1} | {} | {:.1} | {:.1} | {} | {:.1} | {:.1} |",
         map.width(),
         map.height(),
         human(m_pc),
@@ -47,16 +52,20 @@ fn row(label: &str, map: &EnvMap) {
         t_pc,
         human(m_h),
         m_h / px,
-        t_h
+        t_h,
+        human(m_a),
+        m_a / px,
+        t_a
     );
 }
 
 fn main() -> nenv_core::Result<()> {
     let map = load_asset_map(BENCH_MAP)?;
     println!(
-        "| map | size | pc memory | pc B/px | pc build ms | hier memory | hier B/px | hier build ms |"
+        "| map | size | pc memory | pc B/px | pc build ms | hier memory | hier B/px | hier build ms \
+         | alias memory | alias B/px | alias build ms |"
     );
-    println!("|---|---|---:|---:|---:|---:|---:|---:|");
+    println!("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
     row("tiny", &resample_area(&map, 3, 2)?);
     row(BENCH_MAP, &map);
     row("worst padding", &resample_area(&map, 1025, 513)?);

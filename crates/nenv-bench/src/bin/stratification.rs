@@ -1,7 +1,7 @@
 //! Does the warp keep stratification? Relative RMS error of the Monte Carlo estimate of
 //! `E(n) = integral of Y(w) max(0, n . w) dw` (the luminance irradiance of a surface with normal
 //! `n`) with `N` samples from each tabular sampler, for independent uniform points and for jittered
-//! (stratified `k x k`) points. Both samplers have the same density, so with independent points
+//! (stratified `k x k`) points. All samplers have the same density, so with independent points
 //! they must agree; with stratified points the warp decides. Prints a Markdown table.
 //!
 //! `cargo run --release -p nenv-bench --bin stratification`
@@ -60,14 +60,16 @@ fn main() -> nenv_core::Result<()> {
         .collect();
     let radiance = ImageRadiance::new(map, Filter::Nearest);
 
-    println!("| normal | N | points | pc rel. RMSE | hier rel. RMSE | hier / pc |");
-    println!("|---|---:|---|---:|---:|---:|");
+    println!(
+        "| normal | N | points | pc rel. RMSE | hier rel. RMSE | alias rel. RMSE | hier / pc | alias / pc |"
+    );
+    println!("|---|---:|---|---:|---:|---:|---:|---:|");
     for (ni, (label, n)) in normals.iter().enumerate() {
         for k in [8usize, 16, 32] {
             for stratified in [false, true] {
-                let mut rmse = [0.0f64; 2];
+                let mut rmse = vec![0.0f64; samplers.len()];
                 for (si, s) in samplers.iter().enumerate() {
-                    // Same points for both samplers.
+                    // Same points for every sampler.
                     let mut rng = rand_pcg::Pcg64::seed_from_u64(1000 + k as u64);
                     let mut se = 0.0;
                     for _ in 0..TRIALS {
@@ -90,7 +92,7 @@ fn main() -> nenv_core::Result<()> {
                     rmse[si] = (se / TRIALS as f64).sqrt() / reference[ni];
                 }
                 println!(
-                    "| {label} | {} | {} | {:.4} | {:.4} | {:.2} |",
+                    "| {label} | {} | {} | {:.4} | {:.4} | {:.4} | {:.2} | {:.2} |",
                     k * k,
                     if stratified {
                         "jittered"
@@ -99,7 +101,9 @@ fn main() -> nenv_core::Result<()> {
                     },
                     rmse[0],
                     rmse[1],
-                    rmse[1] / rmse[0]
+                    rmse[2],
+                    rmse[1] / rmse[0],
+                    rmse[2] / rmse[0]
                 );
             }
         }

@@ -1,9 +1,9 @@
-//! Hierarchical sample warping over a MIP pyramid of the weights (Clarberg et al. 2005).
+//! The warp of `hier`: hierarchical sample warping over a MIP pyramid of the weights (Clarberg et
+//! al. 2005).
 //! See the module documentation of [`crate::tabular`] for the trade-offs and the boundary rules.
 
-use super::{sanitize, usable_total, PixelTable};
-use crate::EnvMap;
-use glam::{Vec2, Vec3};
+use super::{Placed, Warp, LANES};
+use glam::Vec2;
 
 /// One level of the pyramid: `w x h` cells, row-major sums of the weights below them.
 #[derive(Clone, Debug)]
@@ -30,96 +30,19 @@ struct Children {
     v: [[f64; 2]; 2],
 }
 
-/// Importance sampling of a map by hierarchical warping, coarse to fine.
+/// Hierarchical warping, coarse to fine.
 ///
 /// At each level the sample's `y` chooses the top or bottom row of children by their sums and is
 /// rescaled to `[0, 1]`; then `x` chooses the left or right child in that row and is rescaled. At
 /// the finest level what is left of the sample is the offset inside the pixel. The pyramid is
 /// built over the map padded with zero weight to powers of two on each side.
 #[derive(Clone, Debug)]
-pub struct Hierarchical2D {
-    table: Option<PixelTable>,
+pub struct HierWarp {
     /// `levels[0]` is the padded map, the last level is 1x1.
     levels: Vec<Level>,
-    width: usize,
-    height: usize,
 }
 
-impl Hierarchical2D {
-    pub fn new(map: &EnvMap) -> Self {
-        let (width, height) = (map.width(), map.height());
-        let weights = map.sampling_weights();
-        let Some(total) = usable_total(&weights) else {
-            return Hierarchical2D {
-                table: None,
-                levels: Vec::new(),
-                width,
-                height,
-            };
-        };
-        let (pw, ph) = (width.next_power_of_two(), height.next_power_of_two());
-        let mut base = vec![0.0; pw * ph];
-        for (dst, src) in base.chunks_exact_mut(pw).zip(weights.chunks_exact(width)) {
-            dst[..width].copy_from_slice(src);
-        }
-        let mut levels = vec![Level {
-            w: pw,
-            h: ph,
-            data: base,
-        }];
-        loop {
-            let fine = levels.last().expect("at least one level");
-            if fine.w == 1 && fine.h == 1 {
-                break;
-            }
-            let (sx, sy) = (usize::from(fine.w > 1) + 1, usize::from(fine.h > 1) + 1);
-            let (w, h) = (fine.w / sx, fine.h / sy);
-            let mut data = Vec::with_capacity(w * h);
-            for y in 0..h {
-                for x in 0..w {
-                    let mut s = 0.0;
-                    for dy in 0..sy {
-                        for dx in 0..sx {
-                            s += fine.at(x * sx + dx, y * sy + dy);
-                        }
-                    }
-                    data.push(s);
-                }
-            }
-            levels.push(Level { w, h, data });
-        }
-        Hierarchical2D {
-            table: Some(PixelTable::new(width, height, &weights, total)),
-            levels,
-            width,
-            height,
-        }
-    }
-
-    /// True when the map has no energy and uniform sphere sampling is used instead.
-    pub fn is_fallback(&self) -> bool {
-        self.table.is_none()
-    }
-
-    /// Heap memory held by the sampler (pyramid and density table).
-    pub fn memory_bytes(&self) -> usize {
-        self.table.as_ref().map_or(0, PixelTable::memory_bytes)
-            + self
-                .levels
-                .iter()
-                .map(|l| l.data.capacity() * std::mem::size_of::<f64>())
-                .sum::<usize>()
-            + self.levels.capacity() * std::mem::size_of::<Level>()
-    }
-
-    pub fn width(&self) -> usize {
-        self.width
-    }
-
-    pub fn height(&self) -> usize {
-        self.height
-    }
-
+impl HierWarp {
     /// Number of pyramid levels, the padded map and the 1x1 root included.
     pub fn levels(&self) -> usize {
         self.levels.len()
@@ -153,8 +76,8 @@ impl Hierarchical2D {
     }
 
     #[inline]
-    fn sample_one(&self, table: &PixelTable, u: Vec2) -> (Vec3, f32) {
-        let (mut sx, mut sy) = sanitize(u);
+    fn sample_one(&self, ux: f32, uy: f32) -> (usize, usize, f64, f64) {
+        let (mut sx, mut sy) = (ux as f64, uy as f64);
         let (mut x, mut y) = (0usize, 0usize);
         for l in (0..self.levels.len() - 1).rev() {
             let c = self.children(l, x, y);
@@ -181,15 +104,62 @@ impl Hierarchical2D {
             x = c.x0 + dx;
             y = c.y0 + dy;
         }
-        table.place_with_pdf(y, x, sx, sy)
+        (y, x, sx, sy)
+    }
+}
+
+impl Warp for HierWarp {
+    const NAME: &'static str = "hier";
+    const INVERTIBLE: bool = true;
+
+    fn build(width: usize, height: usize, weights: &[f64]) -> Self {
+        let (pw, ph) = (width.next_power_of_two(), height.next_power_of_two());
+        let mut base = vec![0.0; pw * ph];
+        for (dst, src) in base.chunks_exact_mut(pw).zip(weights.chunks_exact(width)) {
+            dst[..width].copy_from_slice(src);
+        }
+        let mut levels = vec![Level {
+            w: pw,
+            h: ph,
+            data: base,
+        }];
+        loop {
+            let fine = levels.last().expect("at least one level");
+            if fine.w == 1 && fine.h == 1 {
+                break;
+            }
+            let (sx, sy) = (usize::from(fine.w > 1) + 1, usize::from(fine.h > 1) + 1);
+            let (w, h) = (fine.w / sx, fine.h / sy);
+            let mut data = Vec::with_capacity(w * h);
+            for y in 0..h {
+                for x in 0..w {
+                    let mut s = 0.0;
+                    for dy in 0..sy {
+                        for dx in 0..sx {
+                            s += fine.at(x * sx + dx, y * sy + dy);
+                        }
+                    }
+                    data.push(s);
+                }
+            }
+            levels.push(Level { w, h, data });
+        }
+        HierWarp { levels }
     }
 
-    #[inline]
-    fn invert_one(&self, table: &PixelTable, d: Vec3) -> Option<Vec2> {
-        let (row, col, mut sx, mut sy) = table.locate(d)?;
-        if table.pdf_uv[row * self.width + col] == 0.0 {
-            return None;
+    fn warp(&self, ux: &[f32; LANES], uy: &[f32; LANES], out: &mut Placed) {
+        // Level by level, one lane at a time: the pyramid walk depends on the data.
+        for i in 0..LANES {
+            let (row, col, tx, ty) = self.sample_one(ux[i], uy[i]);
+            out.row[i] = row as u32;
+            out.col[i] = col as u32;
+            out.tx[i] = tx;
+            out.ty[i] = ty;
         }
+    }
+
+    fn invert(&self, row: usize, col: usize, tx: f64, ty: f64) -> Option<Vec2> {
+        let (mut sx, mut sy) = (tx, ty);
         let (mut x, mut y) = (col, row);
         for l in 0..self.levels.len() - 1 {
             let (px, py) = (
@@ -235,6 +205,19 @@ impl Hierarchical2D {
             sy.clamp(0.0, 1.0) as f32,
         ))
     }
+
+    fn memory_bytes(&self) -> usize {
+        self.levels
+            .iter()
+            .map(|l| l.data.capacity() * std::mem::size_of::<f64>())
+            .sum::<usize>()
+            + self.levels.capacity() * std::mem::size_of::<Level>()
+    }
 }
 
-super::impl_env_sampler!(Hierarchical2D, "hier");
+impl super::Tabular<HierWarp> {
+    /// Number of pyramid levels, the padded map and the 1x1 root included (0 for the fallback).
+    pub fn levels(&self) -> usize {
+        self.warp().map_or(0, HierWarp::levels)
+    }
+}

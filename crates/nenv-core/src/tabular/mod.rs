@@ -1,39 +1,52 @@
 //! Exact (tabular) importance sampling of an environment map: the ground truth that every other
 //! representation in nenv is measured against.
 //!
-//! Both samplers draw pixel `(row, col)` with probability proportional to its sampling weight
-//! `Y * sin(theta_centre)` ([`crate::EnvMap::sampling_weights`]) and then place the point uniformly inside
-//! the pixel in `(u, v)`. They therefore have *exactly the same density*:
+//! Every tabular sampler draws pixel `(row, col)` with probability proportional to its sampling
+//! weight `Y * sin(theta_centre)` ([`crate::EnvMap::sampling_weights`]) and then places the point
+//! uniformly inside the pixel in `(u, v)`. They therefore have *exactly the same density*:
 //!
 //! ```text
 //! pdf_uv(u, v)    = W * H * w(row, col) / sum(w)          (constant per pixel)
 //! pdf_omega(dir)  = pdf_uv / (2 pi^2 sin(theta))          (crate::equirect::pdf_omega_from_uv)
 //! ```
 //!
-//! They differ only in *how* a point of the unit square is warped onto that density, which decides
-//! everything else:
+//! They differ only in the [`Warp`], *how* a point of the unit square is mapped onto a pixel and
+//! an offset inside it, which decides everything else. One generic type, [`Tabular`], holds what
+//! they share (the density table, the placement of points in pixels, the boundary rule, the batch
+//! kernels and the uniform fallback); each method is a `Warp`:
 //!
-//! | | [`PiecewiseConstant2D`] (`pc`) | [`Hierarchical2D`] (`hier`) |
-//! |---|---|---|
-//! | idea | marginal CDF over rows, then a conditional CDF in the chosen row (pbrt's `PiecewiseConstant2D`) | a MIP pyramid of the weights; the point is warped level by level, coarse to fine, choosing one of (up to) four children and rescaling the random number (Clarberg et al. 2005; Mitsuba 3's `Hierarchical2D`) |
-//! | memory | `8 (W+1) H + 8 (H+1)` bytes of f64 CDFs, plus 4 bytes per pixel of density: about 12 bytes per pixel | `8 * 4/3` bytes per cell of the f64 pyramid over the map padded to powers of two, plus the 4 bytes of density: about 15 bytes per pixel for power-of-two maps, up to about 4 times more when a side is just above a power of two |
-//! | build | one pass of prefix sums: `O(W H)`, the cheapest | one pass per pyramid level: `O(W H)` too, about 4/3 of the work plus the padding |
-//! | sample | two binary searches, `O(log W + log H)`, each over a contiguous f64 array | `log2(max(W, H))` levels, each 4 loads and 2 divisions; no search |
-//! | pdf | one table lookup (same for both) | one table lookup |
-//! | warp | continuous inside a row, torn at every row boundary (neighbouring rows have different conditional CDFs); `u.y` alone sets theta through one smooth monotone 1D map, so stratification in `u.y` becomes stratification in theta | continuous inside each cell of each level, torn along the quadtree's split lines at every scale; theta and phi each depend on bits of both `u.x` and `u.y` |
-//! | invert | yes: exact bijection (up to the boundary rule below) | yes: exact bijection (up to the boundary rule below) |
-//! | measured (README "Benchmarks"; 1k map, per CPU-second of one thread) | 4 to 5 M samples/s | 3 to 3.5 M samples/s |
-//! | measured error with jittered points (`--bin stratification`) | reference | 1.3x to 2.4x the RMS error of `pc` |
+//! | | [`PiecewiseConstant2D`] (`pc`) | [`Hierarchical2D`] (`hier`) | [`Alias2D`] (`alias`) |
+//! |---|---|---|---|
+//! | idea | marginal CDF over rows, then a conditional CDF in the chosen row ([`PiecewiseConstant1D`]; pbrt's `PiecewiseConstant2D`) | a MIP pyramid of the weights; the point is warped level by level, coarse to fine, choosing one of (up to) four children and rescaling the random number (Clarberg et al. 2005; Mitsuba 3's `Hierarchical2D`) | an alias table over rows, then one per row over its columns (Walker 1977, Vose 1991): a cell and a coin flip per axis |
+//! | memory | `8 (W+1) H` bytes of f64 CDFs plus 4 bytes per pixel of density: about 12 bytes per pixel | `8 * 4/3` bytes per cell of the f64 pyramid over the map padded to powers of two, plus the density: about 15 bytes per pixel for power-of-two maps, up to about 4 times more when a side is just above a power of two | 8 bytes per pixel (an f32 threshold and a u32 alias) plus the density: about 12 bytes per pixel |
+//! | build | one pass of prefix sums, the cheapest | one pass per pyramid level, about 4/3 of the work plus the padding | prefix sums plus Vose's two-list pass per row: the dearest of the three, still `O(W H)` |
+//! | sample | two binary searches, `O(log W + log H)`, over contiguous f64 arrays | `log2(max(W, H))` levels of 4 loads and 2 divisions | `O(1)`: two table entries, no search |
+//! | pdf | one table lookup (the same code for all three) | one table lookup | one table lookup |
+//! | warp | monotone in `u.y` (theta) and, inside a row, in `u.x` (phi): torn only at row boundaries; stratification in `u` carries over to the sphere | continuous inside each cell of each level, torn along the quadtree's split lines at every scale | torn everywhere: neighbouring points of the square land in unrelated pixels, so stratified points are no better than independent ones |
+//! | invert | exact bijection | exact bijection | no (not a bijection: a pixel is reached from its own slot and from the slots that alias to it) |
+//!
+//! Measured speed, and the warp quality with jittered points, are in the README ("Benchmarks").
 //!
 //! Which one to pick:
-//! - Pick `pc`. For independent random points both give the same variance (same density, measured
-//!   within a few percent); with jittered (stratified) points `pc` gave 1.3x to 2.4x lower RMS error
-//!   for cosine-weighted irradiance on the shipped sky map, and it is smaller and samples faster.
-//! - `hier` is the second exact reference: the same density through a different warp, to check that
+//! - Pick `pc`. For independent random points all three give the same variance (same density);
+//!   with jittered (stratified) points `pc` gave the lowest error of the three on the shipped sky,
+//!   and it inverts, so it can back primary-sample-space methods.
+//! - `alias` when sampling cost matters more than stratification (independent points, GPU-style
+//!   wavefronts): no search, no data-dependent loop.
+//! - `hier` is a second exact reference: the same density through a different warp, to check that
 //!   a result does not depend on the warp, and the method Mitsuba 3 recommends for structured
 //!   (Sobol, Halton) point sets, which we have not measured. Its row-then-column order at each level
-//!   follows Mitsuba 3; the column-then-row order measured worse still (1.5x to 3x).
-//! - Both invert exactly, so either can back primary-sample-space methods.
+//!   follows Mitsuba 3; the column-then-row order measured worse.
+//!
+//! # Batches and arithmetic
+//! A batch is cut into chunks of [`LANES`] points kept as structure-of-arrays on the stack; each
+//! step (the warp, the placement, the density lookup) is a loop over the chunk with no
+//! data-dependent branch, which the compiler vectorizes, compiled for AVX-512, AVX2 and baseline
+//! x86-64 and chosen at run time (the `multiversion` crate). Directions, `(u, v)` and densities are
+//! f32 with the trigonometry of [`crate::equirect::fast`] (stated error bounds). What stays f64:
+//! the CDFs and the pyramid (see [`PiecewiseConstant1D`]: f32 would drop cells of tiny
+//! probability) and the offsets a warp computes inside a pixel (they carry the low bits of `u`;
+//! in f32 they would be coarse for dim pixels).
 //!
 //! # Size handling of `Hierarchical2D`
 //! The pyramid is built over the map padded with zero-weight cells to `next_pow2(W) x
@@ -41,128 +54,309 @@
 //! padding costs memory but never distorts the result. Levels halve each side until it reaches 1,
 //! after which only the other side is split (children 2x1 or 1x2).
 //!
-//! # Boundaries, seam and poles (the contract of both samplers)
-//! - Input `u` is clamped to `[0, 1]^2`; NaN counts as 0. `u.x = 1` and `u.y = 1` are valid.
-//! - `pdf(d)` locates `d` with [`crate::equirect::uv_from_dir`] and [`crate::equirect::pixel_of_uv`] (the far
-//!   edges u = 1, v = 1 belong to the last column/row; u = 1 itself wraps to 0) and divides by
-//!   `sin(theta)` of `d`, clamped below by [`crate::equirect::SIN_THETA_MIN`]. A zero or non-finite
-//!   direction has density 0.
-//! - `sample` returns, for each point, exactly `pdf(dir)` (bit for bit): it places the point in the
-//!   chosen pixel, converts it to a direction, and (for points within 1e-5 in uv of a pixel edge)
-//!   checks that the direction maps back to the same pixel. Where f32 rounding would move it
-//!   across a pixel edge (a band of about 1e-8 in uv around edges, the u = 1 seam, the pole points
-//!   of rows that are not column 0), the in-pixel offset is
-//!   pulled towards the pixel centre by the smallest of 1e-7, 1e-6, ... of a pixel that keeps the
-//!   direction inside. So a sampled direction never lies in a zero-weight pixel and its density is
-//!   always finite and positive.
-//! - `invert(d)` returns the point of the unit square that `sample` maps to `d`, and `None` for
-//!   directions in zero-weight pixels (density 0), where no such point exists.
-//! - Maps whose weights sum to zero (or are not finite) use [`crate::UniformSphere`] instead;
+//! # Boundaries, seam and poles (the contract of every tabular sampler)
+//! - Input `u` is clamped to `[0, 1]^2`; NaN counts as 0 ([`crate::sampler::sanitize`]).
+//!   `u.x = 1` and `u.y = 1` are valid.
+//! - `pdf(d)` locates `d` with [`crate::equirect::fast::locate`] (the far edges u = 1, v = 1 belong
+//!   to the last column/row; u = 1 itself wraps to 0) and divides by `sin(theta)` of `d`, clamped
+//!   below by [`crate::equirect::SIN_THETA_MIN`]. A zero or non-finite direction has density 0.
+//! - `sample` returns, for each point, exactly `pdf(dir)` (bit for bit), and never a direction in
+//!   a zero-weight pixel. The boundary rule: the point is placed in the chosen pixel and turned
+//!   into a direction in f32 ([`crate::equirect::fast`]); that round trip moves a point by less
+//!   than 2.5e-7 in uv (measured by a test), so a point farther than `EDGE_UV` = 1e-6 from every
+//!   edge of its pixel stays in it, and its density is the pixel's over `sin(theta)` of the
+//!   direction, computed by the very code `pdf` uses (no `atan2`, no branch, in the vectorized
+//!   pass). The few points nearer an edge (a band of 1e-6 in uv, about 0.4% of the points on a 1k
+//!   map) are located as `pdf` locates them, on a scalar path; where rounding moved one into
+//!   another pixel (at the u = 1 seam, at the pole points of rows that are not column 0, within
+//!   about 1e-7 of an edge), its in-pixel offset is pulled towards the pixel centre by the
+//!   smallest of 1e-7, 1e-6, ... of a pixel that keeps the direction inside. The previous rule
+//!   ran this check in f64 trigonometry; it cost about half of `pc` sampling.
+//! - `invert(d)` (`pc`, `hier`) returns the point of the unit square that `sample` maps to `d`,
+//!   and `None` for directions in zero-weight pixels (density 0), where no such point exists.
+//! - Maps whose weights sum to zero (or are not finite) use [`crate::UniformSphere`] itself;
 //!   `is_fallback()` says so.
 
-/// The `EnvSampler` impl shared by both tabular samplers: they differ only in their inherent
-/// `sample_one` / `invert_one` warps over a common [`PixelTable`], and in the fallback-free case
-/// everything else (batching, pdf lookup, uniform fallback) is the same.
-macro_rules! impl_env_sampler {
-    ($ty:ty, $name:literal) => {
-        impl crate::EnvSampler for $ty {
-            fn name(&self) -> &str {
-                $name
-            }
-
-            fn sample_into(
-                &self,
-                u: &[glam::Vec2],
-                dirs: &mut [glam::Vec3],
-                pdf: &mut [f32],
-            ) -> crate::Result<()> {
-                let Some(table) = &self.table else {
-                    return super::piecewise::fallback_sample(u, dirs, pdf);
-                };
-                crate::sampler::check_batch($name, u.len(), &[dirs.len(), pdf.len()])?;
-                for ((&p, d), q) in u.iter().zip(dirs.iter_mut()).zip(pdf.iter_mut()) {
-                    (*d, *q) = self.sample_one(table, p);
-                }
-                Ok(())
-            }
-
-            fn pdf_into(&self, dirs: &[glam::Vec3], pdf: &mut [f32]) -> crate::Result<()> {
-                match &self.table {
-                    Some(table) => {
-                        crate::sampler::check_batch($name, dirs.len(), &[pdf.len()])?;
-                        for (&d, p) in dirs.iter().zip(pdf.iter_mut()) {
-                            *p = table.pdf(d);
-                        }
-                        Ok(())
-                    }
-                    None => crate::EnvSampler::pdf_into(&crate::UniformSphere, dirs, pdf),
-                }
-            }
-
-            fn invert_into(
-                &self,
-                dirs: &[glam::Vec3],
-                out: &mut [Option<glam::Vec2>],
-            ) -> crate::Result<()> {
-                match &self.table {
-                    Some(table) => {
-                        crate::sampler::check_batch($name, dirs.len(), &[out.len()])?;
-                        for (&d, o) in dirs.iter().zip(out.iter_mut()) {
-                            *o = self.invert_one(table, d);
-                        }
-                        Ok(())
-                    }
-                    None => crate::EnvSampler::invert_into(&crate::UniformSphere, dirs, out),
-                }
-            }
-
-            fn is_invertible(&self) -> bool {
-                true
-            }
-
-            fn is_fallback(&self) -> bool {
-                self.table.is_none()
-            }
-        }
-    };
-}
-pub(crate) use impl_env_sampler;
-
+mod alias;
+mod dist1d;
 mod hierarchical;
 mod piecewise;
 
-pub use hierarchical::Hierarchical2D;
-pub use piecewise::PiecewiseConstant2D;
+pub use alias::AliasWarp;
+pub use dist1d::PiecewiseConstant1D;
+pub use hierarchical::HierWarp;
+pub use piecewise::PcWarp;
 
-use crate::equirect::{dir_from_uv, pdf_omega_from_uv, pixel_of_uv, sin_theta, uv_from_dir};
-use crate::sampler::usable_dir;
+/// Piecewise-constant 2D sampling (`pc`): rows by a marginal CDF, then columns by the row's CDF.
+pub type PiecewiseConstant2D = Tabular<PcWarp>;
+/// Hierarchical sample warping over a MIP pyramid of the weights (`hier`).
+pub type Hierarchical2D = Tabular<HierWarp>;
+/// Alias-table sampling (`alias`): rows, then columns, each in `O(1)`.
+pub type Alias2D = Tabular<AliasWarp>;
+
+use crate::equirect::{fast, SIN_THETA_MIN};
+use crate::sampler::{check_batch, sanitize};
+use crate::{EnvMap, EnvSampler, NenvError, Result, UniformSphere};
 use glam::{Vec2, Vec3};
+use multiversion::multiversion;
 
-/// Clamps a point of the unit square (NaN counts as 0) and widens it to f64.
-#[inline]
-pub(crate) fn sanitize(u: Vec2) -> (f64, f64) {
-    let c = |x: f32| {
-        if x.is_nan() {
-            0.0
-        } else {
-            x.clamp(0.0, 1.0) as f64
-        }
-    };
-    (c(u.x), c(u.y))
+/// Points per chunk of a batch (structure-of-arrays on the stack).
+pub const LANES: usize = 64;
+
+/// Where a warp put each point of a chunk: the pixel and the offset inside it, in `[0, 1]^2`.
+#[derive(Clone, Debug)]
+pub struct Placed {
+    pub row: [u32; LANES],
+    pub col: [u32; LANES],
+    pub tx: [f64; LANES],
+    pub ty: [f64; LANES],
 }
 
-/// The per-pixel density table shared by both samplers, and the placement of points in pixels.
+impl Default for Placed {
+    fn default() -> Self {
+        Placed {
+            row: [0; LANES],
+            col: [0; LANES],
+            tx: [0.5; LANES],
+            ty: [0.5; LANES],
+        }
+    }
+}
+
+/// How a tabular method maps the unit square onto pixels of positive weight: the one part that
+/// differs between `pc`, `hier` and `alias`. A new exact method is a new `Warp`.
+pub trait Warp: Send + Sync + Sized {
+    /// The method's name (`pc`, `hier`, `alias`).
+    const NAME: &'static str;
+    /// Whether [`Self::invert`] is available (the warp is a bijection).
+    const INVERTIBLE: bool;
+
+    /// The warp of `width x height` weights, row-major, non-negative, with a positive finite sum.
+    fn build(width: usize, height: usize, weights: &[f64]) -> Self;
+
+    /// Warps one chunk of points, each already in `[0, 1]^2`, to pixels of positive weight and
+    /// offsets inside them.
+    fn warp(&self, ux: &[f32; LANES], uy: &[f32; LANES], out: &mut Placed);
+
+    /// The point that [`Self::warp`] maps to offset `(tx, ty)` of pixel `(row, col)`, a pixel of
+    /// positive weight.
+    fn invert(&self, _row: usize, _col: usize, _tx: f64, _ty: f64) -> Option<Vec2> {
+        None
+    }
+
+    /// Heap memory of the warp's tables.
+    fn memory_bytes(&self) -> usize;
+}
+
+/// An exact sampler of a map: the density table shared by every method, and the method's warp.
+#[derive(Clone, Debug)]
+pub struct Tabular<W: Warp> {
+    /// `None` for a map without energy: the sampler is [`UniformSphere`] then.
+    inner: Option<(PixelTable, W)>,
+    width: usize,
+    height: usize,
+}
+
+impl<W: Warp> Tabular<W> {
+    pub fn new(map: &EnvMap) -> Self {
+        let (width, height) = (map.width(), map.height());
+        let weights = map.sampling_weights();
+        let inner = usable_total(&weights).map(|total| {
+            (
+                PixelTable::new(width, height, &weights, total),
+                W::build(width, height, &weights),
+            )
+        });
+        Tabular {
+            inner,
+            width,
+            height,
+        }
+    }
+
+    /// True when the map has no energy and uniform sphere sampling is used instead.
+    pub fn is_fallback(&self) -> bool {
+        self.inner.is_none()
+    }
+
+    /// Heap memory held by the sampler (tables only).
+    pub fn memory_bytes(&self) -> usize {
+        self.inner
+            .as_ref()
+            .map_or(0, |(t, w)| t.memory_bytes() + w.memory_bytes())
+    }
+
+    pub fn width(&self) -> usize {
+        self.width
+    }
+
+    pub fn height(&self) -> usize {
+        self.height
+    }
+
+    /// The warp (`None` for the uniform fallback).
+    pub fn warp(&self) -> Option<&W> {
+        self.inner.as_ref().map(|(_, w)| w)
+    }
+}
+
+impl<W: Warp> EnvSampler for Tabular<W> {
+    fn name(&self) -> &str {
+        W::NAME
+    }
+
+    fn sample_into(&self, u: &[Vec2], dirs: &mut [Vec3], pdf: &mut [f32]) -> Result<()> {
+        let Some((table, warp)) = &self.inner else {
+            return UniformSphere.sample_into(u, dirs, pdf);
+        };
+        check_batch(W::NAME, u.len(), &[dirs.len(), pdf.len()])?;
+        sample_batch(table, warp, u, dirs, pdf);
+        Ok(())
+    }
+
+    fn pdf_into(&self, dirs: &[Vec3], pdf: &mut [f32]) -> Result<()> {
+        let Some((table, _)) = &self.inner else {
+            return UniformSphere.pdf_into(dirs, pdf);
+        };
+        check_batch(W::NAME, dirs.len(), &[pdf.len()])?;
+        pdf_batch(table, dirs, pdf);
+        Ok(())
+    }
+
+    fn invert_into(&self, dirs: &[Vec3], out: &mut [Option<Vec2>]) -> Result<()> {
+        if !W::INVERTIBLE {
+            return Err(NenvError::Unsupported {
+                method: W::NAME.to_string(),
+                operation: "invert",
+            });
+        }
+        let Some((table, warp)) = &self.inner else {
+            return UniformSphere.invert_into(dirs, out);
+        };
+        check_batch(W::NAME, dirs.len(), &[out.len()])?;
+        for (&d, o) in dirs.iter().zip(out.iter_mut()) {
+            *o = table
+                .locate(d)
+                .and_then(|(row, col, tx, ty)| warp.invert(row, col, tx, ty));
+        }
+        Ok(())
+    }
+
+    fn is_invertible(&self) -> bool {
+        W::INVERTIBLE
+    }
+
+    fn is_fallback(&self) -> bool {
+        self.inner.is_none()
+    }
+}
+
+/// The targets the batch kernels are compiled for, best first (chosen at run time).
+macro_rules! kernel {
+    ($item:item) => {
+        #[multiversion(targets(
+            "x86_64+avx512f+avx512bw+avx512vl+avx512dq+avx2+fma+bmi1+bmi2+lzcnt+popcnt",
+            "x86_64+avx2+fma+bmi1+bmi2+lzcnt+popcnt",
+        ))]
+        $item
+    };
+}
+
+kernel! {
+    /// Samples a batch: warp, place, locate and look up, chunk by chunk.
+    fn sample_batch<W: Warp>(
+        table: &PixelTable,
+        warp: &W,
+        u: &[Vec2],
+        dirs: &mut [Vec3],
+        pdf: &mut [f32],
+    ) {
+        let mut ux = [0.5f32; LANES];
+        let mut uy = [0.5f32; LANES];
+        let mut placed = Placed::default();
+        let mut out = Lanes::default();
+        for ((uc, dc), pc) in u
+            .chunks(LANES)
+            .zip(dirs.chunks_mut(LANES))
+            .zip(pdf.chunks_mut(LANES))
+        {
+            // Lanes past the end of a short chunk keep earlier (valid) points; their results are
+            // not written.
+            for ((p, x), y) in uc.iter().zip(ux.iter_mut()).zip(uy.iter_mut()) {
+                let p = sanitize(*p);
+                (*x, *y) = (p.x, p.y);
+            }
+            warp.warp(&ux, &uy, &mut placed);
+            table.place_lanes(&placed, &mut out);
+            for (i, (d, p)) in dc.iter_mut().zip(pc.iter_mut()).enumerate() {
+                *d = Vec3::new(out.x[i], out.y[i], out.z[i]);
+                *p = out.pdf[i];
+            }
+            // Points near a pixel edge: locate the direction as `pdf` does (rare).
+            for i in 0..uc.len() {
+                if out.near_edge[i] {
+                    let (r, c) = (placed.row[i], placed.col[i]);
+                    (dc[i], pc[i]) = table.place_checked(r, c, placed.tx[i], placed.ty[i]);
+                }
+            }
+        }
+    }
+}
+
+kernel! {
+    /// The density of a batch of directions.
+    fn pdf_batch(table: &PixelTable, dirs: &[Vec3], pdf: &mut [f32]) {
+        for (d, p) in dirs.iter().zip(pdf.iter_mut()) {
+            *p = table.lookup(d.x, d.y, d.z).1;
+        }
+    }
+}
+
+/// Directions and densities of one chunk.
+struct Lanes {
+    x: [f32; LANES],
+    y: [f32; LANES],
+    z: [f32; LANES],
+    pdf: [f32; LANES],
+    /// Whether the point lies within [`EDGE_UV`] of an edge of its pixel (its direction may
+    /// round into a neighbour).
+    near_edge: [bool; LANES],
+}
+
+impl Default for Lanes {
+    fn default() -> Self {
+        Lanes {
+            x: [0.0; LANES],
+            y: [0.0; LANES],
+            z: [0.0; LANES],
+            pdf: [0.0; LANES],
+            near_edge: [false; LANES],
+        }
+    }
+}
+
+/// The per-pixel density shared by every tabular sampler, and the placement of points in pixels.
 #[derive(Clone, Debug)]
 pub(crate) struct PixelTable {
-    pub width: usize,
-    pub height: usize,
-    /// `pdf_uv` per pixel, row-major. Pixels of positive weight are at least `f32::MIN_POSITIVE`.
-    pub pdf_uv: Vec<f32>,
+    width: usize,
+    height: usize,
+    /// `pdf_uv / (2 pi^2)` per pixel, row-major, in f32: dividing it by `sin(theta)` gives
+    /// `pdf_omega` (the same operations as [`crate::equirect::pdf_omega_from_uv`]). Pixels of
+    /// positive weight are positive.
+    density: Vec<f32>,
 }
 
-/// Distance in uv from a pixel edge beyond which a point's direction always maps back into the
-/// pixel. The f32 round trip uv -> direction -> uv moves a point by at most about 1.5e-8 there
-/// (measured by the test `round_trip_error_is_far_below_the_safe_margin`, which requires < 1e-6).
+/// Distance in uv from a pixel edge beyond which a point's direction always lands back in the
+/// pixel through the f32 conversions ([`fast::dir_from_uv`], then [`fast::locate`] and the pixel
+/// lookup): their round trip moves a point by less than 2.5e-7 in uv, rounding of `u * W`
+/// included (the test `fast_round_trip_is_far_below_the_edge_margin` measures it). Only points
+/// within it are located and checked.
+pub(crate) const EDGE_UV: f64 = 1e-6;
+
+/// Distance in uv from a pixel edge beyond which the f64 round trip of
+/// [`crate::equirect::dir_from_uv`] and [`crate::equirect::uv_from_dir`] maps back into the pixel
+/// (with a factor of ten to spare, measured by `round_trip_error_is_far_below_the_safe_margin`).
+#[cfg(test)]
 pub(crate) const SAFE_UV: f64 = 1e-5;
 
 /// In-pixel margins tried, in order, when a placed point would round into another pixel.
@@ -170,13 +364,15 @@ const NUDGE: [f64; 8] = [0.0, 1e-7, 1e-6, 1e-5, 1e-4, 1e-3, 1e-2, 0.5];
 
 impl PixelTable {
     /// The table of a map with the given weights; `total` must be their (positive) sum.
-    pub fn new(width: usize, height: usize, weights: &[f64], total: f64) -> Self {
+    fn new(width: usize, height: usize, weights: &[f64], total: f64) -> Self {
+        assert!(width * height == weights.len() && weights.len() <= i32::MAX as usize);
         let scale = (width * height) as f64 / total;
-        let pdf_uv = weights
+        let density = weights
             .iter()
             .map(|&w| {
                 if w > 0.0 {
-                    ((w * scale) as f32).max(f32::MIN_POSITIVE)
+                    let pdf_uv = ((w * scale) as f32).max(f32::MIN_POSITIVE);
+                    pdf_uv * crate::equirect::INV_TWO_PI_SQ
                 } else {
                     0.0
                 }
@@ -185,84 +381,124 @@ impl PixelTable {
         PixelTable {
             width,
             height,
-            pdf_uv,
+            density,
         }
     }
 
-    pub fn memory_bytes(&self) -> usize {
-        self.pdf_uv.len() * std::mem::size_of::<f32>()
+    fn memory_bytes(&self) -> usize {
+        self.density.capacity() * std::mem::size_of::<f32>()
     }
 
-    /// The direction of the point at offset `(tx, ty)` in `[0, 1]^2` inside pixel `(row, col)`,
-    /// moved towards the centre just enough that the direction maps back into that pixel, and
-    /// whether it does (always, unless the pixel is too small to hold any direction).
-    ///
-    /// Points farther than [`SAFE_UV`] from every pixel edge map back by construction; only the
-    /// others are converted back and checked.
-    #[inline]
-    pub fn place(&self, row: usize, col: usize, tx: f64, ty: f64) -> (Vec3, bool) {
-        let (w, h) = (self.width as f64, self.height as f64);
-        let inside = |t: f64, n: f64| t.min(1.0 - t) > SAFE_UV * n;
-        if inside(tx, w) && inside(ty, h) {
-            let uv = Vec2::new(
-                ((col as f64 + tx) / w) as f32,
-                ((row as f64 + ty) / h) as f32,
-            );
-            return (dir_from_uv(uv), true);
-        }
-        let mut dir = Vec3::ZERO;
-        for m in NUDGE {
-            let x = tx.clamp(m, 1.0 - m);
-            let y = ty.clamp(m, 1.0 - m);
-            let uv = Vec2::new(((col as f64 + x) / w) as f32, ((row as f64 + y) / h) as f32);
-            dir = dir_from_uv(uv);
-            if pixel_of_uv(uv_from_dir(dir), self.width, self.height) == (row, col) {
-                return (dir, true);
-            }
-        }
-        (dir, false)
-    }
-
-    /// Places a point (see [`Self::place`]) and returns its direction with `pdf(direction)`.
-    #[inline]
-    pub fn place_with_pdf(&self, row: usize, col: usize, tx: f64, ty: f64) -> (Vec3, f32) {
-        let (d, in_pixel) = self.place(row, col, tx, ty);
-        let own = pdf_omega_from_uv(self.pdf_uv[row * self.width + col], sin_theta(d));
-        if in_pixel {
-            // pdf(d) finds this very pixel and the same sin(theta): the same bits.
-            (d, own)
+    /// The pixel index of a direction and its density (0 and index 0 for an unusable direction).
+    /// `pdf` and the boundary rule of `sample` both use this one function.
+    #[inline(always)]
+    fn lookup(&self, x: f32, y: f32, z: f32) -> (u32, f32) {
+        let (u, v, sin, ok) = fast::locate_lanes(x, y, z);
+        let (w, h) = (self.width as i32, self.height as i32);
+        let col = ((u * w as f32) as i32).min(w - 1);
+        let row = ((v * h as f32) as i32).min(h - 1);
+        let idx = row * w + col;
+        // SAFETY: 0 <= row < h and 0 <= col < w (u, v >= 0), so 0 <= idx < w * h =
+        // density.len() (checked in `new`, below 2^31). A signed index gathers 16 lanes at once.
+        let dens = unsafe { *self.density.as_ptr().offset(idx as isize) };
+        let pdf = if ok {
+            dens / sin.max(SIN_THETA_MIN)
         } else {
-            let p = self.pdf(d);
-            (d, if p > 0.0 { p } else { own })
+            0.0
+        };
+        (idx as u32, pdf)
+    }
+
+    /// The `(u, v)` of offset `(tx, ty)` in pixel `(row, col)`.
+    #[inline(always)]
+    fn uv(&self, row: u32, col: u32, tx: f64, ty: f64) -> (f32, f32) {
+        let (iw, ih) = (1.0 / self.width as f64, 1.0 / self.height as f64);
+        (
+            ((col as f64 + tx) * iw) as f32,
+            ((row as f64 + ty) * ih) as f32,
+        )
+    }
+
+    /// Places a chunk of points: direction and density, and whether the point lies near an edge
+    /// of its pixel. Away from the edges the direction stays in the pixel, so the density is that
+    /// pixel's over the direction's `sin(theta)`, the same bits as `pdf` (no `atan2`).
+    #[inline(always)]
+    fn place_lanes(&self, p: &Placed, out: &mut Lanes) {
+        let w = self.width as u32;
+        let (mx, my) = (EDGE_UV * self.width as f64, EDGE_UV * self.height as f64);
+        for i in 0..LANES {
+            let (u, v) = self.uv(p.row[i], p.col[i], p.tx[i], p.ty[i]);
+            let (x, y, z) = fast::dir_from_uv(u, v);
+            let sin = fast::sin_theta_lanes(x, y, z);
+            let idx = p.row[i] * w + p.col[i];
+            // SAFETY: a warp places points in pixels of the map: idx < w * h = density.len().
+            let dens = unsafe { *self.density.as_ptr().add(idx as usize) };
+            out.x[i] = x;
+            out.y[i] = y;
+            out.z[i] = z;
+            out.pdf[i] = dens / sin.max(SIN_THETA_MIN);
+            let (tx, ty) = (p.tx[i], p.ty[i]);
+            out.near_edge[i] = tx.min(1.0 - tx) < mx || ty.min(1.0 - ty) < my;
         }
     }
 
-    /// The pixel containing a direction and the offset of the direction inside it, or `None` for
-    /// a zero or non-finite direction.
-    pub fn locate(&self, d: Vec3) -> Option<(usize, usize, f64, f64)> {
-        if !usable_dir(d) {
+    /// The direction of a point near an edge of its pixel and `pdf` of it: located as `pdf`
+    /// locates it and, where it rounded into another pixel, moved towards the centre just enough
+    /// to stay inside (see the module documentation).
+    #[cold]
+    fn place_checked(&self, row: u32, col: u32, tx: f64, ty: f64) -> (Vec3, f32) {
+        let own = row * self.width as u32 + col;
+        let mut last = (Vec3::Y, 0.0);
+        for m in NUDGE {
+            let (u, v) = self.uv(row, col, tx.clamp(m, 1.0 - m), ty.clamp(m, 1.0 - m));
+            let (x, y, z) = fast::dir_from_uv(u, v);
+            let (idx, pdf) = self.lookup(x, y, z);
+            if idx == own {
+                return (Vec3::new(x, y, z), pdf);
+            }
+            last = (Vec3::new(x, y, z), pdf);
+        }
+        // The pixel is too small to hold a direction of its own (it never happens on a map of
+        // at most 8192 x 8192): keep the last direction with its own density if it has one.
+        let (d, pdf) = last;
+        let d_pdf = if pdf > 0.0 {
+            pdf
+        } else {
+            let s = fast::sin_theta_lanes(d.x, d.y, d.z);
+            self.density[own as usize] / s.max(SIN_THETA_MIN)
+        };
+        (d, d_pdf)
+    }
+
+    /// The pixel containing a direction of positive density (the pixel `pdf` finds) and the
+    /// offset of the direction inside it, or `None` (zero, non-finite, or in a zero-weight
+    /// pixel). The offset comes from the f64 conversion ([`crate::equirect::uv_from_dir`]
+    /// without its rounding to f32): `invert` needs the low bits that f32 `(u, v)` would drop.
+    fn locate(&self, d: Vec3) -> Option<(usize, usize, f64, f64)> {
+        let (idx, pdf) = self.lookup(d.x, d.y, d.z);
+        if pdf <= 0.0 {
             return None;
         }
-        let uv = uv_from_dir(d);
-        let (row, col) = pixel_of_uv(uv, self.width, self.height);
-        let tx = (uv.x as f64 * self.width as f64 - col as f64).clamp(0.0, 1.0);
-        let ty = (uv.y as f64 * self.height as f64 - row as f64).clamp(0.0, 1.0);
-        Some((row, col, tx, ty))
-    }
-
-    /// Solid-angle density of a direction.
-    #[inline]
-    pub fn pdf(&self, d: Vec3) -> f32 {
-        if !usable_dir(d) {
-            return 0.0;
+        let (row, col) = (idx as usize / self.width, idx as usize % self.width);
+        let (x, y, z) = (d.x as f64, d.y as f64, d.z as f64);
+        let tau = std::f64::consts::TAU;
+        let u = x.atan2(-z).rem_euclid(tau) / tau;
+        let v = (x * x + z * z).sqrt().atan2(y) / std::f64::consts::PI;
+        // Across the seam, u near 1 belongs to column 0 and u near 0 to the last column.
+        let mut fx = u * self.width as f64 - col as f64;
+        if fx > 1.5 {
+            fx -= self.width as f64;
+        } else if fx < -0.5 {
+            fx += self.width as f64;
         }
-        let (row, col) = pixel_of_uv(uv_from_dir(d), self.width, self.height);
-        pdf_omega_from_uv(self.pdf_uv[row * self.width + col], sin_theta(d))
+        let tx = fx.clamp(0.0, 1.0);
+        let ty = (v * self.height as f64 - row as f64).clamp(0.0, 1.0);
+        Some((row, col, tx, ty))
     }
 }
 
 /// Sum of the weights if they make a usable distribution (positive and finite).
-pub(crate) fn usable_total(weights: &[f64]) -> Option<f64> {
+fn usable_total(weights: &[f64]) -> Option<f64> {
     let total: f64 = weights.iter().sum();
     (total.is_finite() && total > 0.0).then_some(total)
 }

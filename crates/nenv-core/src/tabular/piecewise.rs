@@ -1,144 +1,123 @@
-//! Piecewise-constant 2D distribution: a marginal CDF over rows and a conditional CDF per row.
-//! See the module documentation of [`crate::tabular`] for the trade-offs and the boundary rules.
+//! The warp of `pc`: a marginal distribution over rows, then the chosen row's distribution over
+//! its columns (pbrt's `PiecewiseConstant2D`). See [`crate::tabular`] for the trade-offs.
 
-use super::{sanitize, usable_total, PixelTable};
-use crate::{EnvMap, EnvSampler, Result, UniformSphere};
-use glam::{Vec2, Vec3};
+use super::dist1d::{finish_lane, invert_cdf, push_cdf, PiecewiseConstant1D};
+use super::{Placed, Warp, LANES};
+use glam::Vec2;
 
-/// Importance sampling of a map by rows, then columns (pbrt's `PiecewiseConstant2D`).
-///
-/// `u.y` picks the row through the marginal CDF and sets the position inside the row (`v`);
-/// `u.x` picks the column through the chosen row's conditional CDF and sets `phi`. All CDFs are
-/// normalized prefix sums in f64.
+/// Rows by the marginal CDF (`u.y`, which also sets the position inside the row), then columns
+/// by the row's conditional CDF (`u.x`, which sets phi). All CDFs are normalized f64 prefix sums.
 #[derive(Clone, Debug)]
-pub struct PiecewiseConstant2D {
-    table: Option<PixelTable>,
-    /// `H + 1` entries, `marginal[0] = 0`, `marginal[H] = 1`.
-    marginal: Vec<f64>,
-    /// `H` rows of `W + 1` entries each, every row from 0 to 1 (uniform for a zero-weight row).
-    conditional: Vec<f64>,
+pub struct PcWarp {
     width: usize,
     height: usize,
+    /// Over rows, by row sums.
+    marginal: PiecewiseConstant1D,
+    /// `H` rows of `W + 1` CDF values each, every row from 0 to 1 (uniform for a zero-weight
+    /// row), one after another.
+    conditional: Vec<f64>,
+    /// The last column of positive probability of each row.
+    last: Vec<u32>,
 }
 
-/// Writes the normalized prefix sums of `w` (`w.len() + 1` values) to `out`; a zero or
-/// non-finite total gives the uniform CDF. Returns the total.
-pub(crate) fn push_cdf(w: &[f64], out: &mut Vec<f64>) -> f64 {
-    let total: f64 = w.iter().sum();
-    let n = w.len();
-    out.push(0.0);
-    if total.is_finite() && total > 0.0 {
-        let mut acc = 0.0;
-        for &x in &w[..n - 1] {
-            acc += x;
-            out.push((acc / total).min(1.0));
-        }
-    } else {
-        for i in 1..n {
-            out.push(i as f64 / n as f64);
-        }
-    }
-    out.push(1.0);
-    total
-}
-
-/// Samples a normalized CDF of `n + 1` entries at `x` in `[0, 1]`: the cell `i` with
-/// `cdf[i] <= x < cdf[i + 1]` (never a zero-probability cell) and the offset inside it.
-#[inline]
-pub(crate) fn sample_cdf(cdf: &[f64], x: f64) -> (usize, f64) {
-    let n = cdf.len() - 1;
-    let i = cdf.partition_point(|&c| c <= x);
-    if i > n {
-        // x >= 1: the far end of the last cell with positive probability.
-        let mut j = n;
-        while j > 1 && cdf[j - 1] >= cdf[j] {
-            j -= 1;
-        }
-        return (j - 1, 1.0);
-    }
-    let cell = i - 1;
-    let (a, b) = (cdf[cell], cdf[i]);
-    (cell, ((x - a) / (b - a)).clamp(0.0, 1.0))
-}
-
-impl PiecewiseConstant2D {
-    pub fn new(map: &EnvMap) -> Self {
-        let (width, height) = (map.width(), map.height());
-        let weights = map.sampling_weights();
-        let Some(total) = usable_total(&weights) else {
-            return PiecewiseConstant2D {
-                table: None,
-                marginal: Vec::new(),
-                conditional: Vec::new(),
-                width,
-                height,
-            };
-        };
-        let mut conditional = Vec::with_capacity(height * (width + 1));
-        let mut row_sums = Vec::with_capacity(height);
-        for row in weights.chunks_exact(width) {
-            row_sums.push(push_cdf(row, &mut conditional));
-        }
-        let mut marginal = Vec::with_capacity(height + 1);
-        push_cdf(&row_sums, &mut marginal);
-        PiecewiseConstant2D {
-            table: Some(PixelTable::new(width, height, &weights, total)),
-            marginal,
-            conditional,
-            width,
-            height,
-        }
-    }
-
-    /// True when the map has no energy and uniform sphere sampling is used instead.
-    pub fn is_fallback(&self) -> bool {
-        self.table.is_none()
-    }
-
-    /// Heap memory held by the sampler (tables only).
-    pub fn memory_bytes(&self) -> usize {
-        self.table.as_ref().map_or(0, PixelTable::memory_bytes)
-            + (self.marginal.capacity() + self.conditional.capacity()) * std::mem::size_of::<f64>()
-    }
-
-    pub fn width(&self) -> usize {
-        self.width
-    }
-
-    pub fn height(&self) -> usize {
-        self.height
-    }
-
-    #[inline]
-    fn row_cdf(&self, row: usize) -> &[f64] {
+impl PcWarp {
+    /// The CDF of row `row` (`W + 1` values).
+    pub fn row_cdf(&self, row: usize) -> &[f64] {
         let n = self.width + 1;
         &self.conditional[row * n..(row + 1) * n]
     }
 
-    #[inline]
-    fn sample_one(&self, table: &PixelTable, u: Vec2) -> (Vec3, f32) {
-        let (ux, uy) = sanitize(u);
-        let (row, ty) = sample_cdf(&self.marginal, uy);
-        let (col, tx) = sample_cdf(self.row_cdf(row), ux);
-        table.place_with_pdf(row, col, tx, ty)
-    }
-
-    #[inline]
-    fn invert_one(&self, table: &PixelTable, d: Vec3) -> Option<Vec2> {
-        let (row, col, tx, ty) = table.locate(d)?;
-        if table.pdf_uv[row * self.width + col] == 0.0 {
-            return None;
-        }
-        let lerp = |cdf: &[f64], i: usize, t: f64| cdf[i] + t * (cdf[i + 1] - cdf[i]);
-        let uy = lerp(&self.marginal, row, ty);
-        let ux = lerp(self.row_cdf(row), col, tx);
-        Some(Vec2::new(ux as f32, uy as f32))
+    /// The distribution over rows.
+    pub fn marginal(&self) -> &PiecewiseConstant1D {
+        &self.marginal
     }
 }
 
-super::impl_env_sampler!(PiecewiseConstant2D, "pc");
+/// Samples one chunk of `n`-cell CDFs, lane `i` in the CDF at `offset[i]` (its `n + 1` values
+/// must lie in `cdf`): lockstep binary searches (see [`super::dist1d::search`]), then the cell and
+/// offset of each lane (see [`super::dist1d::finish`]).
+#[inline(always)]
+fn sample_lanes(
+    cdf: &[f64],
+    offset: &[u32; LANES],
+    n: usize,
+    last: &[u32; LANES],
+    x: &[f64; LANES],
+    cell: &mut [u32; LANES],
+    t: &mut [f64; LANES],
+) {
+    assert!(offset.iter().all(|&o| o as usize + n < cdf.len()));
+    let mut base = [0u32; LANES];
+    let mut len = n as u32;
+    while len > 1 {
+        let half = len / 2;
+        for i in 0..LANES {
+            // SAFETY: base + half < n and offset + n < cdf.len() (asserted above).
+            let c = unsafe { *cdf.get_unchecked((offset[i] + base[i] + half) as usize) };
+            base[i] = if c <= x[i] { base[i] + half } else { base[i] };
+        }
+        len -= half;
+    }
+    for i in 0..LANES {
+        let k = (offset[i] + base[i]) as usize;
+        // SAFETY: base < n, so k + 1 <= offset + n < cdf.len().
+        let (a, b) = unsafe { (*cdf.get_unchecked(k), *cdf.get_unchecked(k + 1)) };
+        (cell[i], t[i]) = finish_lane(base[i], a, b, last[i], x[i]);
+    }
+}
 
-/// Uniform sphere sampling (the fallback of both tabular samplers).
-pub(crate) fn fallback_sample(u: &[Vec2], dirs: &mut [Vec3], pdf: &mut [f32]) -> Result<()> {
-    UniformSphere.sample_into(u, dirs, pdf)
+impl Warp for PcWarp {
+    const NAME: &'static str = "pc";
+    const INVERTIBLE: bool = true;
+
+    fn build(width: usize, height: usize, weights: &[f64]) -> Self {
+        let mut conditional = Vec::with_capacity(height * (width + 1));
+        let mut row_sums = Vec::with_capacity(height);
+        let mut last = Vec::with_capacity(height);
+        for row in weights.chunks_exact(width) {
+            let (sum, l) = push_cdf(row, &mut conditional);
+            row_sums.push(sum);
+            last.push(l);
+        }
+        PcWarp {
+            width,
+            height,
+            marginal: PiecewiseConstant1D::new(&row_sums),
+            conditional,
+            last,
+        }
+    }
+
+    #[inline(always)]
+    fn warp(&self, ux: &[f32; LANES], uy: &[f32; LANES], out: &mut Placed) {
+        let (w, h) = (self.width, self.height);
+        let x: [f64; LANES] = std::array::from_fn(|i| ux[i] as f64);
+        let y: [f64; LANES] = std::array::from_fn(|i| uy[i] as f64);
+        let last_row = [self.marginal.last_positive() as u32; LANES];
+        let m = self.marginal.cdf();
+        sample_lanes(m, &[0; LANES], h, &last_row, &y, &mut out.row, &mut out.ty);
+        let offset: [u32; LANES] = std::array::from_fn(|i| out.row[i] * (w as u32 + 1));
+        let last: [u32; LANES] = std::array::from_fn(|i| self.last[out.row[i] as usize]);
+        sample_lanes(
+            &self.conditional,
+            &offset,
+            w,
+            &last,
+            &x,
+            &mut out.col,
+            &mut out.tx,
+        );
+    }
+
+    fn invert(&self, row: usize, col: usize, tx: f64, ty: f64) -> Option<Vec2> {
+        let uy = self.marginal.invert(row, ty);
+        let ux = invert_cdf(self.row_cdf(row), col, tx);
+        Some(Vec2::new(ux as f32, uy as f32))
+    }
+
+    fn memory_bytes(&self) -> usize {
+        self.marginal.memory_bytes()
+            + self.conditional.capacity() * std::mem::size_of::<f64>()
+            + self.last.capacity() * std::mem::size_of::<u32>()
+    }
 }

@@ -1,15 +1,14 @@
-//! Tests of both tabular samplers on synthetic maps (real maps: `tests/tabular_maps.rs`).
+//! Tests of the tabular samplers on synthetic maps (real maps: `tests/tabular_maps.rs`).
 
 use super::*;
 use crate::stats::{
-    cell_integrals, chi2_test, integrate_pdf_over_sphere, uniform_points, valid_sample, Chi2Config,
-    Quadrature,
+    check_sampler, integrate_pdf_over_sphere, uniform_points, valid_sample, CheckConfig, Quadrature,
 };
 use crate::{EnvMap, EnvSampler, UniformSphere};
 use rand::{Rng, SeedableRng};
 
 /// Number of chi-square tests in this file, for the Sidak correction.
-const CHI2_TESTS: usize = 2 * 15;
+const CHI2_TESTS: usize = 3 * 15;
 const ALPHA: f64 = 0.01;
 
 fn both(map: &EnvMap) -> [(Box<dyn EnvSampler>, bool); 2] {
@@ -19,22 +18,13 @@ fn both(map: &EnvMap) -> [(Box<dyn EnvSampler>, bool); 2] {
     [(Box::new(pc), fp), (Box::new(hier), fh)]
 }
 
-/// Points of the unit square on the edges and corners, including exactly 0, 1 and 1 - 1ulp.
-fn edge_points() -> Vec<Vec2> {
-    let below_one = 1.0 - f32::EPSILON / 2.0;
-    let vals = [
-        0.0,
-        f32::MIN_POSITIVE,
-        1e-7,
-        0.25,
-        0.5,
-        0.75,
-        below_one,
-        1.0,
-    ];
-    vals.iter()
-        .flat_map(|&x| vals.iter().map(move |&y| Vec2::new(x, y)))
-        .collect()
+/// Every tabular sampler of a map, and whether it fell back to uniform sampling.
+fn all(map: &EnvMap) -> Vec<(Box<dyn EnvSampler>, bool)> {
+    let alias = Alias2D::new(map);
+    let fa = alias.is_fallback();
+    let mut v: Vec<(Box<dyn EnvSampler>, bool)> = both(map).into_iter().collect();
+    v.push((Box::new(alias), fa));
+    v
 }
 
 /// Grid and quadrature for the chi-square test and the integral, exact for densities that are
@@ -51,56 +41,25 @@ fn grid_for(map: &EnvMap, cols: usize, rows: usize) -> (usize, usize, Quadrature
     }
 }
 
-/// Every property of the sampler contract, on one map, for both samplers.
+/// Every property of the sampler contract (`stats::check_sampler`), on one map, for every
+/// tabular sampler.
 fn check_map(label: &str, map: &EnvMap, expect_fallback: bool, chi2_samples: usize) {
     let (cols, rows, quad) = grid_for(map, 64, 32);
-    for (s, fallback) in both(map) {
+    for (s, fallback) in all(map) {
         let name = format!("{label}/{}", s.name());
         assert_eq!(fallback, expect_fallback, "{name}: fallback");
-
-        // The density integrates to one (pixel-aligned quadrature; 1e-4 relative).
-        let total: f64 = cell_integrals(s.as_ref(), cols, rows, quad)
-            .unwrap()
-            .iter()
-            .sum();
-        assert!((total - 1.0).abs() <= 1e-4, "{name}: integral {total}");
-
-        // Samples are valid, their pdf is bit-identical to pdf(dir), and invert undoes sample.
-        let mut u = uniform_points(4000, 7);
-        u.extend(edge_points());
-        let out = s.sample(&u).unwrap();
-        let pdf = s.pdf(&out.dirs).unwrap();
-        let back = s.invert(&out.dirs).unwrap();
-        for k in 0..u.len() {
-            let (d, p) = (out.dirs[k], out.pdf[k]);
-            assert!(valid_sample(d, p), "{name}: u {} -> {d} pdf {p}", u[k]);
-            assert_eq!(p.to_bits(), pdf[k].to_bits(), "{name}: u {} dir {d}", u[k]);
-            // invert is defined up to the seam and the poles, where one direction has many
-            // preimages; elsewhere it returns the input.
-            let on_seam_or_pole = u[k].x >= 1.0 - 1e-6 || d.y.abs() >= 1.0;
-            if !on_seam_or_pole && !fallback {
-                let b = back[k].expect("a sampled direction has a preimage");
-                let err = (b - u[k]).abs().max_element();
-                assert!(err <= 1e-5, "{name}: u {} -> {d} -> {} ({err})", u[k], b);
-            }
-        }
-
-        // The samples follow the density.
-        let cfg = Chi2Config {
+        let cfg = CheckConfig {
             cols,
             rows,
-            samples: chi2_samples,
-            seed: 11,
             quad,
-            ..Chi2Config::default()
+            chi2_samples,
+            seed: 11,
+            alpha: ALPHA,
+            tests: CHI2_TESTS,
+            ..CheckConfig::default()
         };
-        let r = chi2_test(s.as_ref(), &cfg).unwrap();
-        assert!(r.passes(ALPHA, CHI2_TESTS), "{name}: {r}");
-        assert!(
-            (r.pdf_integral - 1.0).abs() <= 1e-4,
-            "{name}: {}",
-            r.pdf_integral
-        );
+        let r = check_sampler(s.as_ref(), &cfg).unwrap();
+        assert!(r.passed(), "{name}: {r}");
     }
 }
 
@@ -169,7 +128,7 @@ fn all_zero_map_falls_back_to_uniform() {
     check_map("zero", &m, true, 50_000);
     // Non-finite pixels weigh nothing either.
     let m = EnvMap::constant(4, 2, [f32::NAN, f32::INFINITY, -1.0]).unwrap();
-    for (s, fallback) in both(&m) {
+    for (s, fallback) in all(&m) {
         assert!(fallback);
         let p = s.pdf(&[Vec3::X]).unwrap()[0];
         assert_eq!(p, UniformSphere.pdf(&[Vec3::X]).unwrap()[0]);
@@ -181,7 +140,7 @@ fn nan_and_inf_inputs_do_not_panic() {
     let map = random_map(9, 4, 1, 2.0);
     let zero = EnvMap::constant(2, 1, [0.0; 3]).unwrap();
     for m in [&map, &zero] {
-        for (s, _) in both(m) {
+        for (s, _) in all(m) {
             let u = [
                 Vec2::new(f32::NAN, 0.5),
                 Vec2::new(0.5, f32::NAN),
@@ -202,10 +161,14 @@ fn nan_and_inf_inputs_do_not_panic() {
             let p = s.pdf(&dirs).unwrap();
             assert_eq!(&p[..3], &[0.0, 0.0, 0.0], "{}", s.name());
             assert!(p[3] > 0.0 && p[3].is_finite() && p[4] > 0.0 && p[4].is_finite());
-            let inv = s.invert(&dirs).unwrap();
-            // No preimage for a direction without density; a preimage for every other.
-            assert_eq!(&inv[..3], &[None, None, None], "{}", s.name());
-            assert!(inv[3..].iter().all(|q| q.is_some_and(|q| q.is_finite())));
+            if s.is_invertible() {
+                let inv = s.invert(&dirs).unwrap();
+                // No preimage for a direction without density; a preimage for every other.
+                assert_eq!(&inv[..3], &[None, None, None], "{}", s.name());
+                assert!(inv[3..].iter().all(|q| q.is_some_and(|q| q.is_finite())));
+            } else {
+                assert!(s.invert(&dirs).is_err(), "{}", s.name());
+            }
         }
     }
 }
@@ -235,7 +198,7 @@ fn boundaries_between_zero_and_bright_pixels_never_leak() {
             }
         }
     }
-    for (s, _) in both(&map) {
+    for (s, _) in all(&map) {
         let out = s.sample(&u).unwrap();
         let pdf = s.pdf(&out.dirs).unwrap();
         for ((d, p), q) in out.dirs.iter().zip(&out.pdf).zip(&pdf) {
@@ -262,8 +225,10 @@ impl NextUp for f32 {
 fn both_samplers_share_one_density() {
     let map = random_map(13, 7, 4, 6.0);
     let [(a, _), (b, _)] = both(&map);
+    let c = Alias2D::new(&map);
     let dirs = UniformSphere.sample(&uniform_points(5000, 3)).unwrap().dirs;
     assert_eq!(a.pdf(&dirs).unwrap(), b.pdf(&dirs).unwrap());
+    assert_eq!(a.pdf(&dirs).unwrap(), c.pdf(&dirs).unwrap());
     // One midpoint per pixel is exact for this density.
     for s in [&a, &b] {
         let total = integrate_pdf_over_sphere(s.as_ref(), 13, 7, 1).unwrap();
@@ -300,7 +265,8 @@ fn hierarchical_pads_to_powers_of_two() {
         let s = Hierarchical2D::new(&m);
         assert_eq!(s.levels(), levels, "{w}x{h}");
         let pc = PiecewiseConstant2D::new(&m);
-        assert!(s.memory_bytes() > 0 && pc.memory_bytes() > 0);
+        let alias = Alias2D::new(&m);
+        assert!(s.memory_bytes() > 0 && pc.memory_bytes() > 0 && alias.memory_bytes() > 0);
     }
 }
 
@@ -347,4 +313,36 @@ fn round_trip_error_is_far_below_the_safe_margin() {
         worst = worst.max(err);
     }
     assert!(worst < lo / 10.0, "round-trip error {worst}");
+}
+
+#[test]
+fn fast_round_trip_is_far_below_the_edge_margin() {
+    // What the boundary rule of `sample` relies on: uv -> direction -> uv -> pixel through the
+    // f32 conversions moves a point by less than EDGE_UV / 4 (near the poles and the seam too,
+    // and with the rounding of u * W of the widest maps).
+    use crate::equirect::fast::{dir_from_uv, locate};
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(98);
+    let lo = EDGE_UV as f32;
+    let mut worst = 0.0f64;
+    for k in 0..400_000 {
+        let mut t = || rng.random::<f32>();
+        let v = match k % 3 {
+            0 => lo + t() * (1.0 - 2.0 * lo),
+            1 => lo * (1.0 + 1e4 * t() * t() * t()),
+            _ => 1.0 - lo * (1.0 + 1e4 * t() * t() * t()),
+        };
+        let u = if k % 5 == 0 {
+            1.0 - lo * (1.0 + t())
+        } else {
+            lo + t() * (1.0 - 2.0 * lo)
+        };
+        let (x, y, z) = dir_from_uv(u, v);
+        let (bu, bv, _) = locate(x, y, z).unwrap();
+        // The pixel lookup multiplies by the width in f32: include that rounding at W = 8192.
+        let w = 8192.0f32;
+        let du = ((bu * w) as f64 / w as f64 - u as f64).abs();
+        let err = du.min(1.0 - du).max((bv as f64 - v as f64).abs());
+        worst = worst.max(err);
+    }
+    assert!(worst < EDGE_UV / 4.0, "round-trip error {worst}");
 }

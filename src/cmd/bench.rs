@@ -1,0 +1,94 @@
+//! `nenv bench MAP [--threads N] [--batch B] [--n N] [--json]`: how fast the exact samplers and
+//! the radiance lookup run on a map, on this machine.
+//!
+//! Prints, per thread, million elements per second of `sample` (directions with densities) and
+//! `pdf` for each tabular sampler, and of the radiance lookup (bilinear and nearest), at `B`
+//! elements per call (625 = a 25x25 tile, the renderer's batch). `N` threads run at once, each
+//! on its own share; the best of 5 runs counts. Time is each thread's CPU time (less distorted by
+//! other work on the machine), with the wall-clock figure beside it. For per-thread figures on a
+//! busy machine, pin the process: `taskset -c 0 nenv bench MAP`.
+
+use anyhow::Result;
+use clap::Args;
+use nenv_bench::throughput::{measure, ThroughputConfig};
+use nenv_core::SamplerKind;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+#[derive(Args, Debug)]
+pub struct BenchArgs {
+    /// Environment map (.hdr or .exr).
+    pub map: PathBuf,
+    /// Threads working at once.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=256))]
+    pub threads: u64,
+    /// Elements per call.
+    #[arg(long, default_value_t = 625, value_parser = clap::value_parser!(u64).range(1..=(1 << 20)))]
+    pub batch: u64,
+    /// Elements per run, over all threads.
+    #[arg(long, default_value_t = 1_000_000, value_parser = clap::value_parser!(u64).range(1..=(1 << 28)))]
+    pub n: u64,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn run(args: &BenchArgs) -> Result<()> {
+    let map = Arc::new(super::load_map_for_cli(&args.map, false)?.map);
+    let cfg = ThroughputConfig {
+        samplers: SamplerKind::TABULAR.to_vec(),
+        threads: args.threads as usize,
+        batch: args.batch as usize,
+        n: args.n as usize,
+        ..ThroughputConfig::default()
+    };
+    if !args.json {
+        eprintln!(
+            "measuring {} ({}x{}): {} threads, batch {}, {} elements per run, best of {}",
+            args.map.display(),
+            map.width(),
+            map.height(),
+            cfg.threads,
+            cfg.batch,
+            cfg.n,
+            cfg.runs
+        );
+    }
+    let figures = measure(map.clone(), &cfg)?;
+    if args.json {
+        let mut ops = serde_json::Map::new();
+        let mut walls = serde_json::Map::new();
+        for f in &figures {
+            let entry = ops
+                .entry(f.op)
+                .or_insert_with(|| serde_json::Value::Object(Default::default()));
+            entry[f.method.as_str()] = serde_json::json!(f.mega_per_s_per_thread);
+            let wall = walls
+                .entry(f.op)
+                .or_insert_with(|| serde_json::Value::Object(Default::default()));
+            wall[f.method.as_str()] = serde_json::json!(f.mega_per_wall_s_per_thread);
+        }
+        let out = serde_json::json!({
+            "map": args.map.display().to_string(),
+            "width": map.width(),
+            "height": map.height(),
+            "threads": cfg.threads,
+            "batch": cfg.batch,
+            "n": cfg.n,
+            "unit": "M elements per second of thread CPU time",
+            "figures": ops,
+            "wall_clock": walls,
+        });
+        println!("{out}");
+    } else {
+        println!("| op | method | M/s per thread (CPU time) | M/s per thread (wall clock) |");
+        println!("|---|---|---:|---:|");
+        for f in &figures {
+            println!(
+                "| {} | {} | {:.1} | {:.1} |",
+                f.op, f.method, f.mega_per_s_per_thread, f.mega_per_wall_s_per_thread
+            );
+        }
+    }
+    Ok(())
+}
