@@ -7,6 +7,7 @@ use glam::{Vec2, Vec3, Vec3A};
 use obvhs::cwbvh::builder::build_cwbvh_from_tris;
 use obvhs::cwbvh::CwBvh;
 use obvhs::ray::{Ray, RayHit};
+use obvhs::rt_triangle::RtTriangle;
 use obvhs::triangle::Triangle;
 use obvhs::BvhBuildParams;
 use std::time::Duration;
@@ -23,18 +24,39 @@ pub struct Hit {
     pub material: u32,
 }
 
-/// Every triangle of the scene in the BVH's order, with its shading data.
+/// Every triangle of the scene in the BVH's order (as `obvhs`'s `RtTriangle`: the edges and the
+/// unnormalized normal kept, one cross product less per test), with its shading data.
 pub struct Geometry {
     bvh: Option<CwBvh>,
-    tris: Vec<Triangle>,
+    tris: Vec<RtTriangle>,
     /// Per triangle: vertex normals (equal to the geometric normal for flat meshes).
     normals: Vec<[Vec3; 3]>,
     material_of: Vec<u32>,
     materials: Vec<Material>,
+    /// Triangles of the scene (the BVH may list one in several leaves).
+    count: usize,
 }
 
+/// Up to this many triangles the BVH is built with `obvhs`'s most thorough preset (spatial
+/// pre-splits, full reinsertion): 0.15 s for the 23k triangles of the parity Spot, and 5-10%
+/// faster traversal than the medium preset (`examples/bvh_timing.rs`). Larger scenes use the
+/// medium preset, which builds about 3x faster.
+pub const VERY_SLOW_BUILD_MAX_TRIS: usize = 200_000;
+
 impl Geometry {
+    /// A BVH over the meshes' triangles (see [`VERY_SLOW_BUILD_MAX_TRIS`] for the build preset).
     pub fn new(meshes: &[TriMesh]) -> Geometry {
+        let n: usize = meshes.iter().map(|m| m.indices.len()).sum();
+        let params = if n <= VERY_SLOW_BUILD_MAX_TRIS {
+            BvhBuildParams::very_slow_build()
+        } else {
+            BvhBuildParams::medium_build()
+        };
+        Geometry::with_params(meshes, params)
+    }
+
+    /// A BVH built with `obvhs`'s `params` (see [`Geometry::new`] for the default).
+    pub fn with_params(meshes: &[TriMesh], params: BvhBuildParams) -> Geometry {
         let mut tris = Vec::new();
         let mut normals = Vec::new();
         let mut material_of = Vec::new();
@@ -71,24 +93,28 @@ impl Geometry {
         if tris.is_empty() {
             return Geometry {
                 bvh: None,
-                tris,
+                tris: Vec::new(),
                 normals,
                 material_of,
                 materials,
+                count: 0,
             };
         }
-        let bvh = build_cwbvh_from_tris(
-            &tris,
-            BvhBuildParams::medium_build(),
-            &mut Duration::default(),
-        );
+        let bvh = build_cwbvh_from_tris(&tris, params, &mut Duration::default());
         let order = &bvh.primitive_indices;
-        let tris = order.iter().map(|&i| tris[i as usize]).collect();
+        let bvh_tris = order
+            .iter()
+            .map(|&i| {
+                let t = &tris[i as usize];
+                RtTriangle::new(t.v0, t.v1, t.v2)
+            })
+            .collect();
         let normals = order.iter().map(|&i| normals[i as usize]).collect();
         let material_of = order.iter().map(|&i| material_of[i as usize]).collect();
         Geometry {
             bvh: Some(bvh),
-            tris,
+            count: tris.len(),
+            tris: bvh_tris,
             normals,
             material_of,
             materials,
@@ -96,7 +122,7 @@ impl Geometry {
     }
 
     pub fn triangle_count(&self) -> usize {
-        self.tris.len()
+        self.count
     }
 
     pub fn material(&self, id: u32) -> &Material {
@@ -113,7 +139,9 @@ impl Geometry {
         }
         let id = hit.primitive_id as usize;
         let tri = &self.tris[id];
-        let bary = barycentric(tri, &ray);
+        // RtTriangle divides by the edge cross product (Triangle::compute_barycentric in obvhs 0.4
+        // divides by the unit normal, which scales the weights by twice the area).
+        let bary: Vec2 = tri.compute_barycentric(&ray);
         let ng: Vec3 = Vec3::from(tri.compute_normal());
         let side = if ng.dot(dir) > 0.0 { -1.0 } else { 1.0 };
         let ng = ng * side;
@@ -146,18 +174,6 @@ impl Geometry {
             }
         }
     }
-}
-
-/// The weights `(b1, b2)` of `v1` and `v2` at the point where `ray` meets `tri` (the same
-/// Möller-Trumbore terms as `Triangle::intersect`; obvhs 0.4's `compute_barycentric` divides by
-/// the unit normal instead of the edge cross product, which scales them by twice the area).
-#[inline]
-fn barycentric(tri: &Triangle, ray: &Ray) -> Vec2 {
-    let e1 = tri.v0 - tri.v1;
-    let e2 = tri.v2 - tri.v0;
-    let n = e1.cross(e2);
-    let r = ray.direction.cross(tri.v0 - ray.origin);
-    Vec2::new(r.dot(e2), r.dot(e1)) / n.dot(ray.direction)
 }
 
 /// An obvhs ray. Negative zeros in the direction are made positive: the wide BVH's traversal

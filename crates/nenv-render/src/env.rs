@@ -9,7 +9,7 @@
 //! [`build_environment`] is the one place that turns a scene's `[environment]` table into an
 //! [`Environment`]; maps and neural models are loaded there only when the choice needs them.
 
-use crate::{RenderError, Result};
+use crate::Result;
 use glam::{Quat, Vec2, Vec3};
 use nenv_core::io::LoadOptions;
 use nenv_core::lookup::Filter;
@@ -149,6 +149,13 @@ impl Counter {
     }
 }
 
+/// A caller's buffer for the directions turned into the map's frame (a renderer keeps one per
+/// thread, so that rotated queries allocate nothing).
+#[derive(Default)]
+pub struct EnvScratch {
+    local: Vec<Vec3>,
+}
+
 /// A sampler and a radiance source, scaled and rotated, with timers.
 pub struct Environment {
     sampler: Box<dyn EnvSampler>,
@@ -195,70 +202,79 @@ impl Environment {
         self.sampler.name()
     }
 
-    /// World directions and their solid-angle densities for points of the unit square.
-    pub fn sample(&self, u: &[Vec2]) -> Result<Samples> {
+    /// World directions (into `dirs`) and their solid-angle densities (into `pdf`) for points of
+    /// the unit square; both buffers have the length of `u`.
+    pub fn sample_into(&self, u: &[Vec2], dirs: &mut [Vec3], pdf: &mut [f32]) -> Result<()> {
         let start = Instant::now();
-        let mut s = self.sampler.sample(u)?;
-        if s.dirs.len() != u.len() || s.pdf.len() != u.len() {
-            return Err(RenderError::Other(format!(
-                "sampler `{}` returned {} samples for {} inputs",
-                self.sampler.name(),
-                s.dirs.len(),
-                u.len()
-            )));
-        }
+        self.sampler.sample_into(u, dirs, pdf)?;
         if self.rotated {
-            for d in &mut s.dirs {
+            for d in dirs.iter_mut() {
                 *d = self.to_world * *d;
             }
         }
         self.sample_t.add(u.len(), start);
-        Ok(s)
+        Ok(())
     }
 
-    /// Solid-angle density of the environment's sampler at world directions.
-    pub fn pdf(&self, dirs: &[Vec3]) -> Result<Vec<f32>> {
+    /// Solid-angle density of the environment's sampler at world directions, into `pdf`.
+    /// `scratch` holds the turned directions when the map is rotated.
+    pub fn pdf_into(&self, dirs: &[Vec3], pdf: &mut [f32], scratch: &mut EnvScratch) -> Result<()> {
         let start = Instant::now();
-        let p = if self.rotated {
-            let local: Vec<Vec3> = dirs.iter().map(|&d| self.to_map * d).collect();
-            self.sampler.pdf(&local)?
-        } else {
-            self.sampler.pdf(dirs)?
-        };
-        if p.len() != dirs.len() {
-            return Err(RenderError::Other(format!(
-                "sampler `{}` returned {} densities for {} directions",
-                self.sampler.name(),
-                p.len(),
-                dirs.len()
-            )));
-        }
+        let local = self.to_map_frame(dirs, scratch);
+        self.sampler.pdf_into(local, pdf)?;
         self.pdf_t.add(dirs.len(), start);
-        Ok(p)
+        Ok(())
     }
 
-    /// Scaled radiance arriving from world directions.
-    pub fn eval(&self, dirs: &[Vec3]) -> Result<Vec<Vec3>> {
+    /// Scaled radiance arriving from world directions, into `out`.
+    pub fn eval_into(
+        &self,
+        dirs: &[Vec3],
+        out: &mut [Vec3],
+        scratch: &mut EnvScratch,
+    ) -> Result<()> {
         let start = Instant::now();
-        let mut l = if self.rotated {
-            let local: Vec<Vec3> = dirs.iter().map(|&d| self.to_map * d).collect();
-            self.radiance.eval(&local)?
-        } else {
-            self.radiance.eval(dirs)?
-        };
-        if l.len() != dirs.len() {
-            return Err(RenderError::Other(format!(
-                "radiance returned {} values for {} directions",
-                l.len(),
-                dirs.len()
-            )));
-        }
+        let local = self.to_map_frame(dirs, scratch);
+        self.radiance.eval_into(local, out)?;
         if self.scale != 1.0 {
-            for v in &mut l {
+            for v in out.iter_mut() {
                 *v *= self.scale;
             }
         }
         self.eval_t.add(dirs.len(), start);
+        Ok(())
+    }
+
+    fn to_map_frame<'a>(&self, dirs: &'a [Vec3], scratch: &'a mut EnvScratch) -> &'a [Vec3] {
+        if !self.rotated {
+            return dirs;
+        }
+        scratch.local.clear();
+        scratch.local.extend(dirs.iter().map(|&d| self.to_map * d));
+        &scratch.local
+    }
+
+    /// [`Self::sample_into`] into new vectors.
+    pub fn sample(&self, u: &[Vec2]) -> Result<Samples> {
+        let mut s = Samples {
+            dirs: vec![Vec3::ZERO; u.len()],
+            pdf: vec![0.0; u.len()],
+        };
+        self.sample_into(u, &mut s.dirs, &mut s.pdf)?;
+        Ok(s)
+    }
+
+    /// [`Self::pdf_into`] into a new vector.
+    pub fn pdf(&self, dirs: &[Vec3]) -> Result<Vec<f32>> {
+        let mut p = vec![0.0; dirs.len()];
+        self.pdf_into(dirs, &mut p, &mut EnvScratch::default())?;
+        Ok(p)
+    }
+
+    /// [`Self::eval_into`] into a new vector.
+    pub fn eval(&self, dirs: &[Vec3]) -> Result<Vec<Vec3>> {
+        let mut l = vec![Vec3::ZERO; dirs.len()];
+        self.eval_into(dirs, &mut l, &mut EnvScratch::default())?;
         Ok(l)
     }
 

@@ -9,8 +9,12 @@
 //! All paths of a tile advance together, one bounce at a time, so that each bounce makes exactly
 //! ONE `sample` call (the light samples of every path that hit a surface), ONE `pdf` call (every
 //! escaped BSDF ray) and ONE radiance call (those escaped rays and the unoccluded light samples
-//! together), as NEnv does on the GPU. When `pixels x spp` of a tile exceeds
-//! [`crate::RenderSettings::max_wave`], the tile's samples run in several such waves.
+//! together), as NEnv does on the GPU. A tile's `pixels x spp` paths run in waves of at most
+//! [`crate::RenderSettings::max_wave`] paths (all samples of a pixel next to each other), so that a
+//! wave's buffers stay in cache while its batches stay large.
+//!
+//! Every worker thread keeps its buffers (paths, hits, directions, densities, radiance) from tile
+//! to tile: after the first wave, a bounce allocates nothing.
 //!
 //! Depth: `max_depth` is the largest number of surface interactions on a path; both strategies
 //! stop at the same lengths, so their combination stays unbiased. Russian roulette starts after
@@ -20,7 +24,7 @@
 //! its samples in a fixed order: the image does not depend on the number of threads.
 
 use crate::accel::{offset_origin, Hit};
-use crate::env::EnvStats;
+use crate::env::{EnvScratch, EnvStats};
 use crate::film::Image;
 use crate::material::Frame;
 use crate::scene::Scene;
@@ -102,12 +106,12 @@ pub fn render(scene: &Scene) -> Result<(Image, RenderStats)> {
     let results: Result<Vec<Vec<Vec3>>> = pool.install(|| {
         tiles
             .par_iter()
-            .map(|tile| {
+            .map_init(Workspace::default, |ws, tile| {
                 let t0 = Instant::now();
-                let mut counts = TileCounts::default();
-                let out = render_tile(scene, *tile, &mut counts);
-                rays.fetch_add(counts.rays, Ordering::Relaxed);
-                nonfinite.fetch_add(counts.nonfinite, Ordering::Relaxed);
+                ws.counts = TileCounts::default();
+                let out = render_tile(scene, *tile, ws);
+                rays.fetch_add(ws.counts.rays, Ordering::Relaxed);
+                nonfinite.fetch_add(ws.counts.nonfinite, Ordering::Relaxed);
                 thread_nanos.fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
                 bar.inc(1);
                 out
@@ -168,6 +172,7 @@ struct TileCounts {
     nonfinite: u64,
 }
 
+#[derive(Clone)]
 struct PathState {
     rng: Pcg32,
     origin: Vec3,
@@ -181,10 +186,41 @@ struct PathState {
 
 /// A path that hit a surface this bounce.
 struct Interaction {
-    path: usize,
+    path: u32,
     hit: Hit,
     frame: Frame,
     wo: Vec3,
+}
+
+/// One unoccluded light sample: where it goes and what it carries before radiance.
+struct LightPath {
+    pixel: u32,
+    weight: Vec3,
+}
+
+/// The buffers of one worker, kept from tile to tile.
+#[derive(Default)]
+struct Workspace {
+    sum: Vec<Vec3>,
+    paths: Vec<PathState>,
+    next: Vec<PathState>,
+    hits: Vec<Interaction>,
+    /// Paths whose ray escaped this bounce.
+    escaped: Vec<u32>,
+    /// MIS weights of the escaped rays.
+    esc_w: Vec<f32>,
+    u: Vec<Vec2>,
+    /// Light samples: directions and densities.
+    ls_dirs: Vec<Vec3>,
+    ls_pdf: Vec<f32>,
+    lights: Vec<LightPath>,
+    /// Directions of the radiance query (escaped rays, then unoccluded light samples) and of the
+    /// density query (escaped rays).
+    dirs: Vec<Vec3>,
+    pdf: Vec<f32>,
+    radiance: Vec<Vec3>,
+    env: EnvScratch,
+    counts: TileCounts,
 }
 
 fn splitmix64(mut x: u64) -> u64 {
@@ -218,39 +254,47 @@ fn power_heuristic(a: f32, b: f32) -> f32 {
     }
 }
 
+/// Clears `v` and makes it `n` long (the contents are overwritten by the caller).
+#[inline]
+fn fit<T: Clone + Default>(v: &mut Vec<T>, n: usize) {
+    v.clear();
+    v.resize(n, T::default());
+}
+
 /// Renders one tile; returns its pixels (row-major, `w x h`), averaged over the samples.
-fn render_tile(scene: &Scene, tile: Tile, counts: &mut TileCounts) -> Result<Vec<Vec3>> {
+fn render_tile(scene: &Scene, tile: Tile, ws: &mut Workspace) -> Result<Vec<Vec3>> {
     let s = &scene.settings;
     let cam = &scene.camera;
-    let npix = (tile.w * tile.h) as usize;
-    let mut sum = vec![Vec3::ZERO; npix];
-    let per_wave = (s.max_wave / npix).clamp(1, s.spp as usize) as u32;
-    let mut s0 = 0u32;
-    while s0 < s.spp {
-        let s1 = (s0 + per_wave).min(s.spp);
-        let mut paths = Vec::with_capacity(npix * (s1 - s0) as usize);
-        for p in 0..npix as u32 {
+    let npix = (tile.w * tile.h) as u64;
+    let spp = s.spp as u64;
+    fit(&mut ws.sum, npix as usize);
+    let total = npix * spp;
+    let wave = s.max_wave.max(1) as u64;
+    let mut k0 = 0u64;
+    while k0 < total {
+        let k1 = (k0 + wave).min(total);
+        ws.paths.clear();
+        for k in k0..k1 {
+            let (p, si) = ((k / spp) as u32, k % spp);
             let (px, py) = (tile.x0 + p % tile.w, tile.y0 + p / tile.w);
             let pixel_id = py as u64 * cam.width() as u64 + px as u64;
-            for si in s0..s1 {
-                let mut rng = path_rng(s.seed, pixel_id, si as u64);
-                let j = uv(&mut rng);
-                let dir = cam.direction(px as f32 + j.x, py as f32 + j.y);
-                paths.push(PathState {
-                    rng,
-                    origin: cam.origin(),
-                    dir,
-                    throughput: Vec3::ONE,
-                    pixel: p,
-                    bsdf_pdf: 0.0,
-                });
-            }
+            let mut rng = path_rng(s.seed, pixel_id, si);
+            let j = uv(&mut rng);
+            let dir = cam.direction(px as f32 + j.x, py as f32 + j.y);
+            ws.paths.push(PathState {
+                rng,
+                origin: cam.origin(),
+                dir,
+                throughput: Vec3::ONE,
+                pixel: p,
+                bsdf_pdf: 0.0,
+            });
         }
-        trace_wave(scene, paths, &mut sum, counts)?;
-        s0 = s1;
+        trace_wave(scene, ws)?;
+        k0 = k1;
     }
     let inv = 1.0 / s.spp as f32;
-    Ok(sum.into_iter().map(|v| v * inv).collect())
+    Ok(ws.sum.iter().map(|v| *v * inv).collect())
 }
 
 fn add(sum: &mut [Vec3], pixel: u32, v: Vec3, counts: &mut TileCounts) {
@@ -261,27 +305,22 @@ fn add(sum: &mut [Vec3], pixel: u32, v: Vec3, counts: &mut TileCounts) {
     }
 }
 
-/// Advances a wave of paths bounce by bounce until all have ended.
-fn trace_wave(
-    scene: &Scene,
-    mut paths: Vec<PathState>,
-    sum: &mut [Vec3],
-    counts: &mut TileCounts,
-) -> Result<()> {
+/// Advances the wave in `ws.paths` bounce by bounce until all have ended.
+fn trace_wave(scene: &Scene, ws: &mut Workspace) -> Result<()> {
     let s = &scene.settings;
     let env = &scene.environment;
     let geo = &scene.geometry;
     let nee = s.strategy != Strategy::Bsdf;
     let mut bounce = 0u32;
-    while !paths.is_empty() {
+    while !ws.paths.is_empty() {
         // 1. Closest hits; escaped rays see the environment.
-        let mut escaped: Vec<usize> = Vec::new();
-        let mut hits: Vec<Interaction> = Vec::new();
+        ws.escaped.clear();
+        ws.hits.clear();
         let process_hits = bounce < s.max_depth;
-        counts.rays += paths.len() as u64;
-        for (i, p) in paths.iter().enumerate() {
+        ws.counts.rays += ws.paths.len() as u64;
+        for (i, p) in ws.paths.iter().enumerate() {
             match geo.intersect(p.origin, p.dir, f32::INFINITY) {
-                None => escaped.push(i),
+                None => ws.escaped.push(i as u32),
                 Some(hit) if process_hits => {
                     let wo_world = -p.dir;
                     let mut frame = Frame::new(hit.shading_normal);
@@ -290,8 +329,8 @@ fn trace_wave(
                         frame = Frame::new(hit.geo_normal);
                         wo = frame.to_local(wo_world);
                     }
-                    hits.push(Interaction {
-                        path: i,
+                    ws.hits.push(Interaction {
+                        path: i as u32,
                         hit,
                         frame,
                         wo,
@@ -300,30 +339,38 @@ fn trace_wave(
                 Some(_) => {}
             }
         }
-        // MIS weights of escaped rays: one batched pdf call.
         if bounce > 0 && s.strategy == Strategy::Light {
-            escaped.clear();
+            ws.escaped.clear();
         }
-        let esc_dirs: Vec<Vec3> = escaped.iter().map(|&i| paths[i].dir).collect();
-        let esc_w: Vec<f32> = if bounce > 0 && s.strategy == Strategy::Mis && !esc_dirs.is_empty() {
-            let pl = env.pdf(&esc_dirs)?;
-            escaped
-                .iter()
-                .zip(&pl)
-                .map(|(&i, &pl)| power_heuristic(paths[i].bsdf_pdf, pl.max(0.0)))
-                .collect()
+        // MIS weights of escaped rays: one batched pdf call.
+        ws.dirs.clear();
+        ws.dirs
+            .extend(ws.escaped.iter().map(|&i| ws.paths[i as usize].dir));
+        ws.esc_w.clear();
+        if bounce > 0 && s.strategy == Strategy::Mis && !ws.dirs.is_empty() {
+            fit(&mut ws.pdf, ws.dirs.len());
+            env.pdf_into(&ws.dirs, &mut ws.pdf, &mut ws.env)?;
+            let paths = &ws.paths;
+            ws.esc_w.extend(
+                ws.escaped
+                    .iter()
+                    .zip(&ws.pdf)
+                    .map(|(&i, &pl)| power_heuristic(paths[i as usize].bsdf_pdf, pl.max(0.0))),
+            );
         } else {
-            vec![1.0; escaped.len()]
-        };
+            ws.esc_w.resize(ws.escaped.len(), 1.0);
+        }
 
         // 2. Next-event estimation: one batched sample call for every interaction.
-        let mut nee_pixel: Vec<u32> = Vec::new();
-        let mut nee_weight: Vec<Vec3> = Vec::new();
-        let mut nee_dirs: Vec<Vec3> = Vec::new();
-        if nee && !hits.is_empty() {
-            let us: Vec<Vec2> = hits.iter().map(|h| uv(&mut paths[h.path].rng)).collect();
-            let ls = env.sample(&us)?;
-            for (h, (&d, &pl)) in hits.iter().zip(ls.dirs.iter().zip(&ls.pdf)) {
+        ws.lights.clear();
+        if nee && !ws.hits.is_empty() {
+            ws.u.clear();
+            let paths = &mut ws.paths;
+            ws.u.extend(ws.hits.iter().map(|h| uv(&mut paths[h.path as usize].rng)));
+            fit(&mut ws.ls_dirs, ws.u.len());
+            fit(&mut ws.ls_pdf, ws.u.len());
+            env.sample_into(&ws.u, &mut ws.ls_dirs, &mut ws.ls_pdf)?;
+            for (h, (&d, &pl)) in ws.hits.iter().zip(ws.ls_dirs.iter().zip(&ws.ls_pdf)) {
                 if !(pl > 0.0 && pl.is_finite() && d.is_finite()) {
                     continue;
                 }
@@ -338,7 +385,7 @@ fn trace_wave(
                     continue;
                 }
                 let origin = offset_origin(h.hit.position, h.hit.geo_normal);
-                counts.rays += 1;
+                ws.counts.rays += 1;
                 if geo.occluded(origin, d, f32::INFINITY) {
                     continue;
                 }
@@ -347,33 +394,37 @@ fn trace_wave(
                 } else {
                     1.0
                 };
-                let p = &paths[h.path];
-                nee_pixel.push(p.pixel);
-                nee_weight.push(p.throughput * f * (w / pl));
-                nee_dirs.push(d);
+                let p = &ws.paths[h.path as usize];
+                ws.lights.push(LightPath {
+                    pixel: p.pixel,
+                    weight: p.throughput * f * (w / pl),
+                });
+                ws.dirs.push(d);
             }
         }
 
         // 3. One batched radiance call for escaped rays and unoccluded light samples.
-        let mut dirs = esc_dirs;
-        let n_esc = dirs.len();
-        dirs.extend_from_slice(&nee_dirs);
-        if !dirs.is_empty() {
-            let l = env.eval(&dirs)?;
-            for (k, &i) in escaped.iter().enumerate() {
-                let p = &paths[i];
-                add(sum, p.pixel, p.throughput * l[k] * esc_w[k], counts);
+        if !ws.dirs.is_empty() {
+            fit(&mut ws.radiance, ws.dirs.len());
+            env.eval_into(&ws.dirs, &mut ws.radiance, &mut ws.env)?;
+            let n_esc = ws.escaped.len();
+            for (k, &i) in ws.escaped.iter().enumerate() {
+                let p = &ws.paths[i as usize];
+                let v = p.throughput * ws.radiance[k] * ws.esc_w[k];
+                add(&mut ws.sum, p.pixel, v, &mut ws.counts);
             }
-            for (k, (&px, &w)) in nee_pixel.iter().zip(&nee_weight).enumerate() {
-                add(sum, px, w * l[n_esc + k], counts);
+            for (k, l) in ws.lights.iter().enumerate() {
+                let v = l.weight * ws.radiance[n_esc + k];
+                add(&mut ws.sum, l.pixel, v, &mut ws.counts);
             }
         }
 
         // 4. Continue every interaction by sampling its BSDF.
         let depth = bounce + 1;
-        let mut next = Vec::with_capacity(hits.len());
-        for h in &hits {
-            let u = uv(&mut paths[h.path].rng);
+        ws.next.clear();
+        for h in &ws.hits {
+            let p = &mut ws.paths[h.path as usize];
+            let u = uv(&mut p.rng);
             let mat = geo.material(h.hit.material);
             let Some(bs) = mat.sample(h.wo, u) else {
                 continue;
@@ -382,7 +433,6 @@ fn trace_wave(
             if wi.dot(h.hit.geo_normal) <= 0.0 {
                 continue;
             }
-            let p = &mut paths[h.path];
             let mut throughput = p.throughput * bs.weight;
             if s.russian_roulette && depth >= s.rr_depth {
                 let q = throughput.max_element().min(0.95);
@@ -394,7 +444,7 @@ fn trace_wave(
             if !throughput.is_finite() || throughput == Vec3::ZERO {
                 continue;
             }
-            next.push(PathState {
+            ws.next.push(PathState {
                 rng: p.rng.clone(),
                 origin: offset_origin(h.hit.position, h.hit.geo_normal),
                 dir: wi,
@@ -403,7 +453,7 @@ fn trace_wave(
                 bsdf_pdf: bs.pdf,
             });
         }
-        paths = next;
+        std::mem::swap(&mut ws.paths, &mut ws.next);
         bounce += 1;
     }
     Ok(())

@@ -1,0 +1,128 @@
+//! Times the BVH on the rays of a path tracer: camera rays, diffuse bounce rays (closest hit) and
+//! shadow rays (any hit), for several `obvhs` build settings, interleaved, best of each.
+//!
+//! `cargo run --release -p nenv-render --example bvh_timing -- MESH.obj [REPEATS]`
+//! (the mesh stands on a 40 x 40 floor, seen as in the Mitsuba parity scene).
+
+use glam::{Vec2, Vec3};
+use nenv_render::accel::{offset_origin, Geometry};
+use nenv_render::material::{cosine_hemisphere, Frame};
+use nenv_render::{Camera, Material, TriMesh};
+use obvhs::BvhBuildParams;
+use rand::{Rng, SeedableRng};
+use std::time::Instant;
+
+/// Seconds this thread has run on a CPU (Linux `/proc/thread-self/schedstat`): on a shared
+/// machine, wall time also counts the time other processes had the core.
+fn thread_cpu_s() -> f64 {
+    let s = std::fs::read_to_string("/proc/thread-self/schedstat").unwrap_or_default();
+    s.split_whitespace()
+        .next()
+        .and_then(|n| n.parse::<f64>().ok())
+        .unwrap_or(0.0)
+        * 1e-9
+}
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let mesh = args.first().ok_or("usage: bvh_timing MESH.obj [REPEATS]")?;
+    let repeats: usize = args.get(1).map_or(Ok(5), |r| r.parse())?;
+    let m = Material::Diffuse {
+        albedo: Vec3::splat(0.8),
+    };
+    let meshes = vec![
+        TriMesh::load_obj(std::path::Path::new(mesh), m)?,
+        TriMesh::quad([40.0, 40.0], m),
+    ];
+    let cam = Camera::new(
+        Vec3::new(0.0, 2.2, 6.5),
+        Vec3::new(0.0, 0.8, 0.0),
+        Vec3::Y,
+        40.0,
+        256,
+        256,
+    );
+    let mut rng = rand_pcg::Pcg32::seed_from_u64(1);
+    let reference = Geometry::new(&meshes);
+    let (mut camera, mut bounce, mut shadow) = (Vec::new(), Vec::new(), Vec::new());
+    for k in 0..4 * 256 * 256 {
+        let (x, y) = ((k % 256) as f32, ((k / 256) % 256) as f32);
+        let d = cam.direction(x + rng.random::<f32>(), y + rng.random::<f32>());
+        camera.push((cam.origin(), d));
+        if let Some(h) = reference.intersect(cam.origin(), d, f32::INFINITY) {
+            let f = Frame::new(h.geo_normal);
+            let o = offset_origin(h.position, h.geo_normal);
+            let u = Vec2::new(rng.random(), rng.random());
+            bounce.push((o, f.to_world(cosine_hemisphere(u))));
+            let u = Vec2::new(rng.random(), rng.random());
+            shadow.push((o, f.to_world(cosine_hemisphere(u))));
+        }
+    }
+    let variants = [
+        ("medium", BvhBuildParams::medium_build()),
+        ("slow", BvhBuildParams::slow_build()),
+        ("very_slow", BvhBuildParams::very_slow_build()),
+        ("fast", BvhBuildParams::fast_build()),
+        (
+            "very_slow, 1 per leaf",
+            BvhBuildParams {
+                max_prims_per_leaf: 1,
+                ..BvhBuildParams::very_slow_build()
+            },
+        ),
+        (
+            "very_slow, 2 per leaf",
+            BvhBuildParams {
+                max_prims_per_leaf: 2,
+                ..BvhBuildParams::very_slow_build()
+            },
+        ),
+    ];
+    let geos: Vec<(f64, Geometry)> = variants
+        .iter()
+        .map(|(_, p)| {
+            let t = Instant::now();
+            let g = Geometry::with_params(&meshes, *p);
+            (t.elapsed().as_secs_f64(), g)
+        })
+        .collect();
+    let mut best = vec![[f64::INFINITY; 3]; variants.len()];
+    let mut checks = vec![0usize; variants.len()];
+    for _ in 0..repeats {
+        for (k, (_, g)) in geos.iter().enumerate() {
+            let mut hits = 0;
+            for (i, rays) in [&camera, &bounce].into_iter().enumerate() {
+                let t = thread_cpu_s();
+                for &(o, d) in rays.iter() {
+                    hits += g.intersect(o, d, f32::INFINITY).is_some() as usize;
+                }
+                best[k][i] = best[k][i].min(thread_cpu_s() - t);
+            }
+            let t = thread_cpu_s();
+            for &(o, d) in shadow.iter() {
+                hits += g.occluded(o, d, f32::INFINITY) as usize;
+            }
+            best[k][2] = best[k][2].min(thread_cpu_s() - t);
+            checks[k] = hits;
+        }
+    }
+    println!(
+        "{} camera rays, {} bounce rays, {} shadow rays; M rays/s of thread CPU time, best of {repeats}",
+        camera.len(),
+        bounce.len(),
+        shadow.len()
+    );
+    println!("| build | build s | camera | bounce | shadow | hits |");
+    println!("|---|---:|---:|---:|---:|---:|");
+    for (k, (name, _)) in variants.iter().enumerate() {
+        let n = [camera.len(), bounce.len(), shadow.len()];
+        let r: Vec<String> = (0..3)
+            .map(|i| format!("{:.2}", n[i] as f64 / best[k][i] * 1e-6))
+            .collect();
+        println!(
+            "| {name} | {:.3} | {} | {} | {} | {} |",
+            geos[k].0, r[0], r[1], r[2], checks[k]
+        );
+    }
+    Ok(())
+}
