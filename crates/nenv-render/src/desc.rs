@@ -12,6 +12,7 @@
 //!
 //! [[objects]]                   # an OBJ mesh ...
 //! mesh = "../meshes/spot.obj"   # relative paths start at the scene file's folder
+//! smooth = true                 # interpolated normals (the file's, else angle-weighted)
 //! translate = [0.0, 0.0, 0.0]   # transform: scale, then rotate (degrees about X, Y, Z), then translate
 //! rotate = [0.0, 30.0, 0.0]
 //! scale = 1.0                   # or [x, y, z]
@@ -31,6 +32,7 @@
 //! scale = 1.0
 //! rotation = 0.0                # degrees about +Y
 //! filter = "bilinear"           # image lookup: bilinear | nearest
+//! compensation = "off"          # MIS compensation: off | mean | a luminance level (see env)
 //!
 //! [integrator]
 //! spp = 16
@@ -199,6 +201,22 @@ pub struct EnvironmentDesc {
     pub rotation: f32,
     /// Image lookup: `bilinear` (default) or `nearest` (see [`nenv_core::lookup`]).
     pub filter: Filter,
+    /// MIS compensation: `"off"` (default), `"mean"`, or a luminance level (see [`crate::env`]).
+    pub compensation: CompensationDesc,
+}
+
+/// `compensation = "off" | "mean" | <level>` as written.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(untagged)]
+pub enum CompensationDesc {
+    Name(String),
+    Level(f32),
+}
+
+impl Default for CompensationDesc {
+    fn default() -> Self {
+        CompensationDesc::Name("off".into())
+    }
 }
 
 impl Default for EnvironmentDesc {
@@ -212,6 +230,7 @@ impl Default for EnvironmentDesc {
             scale: 1.0,
             rotation: 0.0,
             filter: Filter::default(),
+            compensation: CompensationDesc::default(),
         }
     }
 }

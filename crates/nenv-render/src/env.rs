@@ -6,17 +6,27 @@
 //! directions are turned back into the map's frame before `pdf` and radiance lookups. A rotation
 //! keeps solid angle, so densities need no Jacobian.
 //!
+//! MIS compensation (Karlik et al. 2019, "MIS Compensation: Optimizing Sampling Techniques in
+//! Multiple Importance Sampling"): when light samples are combined with BSDF samples, the light
+//! strategy need not cover directions the BSDF strategy already handles well. Sampling the
+//! environment from `max(Y - c, 0)` (`Y` the luminance, `c` its mean over the sphere or a chosen
+//! level) moves samples from the dim, broad part of the sky, which BSDF sampling finds anyway,
+//! to the bright part. The combination stays unbiased because every direction where the
+//! compensated density is zero is still reached by BSDF sampling, with MIS weight 1; light-only
+//! rendering therefore always uses the full distribution. Where `max(Y - c, 0)` is zero
+//! everywhere (a uniform sky, or `c` above the brightest pixel) the full distribution is used.
+//!
 //! [`build_environment`] is the one place that turns a scene's `[environment]` table into an
 //! [`Environment`]; maps and neural models are loaded there only when the choice needs them.
 
-use crate::Result;
+use crate::{RenderError, Result};
 use glam::{Quat, Vec2, Vec3};
 use nenv_core::io::LoadOptions;
 use nenv_core::lookup::Filter;
 use nenv_core::method::RadianceOptions;
 use nenv_core::neural::NeuralModel;
 use nenv_core::{
-    build_radiance, build_sampler_with, EnvMap, EnvRadiance, EnvSampler, Inputs, NenvError,
+    build_radiance, build_sampler_with, EnvMap, EnvRadiance, EnvSampler, Inputs, Loaded, NenvError,
     RadianceKind, SamplerKind, Samples,
 };
 use std::path::PathBuf;
@@ -38,6 +48,75 @@ pub struct EnvSpec {
     pub filter: Filter,
     /// The scene file, for error messages.
     pub scene_path: PathBuf,
+    /// MIS compensation of the light samples.
+    pub compensation: Compensation,
+}
+
+/// The level `c` subtracted from the map's luminance for the light samples that MIS combines
+/// with BSDF samples (see the module documentation).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub enum Compensation {
+    /// The full distribution.
+    #[default]
+    Off,
+    /// `c` = the map's mean luminance over the sphere.
+    Mean,
+    /// `c` = this luminance, in the map's units (before the environment's `scale`).
+    Level(f32),
+}
+
+/// Which distribution light samples come from: the full one, or the compensated one where the
+/// environment has it and the light samples are combined with BSDF samples.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LightSampling {
+    Full,
+    Compensated,
+}
+
+/// The map's mean luminance over the sphere (pixels weighted by their solid angle; non-finite
+/// and negative pixels count 0, as in the samplers' weights).
+pub fn mean_luminance(map: &EnvMap) -> f64 {
+    let (w, h) = (map.width(), map.height());
+    let (mut sum, mut area) = (0.0f64, 0.0f64);
+    for r in 0..h {
+        let a = nenv_core::equirect::pixel_solid_angle(r, w, h);
+        for c in 0..w {
+            let y = nenv_core::equirect::luminance(map.get(r, c)) as f64;
+            if y.is_finite() && y > 0.0 {
+                sum += y * a;
+            }
+            area += a;
+        }
+    }
+    if area > 0.0 {
+        sum / area
+    } else {
+        0.0
+    }
+}
+
+/// The map `max(Y - c, 0)` in grey (the samplers weigh pixels by luminance), or `None` where it
+/// is zero everywhere.
+pub fn compensated_map(map: &EnvMap, c: f64) -> Option<EnvMap> {
+    let mut any = false;
+    let pixels: Vec<[f32; 3]> = map
+        .pixels()
+        .iter()
+        .map(|&p| {
+            let y = nenv_core::equirect::luminance(p) as f64;
+            let v = if y.is_finite() {
+                (y - c).max(0.0) as f32
+            } else {
+                0.0
+            };
+            any |= v > 0.0;
+            [v; 3]
+        })
+        .collect();
+    if !any {
+        return None;
+    }
+    EnvMap::new(map.width(), map.height(), pixels).ok()
 }
 
 /// Builds the environment a scene asks for, through [`nenv_core::method`]'s factory. The map is
@@ -55,9 +134,31 @@ pub fn build_environment(spec: &EnvSpec) -> Result<Environment> {
     };
     let sampler = build_sampler_with(spec.sampler, &inputs, &options)?;
     let radiance = build_radiance(spec.radiance, &inputs, &options)?;
-    Ok(Environment::new(sampler, radiance)
+    let mut env = Environment::new(sampler, radiance)
         .with_scale(spec.scale)
-        .with_rotation_deg(spec.rotation_deg))
+        .with_rotation_deg(spec.rotation_deg);
+    if spec.compensation != Compensation::Off {
+        if !SamplerKind::TABULAR.contains(&spec.sampler) {
+            return Err(RenderError::scene(
+                &spec.scene_path,
+                format!(
+                    "environment.compensation: needs a sampler built from the map's pixels, not `{}`",
+                    spec.sampler
+                ),
+            ));
+        }
+        let map = inputs.map("environment.compensation")?;
+        let c = match spec.compensation {
+            Compensation::Level(c) => c as f64,
+            _ => mean_luminance(&map),
+        };
+        env.compensation_level = Some(c);
+        if let Some(m) = compensated_map(&map, c) {
+            let sampler = build_sampler_with(spec.sampler, &Loaded::map(m), &options)?;
+            env.compensated = Some(sampler);
+        }
+    }
+    Ok(env)
 }
 
 /// The `[environment]` table's files, loaded on first use; a missing key is an error naming the
@@ -159,6 +260,9 @@ pub struct EnvScratch {
 /// A sampler and a radiance source, scaled and rotated, with timers.
 pub struct Environment {
     sampler: Box<dyn EnvSampler>,
+    /// The sampler of `max(Y - c, 0)`, where compensation is on and that is not zero everywhere.
+    compensated: Option<Box<dyn EnvSampler>>,
+    compensation_level: Option<f64>,
     radiance: Box<dyn EnvRadiance>,
     scale: f32,
     to_world: Quat,
@@ -173,6 +277,8 @@ impl Environment {
     pub fn new(sampler: Box<dyn EnvSampler>, radiance: Box<dyn EnvRadiance>) -> Environment {
         Environment {
             sampler,
+            compensated: None,
+            compensation_level: None,
             radiance,
             scale: 1.0,
             to_world: Quat::IDENTITY,
@@ -202,11 +308,38 @@ impl Environment {
         self.sampler.name()
     }
 
+    /// Uses `sampler` for the light samples that MIS combines with BSDF samples (a sampler of
+    /// `max(Y - c, 0)` for MIS compensation; see the module documentation).
+    pub fn with_compensated(mut self, sampler: Box<dyn EnvSampler>) -> Environment {
+        self.compensated = Some(sampler);
+        self
+    }
+
+    /// The compensation level `c` where compensation was asked for, and whether the compensated
+    /// distribution is in use (`false`: it was zero everywhere, the full one is used).
+    pub fn compensation(&self) -> Option<(f64, bool)> {
+        self.compensation_level
+            .map(|c| (c, self.compensated.is_some()))
+    }
+
+    fn light_sampler(&self, which: LightSampling) -> &dyn EnvSampler {
+        match (which, &self.compensated) {
+            (LightSampling::Compensated, Some(s)) => s.as_ref(),
+            _ => self.sampler.as_ref(),
+        }
+    }
+
     /// World directions (into `dirs`) and their solid-angle densities (into `pdf`) for points of
-    /// the unit square; both buffers have the length of `u`.
-    pub fn sample_into(&self, u: &[Vec2], dirs: &mut [Vec3], pdf: &mut [f32]) -> Result<()> {
+    /// the unit square, from the distribution `which`; both buffers have the length of `u`.
+    pub fn sample_into(
+        &self,
+        which: LightSampling,
+        u: &[Vec2],
+        dirs: &mut [Vec3],
+        pdf: &mut [f32],
+    ) -> Result<()> {
         let start = Instant::now();
-        self.sampler.sample_into(u, dirs, pdf)?;
+        self.light_sampler(which).sample_into(u, dirs, pdf)?;
         if self.rotated {
             for d in dirs.iter_mut() {
                 *d = self.to_world * *d;
@@ -216,12 +349,18 @@ impl Environment {
         Ok(())
     }
 
-    /// Solid-angle density of the environment's sampler at world directions, into `pdf`.
+    /// Solid-angle density of the distribution `which` at world directions, into `pdf`.
     /// `scratch` holds the turned directions when the map is rotated.
-    pub fn pdf_into(&self, dirs: &[Vec3], pdf: &mut [f32], scratch: &mut EnvScratch) -> Result<()> {
+    pub fn pdf_into(
+        &self,
+        which: LightSampling,
+        dirs: &[Vec3],
+        pdf: &mut [f32],
+        scratch: &mut EnvScratch,
+    ) -> Result<()> {
         let start = Instant::now();
         let local = self.to_map_frame(dirs, scratch);
-        self.sampler.pdf_into(local, pdf)?;
+        self.light_sampler(which).pdf_into(local, pdf)?;
         self.pdf_t.add(dirs.len(), start);
         Ok(())
     }
@@ -254,20 +393,25 @@ impl Environment {
         &scratch.local
     }
 
-    /// [`Self::sample_into`] into new vectors.
+    /// [`Self::sample_into`] from the full distribution, into new vectors.
     pub fn sample(&self, u: &[Vec2]) -> Result<Samples> {
         let mut s = Samples {
             dirs: vec![Vec3::ZERO; u.len()],
             pdf: vec![0.0; u.len()],
         };
-        self.sample_into(u, &mut s.dirs, &mut s.pdf)?;
+        self.sample_into(LightSampling::Full, u, &mut s.dirs, &mut s.pdf)?;
         Ok(s)
     }
 
-    /// [`Self::pdf_into`] into a new vector.
+    /// [`Self::pdf_into`] of the full distribution, into a new vector.
     pub fn pdf(&self, dirs: &[Vec3]) -> Result<Vec<f32>> {
         let mut p = vec![0.0; dirs.len()];
-        self.pdf_into(dirs, &mut p, &mut EnvScratch::default())?;
+        self.pdf_into(
+            LightSampling::Full,
+            dirs,
+            &mut p,
+            &mut EnvScratch::default(),
+        )?;
         Ok(p)
     }
 
@@ -363,6 +507,7 @@ mod tests {
             rotation_deg: 0.0,
             filter: Filter::Nearest,
             scene_path: "s.toml".into(),
+            compensation: Compensation::Off,
         };
         let e = build_environment(&spec).err().unwrap().to_string();
         assert!(e.contains("s.toml") && e.contains("environment.map"), "{e}");

@@ -24,7 +24,7 @@
 //! its samples in a fixed order: the image does not depend on the number of threads.
 
 use crate::accel::{offset_origin, Hit};
-use crate::env::{EnvScratch, EnvStats};
+use crate::env::{EnvScratch, EnvStats, LightSampling};
 use crate::film::Image;
 use crate::material::Frame;
 use crate::scene::Scene;
@@ -311,6 +311,13 @@ fn trace_wave(scene: &Scene, ws: &mut Workspace) -> Result<()> {
     let env = &scene.environment;
     let geo = &scene.geometry;
     let nee = s.strategy != Strategy::Bsdf;
+    // Light samples come from the compensated distribution only where BSDF samples cover the
+    // directions it leaves out.
+    let which = if s.strategy == Strategy::Mis {
+        LightSampling::Compensated
+    } else {
+        LightSampling::Full
+    };
     let mut bounce = 0u32;
     while !ws.paths.is_empty() {
         // 1. Closest hits; escaped rays see the environment.
@@ -349,7 +356,7 @@ fn trace_wave(scene: &Scene, ws: &mut Workspace) -> Result<()> {
         ws.esc_w.clear();
         if bounce > 0 && s.strategy == Strategy::Mis && !ws.dirs.is_empty() {
             fit(&mut ws.pdf, ws.dirs.len());
-            env.pdf_into(&ws.dirs, &mut ws.pdf, &mut ws.env)?;
+            env.pdf_into(which, &ws.dirs, &mut ws.pdf, &mut ws.env)?;
             let paths = &ws.paths;
             ws.esc_w.extend(
                 ws.escaped
@@ -369,7 +376,7 @@ fn trace_wave(scene: &Scene, ws: &mut Workspace) -> Result<()> {
             ws.u.extend(ws.hits.iter().map(|h| uv(&mut paths[h.path as usize].rng)));
             fit(&mut ws.ls_dirs, ws.u.len());
             fit(&mut ws.ls_pdf, ws.u.len());
-            env.sample_into(&ws.u, &mut ws.ls_dirs, &mut ws.ls_pdf)?;
+            env.sample_into(which, &ws.u, &mut ws.ls_dirs, &mut ws.ls_pdf)?;
             for (h, (&d, &pl)) in ws.hits.iter().zip(ws.ls_dirs.iter().zip(&ws.ls_pdf)) {
                 if !(pl > 0.0 && pl.is_finite() && d.is_finite()) {
                     continue;

@@ -6,8 +6,8 @@ pub use crate::desc::SceneDesc;
 
 use crate::accel::Geometry;
 use crate::camera::Camera;
-use crate::desc::{MaterialDesc, ObjectDesc};
-use crate::env::{build_environment, EnvSpec, Environment};
+use crate::desc::{CompensationDesc, MaterialDesc, ObjectDesc};
+use crate::env::{build_environment, Compensation, EnvSpec, Environment};
 use crate::material::Material;
 use crate::mesh::{transform_matrix, TriMesh};
 use crate::settings::{self, RenderSettings, Strategy, MAX_DEPTH, MAX_SPP, MAX_TILE};
@@ -144,6 +144,26 @@ impl Scene {
             return Err(ck.err("environment.constant", msg));
         }
 
+        let compensation = match &e.compensation {
+            CompensationDesc::Name(n) if n == "off" => Compensation::Off,
+            CompensationDesc::Name(n) if n == "mean" => Compensation::Mean,
+            CompensationDesc::Level(c) if c.is_finite() && *c >= 0.0 => Compensation::Level(*c),
+            other => {
+                let v = match other {
+                    CompensationDesc::Name(n) => format!("`{n}`"),
+                    CompensationDesc::Level(c) => c.to_string(),
+                };
+                let msg = format!("{v}: must be \"off\", \"mean\" or a luminance level >= 0");
+                return Err(ck.err("environment.compensation", msg));
+            }
+        };
+
+        let sampler = ov.sampler.unwrap_or(e.sampler);
+        if compensation != Compensation::Off && !SamplerKind::TABULAR.contains(&sampler) {
+            let msg = format!("needs a sampler built from the map's pixels, not `{sampler}`");
+            return Err(ck.err("environment.compensation", msg));
+        }
+
         // Only now are files opened: meshes, then the map and the model.
         let mut meshes = Vec::with_capacity(objects.len());
         for (k, (o, (material, scale))) in desc.objects.iter().zip(objects).enumerate() {
@@ -171,13 +191,14 @@ impl Scene {
         let spec = EnvSpec {
             map: e.map.as_deref().map(resolve),
             model: e.model.as_deref().map(resolve),
-            sampler: ov.sampler.unwrap_or(e.sampler),
+            sampler,
             radiance: ov.radiance.unwrap_or(e.radiance),
             constant: e.constant,
             scale: e.scale,
             rotation_deg: e.rotation,
             filter: e.filter,
             scene_path: path.to_path_buf(),
+            compensation,
         };
         let environment = build_environment(&spec)?;
         Ok(Scene::new(camera, &meshes, environment, settings))
@@ -383,6 +404,14 @@ radiance = "constant"
             (
                 format!("{MIN}scale = 1e30\n"),
                 "line 8: environment.scale: 1000000000000000000000000000000: must be in 0..=1e12",
+            ),
+            (
+                format!("{MIN}compensation = \"half\"\n"),
+                "line 8: environment.compensation: `half`: must be \"off\", \"mean\" or a luminance level >= 0",
+            ),
+            (
+                format!("{MIN}compensation = \"mean\"\n"),
+                "line 8: environment.compensation: needs a sampler built from the map's pixels, not `uniform`",
             ),
             (
                 format!("{MIN}\n[[objects]]\nshape = \"quad\"\nscale = 1e30\nmaterial = {{ type = \"diffuse\" }}\n"),

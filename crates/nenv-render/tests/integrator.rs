@@ -338,3 +338,140 @@ fn rotated_map_light_and_bsdf_agree() {
         );
     }
 }
+
+/// MIS compensation: light samples from `max(Y - mean, 0)` leave the dim sky to BSDF sampling.
+/// The compensated MIS render, and a light-only render of the same environment (which must
+/// ignore the compensated distribution), agree with BSDF-only rendering; the compensated
+/// sampler has no density on the dim sky, and a uniform sky falls back to the full one.
+#[test]
+fn compensated_mis_is_unbiased() {
+    use nenv_core::lookup::{Filter, ImageRadiance};
+    use nenv_render::env::{compensated_map, mean_luminance, LightSampling};
+    let map = nenv_core::EnvMap::from_fn(64, 32, |r, c| {
+        let (u, v) = ((c as f32 + 0.5) / 64.0, (r as f32 + 0.5) / 32.0);
+        let b = 0.3 + 40.0 * (-((u - 0.3).powi(2) + (v - 0.3).powi(2)) / 0.01).exp();
+        [b, 0.9 * b, 0.8 * b]
+    })
+    .unwrap();
+    let mean = mean_luminance(&map);
+    assert!(mean > 0.3 && mean < 3.0, "{mean}");
+    let comp = compensated_map(&map, mean).unwrap();
+    let environment = || {
+        Environment::new(
+            tabular(SamplerKind::Pc, &map),
+            Box::new(ImageRadiance::new(map.clone(), Filter::Bilinear)),
+        )
+        .with_compensated(tabular(SamplerKind::Pc, &comp))
+        .with_rotation_deg(40.0)
+    };
+    // The dim sky (the bottom row, turned into the world) has no compensated density.
+    let env = environment();
+    let down = [Vec3::new(0.0, -1.0, 0.0)];
+    let mut pdf = [0.0];
+    let mut scratch = nenv_render::env::EnvScratch::default();
+    env.pdf_into(LightSampling::Compensated, &down, &mut pdf, &mut scratch)
+        .unwrap();
+    assert_eq!(pdf[0], 0.0);
+    env.pdf_into(LightSampling::Full, &down, &mut pdf, &mut scratch)
+        .unwrap();
+    assert!(pdf[0] > 0.0);
+
+    let mean_of = |strategy: Strategy| {
+        let means: Vec<f64> = (0..8)
+            .map(|seed| {
+                let meshes = [sphere(
+                    Vec3::ZERO,
+                    1.0,
+                    3,
+                    Material::Diffuse {
+                        albedo: Vec3::splat(0.8),
+                    },
+                )];
+                let mut st = settings(16, strategy, seed, 0);
+                st.max_depth = 2;
+                let cam = Camera::new(Vec3::new(0.0, 0.0, 4.0), Vec3::ZERO, Vec3::Y, 25.0, 12, 12);
+                let scene = Scene::new(cam, &meshes, environment(), st);
+                render(&scene).unwrap().0.mean().iter().sum::<f64>() / 3.0
+            })
+            .collect();
+        let m = means.iter().sum::<f64>() / 8.0;
+        let var = means.iter().map(|x| (x - m).powi(2)).sum::<f64>() / 7.0;
+        (m, (var / 8.0).sqrt())
+    };
+    let (mb, eb) = mean_of(Strategy::Bsdf);
+    for s in [Strategy::Mis, Strategy::Light] {
+        let (m, e) = mean_of(s);
+        let se = (e * e + eb * eb).sqrt();
+        assert!(
+            (m - mb).abs() < 4.0 * se,
+            "{s:?} {m} +- {e}, bsdf {mb} +- {eb}"
+        );
+    }
+    // A uniform sky has nothing left after compensation.
+    let flat = nenv_core::EnvMap::constant(16, 8, [0.5; 3]).unwrap();
+    assert!((mean_luminance(&flat) - 0.5).abs() < 1e-6);
+    assert!(compensated_map(&flat, mean_luminance(&flat)).is_none());
+}
+
+/// A diffuse floor under a map, one bounce: every pixel is `albedo / pi` times the irradiance,
+/// which a quadrature over the map's pixels gives exactly (nearest-pixel radiance). Each strategy,
+/// and MIS with compensation (where wrong weights would not sum to one), must find it.
+#[test]
+fn every_strategy_finds_the_irradiance_of_a_floor() {
+    use nenv_core::lookup::{Filter, ImageRadiance};
+    use nenv_render::env::{compensated_map, mean_luminance};
+    let (w, h) = (32usize, 16usize);
+    let map = nenv_core::EnvMap::from_fn(w, h, |r, c| {
+        let (u, v) = ((c as f32 + 0.5) / w as f32, (r as f32 + 0.5) / h as f32);
+        let b = 0.2 + 6.0 * (-((u - 0.3).powi(2) + (v - 0.25).powi(2)) / 0.02).exp();
+        [b, b, b]
+    })
+    .unwrap();
+    // Irradiance of an up-facing point: sum over the upper rows of L * integral of cos(theta).
+    let mut e = 0.0f64;
+    let dphi = 2.0 * std::f64::consts::PI / w as f64;
+    for r in 0..h / 2 {
+        let t0 = std::f64::consts::PI * r as f64 / h as f64;
+        let t1 = std::f64::consts::PI * (r + 1) as f64 / h as f64;
+        let band = dphi * 0.5 * (t1.sin().powi(2) - t0.sin().powi(2));
+        for c in 0..w {
+            e += map.get(r, c)[0] as f64 * band;
+        }
+    }
+    let albedo = 0.5f32;
+    let expected = albedo as f64 * e / std::f64::consts::PI;
+    let comp = compensated_map(&map, mean_luminance(&map)).unwrap();
+    for (strategy, compensate) in [
+        (Strategy::Mis, false),
+        (Strategy::Mis, true),
+        (Strategy::Light, true),
+        (Strategy::Bsdf, false),
+    ] {
+        let mut env = Environment::new(
+            tabular(SamplerKind::Pc, &map),
+            Box::new(ImageRadiance::new(map.clone(), Filter::Nearest)),
+        )
+        .with_rotation_deg(70.0);
+        if compensate {
+            env = env.with_compensated(tabular(SamplerKind::Pc, &comp));
+        }
+        let floor = TriMesh::quad(
+            [100.0, 100.0],
+            Material::Diffuse {
+                albedo: Vec3::splat(albedo),
+            },
+        );
+        let cam = Camera::new(Vec3::new(0.0, 1.0, 0.0), Vec3::ZERO, Vec3::Z, 60.0, 32, 32);
+        let mut st = settings(32, strategy, 3, 0);
+        st.max_depth = 1;
+        let (img, _) = render(&Scene::new(cam, &[floor], env, st)).unwrap();
+        let v: Vec<f64> = img.pixels.iter().map(|p| p[0] as f64).collect();
+        let n = v.len() as f64;
+        let m = v.iter().sum::<f64>() / n;
+        let se = (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0) / n).sqrt();
+        assert!(
+            (m - expected).abs() < 4.0 * se + 1e-3 * expected,
+            "{strategy:?} compensated {compensate}: {m} +- {se}, expected {expected}"
+        );
+    }
+}
