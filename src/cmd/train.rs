@@ -1,36 +1,48 @@
-//! `nenv train MAP --config NAME --out DIR [--res WxH]`: one map in, one NEnv model folder out.
+//! `nenv train MAP --config NAME --out DIR [--parts flow|radiance|both]`: one map in, one NEnv
+//! model folder out.
 //!
-//! 1. Runs `nenv prepare` into `DIR/.prepared` (the trainer never decodes HDR files itself).
-//! 2. Runs the PyTorch trainer, `python -m nenv_train`, with the repository's `.venv` Python and
+//! 1. Asks the trainer to validate the arguments (`python -m nenv_train --check`: config name,
+//!    overrides, parts, resolution; the configs live in `train_py/nenv_train/configs.py` only),
+//!    and refuses an existing output folder unless `--force`, before anything is written.
+//! 2. Runs `nenv prepare` at the map's own resolution into a hidden working folder beside DIR (the
+//!    trainer never decodes HDR files itself; it resamples for training as its config says, and
+//!    measures against the map itself).
+//! 3. Runs the PyTorch trainer, `python -m nenv_train`, with the repository's `.venv` Python and
 //!    `PYTHONPATH=<repo>/train_py` (override the interpreter with `--python` or `NENV_PYTHON`).
-//! 3. Checks the exported folder from Rust: loads it with `NeuralModel::load` (manifest, files,
+//!    Right after training it saves the networks to `DIR.checkpoint.pt`, so a failure later
+//!    (export, the check below, an interrupt) loses no training: `--resume DIR.checkpoint.pt`
+//!    exports it again without training.
+//! 4. Checks the exported folder from Rust: loads it with `NeuralModel::load` (manifest, files,
 //!    graph interfaces) and reproduces every golden vector in ONNX Runtime within the tolerance
 //!    the manifest states (`NeuralModel::check_golden`).
-//!
-//! The prepared data is removed afterwards unless `--keep-prepared` is given.
+//! 5. Moves the folder into place (replacing an existing one only with `--force`) and removes the
+//!    working folder and the checkpoint. On any failure nothing but the checkpoint (if training
+//!    had finished) is left behind.
 
+use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::process::{Command, Stdio};
 
 use anyhow::{bail, Context, Result};
 use nenv_core::neural::NeuralModel;
 
 use super::Resolution;
 
-/// The configs of `train_py/nenv_train/configs.py`.
-const CONFIGS: [&str; 4] = ["tiny", "fast", "paper", "xl"];
-
 #[derive(clap::Args)]
 pub struct Args {
     /// An environment map (.hdr or .exr).
     pub map: PathBuf,
-    /// Training configuration: tiny, fast, paper or xl (see docs/training.md).
+    /// Training configuration (see docs/training.md; `tiny`, `fast`, `paper`, `xl`).
     #[arg(long, default_value = "fast")]
     pub config: String,
     /// Model folder to write.
     #[arg(long)]
     pub out: PathBuf,
-    /// Training resolution `WxH` (default: 128x64 for tiny, 256x128 for fast, 1024x512 otherwise).
+    /// What to train: `flow` (sampling), `radiance` (the SIREN) or `both`.
+    #[arg(long, default_value = "both")]
+    pub parts: String,
+    /// Training resolution `WxH` of both networks (default: the config's; metrics are always taken
+    /// against the map at its own resolution).
     #[arg(long)]
     pub res: Option<Resolution>,
     /// Override a trainer setting, `section.key=value` (repeatable; see docs/training.md).
@@ -42,6 +54,13 @@ pub struct Args {
     /// CPU threads for torch (1 is fastest on a busy 2-core machine).
     #[arg(long, default_value_t = 1)]
     pub threads: usize,
+    /// Replace an existing model folder.
+    #[arg(long)]
+    pub force: bool,
+    /// Skip training: measure, export and check the networks saved in this checkpoint (written by
+    /// an earlier `nenv train` of the same map whose export failed).
+    #[arg(long, value_name = "CHECKPOINT")]
+    pub resume: Option<PathBuf>,
     /// Keep the prepared training data in DIR/.prepared.
     #[arg(long)]
     pub keep_prepared: bool,
@@ -51,14 +70,6 @@ pub struct Args {
     /// No progress bars.
     #[arg(long)]
     pub quiet: bool,
-}
-
-fn default_res(config: &str) -> Resolution {
-    match config {
-        "tiny" => Resolution(128, 64),
-        "fast" => Resolution(256, 128),
-        _ => Resolution(1024, 512),
-    }
 }
 
 fn repo_root() -> PathBuf {
@@ -82,41 +93,10 @@ fn python(explicit: Option<&Path>) -> Result<PathBuf> {
     Ok(p)
 }
 
-pub fn run(args: Args) -> Result<()> {
-    if !CONFIGS.contains(&args.config.as_str()) {
-        bail!(
-            "unknown config `{}` (choose one of {})",
-            args.config,
-            CONFIGS.join(", ")
-        );
-    }
-    let py = python(args.python.as_deref())?;
-    let res = args.res.unwrap_or_else(|| default_res(&args.config));
-    let prepared = args.out.join(".prepared");
-    super::prepare::run(super::prepare::Args {
-        map: args.map.clone(),
-        res,
-        out: prepared.clone(),
-        replace_invalid: args.replace_invalid,
-    })?;
-
-    let mut cmd = Command::new(&py);
-    cmd.arg("-m")
-        .arg("nenv_train")
-        .arg("--prepared")
-        .arg(&prepared)
-        .arg("--config")
-        .arg(&args.config)
-        .arg("--out")
-        .arg(&args.out)
-        .arg("--threads")
-        .arg(args.threads.to_string());
-    for s in &args.set {
-        cmd.arg("--set").arg(s);
-    }
-    if args.quiet {
-        cmd.arg("--quiet");
-    }
+/// The trainer's command line: `python -m nenv_train` with `PYTHONPATH` set to `train_py`.
+fn trainer(py: &Path) -> Command {
+    let mut cmd = Command::new(py);
+    cmd.arg("-m").arg("nenv_train");
     let train_py = repo_root().join("train_py");
     let pythonpath = match std::env::var_os("PYTHONPATH") {
         Some(old) if !old.is_empty() => {
@@ -128,26 +108,263 @@ pub fn run(args: Args) -> Result<()> {
         _ => train_py.into_os_string(),
     };
     cmd.env("PYTHONPATH", pythonpath);
-    let status = cmd
-        .status()
+    cmd
+}
+
+/// The arguments that choose what is trained, shared by the check and the run.
+fn training_args(args: &Args, cmd: &mut Command) {
+    cmd.arg("--config").arg(&args.config);
+    cmd.arg("--parts").arg(&args.parts);
+    if let Some(Resolution(w, h)) = args.res {
+        cmd.arg("--res").arg(format!("{w}x{h}"));
+    }
+    for s in &args.set {
+        cmd.arg("--set").arg(s);
+    }
+}
+
+/// The trainer's own one-line message (`error: ...`) from its stderr, without the prefix and
+/// without its hint about `--resume` (this command gives its own).
+fn trainer_message(stderr: &str) -> Option<String> {
+    let line = stderr
+        .split(['\n', '\r'])
+        .rev()
+        .find_map(|l| l.trim().strip_prefix("error: "))?;
+    let line = line.split("; training had finished").next().unwrap_or(line);
+    Some(line.trim().to_string())
+}
+
+/// Validates config, overrides, parts and resolution in the trainer before any work.
+fn check_arguments(py: &Path, args: &Args) -> Result<()> {
+    let mut cmd = trainer(py);
+    cmd.arg("--check");
+    training_args(args, &mut cmd);
+    let out = cmd
+        .stdin(Stdio::null())
+        .output()
         .with_context(|| format!("{}: cannot run the trainer", py.display()))?;
-    if !args.keep_prepared {
-        let _ = std::fs::remove_dir_all(&prepared);
+    if !out.status.success() {
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        match trainer_message(&stderr) {
+            Some(m) => bail!("{m}"),
+            None => bail!(
+                "{}: the trainer's argument check failed ({}): {}",
+                py.display(),
+                out.status,
+                stderr.trim().replace('\n', " ")
+            ),
+        }
     }
-    if !status.success() {
-        bail!(
-            "{}: the trainer failed ({status}); its message is above",
-            args.out.display()
-        );
-    }
-    let report = check_model(&args.out)?;
-    println!("{report}");
     Ok(())
 }
 
+/// Runs a command with its stderr passed through as it comes (progress bars), keeping the last
+/// few kilobytes to find its error message. Returns (success, kept stderr).
+fn run_forwarding_stderr(cmd: &mut Command, what: &Path) -> Result<(bool, String)> {
+    let mut child = cmd
+        .stdin(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .with_context(|| format!("{}: cannot run the trainer", what.display()))?;
+    let mut pipe = child.stderr.take().expect("piped stderr");
+    let mut tail: Vec<u8> = Vec::new();
+    let mut buf = [0u8; 4096];
+    let mut err = std::io::stderr();
+    loop {
+        match pipe.read(&mut buf) {
+            Ok(0) => break,
+            Ok(n) => {
+                let _ = err.write_all(&buf[..n]);
+                let _ = err.flush();
+                tail.extend_from_slice(&buf[..n]);
+                if tail.len() > 16384 {
+                    tail.drain(..tail.len() - 8192);
+                }
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+            Err(_) => break,
+        }
+    }
+    let status = child.wait().context("waiting for the trainer")?;
+    Ok((status.success(), String::from_utf8_lossy(&tail).into_owned()))
+}
+
+/// A working folder that is removed when dropped (on success and on every error path).
+struct WorkDir(PathBuf);
+
+impl Drop for WorkDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+fn sibling(path: &Path, prefix: &str, suffix: &str) -> PathBuf {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "model".into());
+    let parent = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    parent.join(format!("{prefix}{name}{suffix}"))
+}
+
+/// `DIR.checkpoint.pt`, beside the model folder.
+pub fn checkpoint_path(out: &Path) -> PathBuf {
+    sibling(out, "", ".checkpoint.pt")
+}
+
+fn is_nonempty(path: &Path) -> bool {
+    match std::fs::read_dir(path) {
+        Ok(mut d) => d.next().is_some(),
+        Err(_) => path.exists(),
+    }
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let out = args.out.clone();
+    if out.file_name().is_none() {
+        bail!("{}: not a folder name for the model", out.display());
+    }
+    if is_nonempty(&out) && !args.force {
+        bail!("{}: already exists; pass --force to replace it", out.display());
+    }
+    if !args.map.is_file() {
+        bail!("{}: no such file", args.map.display());
+    }
+    let ckpt = checkpoint_path(&out);
+    let resume = args.resume.clone();
+    if let Some(r) = &resume {
+        if !r.is_file() {
+            bail!("{}: no such checkpoint", r.display());
+        }
+    } else if ckpt.exists() {
+        bail!(
+            "{}: a checkpoint of an earlier training of this model is in the way; export it with \
+             `nenv train {} --out {} --resume {}`, or remove it",
+            ckpt.display(),
+            args.map.display(),
+            out.display(),
+            ckpt.display()
+        );
+    }
+    let py = python(args.python.as_deref())?;
+    check_arguments(&py, &args)?;
+
+    let work = WorkDir(sibling(&out, ".", &format!(".nenv-train-{}", std::process::id())));
+    std::fs::create_dir_all(&work.0)
+        .with_context(|| format!("{}: cannot create a working folder", work.0.display()))?;
+    let prepared = work.0.join("prepared");
+    let staged = work.0.join("model");
+    let (w, h) = {
+        let loaded = super::load_map_for_cli(&args.map, args.replace_invalid)?;
+        (loaded.map.width(), loaded.map.height())
+    };
+    super::prepare::run(super::prepare::Args {
+        map: args.map.clone(),
+        res: Resolution(w, h),
+        out: prepared.clone(),
+        replace_invalid: args.replace_invalid,
+    })?;
+
+    let mut cmd = trainer(&py);
+    cmd.arg("--prepared")
+        .arg(&prepared)
+        .arg("--out")
+        .arg(&staged)
+        .arg("--checkpoint")
+        .arg(resume.as_ref().unwrap_or(&ckpt))
+        .arg("--keep-checkpoint")
+        .arg("--threads")
+        .arg(args.threads.to_string());
+    training_args(&args, &mut cmd);
+    if let Some(r) = &resume {
+        cmd.arg("--resume").arg(r);
+    }
+    if args.quiet {
+        cmd.arg("--quiet");
+    }
+    let (ok, stderr) = run_forwarding_stderr(&mut cmd, &py)?;
+    let retry = |what: String| -> anyhow::Error {
+        let kept = resume.as_ref().unwrap_or(&ckpt);
+        if kept.is_file() {
+            anyhow::anyhow!(
+                "{what}; training had finished and the trained networks are kept in {}: retry with \
+                 `nenv train {} --out {} --resume {}`",
+                kept.display(),
+                args.map.display(),
+                out.display(),
+                kept.display()
+            )
+        } else {
+            anyhow::anyhow!("{what}")
+        }
+    };
+    if !ok {
+        let msg = trainer_message(&stderr).unwrap_or_else(|| "the trainer failed".into());
+        return Err(retry(format!("{}: {msg}", out.display())));
+    }
+    let report = check_model(&staged).map_err(|e| retry(format!("{e:#}")))?;
+    if args.keep_prepared {
+        std::fs::rename(&prepared, staged.join(".prepared"))
+            .with_context(|| format!("{}: cannot keep the prepared data", staged.display()))?;
+    }
+    publish(&staged, &out, &work.0)?;
+    if resume.is_none() {
+        let _ = std::fs::remove_file(&ckpt);
+    }
+    drop(work);
+    println!("{}", report.replace(&staged.display().to_string(), &out.display().to_string()));
+    Ok(())
+}
+
+/// Moves the checked folder `staged` to `out`, replacing an existing `out` (the caller has checked
+/// `--force`): the old folder is moved aside first and removed only once the new one is in place.
+fn publish(staged: &Path, out: &Path, work: &Path) -> Result<()> {
+    if let Some(parent) = out.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent)
+            .with_context(|| format!("{}: cannot create", parent.display()))?;
+    }
+    if out.exists() || out.symlink_metadata().is_ok() {
+        let old = work.join("replaced");
+        std::fs::rename(out, &old)
+            .with_context(|| format!("{}: cannot move the old folder aside", out.display()))?;
+        if let Err(e) = std::fs::rename(staged, out) {
+            let _ = std::fs::rename(&old, out);
+            return Err(e).with_context(|| format!("{}: cannot move the model into place", out.display()));
+        }
+    } else {
+        std::fs::rename(staged, out)
+            .with_context(|| format!("{}: cannot move the model into place", out.display()))?;
+    }
+    Ok(())
+}
+
+/// The parts a model folder's manifest lists (`flow`, `radiance`; both when the key is absent).
+fn manifest_parts(dir: &Path) -> Result<Vec<String>> {
+    let path = dir.join("nenv.json");
+    let text = std::fs::read_to_string(&path).with_context(|| path.display().to_string())?;
+    let v: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?;
+    Ok(match v.get("parts").and_then(|p| p.as_array()) {
+        Some(a) => a.iter().filter_map(|p| p.as_str().map(String::from)).collect(),
+        None => vec!["flow".into(), "radiance".into()],
+    })
+}
+
 /// Loads a model folder and reproduces its golden vectors (`NeuralModel::check_golden`, with the
-/// tolerances the trainer wrote); returns a one-line summary.
+/// tolerances the trainer wrote); returns a one-line summary. A model of one part is checked by
+/// the trainer only (its ONNX Runtime parity run), until the loader reads such models.
 pub fn check_model(dir: &Path) -> Result<String> {
+    let parts = manifest_parts(dir)?;
+    if parts.len() < 2 {
+        return Ok(format!(
+            "model {} ({} only): golden values reproduced by the trainer's ONNX Runtime check",
+            dir.display(),
+            parts.join(", ")
+        ));
+    }
     let model = NeuralModel::load(dir)?;
     let manifest_path = dir.join("nenv.json");
     let checks = model.check_golden()?;
@@ -178,12 +395,12 @@ pub fn check_model(dir: &Path) -> Result<String> {
     let wall = |k: &str| m.training[k]["wall_s"].as_f64().unwrap_or(f64::NAN);
     Ok(format!(
         "model {}: {values} golden values reproduced; flow {:.0} s, radiance {:.0} s; \
-         KL(F||I) {:.4}, chi2 {:.4}, PSNR {:.2} dB",
+         KL(F||I) {:.4} (512x256 cells), {:.4} (map's texels), PSNR {:.2} dB",
         dir.display(),
         wall("flow"),
         wall("radiance"),
         metric("kl"),
-        metric("chi2"),
+        metric("kl_native"),
         metric("psnr_db"),
     ))
 }
@@ -213,5 +430,25 @@ mod tests {
         std::fs::write(tmp.path().join("nenv.json"), m.to_string()).unwrap();
         let err = check_model(tmp.path()).unwrap_err().to_string();
         assert!(err.contains("flow_pdf.log_pdf_uv"), "{err}");
+    }
+
+    #[test]
+    fn trainer_messages_lose_their_prefix_and_python_hint() {
+        let s = "flow: 100%|###| 20/20\rsome warning\nerror: export broke; training had finished and \
+                 the trained networks are saved in X: retry with --resume X\n";
+        assert_eq!(trainer_message(s).as_deref(), Some("export broke"));
+        assert_eq!(trainer_message("no message\n"), None);
+    }
+
+    #[test]
+    fn working_names_sit_beside_the_output() {
+        assert_eq!(
+            checkpoint_path(Path::new("models/noon.v2")),
+            PathBuf::from("models/noon.v2.checkpoint.pt")
+        );
+        assert_eq!(
+            sibling(Path::new("m"), ".", ".x"),
+            PathBuf::from("./.m.x")
+        );
     }
 }

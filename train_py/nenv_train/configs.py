@@ -1,12 +1,52 @@
-"""Named training configurations. See docs/training.md for how `fast` was chosen and what each costs."""
+"""Named training configurations, and the one place that defines them.
+
+The Rust front end (`nenv train`) repeats none of this: it passes the name, the overrides and the
+parts through and lets ``python -m nenv_train --check`` validate them before any work starts.
+This module imports no torch, so that check takes milliseconds. docs/training.md records how each
+config was chosen and what it costs.
+"""
 
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass, field, asdict, fields
+from dataclasses import asdict, dataclass, field, fields
 
-from .flow import FlowConfig
-from .siren import SirenConfig
+
+@dataclass
+class FlowConfig:
+    couplings: int = 2
+    hidden: int = 64
+    blocks: int = 2
+    bins: int = 32
+    min_bin_width: float = 1e-3
+    min_bin_height: float = 1e-3
+    min_derivative: float = 1e-3
+    # Conditioner input: "linear" feeds the other coordinate as 2x - 1 (the paper); "fourier"
+    # adds sin/cos(2 pi k x) for k = 1..fourier_features. The conditioners that read u always see
+    # it through functions of period 1 when `circular_u` is set (see flow.py).
+    encoding: str = "linear"
+    fourier_features: int = 0
+    batch_norm: bool = True
+    # The couplings that transform u use a circular spline (u = 0 and u = 1 are the same azimuth):
+    # the density is continuous across the seam. v keeps a bounded spline.
+    circular_u: bool = True
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class SirenConfig:
+    hidden: int = 64
+    layers: int = 3  # hidden sine layers
+    omega_0: float = 30.0
+    space: str = "log"  # "log" or "linear"
+    # The brightest texels (at the map's resolution) whose radiance above a clamp is stored
+    # explicitly beside the SIREN (0: none); see siren.py.
+    bright_texels: int = 0
+
+    def to_dict(self) -> dict:
+        return asdict(self)
 
 
 @dataclass
@@ -18,7 +58,7 @@ class TrainConfig:
     # k / (lr_halvings + 1), where progress is the larger of iterations done / iterations and,
     # with a time budget, seconds spent / time_budget_s.
     lr_halvings: int = 0
-    # Stop after this many seconds even if `iterations` are not done (0: no budget). For searches.
+    # Stop after this many seconds even if `iterations` are not done (0: no budget).
     time_budget_s: float = 0.0
     clip_grad_norm: float = 1.0
     seed: int = 0
@@ -34,9 +74,17 @@ class Config:
     flow_train: TrainConfig
     siren: SirenConfig
     siren_train: TrainConfig
-    resolution: tuple[int, int] = (256, 128)  # default --res of `nenv train`
+    # Resolutions (width, height) the flow and the SIREN are trained at, area-resampled from the
+    # prepared map; None: the prepared map's own resolution. Metrics are always taken against the
+    # prepared map itself.
+    resolution: tuple[int, int] | None = None
+    siren_resolution: tuple[int, int] | None = None
     notes: str = ""
     extra: dict = field(default_factory=dict)
+
+
+SECTIONS = ("flow", "flow_train", "siren", "siren_train")
+PARTS = ("flow", "radiance", "both")
 
 
 def _configs() -> dict[str, Config]:
@@ -45,40 +93,40 @@ def _configs() -> dict[str, Config]:
             name="tiny",
             flow=FlowConfig(couplings=2, hidden=32, blocks=1, bins=16),
             flow_train=TrainConfig(iterations=400, batch=2048, lr=3e-3, lr_halvings=2),
-            siren=SirenConfig(hidden=48, layers=3),
+            siren=SirenConfig(hidden=48, layers=3, bright_texels=16),
             siren_train=TrainConfig(iterations=400, batch=2048, lr=1e-3, lr_halvings=2),
             resolution=(128, 64),
             notes="for tests and the shipped test models; seconds on a CPU",
         ),
         "fast": Config(
             name="fast",
-            # Chosen by measurement (docs/training.md): many small steps of a small flow beat fewer
-            # large ones on this CPU. Time-budgeted so a map takes about 5 minutes however loaded
-            # the machine is; `iterations` caps it on a faster one. The manifest records both.
+            # Chosen by measurement (docs/training.md). Step-budgeted: the same training on any
+            # machine, about 5 minutes on an idle 2-core one; the time budget is a safety stop.
             flow=FlowConfig(couplings=2, hidden=64, blocks=2, bins=64),
-            flow_train=TrainConfig(iterations=20000, batch=1024, lr=2e-3, lr_halvings=3, time_budget_s=200.0),
-            siren=SirenConfig(hidden=96, layers=4),
-            siren_train=TrainConfig(iterations=20000, batch=4096, lr=1e-3, lr_halvings=3, time_budget_s=75.0),
-            resolution=(256, 128),
+            flow_train=TrainConfig(iterations=3000, batch=1024, lr=2e-3, lr_halvings=3, time_budget_s=600.0),
+            siren=SirenConfig(hidden=96, layers=4, bright_texels=256),
+            siren_train=TrainConfig(iterations=1500, batch=4096, lr=1e-3, lr_halvings=3, time_budget_s=240.0),
+            resolution=None,
+            siren_resolution=(512, 256),
             notes="best quality found for about 5 minutes of a 2-core CPU per map (docs/training.md)",
         ),
         "paper": Config(
             name="paper",
             flow=FlowConfig(couplings=2, hidden=256, blocks=2, bins=256),
             flow_train=TrainConfig(iterations=15000, batch=100000, lr=5e-4, lr_halvings=2),
-            siren=SirenConfig(hidden=512, layers=3),
+            siren=SirenConfig(hidden=512, layers=3, bright_texels=256),
             siren_train=TrainConfig(iterations=15000, batch=100000, lr=1e-4, lr_halvings=2),
-            resolution=(1024, 512),
-            notes="the paper's recipe: a GPU recipe (24-32 s per flow step at batch 100k on this CPU, 1 thread)",
+            resolution=None,
+            notes="the paper's recipe, for a GPU (docs/training.md)",
         ),
         "xl": Config(
             name="xl",
             flow=FlowConfig(couplings=4, hidden=512, blocks=4, bins=512),
             flow_train=TrainConfig(iterations=15000, batch=100000, lr=5e-4, lr_halvings=2),
-            siren=SirenConfig(hidden=1024, layers=6),
+            siren=SirenConfig(hidden=1024, layers=6, bright_texels=256),
             siren_train=TrainConfig(iterations=15000, batch=100000, lr=1e-4, lr_halvings=2),
-            resolution=(1024, 512),
-            notes="twice the paper's layers, width and bins; GPU only",
+            resolution=None,
+            notes="twice the paper's layers, width and bins; for a GPU",
         ),
     }
 
@@ -93,25 +141,64 @@ def get_config(name: str) -> Config:
     return copy.deepcopy(cfgs[name])
 
 
+_TRUE = ("true", "1", "yes", "on")
+_FALSE = ("false", "0", "no", "off")
+
+
+def parse_bool(text: str) -> bool:
+    t = text.strip().lower()
+    if t in _TRUE:
+        return True
+    if t in _FALSE:
+        return False
+    raise ValueError(f"{text!r} is not a boolean (use true or false)")
+
+
 def apply_override(cfg: Config, assignment: str) -> None:
-    """Applies ``section.key=value`` (sections: flow, flow_train, siren, siren_train)."""
+    """Applies ``section.key=value`` (sections: flow, flow_train, siren, siren_train); a value that
+    does not parse as the field's type is an error."""
     if "=" not in assignment or "." not in assignment.split("=", 1)[0]:
         raise ValueError(f"override {assignment!r} is not of the form section.key=value")
     lhs, value = assignment.split("=", 1)
     section, key = lhs.split(".", 1)
-    if section not in ("flow", "flow_train", "siren", "siren_train"):
-        raise ValueError(f"override {assignment!r}: unknown section {section!r}")
+    if section not in SECTIONS:
+        raise ValueError(f"override {assignment!r}: unknown section {section!r} (one of {', '.join(SECTIONS)})")
     obj = getattr(cfg, section)
-    types = {f.name: f.type for f in fields(obj)}
-    if key not in types:
-        raise ValueError(f"override {assignment!r}: {section} has no field {key!r}")
+    names = [f.name for f in fields(obj)]
+    if key not in names:
+        raise ValueError(f"override {assignment!r}: {section} has no field {key!r} (fields: {', '.join(names)})")
     cur = getattr(obj, key)
-    if isinstance(cur, bool):
-        val = value.lower() in ("1", "true", "yes")
-    elif isinstance(cur, int):
-        val = int(value)
-    elif isinstance(cur, float):
-        val = float(value)
-    else:
-        val = value
+    try:
+        if isinstance(cur, bool):
+            val = parse_bool(value)
+        elif isinstance(cur, int):
+            val = int(value)
+        elif isinstance(cur, float):
+            val = float(value)
+        else:
+            val = value
+    except ValueError as e:
+        kind = {bool: "boolean", int: "integer", float: "number"}.get(type(cur), type(cur).__name__)
+        raise ValueError(f"override {assignment!r}: {value!r} is not a {kind}") from e
     setattr(obj, key, val)
+
+
+def parse_resolution(text: str) -> tuple[int, int]:
+    try:
+        w, h = text.lower().split("x")
+        w, h = int(w), int(h)
+    except ValueError as e:
+        raise ValueError(f"bad resolution {text!r} (expected WxH, e.g. 256x128)") from e
+    if w < 1 or h < 1:
+        raise ValueError(f"bad resolution {text!r} (width and height must be positive)")
+    return w, h
+
+
+def resolve(name: str, overrides: list[str] = (), res: str | None = None) -> Config:
+    """The named config with the overrides applied and the flow resolution from ``res`` (``WxH``)."""
+    cfg = get_config(name)
+    for s in overrides:
+        apply_override(cfg, s)
+    if res:
+        cfg.resolution = parse_resolution(res)
+    return cfg

@@ -126,3 +126,43 @@ def pixel_centres(width: int, height: int) -> torch.Tensor:
     v = (torch.arange(height, dtype=torch.float64) + 0.5) / height
     vv, uu = torch.meshgrid(v, u, indexing="ij")
     return torch.stack([uu.ravel(), vv.ravel()], dim=1).float()
+
+
+def _overlap(n_in: int, n_out: int) -> np.ndarray:
+    """[n_out, n_in]: the fraction of input cell I that lies in output cell i (columns sum to 1)."""
+    r = n_in / n_out
+    lo = np.arange(n_out)[:, None] * r
+    hi = lo + r
+    i = np.arange(n_in)[None, :]
+    return (np.clip(np.minimum(i + 1, hi) - np.maximum(i, lo), 0.0, None)).astype(np.float64)
+
+
+def row_sines(height: int) -> np.ndarray:
+    """sin(theta) at the centre of each of ``height`` rows (float64 [height])."""
+    return np.sin((np.arange(height) + 0.5) / height * math.pi)
+
+
+def resample_weights(weights: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Area-resamples sampling weights (Y sin(theta) per texel, an extensive quantity): each output
+    texel gets the sum of the input texels' weights in proportion to their overlap, so the total is
+    kept and the result is the exact distribution of the coarser grid."""
+    h, w = weights.shape
+    if (w, h) == (width, height):
+        return np.asarray(weights, np.float64)
+    m = float(np.max(weights)) if weights.size else 0.0
+    scale = m if m > 0 and math.isfinite(m) else 1.0
+    out = _overlap(h, height) @ (np.asarray(weights, np.float64) / scale) @ _overlap(w, width).T
+    return out * scale
+
+
+def resample_rgb(rgb: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Area-resamples linear RGB with solid-angle weights: each output texel is the mean of the input
+    texels it covers, weighted by overlap and sin(theta) (float32 [height, width, 3])."""
+    h, w = rgb.shape[:2]
+    if (w, h) == (width, height):
+        return np.asarray(rgb, np.float32)
+    ah = _overlap(h, height) * row_sines(h)[None, :]
+    aw = _overlap(w, width)
+    num = np.einsum("iI,IJc,jJ->ijc", ah, np.asarray(rgb, np.float64), aw, optimize=True)
+    den = (ah.sum(1)[:, None] * aw.sum(1)[None, :])[..., None]
+    return (num / den).astype(np.float32)

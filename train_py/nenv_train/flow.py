@@ -14,32 +14,14 @@ untrained flow is exactly the identity (uniform density).
 
 from __future__ import annotations
 
+import contextlib
 import math
-from dataclasses import dataclass, asdict
 
 import torch
 from torch import nn
 
 from . import spline
-
-
-@dataclass
-class FlowConfig:
-    couplings: int = 2
-    hidden: int = 64
-    blocks: int = 2
-    bins: int = 32
-    min_bin_width: float = spline.DEFAULT_MIN_BIN_WIDTH
-    min_bin_height: float = spline.DEFAULT_MIN_BIN_HEIGHT
-    min_derivative: float = spline.DEFAULT_MIN_DERIVATIVE
-    # Conditioner input: "linear" feeds the other coordinate as 2x - 1 (the paper); "fourier"
-    # adds sin/cos(2 pi k x) for k = 1..fourier_features, periodic in u.
-    encoding: str = "linear"
-    fourier_features: int = 0
-    batch_norm: bool = True
-
-    def to_dict(self) -> dict:
-        return asdict(self)
+from .configs import FlowConfig
 
 
 class ResidualBlock(nn.Module):
@@ -60,33 +42,43 @@ class ResidualBlock(nn.Module):
 
 
 class Conditioner(nn.Module):
-    """Residual MLP: one conditioning coordinate -> 3K + 1 unconstrained spline parameters."""
+    """Residual MLP: one conditioning coordinate -> the unconstrained parameters of one spline.
 
-    def __init__(self, cfg: FlowConfig):
+    The coordinate enters as ``2x - 1`` (the paper), or, when it is the azimuth u of a flow with
+    ``circular_u``, as ``(cos 2 pi u, sin 2 pi u)``, so that everything computed from it has period
+    1. ``fourier_features = F`` adds ``sin/cos(2 pi k x)``, k = 1..F (for u, k = 2..F, since k = 1 is
+    already there)."""
+
+    def __init__(self, cfg: FlowConfig, periodic: bool, out_circular: bool):
         super().__init__()
-        self.cfg = cfg
-        k = cfg.bins
-        self.n_in = 1 + (2 * cfg.fourier_features if cfg.encoding == "fourier" else 0)
         if cfg.encoding not in ("linear", "fourier"):
             raise ValueError(f"unknown conditioner encoding {cfg.encoding!r}")
-        self.register_buffer(
-            "freqs",
-            2.0 * math.pi * torch.arange(1, cfg.fourier_features + 1, dtype=torch.float32),
-            persistent=False,
-        )
+        self.cfg = cfg
+        self.periodic = periodic
+        k = cfg.bins
+        f = cfg.fourier_features if cfg.encoding == "fourier" else 0
+        ks = list(range(2 if periodic else 1, f + 1))
+        self.n_in = (2 if periodic else 1) + 2 * len(ks)
+        self.register_buffer("freqs", 2.0 * math.pi * torch.tensor(ks, dtype=torch.float32), persistent=False)
         self.inp = nn.Linear(self.n_in, cfg.hidden)
         self.blocks = nn.ModuleList(ResidualBlock(cfg.hidden, cfg.batch_norm) for _ in range(cfg.blocks))
-        self.out = nn.Linear(cfg.hidden, 3 * k + 1)
+        n_out = spline.n_params(k, out_circular)
+        self.out = nn.Linear(cfg.hidden, n_out)
         nn.init.zeros_(self.out.weight)
-        bias = torch.zeros(3 * k + 1)
+        bias = torch.zeros(n_out)
         bias[2 * k :] = spline.identity_derivative_bias(cfg.min_derivative)
         with torch.no_grad():
             self.out.bias.copy_(bias)
 
     def encode(self, c: torch.Tensor) -> torch.Tensor:
-        feats = [2.0 * c.unsqueeze(-1) - 1.0]
-        if self.cfg.encoding == "fourier" and self.cfg.fourier_features > 0:
-            arg = c.unsqueeze(-1) * self.freqs
+        c = c.unsqueeze(-1)
+        if self.periodic:
+            arg = (2.0 * math.pi) * c
+            feats = [torch.cos(arg), torch.sin(arg)]
+        else:
+            feats = [2.0 * c - 1.0]
+        if self.freqs.numel():
+            arg = c * self.freqs
             feats += [torch.sin(arg), torch.cos(arg)]
         return torch.cat(feats, dim=-1) if len(feats) > 1 else feats[0]
 
@@ -100,11 +92,18 @@ class Conditioner(nn.Module):
 
 
 class Coupling(nn.Module):
+    """Replaces coordinate ``transformed`` (0: u, 1: v) by a spline of it whose parameters the
+    conditioner predicts from the other coordinate. With ``circular_u`` the spline of u is circular
+    and the conditioner reads u periodically. ``spline_dtype`` is the spline's arithmetic (float64
+    by default; the training loop switches it to float32, see ``Flow.spline_precision``)."""
+
     def __init__(self, cfg: FlowConfig, transformed: int):
         super().__init__()
         self.cfg = cfg
         self.transformed = transformed
-        self.cond = Conditioner(cfg)
+        self.circular = bool(cfg.circular_u and transformed == 0)
+        self.cond = Conditioner(cfg, periodic=bool(cfg.circular_u and transformed == 1), out_circular=self.circular)
+        self.spline_dtype = torch.float64
 
     def _mins(self):
         c = self.cfg
@@ -122,14 +121,14 @@ class Coupling(nn.Module):
         """Density direction: returns (x', log |det dx'/dx|)."""
         moved, kept = self._split(x)
         rw, rh, rd = self.cond(kept)
-        y, ld = spline.rq_forward(moved, rw, rh, rd, *self._mins())
+        y, ld = spline.rq_forward(moved, rw, rh, rd, *self._mins(), dtype=self.spline_dtype)
         return self._join(y, kept), ld
 
     def inverse(self, y: torch.Tensor):
         """Sampling direction: returns (x, log |det dx/dy|)."""
         moved, kept = self._split(y)
         rw, rh, rd = self.cond(kept)
-        x, ld = spline.rq_inverse(moved, rw, rh, rd, *self._mins())
+        x, ld = spline.rq_inverse(moved, rw, rh, rd, *self._mins(), dtype=self.spline_dtype)
         return self._join(x, kept), ld
 
 
@@ -142,14 +141,30 @@ class Flow(nn.Module):
         # The first coupling (density direction) transforms v given u, the next u given v, and so on.
         self.couplings = nn.ModuleList(Coupling(cfg, transformed=(1 + i) % 2) for i in range(cfg.couplings))
 
-    def log_prob(self, uv: torch.Tensor) -> torch.Tensor:
-        """log p(uv) for uv of shape [N, 2] (clamped to the unit square)."""
+    @contextlib.contextmanager
+    def spline_precision(self, dtype: torch.dtype):
+        """Runs the splines' arithmetic in ``dtype`` inside the block (float64 outside it)."""
+        prev = [c.spline_dtype for c in self.couplings]
+        for c in self.couplings:
+            c.spline_dtype = dtype
+        try:
+            yield self
+        finally:
+            for c, d in zip(self.couplings, prev):
+                c.spline_dtype = d
+
+    def transform(self, uv: torch.Tensor):
+        """Density direction: z = T(uv) and log p(uv), for uv of shape [N, 2] (clamped)."""
         x = torch.clamp(uv, 0.0, 1.0)
         total = torch.zeros_like(x[:, 0])
         for c in self.couplings:
             x, ld = c(x)
             total = total + ld
-        return total
+        return x, total
+
+    def log_prob(self, uv: torch.Tensor) -> torch.Tensor:
+        """log p(uv) for uv of shape [N, 2] (clamped to the unit square)."""
+        return self.transform(uv)[1]
 
     def sample(self, z: torch.Tensor):
         """uv = T^-1(z) and log p(uv) for z of shape [N, 2] in the unit square (clamped)."""
@@ -174,11 +189,13 @@ class FlowSample(nn.Module):
 
 
 class FlowPdf(nn.Module):
-    """Export wrapper: uv [N, 2] -> log_pdf_uv [N]."""
+    """Export wrapper: uv [N, 2] -> (log_pdf_uv [N], z [N, 2]), z = T(uv) the point that
+    ``FlowSample`` maps to uv (the sampler's inverse)."""
 
     def __init__(self, flow: Flow):
         super().__init__()
         self.flow = flow
 
     def forward(self, uv):
-        return self.flow.log_prob(uv)
+        z, lp = self.flow.transform(uv)
+        return lp, z

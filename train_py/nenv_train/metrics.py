@@ -1,44 +1,56 @@
-"""Quality metrics of a trained model against the prepared map, on the training grid.
+"""Quality metrics of a trained model, always against the prepared map at its own resolution.
 
-Flow (paper eq. 7, evaluated on the pixel grid): the flow density is evaluated at every pixel
-centre and both it and the exact distribution are normalised into discrete distributions ``f`` and
-``p`` over pixels. Then
-- ``kl``   = KL(F || I) = sum f log(f / p), with p floored at ``KL_FLOOR`` (pixels with no energy
-  would otherwise make it infinite; real maps have none, since every pixel has some luminance),
-- ``kl_if`` = KL(I || F) = sum p log(p / f), what maximum likelihood minimises (always finite),
-- ``chi2`` = the chi-square distance 0.5 sum (f - p)^2 / (f + p), in [0, 1].
-Radiance: ``psnr_db`` is the PSNR of log(1 + rgb) at pixel centres, with the peak of the map's
-log(1 + rgb) as the signal range (an HDR map in linear RGB is dominated by its brightest pixels);
-``psnr_linear_db`` is the PSNR of linear rgb with the map's maximum as peak, and
-``rel_l1`` the mean absolute error of linear rgb relative to the map's mean.
+Flow (paper eq. 7, on cells). The flow density is evaluated at the centres of a fine grid of points,
+``s x s`` per texel of the map (``s = points_per_texel``: enough for at least 2048 points across),
+and averaged over each cell, so that a cell's value is (up to quadrature error) the flow's
+probability of the cell, not its density at one point. Both the flow's and the map's cell
+probabilities are then normalised into distributions ``f`` and ``p``, and
+- ``kl`` = KL(F || I) = sum f log(f / p), with p floored at ``KL_FLOOR`` (cells with no energy would
+  otherwise make it infinite),
+- ``kl_if`` = KL(I || F) = sum p log(p / f), what maximum likelihood minimises,
+- ``chi2`` = the chi-square distance 0.5 sum (f - p)^2 / (f + p), in [0, 1],
+on ``COARSE_CELLS`` = 512 x 256 cells (width x height; 2 x 2 texels of a 1k map, comparable across
+map resolutions), and the same three with the suffix ``_native`` on the map's own texels.
+``integral`` is the midpoint-rule integral of the flow density over the unit square on the same
+points (1 for an exact flow).
+
+Radiance, at the centres of the map's texels: ``psnr_db`` is the PSNR of log(1 + rgb) with the
+peak of the map's log(1 + rgb) as the signal range; ``psnr_linear_db`` is the PSNR of linear rgb
+with the map's maximum as peak; ``rel_l1`` the mean absolute error of linear rgb relative to the
+map's mean; ``energy_ratio`` the model's total radiant energy (rgb luminance times sin(theta),
+summed) over the map's.
+
+``train_py/tools/eval_model.py`` computes the same numbers from an exported model folder through
+onnxruntime.
 """
 
 from __future__ import annotations
 
 import math
+from typing import Callable
 
 import numpy as np
 import torch
 
-from .data import PixelDistribution, pixel_centres
+from .data import normalized_pixel_probs, pixel_centres, resample_weights, row_sines
 
 KL_FLOOR = 1e-12
+COARSE_CELLS = (512, 256)
+MIN_POINTS_ACROSS = 2048
+MAX_POINTS_PER_TEXEL = 8
 
 
-@torch.no_grad()
-def flow_log_pdf_grid(flow, width: int, height: int, batch: int = 65536) -> np.ndarray:
-    flow.eval()
-    uv = pixel_centres(width, height)
-    out = [flow.log_prob(uv[i : i + batch]) for i in range(0, uv.shape[0], batch)]
-    return torch.cat(out).double().numpy().reshape(height, width)
+def points_per_texel(width: int) -> int:
+    return max(1, min(MAX_POINTS_PER_TEXEL, math.ceil(MIN_POINTS_ACROSS / width)))
 
 
-def flow_metrics(flow, target: PixelDistribution) -> dict:
-    lp = flow_log_pdf_grid(flow, target.width, target.height)
-    lp = lp - lp.max()
-    f = np.exp(lp)
-    f /= f.sum()
-    p = target.probs
+def distribution_metrics(f: np.ndarray, p: np.ndarray) -> dict:
+    """KL(F||I), KL(I||F) and the chi-square distance of two non-negative grids (normalised here)."""
+    f = np.asarray(f, np.float64)
+    p = np.asarray(p, np.float64)
+    fs, ps = f.sum(), p.sum()
+    f = f / fs if fs > 0 else np.full(f.shape, 1.0 / f.size)
+    p = p / ps if ps > 0 else np.full(p.shape, 1.0 / p.size)
     pf = np.maximum(p, KL_FLOOR)
     fpos = f > 0
     kl = float(np.sum(f[fpos] * (np.log(f[fpos]) - np.log(pf[fpos]))))
@@ -47,17 +59,63 @@ def flow_metrics(flow, target: PixelDistribution) -> dict:
     s = f + p
     spos = s > 0
     chi2 = float(0.5 * np.sum((f[spos] - p[spos]) ** 2 / s[spos]))
-    return {"kl": kl, "kl_if": kl_if, "chi2": chi2}
+    return {"kl": max(kl, 0.0), "kl_if": max(kl_if, 0.0), "chi2": chi2}
 
 
-@torch.no_grad()
-def radiance_metrics(siren, rgb: np.ndarray, batch: int = 65536) -> dict:
-    siren.eval()
+def density_on_points(log_pdf: Callable[[np.ndarray], np.ndarray], nx: int, ny: int, batch: int = 65536) -> np.ndarray:
+    """exp(log_pdf) at the centres of an nx x ny grid of the unit square, float64 [ny, nx]."""
+    out = np.empty(nx * ny, np.float64)
+    u = (np.arange(nx, dtype=np.float64) + 0.5) / nx
+    for r0 in range(0, ny, max(1, batch // nx)):
+        r1 = min(ny, r0 + max(1, batch // nx))
+        v = (np.arange(r0, r1, dtype=np.float64) + 0.5) / ny
+        vv, uu = np.meshgrid(v, u, indexing="ij")
+        uv = np.stack([uu.ravel(), vv.ravel()], 1).astype(np.float32)
+        out[r0 * nx : r1 * nx] = np.exp(np.asarray(log_pdf(uv), np.float64))
+    return out.reshape(ny, nx)
+
+
+def _block_mean(a: np.ndarray, s: int) -> np.ndarray:
+    h, w = a.shape
+    return a.reshape(h // s, s, w // s, s).mean(axis=(1, 3))
+
+
+def flow_metrics_from(log_pdf: Callable[[np.ndarray], np.ndarray], weights: np.ndarray) -> dict:
+    """The flow metrics (module notes) for any evaluator of log p(uv) (float32 [N, 2] -> [N])."""
+    h, w = weights.shape
+    s = points_per_texel(w)
+    dens = density_on_points(log_pdf, w * s, h * s)
+    texel = _block_mean(dens, s)  # mean density per texel
+    p = normalized_pixel_probs(weights)
+    native = distribution_metrics(texel, p)
+    cw, ch = min(COARSE_CELLS[0], w), min(COARSE_CELLS[1], h)
+    coarse = distribution_metrics(resample_weights(texel, cw, ch), resample_weights(p, cw, ch))
+    out = dict(coarse)
+    out.update({f"{k}_native": v for k, v in native.items()})
+    out["integral"] = float(dens.mean())
+    out["kl_cells"] = [cw, ch]
+    out["native_cells"] = [w, h]
+    out["points_per_texel"] = s
+    return out
+
+
+def torch_log_pdf(flow) -> Callable[[np.ndarray], np.ndarray]:
+    flow.eval()
+    return lambda uv: flow.log_prob(torch.from_numpy(uv)).double().numpy()
+
+
+def flow_metrics(flow, weights: np.ndarray) -> dict:
+    with torch.no_grad():
+        return flow_metrics_from(torch_log_pdf(flow), weights)
+
+
+def radiance_metrics_from(rgb_fn: Callable[[np.ndarray], np.ndarray], rgb: np.ndarray, batch: int = 65536) -> dict:
+    """The radiance metrics (module notes) for any evaluator of rgb(uv) (float32 [N, 2] -> [N, 3])."""
     h, w = rgb.shape[:2]
-    uv = pixel_centres(w, h)
-    pred = torch.cat([siren(uv[i : i + batch]) for i in range(0, uv.shape[0], batch)]).double().numpy()
+    uv = pixel_centres(w, h).numpy()
+    pred = np.concatenate([np.asarray(rgb_fn(uv[i : i + batch]), np.float64) for i in range(0, len(uv), batch)])
     ref = rgb.reshape(-1, 3).astype(np.float64)
-    lp, lr = np.log1p(pred), np.log1p(ref)
+    lp, lr = np.log1p(np.maximum(pred, 0.0)), np.log1p(ref)
     mse_log = float(np.mean((lp - lr) ** 2))
     peak_log = float(lr.max())
     peak_lin = float(ref.max())
@@ -69,8 +127,18 @@ def radiance_metrics(siren, rgb: np.ndarray, batch: int = 65536) -> dict:
         return float(10.0 * math.log10(peak * peak / max(mse, 1e-30)))
 
     mean = float(ref.mean())
+    sines = np.repeat(row_sines(h), w)
+    lum = lambda a: a @ np.array([0.2126, 0.7152, 0.0722])
+    e_ref = float(np.sum(lum(ref) * sines))
     return {
         "psnr_db": psnr(peak_log, mse_log),
         "psnr_linear_db": psnr(peak_lin, mse_lin),
         "rel_l1": float(np.mean(np.abs(pred - ref)) / mean) if mean > 0 else float(np.mean(np.abs(pred - ref))),
+        "energy_ratio": float(np.sum(lum(pred) * sines) / e_ref) if e_ref > 0 else 1.0,
     }
+
+
+def radiance_metrics(radiance, rgb: np.ndarray) -> dict:
+    radiance.eval()
+    with torch.no_grad():
+        return radiance_metrics_from(lambda uv: radiance(torch.from_numpy(uv)).double().numpy(), rgb)

@@ -1,8 +1,13 @@
-"""Monotone rational-quadratic splines on [0, 1] (Durkan et al. 2019, "Neural Spline Flows").
+"""Rational-quadratic splines on [0, 1] (Durkan et al. 2019, "Neural Spline Flows"), bounded and
+circular.
 
 The spline maps [0, 1] onto [0, 1] through K bins. Bin k spans ``[x_k, x_{k+1}]`` in the input and
 ``[y_k, y_{k+1}]`` in the output, with positive derivatives ``d_k`` at the K + 1 knots, so the map is
 monotone and C1. Its value inside a bin is a ratio of quadratics in the bin coordinate ``theta``.
+
+A circular spline (Rezende et al. 2020, "Normalizing Flows on Tori and Spheres") is the same map
+with ``d_K = d_0``: 0 and 1 are one point of the circle, the map fixes it, and its derivative (the
+density it induces) is continuous across it. It takes K derivative parameters instead of K + 1.
 
 Written for ONNX export as much as for PyTorch:
 - The knots are built with ``cat`` (no in-place edits), and the first and last knots are exactly 0
@@ -11,12 +16,12 @@ Written for ONNX export as much as for PyTorch:
   ``searchsorted``; the result is always a valid index in ``[0, K - 1]``, and the index is clamped
   all the same. An input exactly on a knot lands in the bin on its right (theta = 0), which is
   equivalent since the spline is C1 at knots.
-- In the exported graphs and in evaluation the spline arithmetic runs in float64 (inputs and the
-  conditioner's outputs are cast up, results cast back down): knots are cumulative sums, and in
-  float32 a bin 1e-3 wide near 1 keeps only three or four significant digits of its width, which
-  moved log-derivatives by up to 1e-1 between PyTorch and onnxruntime at x = 1 for steep splines.
-  In float64 the two agree to float32 round-off. Training runs it in float32 (about twice as
-  fast on this CPU); the model is the same function up to that round-off.
+- The arithmetic runs in the ``dtype`` the caller passes (inputs and parameters are cast up,
+  results cast back down). The exported graphs and evaluation use float64: knots are cumulative
+  sums, and in float32 a bin 1e-3 wide near 1 keeps only three or four significant digits of its
+  width, which moved log-derivatives by up to 1e-1 between PyTorch and onnxruntime at x = 1 for
+  steep splines. Training uses float32 (faster; see docs/training.md); the function is the same
+  up to round-off.
 - ``theta``, the discriminant of the inverse and the denominator of its root are clamped, so 0, 1,
   and inputs exactly on a knot give finite values and log-derivatives.
 """
@@ -27,34 +32,15 @@ import math
 
 import torch
 
-# Precision of the spline arithmetic (see the module notes): float64 by default (export, evaluation),
-# float32 inside the training loop (`compute_dtype`).
-_COMPUTE = {"dtype": torch.float64}
-
-
-class compute_dtype:
-    """Context manager: run spline arithmetic in ``dtype`` inside the block."""
-
-    def __init__(self, dtype: torch.dtype):
-        self.dtype = dtype
-
-    def __enter__(self):
-        self.prev = _COMPUTE["dtype"]
-        _COMPUTE["dtype"] = self.dtype
-
-    def __exit__(self, *exc):
-        _COMPUTE["dtype"] = self.prev
-        return False
-
-
-DEFAULT_MIN_BIN_WIDTH = 1e-3
-DEFAULT_MIN_BIN_HEIGHT = 1e-3
-DEFAULT_MIN_DERIVATIVE = 1e-3
-
 
 def identity_derivative_bias(min_derivative: float) -> float:
     """Raw derivative parameter for which ``min_derivative + softplus(raw) == 1``."""
     return math.log(math.expm1(1.0 - min_derivative))
+
+
+def n_params(bins: int, circular: bool) -> int:
+    """Number of unconstrained parameters of one spline: K widths, K heights, K (+1) derivatives."""
+    return 3 * bins + (0 if circular else 1)
 
 
 def _knots(raw: torch.Tensor, min_size: float) -> tuple[torch.Tensor, torch.Tensor]:
@@ -83,17 +69,15 @@ def _gather(t: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     return torch.gather(t, -1, idx).squeeze(-1)
 
 
-def spline_params(
-    raw_w: torch.Tensor,
-    raw_h: torch.Tensor,
-    raw_d: torch.Tensor,
-    min_bin_width: float,
-    min_bin_height: float,
-    min_derivative: float,
-):
-    """Turns unconstrained network outputs (``[N, K]``, ``[N, K]``, ``[N, K + 1]``) into knots."""
+def spline_params(raw_w, raw_h, raw_d, min_bin_width: float, min_bin_height: float, min_derivative: float):
+    """Turns unconstrained network outputs into widths, x knots, heights, y knots and the K + 1
+    knot derivatives. ``raw_w`` and ``raw_h`` are ``[N, K]``; ``raw_d`` is ``[N, K + 1]`` for a
+    bounded spline or ``[N, K]`` for a circular one (whose last derivative repeats the first)."""
+    k = int(raw_w.shape[-1])
     widths, xk = _knots(raw_w, min_bin_width)
     heights, yk = _knots(raw_h, min_bin_height)
+    if int(raw_d.shape[-1]) == k:
+        raw_d = torch.cat([raw_d, raw_d[..., :1]], dim=-1)
     # softplus written out: onnxruntime has no float64 Softplus kernel.
     derivs = min_derivative + torch.relu(raw_d) + torch.log(1.0 + torch.exp(-torch.abs(raw_d)))
     return widths, xk, heights, yk, derivs
@@ -107,14 +91,12 @@ def _log_derivative(s, d0, d1, theta, one_m, den):
     return torch.log(torch.clamp(num, min=_TINY)) - 2.0 * torch.log(torch.clamp(den, min=_TINY))
 
 
-def _bin_params(t, on_y, raw_w, raw_h, raw_d, min_bin_width, min_bin_height, min_derivative):
-    """The spline's bin that holds ``t`` (an x if not ``on_y``, else a y), in the compute dtype:
-    ``t`` clamped to [0, 1], and the bin's x0, width, y0, height, end derivatives and slope."""
-    dt = torch.promote_types(_COMPUTE["dtype"], t.dtype)
+def _bin_params(t, on_y, raw_w, raw_h, raw_d, mins, dtype):
+    """The spline's bin that holds ``t`` (an x if not ``on_y``, else a y), in ``dtype``: ``t``
+    clamped to [0, 1], and the bin's x0, width, y0, height, end derivatives and slope."""
+    dt = torch.promote_types(dtype, t.dtype)
     t, raw_w, raw_h, raw_d = (a.to(dt) for a in (t, raw_w, raw_h, raw_d))
-    widths, xk, heights, yk, derivs = spline_params(
-        raw_w, raw_h, raw_d, min_bin_width, min_bin_height, min_derivative
-    )
+    widths, xk, heights, yk, derivs = spline_params(raw_w, raw_h, raw_d, *mins)
     t = torch.clamp(t, 0.0, 1.0)
     idx = _bin_index(t, yk if on_y else xk)
     w = _gather(widths, idx)
@@ -122,12 +104,12 @@ def _bin_params(t, on_y, raw_w, raw_h, raw_d, min_bin_width, min_bin_height, min
     return t, _gather(xk, idx), w, _gather(yk, idx), h, _gather(derivs, idx), _gather(derivs, idx + 1), h / w
 
 
-def rq_forward(x, raw_w, raw_h, raw_d, min_bin_width, min_bin_height, min_derivative):
-    """y = s(x) and log |dy/dx| for ``x`` of shape ``[N]`` in [0, 1] (clamped)."""
+def rq_forward(x, raw_w, raw_h, raw_d, min_bin_width, min_bin_height, min_derivative, dtype=torch.float64):
+    """y = s(x) and log |dy/dx| for ``x`` of shape ``[N]`` in [0, 1] (clamped); arithmetic in
+    ``dtype`` (or the input's, if wider)."""
     out_dtype = x.dtype
-    x, x0, w, y0, h, d0, d1, s = _bin_params(
-        x, False, raw_w, raw_h, raw_d, min_bin_width, min_bin_height, min_derivative
-    )
+    mins = (min_bin_width, min_bin_height, min_derivative)
+    x, x0, w, y0, h, d0, d1, s = _bin_params(x, False, raw_w, raw_h, raw_d, mins, dtype)
     theta = torch.clamp((x - x0) / w, 0.0, 1.0)
     one_m = 1.0 - theta
     t1m = theta * one_m
@@ -137,12 +119,12 @@ def rq_forward(x, raw_w, raw_h, raw_d, min_bin_width, min_bin_height, min_deriva
     return y.to(out_dtype), _log_derivative(s, d0, d1, theta, one_m, den).to(out_dtype)
 
 
-def rq_inverse(y, raw_w, raw_h, raw_d, min_bin_width, min_bin_height, min_derivative):
-    """x = s^-1(y) and log |dx/dy| for ``y`` of shape ``[N]`` in [0, 1] (clamped)."""
+def rq_inverse(y, raw_w, raw_h, raw_d, min_bin_width, min_bin_height, min_derivative, dtype=torch.float64):
+    """x = s^-1(y) and log |dx/dy| for ``y`` of shape ``[N]`` in [0, 1] (clamped); arithmetic in
+    ``dtype`` (or the input's, if wider)."""
     out_dtype = y.dtype
-    y, x0, w, y0, h, d0, d1, s = _bin_params(
-        y, True, raw_w, raw_h, raw_d, min_bin_width, min_bin_height, min_derivative
-    )
+    mins = (min_bin_width, min_bin_height, min_derivative)
+    y, x0, w, y0, h, d0, d1, s = _bin_params(y, True, raw_w, raw_h, raw_d, mins, dtype)
     dy = y - y0
     dsum = d0 + d1 - 2.0 * s
     a = h * (s - d0) + dy * dsum

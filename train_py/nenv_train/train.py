@@ -19,11 +19,10 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from .configs import TrainConfig
-from .data import PixelDistribution
-from . import spline
-from .flow import Flow, FlowConfig
-from .siren import Siren, SirenConfig
+from .configs import FlowConfig, SirenConfig, TrainConfig
+from .data import PixelDistribution, pixel_centres
+from .flow import Flow
+from .siren import Siren
 
 
 class TrainingError(RuntimeError):
@@ -102,11 +101,11 @@ def train_flow(target: PixelDistribution, cfg: FlowConfig, tc: TrainConfig, prog
     flow.train()
 
     def batch_loss():
-        uv = target.sample(tc.batch, gen)
-        with spline.compute_dtype(torch.float32):
-            return -flow.log_prob(uv).mean()
+        return -flow.log_prob(target.sample(tc.batch, gen)).mean()
 
-    done, wall, skipped, history = _optimize(flow, tc, "flow", "nll", batch_loss, progress, log_every)
+    # Float32 splines while training (faster); float64 again for evaluation and export.
+    with flow.spline_precision(torch.float32):
+        done, wall, skipped, history = _optimize(flow, tc, "flow", "nll", batch_loss, progress, log_every)
     flow.eval()
     _check_finite(flow, "flow")
     final_nll = _eval_nll(flow, target, gen, tc.batch)
@@ -134,8 +133,6 @@ def _eval_nll(flow, target: PixelDistribution, gen, batch: int, total: int = 1 <
 @torch.no_grad()
 def _eval_l1(siren, target_all, w: int, h: int, batch: int = 65536) -> float:
     """Mean L1 (training space) over every pixel centre."""
-    from .data import pixel_centres
-
     uv = pixel_centres(w, h)
     acc = 0.0
     for i in range(0, uv.shape[0], batch):
@@ -144,6 +141,8 @@ def _eval_l1(siren, target_all, w: int, h: int, batch: int = 65536) -> float:
 
 
 def train_siren(rgb: np.ndarray, cfg: SirenConfig, tc: TrainConfig, progress: bool = True, log_every: int = 0):
+    """Fits a SIREN to ``rgb`` (float32 [H, W, 3]; the clamped map when bright texels are kept
+    apart) by L1 in the config's space on uniformly drawn texel centres."""
     torch.manual_seed(tc.seed)
     gen = torch.Generator().manual_seed(tc.seed + 2)
     h, w = rgb.shape[:2]

@@ -2,7 +2,8 @@ import numpy as np
 import torch
 
 from conftest import perturbed_flow
-from nenv_train.flow import Flow, FlowConfig
+from nenv_train.configs import FlowConfig
+from nenv_train.flow import Flow
 
 CFG = FlowConfig(couplings=2, hidden=16, blocks=1, bins=8)
 
@@ -16,11 +17,12 @@ def test_untrained_flow_is_uniform():
 
 
 def test_density_integrates_to_one():
-    for couplings, fourier in ((2, 0), (3, 3)):
-        cfg = FlowConfig(couplings=couplings, hidden=16, blocks=1, bins=8,
+    for couplings, fourier, circular in ((2, 0, True), (2, 0, False), (3, 3, True)):
+        cfg = FlowConfig(couplings=couplings, hidden=16, blocks=1, bins=8, circular_u=circular,
                          encoding="fourier" if fourier else "linear", fourier_features=fourier)
-        flow = perturbed_flow(cfg, scale=0.3 if couplings == 2 else 0.1, seed=couplings)
-        n = 1024
+        # peaks of 16-40 times the mean: steep, and still resolved by 512 x 512 midpoints
+        flow = perturbed_flow(cfg, scale=0.2 if couplings == 2 else 0.1, seed=couplings)
+        n = 512
         c = (torch.arange(n, dtype=torch.float64) + 0.5) / n
         vv, uu = torch.meshgrid(c, c, indexing="ij")
         uv = torch.stack([uu.ravel(), vv.ravel()], 1).float()
@@ -28,7 +30,24 @@ def test_density_integrates_to_one():
             p = torch.exp(flow.log_prob(uv).double())
         integral = float(p.mean())
         assert abs(integral - 1.0) <= 1e-3, integral
-        assert float(p.max()) > 1.5  # really not uniform
+        assert float(p.max()) > 4.0  # really not uniform
+
+
+def test_circular_flow_is_continuous_across_the_seam():
+    """u = 0 and u = 1 are one azimuth: with circular_u the density and the sampler agree there."""
+    v = torch.linspace(0.0, 1.0, 257)
+    for circular in (True, False):
+        flow = perturbed_flow(FlowConfig(couplings=3, hidden=16, blocks=1, bins=8, circular_u=circular), 0.3)
+        with torch.no_grad():
+            at0 = flow.log_prob(torch.stack([torch.zeros_like(v), v], 1))
+            at1 = flow.log_prob(torch.stack([torch.ones_like(v), v], 1))
+            near = flow.log_prob(torch.stack([torch.full_like(v, 1.0 - 1e-4), v], 1))
+        jump = float(torch.max(torch.abs(at0 - at1)))
+        if circular:
+            assert jump < 1e-4, jump
+            assert float(torch.max(torch.abs(near - at0))) < 0.05  # and continuous, not just equal
+        else:
+            assert jump > 1e-2, jump  # the bounded spline has a seam
 
 
 def test_sample_and_pdf_agree_and_invert():
@@ -36,12 +55,21 @@ def test_sample_and_pdf_agree_and_invert():
     z = torch.rand(5000, 2, generator=torch.Generator().manual_seed(3))
     with torch.no_grad():
         uv, lp = flow.sample(z)
-        lq = flow.log_prob(uv)
-        x = uv
-        for c in flow.couplings:
-            x, _ = c(x)
+        x, lq = flow.transform(uv)
     assert torch.max(torch.abs(lp - lq)) < 1e-3
     assert torch.max(torch.abs(x - z)) < 1e-4
+
+
+def test_float32_spline_precision_is_scoped():
+    flow = perturbed_flow(CFG, scale=0.3)
+    uv = torch.rand(2000, 2, generator=torch.Generator().manual_seed(4))
+    with torch.no_grad():
+        ref = flow.log_prob(uv)
+        with flow.spline_precision(torch.float32):
+            assert all(c.spline_dtype == torch.float32 for c in flow.couplings)
+            lo = flow.log_prob(uv)
+    assert all(c.spline_dtype == torch.float64 for c in flow.couplings)
+    assert torch.max(torch.abs(lo - ref)) < 1e-3
 
 
 def test_log_det_matches_autograd_jacobian():

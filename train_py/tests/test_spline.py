@@ -85,3 +85,33 @@ def test_too_large_minimum_bin_size_is_rejected():
     rw, rh, rd = params(1, 8, 1.0)
     with pytest.raises(ValueError):
         spline.rq_forward(torch.rand(1), rw, rh, rd, 0.2, 1e-3, 1e-3)
+
+
+def test_circular_spline_has_equal_end_derivatives_and_round_trips():
+    n, k = 5000, 12
+    g = torch.Generator().manual_seed(2)
+    rw, rh, rd = (2.0 * torch.randn(n, k, generator=g, dtype=torch.float64) for _ in range(3))
+    _, _, _, _, d = spline.spline_params(rw, rh, rd, *MINS)
+    assert d.shape == (n, k + 1) and torch.equal(d[:, 0], d[:, -1])
+    # the derivative at 0 and at 1 of each spline is d_0 = d_K
+    _, l0 = spline.rq_forward(torch.zeros(n, dtype=torch.float64), rw, rh, rd, *MINS)
+    _, l1 = spline.rq_forward(torch.ones(n, dtype=torch.float64), rw, rh, rd, *MINS)
+    assert torch.allclose(l0, l1, atol=1e-9)
+    x = torch.rand(n, dtype=torch.float64, generator=g)
+    y, ld = spline.rq_forward(x, rw, rh, rd, *MINS)
+    x2, ld2 = spline.rq_inverse(y, rw, rh, rd, *MINS)
+    assert torch.max(torch.abs(x2 - x)) <= 1e-10 and torch.max(torch.abs(ld + ld2)) <= 1e-8
+    # a bounded spline with the same widths and heights generally has different end derivatives
+    rd_b = torch.cat([rd, 2.0 * torch.randn(n, 1, generator=g, dtype=torch.float64)], 1)
+    _, b0 = spline.rq_forward(torch.zeros(n, dtype=torch.float64), rw, rh, rd_b, *MINS)
+    _, b1 = spline.rq_forward(torch.ones(n, dtype=torch.float64), rw, rh, rd_b, *MINS)
+    assert torch.mean((torch.abs(b0 - b1) > 1e-3).double()) > 0.9
+
+
+def test_float32_arithmetic_when_asked():
+    rw, rh, rd = params(100, 8, 1.0)
+    x = torch.rand(100)
+    y64, _ = spline.rq_forward(x, rw, rh, rd, *MINS)
+    y32, _ = spline.rq_forward(x, rw, rh, rd, *MINS, dtype=torch.float32)
+    assert y64.dtype == y32.dtype == torch.float32
+    assert torch.max(torch.abs(y64 - y32)) < 1e-5

@@ -12,7 +12,7 @@ The "radiance" is rgb = (0.5 + u, 0.25 + v, 0.1 + u v), all in the model's rotat
 
 Also writes a few deliberately broken ONNX files for validation-error tests.
 
-    .venv/bin/python train_py/tools/make_fixture_model.py tests/fixtures/neural
+    PYTHONPATH=train_py .venv/bin/python train_py/tools/make_fixture_model.py tests/fixtures/neural
 """
 
 import argparse
@@ -22,6 +22,7 @@ import sys
 
 import numpy as np
 import onnx
+from nenv_train.manifest import build_manifest
 from onnx import TensorProto, helper
 
 OPSET = 17
@@ -132,12 +133,27 @@ def flow_sample():
                  "flow_sample")
 
 
+def cdf(x, c, out, p):
+    """out = x (1 + c (x - 1)), the CDF of the linear density p_c."""
+    return [
+        const(p + "one", 1.0),
+        helper.make_node("Sub", [x, p + "one"], [p + "xm1"]),
+        helper.make_node("Mul", [c, p + "xm1"], [p + "cxm1"]),
+        helper.make_node("Add", [p + "one", p + "cxm1"], [p + "f"]),
+        helper.make_node("Mul", [x, p + "f"], [out]),
+    ]
+
+
 def flow_pdf(in_width=2):
     nodes = split_columns("uv", "uv_") + [
         helper.make_node("Identity", ["uv_c0"], ["u"]),
         helper.make_node("Identity", ["uv_c1"], ["v"]),
     ] + joint_log_pdf("u", "v", "log_pdf_uv")
-    return model(nodes, [tensor("uv", ["N", in_width])], [tensor("log_pdf_uv", ["N"])], "flow_pdf")
+    # z = (F_a(u), F_b(u)(v)): the inverse of flow_sample.
+    nodes += cdf("u", "a", "z0", "cdu_") + cdf("v", "b", "z1", "cdv_")
+    nodes += [helper.make_node("Concat", ["z0", "z1"], ["z"], axis=1)]
+    return model(nodes, [tensor("uv", ["N", in_width])], [tensor("log_pdf_uv", ["N"]), tensor("z", ["N", 2])],
+                 "flow_pdf")
 
 
 def radiance():
@@ -161,6 +177,15 @@ def np_log_pdf(uv):
     u, v = uv[:, 0], uv[:, 1]
     b = B0 + B1 * (2 * u - 1)
     return np.log1p(A * (2 * u - 1)) + np.log1p(b * (2 * v - 1))
+
+
+def np_cdf(x, c):
+    return x * (1 + c * (x - 1))
+
+
+def np_invert(uv):
+    u, v = uv[:, 0], uv[:, 1]
+    return np.stack([np_cdf(u, A), np_cdf(v, B0 + B1 * (2 * u - 1))], axis=1)
 
 
 def np_sample(z):
@@ -201,7 +226,7 @@ def main():
     uv = np.array([[0.5, 0.5], [0, 0], [1, 1], [0, 1], [one_m, 0.5], [0.25, one_m], [0.3, 0.7], [0.999, 0.001]],
                   dtype=np.float32)
     s_uv, s_lp = run(os.path.join(mdir, files["flow_sample"]), {"z": z})
-    (p_lp,) = run(os.path.join(mdir, files["flow_pdf"]), {"uv": uv})
+    p_lp, p_z = run(os.path.join(mdir, files["flow_pdf"]), {"uv": uv})
     (rgb,) = run(os.path.join(mdir, files["radiance"]), {"uv": uv})
 
     # The graphs compute what the docstring says.
@@ -209,27 +234,32 @@ def main():
     assert np.allclose(s_uv, ref_uv, atol=2e-6), (s_uv, ref_uv)
     assert np.allclose(s_lp, ref_lp, atol=2e-6), (s_lp, ref_lp)
     assert np.allclose(p_lp, np_log_pdf(uv.astype(np.float64)), atol=2e-6)
+    assert np.allclose(p_z, np_invert(uv.astype(np.float64)), atol=2e-6)
+    assert np.allclose(np_invert(ref_uv), z, atol=1e-9)  # flow_pdf's z inverts flow_sample
     assert np.allclose(rgb, np_radiance(uv.astype(np.float64)), atol=2e-6)
 
-    manifest = {
-        "format": "nenv-model",
-        "format_version": 1,
-        "source": {"path": "analytic", "sha256": "0" * 64, "width": 64, "height": 32},
-        "training_resolution": [64, 32],
-        "u_offset": U_OFFSET,
+    export = {
         "opset": OPSET,
         "files": files,
-        "flow": {"kind": "analytic-linear-warp", "a": A, "b0": B0, "b1": B1},
-        "radiance": {"kind": "analytic", "rgb": "(0.5 + u, 0.25 + v, 0.1 + u v)"},
-        "training": {"flow": {"iterations": 0, "wall_s": 0.0, "final_nll": 0.0},
-                     "radiance": {"iterations": 0, "wall_s": 0.0, "final_l1": 0.0}},
-        "metrics": {"kl": 0.0, "chi2": 0.0, "psnr_db": 0.0},
         "golden": {
             "flow_sample": {"z": z.tolist(), "uv": s_uv.tolist(), "log_pdf_uv": s_lp.tolist()},
-            "flow_pdf": {"uv": uv.tolist(), "log_pdf_uv": p_lp.tolist()},
+            "flow_pdf": {"uv": uv.tolist(), "log_pdf_uv": p_lp.tolist(), "z": p_z.tolist()},
             "radiance": {"uv": uv.tolist(), "rgb": rgb.tolist()},
         },
+        "golden_tolerance": {k: {"abs": 1e-5, "rel": 1e-5} for k in ("log_pdf_uv", "uv", "z", "rgb")},
     }
+    manifest = build_manifest(
+        source={"path": "analytic", "sha256": "0" * 64, "width": 64, "height": 32},
+        training_resolution=[64, 32],
+        u_offset=U_OFFSET,
+        parts=["flow", "radiance"],
+        export=export,
+        flow={"kind": "analytic-linear-warp", "a": A, "b0": B0, "b1": B1},
+        radiance={"kind": "analytic", "rgb": "(0.5 + u, 0.25 + v, 0.1 + u v)"},
+        training={"flow": {"iterations": 0, "wall_s": 0.0, "final_nll": 0.0},
+                  "radiance": {"iterations": 0, "wall_s": 0.0, "final_l1": 0.0}},
+        metrics={"kl": 0.0, "chi2": 0.0, "psnr_db": 0.0},
+    )
     with open(os.path.join(mdir, "nenv.json"), "w") as f:
         json.dump(manifest, f, indent=2)
         f.write("\n")
