@@ -7,8 +7,10 @@
 //! 2. Runs `nenv prepare` at the map's own resolution into a hidden working folder beside DIR (the
 //!    trainer never decodes HDR files itself; it resamples for training as its config says, and
 //!    measures against the map itself).
-//! 3. Runs the PyTorch trainer, `python -m nenv_train`, with the repository's `.venv` Python and
-//!    `PYTHONPATH=<repo>/train_py` (override the interpreter with `--python` or `NENV_PYTHON`).
+//! 3. Runs the PyTorch trainer, `python -m nenv_train`, with the checkout's `.venv` Python and
+//!    `PYTHONPATH=<checkout>/train_py` (override the interpreter with `--python` or `NENV_PYTHON`).
+//!    The checkout is the one `nenv_core::project` finds (the current directory, the executable's
+//!    folder, and their ancestors), not the folder the binary was compiled in.
 //!    Right after training it saves the networks to `DIR.checkpoint.pt`, so a failure later
 //!    (export, the check below, an interrupt) loses no training: `--resume DIR.checkpoint.pt`
 //!    exports it again without training.
@@ -72,18 +74,23 @@ pub struct Args {
     pub quiet: bool,
 }
 
-fn repo_root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+/// The checkout that holds the trainer, found by the project's one rule
+/// (`nenv_core::project`: the current directory, the executable's folder, and their ancestors).
+fn project_root() -> Result<PathBuf> {
+    Ok(nenv_core::project::find(
+        "train_py/nenv_train",
+        "run nenv inside the nenv checkout, or a binary built there (the trainer is its train_py folder)",
+    )?)
 }
 
-fn python(explicit: Option<&Path>) -> Result<PathBuf> {
+fn python(explicit: Option<&Path>, root: &Path) -> Result<PathBuf> {
     if let Some(p) = explicit {
         return Ok(p.to_path_buf());
     }
     if let Some(p) = std::env::var_os("NENV_PYTHON") {
         return Ok(PathBuf::from(p));
     }
-    let p = repo_root().join(".venv/bin/python");
+    let p = root.join(".venv/bin/python");
     if !p.exists() {
         bail!(
             "{}: not found; run `scripts/setup.sh dev` or pass --python",
@@ -94,10 +101,10 @@ fn python(explicit: Option<&Path>) -> Result<PathBuf> {
 }
 
 /// The trainer's command line: `python -m nenv_train` with `PYTHONPATH` set to `train_py`.
-fn trainer(py: &Path) -> Command {
+fn trainer(py: &Path, root: &Path) -> Command {
     let mut cmd = Command::new(py);
     cmd.arg("-m").arg("nenv_train");
-    let train_py = repo_root().join("train_py");
+    let train_py = root.join("train_py");
     let pythonpath = match std::env::var_os("PYTHONPATH") {
         Some(old) if !old.is_empty() => {
             let mut v = train_py.into_os_string();
@@ -135,8 +142,8 @@ fn trainer_message(stderr: &str) -> Option<String> {
 }
 
 /// Validates config, overrides, parts and resolution in the trainer before any work.
-fn check_arguments(py: &Path, args: &Args) -> Result<()> {
-    let mut cmd = trainer(py);
+fn check_arguments(py: &Path, root: &Path, args: &Args) -> Result<()> {
+    let mut cmd = trainer(py, root);
     cmd.arg("--check");
     training_args(args, &mut cmd);
     let out = cmd
@@ -249,8 +256,9 @@ pub fn run(args: Args) -> Result<()> {
             ckpt.display()
         );
     }
-    let py = python(args.python.as_deref())?;
-    check_arguments(&py, &args)?;
+    let root = project_root()?;
+    let py = python(args.python.as_deref(), &root)?;
+    check_arguments(&py, &root, &args)?;
 
     let work = WorkDir(sibling(&out, ".", &format!(".nenv-train-{}", std::process::id())));
     std::fs::create_dir_all(&work.0)
@@ -268,7 +276,7 @@ pub fn run(args: Args) -> Result<()> {
         replace_invalid: args.replace_invalid,
     })?;
 
-    let mut cmd = trainer(&py);
+    let mut cmd = trainer(&py, &root);
     cmd.arg("--prepared")
         .arg(&prepared)
         .arg("--out")
@@ -408,6 +416,10 @@ pub fn check_model(dir: &Path) -> Result<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn repo_root() -> PathBuf {
+        PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+    }
 
     #[test]
     fn shipped_tiny_model_passes_the_check() {

@@ -16,7 +16,7 @@ use nenv_core::lookup::Filter;
 use nenv_core::method::RadianceOptions;
 use nenv_core::neural::NeuralModel;
 use nenv_core::{
-    build_radiance, build_sampler, EnvMap, EnvRadiance, EnvSampler, Inputs, NenvError,
+    build_radiance, build_sampler_with, EnvMap, EnvRadiance, EnvSampler, Inputs, NenvError,
     RadianceKind, SamplerKind, Samples,
 };
 use std::path::PathBuf;
@@ -48,11 +48,12 @@ pub fn build_environment(spec: &EnvSpec) -> Result<Environment> {
         map: OnceLock::new(),
         model: OnceLock::new(),
     };
-    let sampler = build_sampler(spec.sampler, &inputs)?;
     let options = RadianceOptions {
         filter: spec.filter,
         constant: Vec3::from(spec.constant),
+        ..RadianceOptions::default()
     };
+    let sampler = build_sampler_with(spec.sampler, &inputs, &options)?;
     let radiance = build_radiance(spec.radiance, &inputs, &options)?;
     Ok(Environment::new(sampler, radiance)
         .with_scale(spec.scale)
@@ -290,22 +291,30 @@ mod tests {
         fn name(&self) -> &str {
             "pointy"
         }
-        fn sample(&self, u: &[Vec2]) -> nenv_core::Result<Samples> {
-            Ok(Samples {
-                dirs: vec![Vec3::X; u.len()],
-                pdf: vec![1.0; u.len()],
-            })
+        fn sample_into(
+            &self,
+            _u: &[Vec2],
+            dirs: &mut [Vec3],
+            pdf: &mut [f32],
+        ) -> nenv_core::Result<()> {
+            dirs.fill(Vec3::X);
+            pdf.fill(1.0);
+            Ok(())
         }
-        fn pdf(&self, d: &[Vec3]) -> nenv_core::Result<Vec<f32>> {
-            Ok(d.iter()
-                .map(|d| if d.x > 0.99 { 2.0 } else { 0.5 })
-                .collect())
+        fn pdf_into(&self, d: &[Vec3], pdf: &mut [f32]) -> nenv_core::Result<()> {
+            for (d, p) in d.iter().zip(pdf.iter_mut()) {
+                *p = if d.x > 0.99 { 2.0 } else { 0.5 };
+            }
+            Ok(())
         }
     }
     struct XRadiance;
     impl EnvRadiance for XRadiance {
-        fn eval(&self, d: &[Vec3]) -> nenv_core::Result<Vec<Vec3>> {
-            Ok(d.iter().map(|d| Vec3::splat(d.x.max(0.0))).collect())
+        fn eval_into(&self, d: &[Vec3], out: &mut [Vec3]) -> nenv_core::Result<()> {
+            for (d, o) in d.iter().zip(out.iter_mut()) {
+                *o = Vec3::splat(d.x.max(0.0));
+            }
+            Ok(())
         }
     }
 
