@@ -1,4 +1,5 @@
-//! End-to-end test of `nenv train`: prepare, the Python trainer and the Rust check of the folder.
+//! End-to-end tests of `nenv train`: prepare, the Python trainer, the Rust check of the folder, and
+//! what is left on disk when something goes wrong.
 
 use std::path::Path;
 use std::process::{Command, Output};
@@ -10,63 +11,140 @@ fn nenv(args: &[&str]) -> Output {
         .expect("run nenv")
 }
 
-#[test]
-fn train_writes_a_checked_model_folder() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let map = root.join("assets/envmaps/noon_grass_1k.hdr");
-    let tmp = tempfile::tempdir().unwrap();
-    let out = tmp.path().join("model");
-    let o = nenv(&[
-        "train",
-        map.to_str().unwrap(),
-        "--config",
-        "tiny",
+fn map() -> String {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("assets/envmaps/noon_grass_1k.hdr")
+        .to_string_lossy()
+        .into_owned()
+}
+
+/// A quick tiny training: 32x16, 20 steps of each network (`--config tiny` unless `extra` names
+/// another).
+fn quick<'a>(out: &'a str, extra: &[&'a str]) -> Vec<&'a str> {
+    let mut v = vec![];
+    if !extra.contains(&"--config") {
+        v.extend(["--config", "tiny"]);
+    }
+    v.extend([
         "--res",
         "32x16",
         "--out",
-        out.to_str().unwrap(),
+        out,
         "--quiet",
         "--set",
         "flow_train.iterations=20",
         "--set",
         "siren_train.iterations=20",
     ]);
+    v.extend_from_slice(extra);
+    v
+}
+
+fn train(out: &str, extra: &[&str]) -> Output {
+    let m = map();
+    let mut args = vec!["train", m.as_str()];
+    args.extend(quick(out, extra));
+    nenv(&args)
+}
+
+fn names(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    v.sort();
+    v
+}
+
+fn one_line_error(o: &Output) -> String {
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    let last = err.lines().last().unwrap_or("").to_string();
+    assert!(last.starts_with("error: "), "{err}");
+    last
+}
+
+#[test]
+fn train_writes_a_checked_model_folder_and_resumes_from_its_checkpoint() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("model");
+    let o = train(out.to_str().unwrap(), &["--keep-checkpoint"]);
     let stderr = String::from_utf8_lossy(&o.stderr);
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "stdout: {stdout}\nstderr: {stderr}");
     assert!(stdout.contains("golden values reproduced"), "{stdout}");
-    for f in [
-        "nenv.json",
-        "flow_sample.onnx",
-        "flow_pdf.onnx",
-        "radiance.onnx",
-    ] {
-        assert!(out.join(f).is_file(), "{f} missing");
-    }
-    assert!(!out.join(".prepared").exists(), "prepared data left behind");
+    assert_eq!(
+        names(&out),
+        [
+            "flow_pdf.onnx",
+            "flow_sample.onnx",
+            "nenv.json",
+            "radiance.onnx"
+        ]
+    );
+    assert_eq!(names(tmp.path()), ["model", "model.checkpoint.pt"]);
     let m: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("nenv.json")).unwrap()).unwrap();
     assert_eq!(m["training_resolution"], serde_json::json!([32, 16]));
     assert_eq!(m["source"]["width"], 1024);
     assert_eq!(m["training"]["flow"]["iterations"], 20);
+    assert_eq!(m["parts"], serde_json::json!(["flow", "radiance"]));
+    // metrics against the map at its own resolution
+    assert_eq!(m["metrics"]["native_cells"], serde_json::json!([1024, 512]));
+    assert_eq!(m["metrics"]["kl_cells"], serde_json::json!([512, 256]));
+
+    // an existing result is not replaced without --force, and nothing is done
+    let o = train(out.to_str().unwrap(), &[]);
+    assert!(one_line_error(&o).contains("--force"));
+    assert_eq!(names(tmp.path()), ["model", "model.checkpoint.pt"]);
+
+    // the checkpoint exports again without training
+    let out2 = tmp.path().join("again");
+    let ckpt = tmp.path().join("model.checkpoint.pt");
+    let o = train(
+        out2.to_str().unwrap(),
+        &["--resume", ckpt.to_str().unwrap()],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let m2: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out2.join("nenv.json")).unwrap()).unwrap();
+    assert_eq!(m2["training"], m["training"]);
+    assert_eq!(m2["golden"]["flow_pdf"], m["golden"]["flow_pdf"]);
+    assert_eq!(names(tmp.path()), ["again", "model", "model.checkpoint.pt"]);
 }
 
 #[test]
-fn train_rejects_an_unknown_config_in_one_line() {
+fn bad_arguments_fail_in_one_line_before_any_work() {
     let tmp = tempfile::tempdir().unwrap();
-    let o = nenv(&[
-        "train",
-        "whatever.hdr",
-        "--config",
-        "huge",
-        "--out",
-        tmp.path().to_str().unwrap(),
-    ]);
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(1), "{err}");
-    assert_eq!(err.lines().count(), 1, "{err}");
-    assert!(
-        err.starts_with("error: ") && err.contains("unknown config"),
-        "{err}"
+    let out = tmp.path().join("m");
+    let o = train(out.to_str().unwrap(), &["--config", "huge"]);
+    assert!(one_line_error(&o).contains("unknown config"));
+    let o = train(out.to_str().unwrap(), &["--set", "flow.batch_norm=flase"]);
+    assert!(one_line_error(&o).contains("not a boolean"));
+    let o = train(out.to_str().unwrap(), &["--parts", "sky"]);
+    assert!(one_line_error(&o).contains("parts"));
+    let o = train(out.to_str().unwrap(), &["--python", "/nonexistent/python"]);
+    assert!(one_line_error(&o).contains("/nonexistent/python"));
+    // nothing was created: no model folder, no working folder, no prepared data
+    assert!(names(tmp.path()).is_empty(), "{:?}", names(tmp.path()));
+}
+
+#[test]
+fn a_failing_trainer_leaves_nothing_behind() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("m");
+    // 1000 bins of at least 1e-3 do not fit in [0, 1]: the trainer fails when it builds the flow
+    let o = train(out.to_str().unwrap(), &["--set", "flow.bins=1000"]);
+    assert!(one_line_error(&o).contains("too large"));
+    assert!(names(tmp.path()).is_empty(), "{:?}", names(tmp.path()));
+    // an existing folder survives a failed --force
+    std::fs::create_dir(&out).unwrap();
+    std::fs::write(out.join("keep.txt"), "x").unwrap();
+    let o = train(
+        out.to_str().unwrap(),
+        &["--force", "--set", "flow.bins=1000"],
     );
+    one_line_error(&o);
+    assert_eq!(names(tmp.path()), ["m"]);
+    assert_eq!(names(&out), ["keep.txt"]);
 }

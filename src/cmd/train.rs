@@ -63,6 +63,9 @@ pub struct Args {
     /// an earlier `nenv train` of the same map whose export failed).
     #[arg(long, value_name = "CHECKPOINT")]
     pub resume: Option<PathBuf>,
+    /// Keep the checkpoint (DIR.checkpoint.pt) after a successful export, for a later `--resume`.
+    #[arg(long)]
+    pub keep_checkpoint: bool,
     /// Keep the prepared training data in DIR/.prepared.
     #[arg(long)]
     pub keep_prepared: bool,
@@ -170,6 +173,7 @@ fn check_arguments(py: &Path, root: &Path, args: &Args) -> Result<()> {
 fn run_forwarding_stderr(cmd: &mut Command, what: &Path) -> Result<(bool, String)> {
     let mut child = cmd
         .stdin(Stdio::null())
+        .stdout(Stdio::null()) // its JSON summary: the manifest holds the same, and we print ours
         .stderr(Stdio::piped())
         .spawn()
         .with_context(|| format!("{}: cannot run the trainer", what.display()))?;
@@ -193,7 +197,10 @@ fn run_forwarding_stderr(cmd: &mut Command, what: &Path) -> Result<(bool, String
         }
     }
     let status = child.wait().context("waiting for the trainer")?;
-    Ok((status.success(), String::from_utf8_lossy(&tail).into_owned()))
+    Ok((
+        status.success(),
+        String::from_utf8_lossy(&tail).into_owned(),
+    ))
 }
 
 /// A working folder that is removed when dropped (on success and on every error path).
@@ -235,7 +242,10 @@ pub fn run(args: Args) -> Result<()> {
         bail!("{}: not a folder name for the model", out.display());
     }
     if is_nonempty(&out) && !args.force {
-        bail!("{}: already exists; pass --force to replace it", out.display());
+        bail!(
+            "{}: already exists; pass --force to replace it",
+            out.display()
+        );
     }
     if !args.map.is_file() {
         bail!("{}: no such file", args.map.display());
@@ -260,7 +270,11 @@ pub fn run(args: Args) -> Result<()> {
     let py = python(args.python.as_deref(), &root)?;
     check_arguments(&py, &root, &args)?;
 
-    let work = WorkDir(sibling(&out, ".", &format!(".nenv-train-{}", std::process::id())));
+    let work = WorkDir(sibling(
+        &out,
+        ".",
+        &format!(".nenv-train-{}", std::process::id()),
+    ));
     std::fs::create_dir_all(&work.0)
         .with_context(|| format!("{}: cannot create a working folder", work.0.display()))?;
     let prepared = work.0.join("prepared");
@@ -319,11 +333,14 @@ pub fn run(args: Args) -> Result<()> {
             .with_context(|| format!("{}: cannot keep the prepared data", staged.display()))?;
     }
     publish(&staged, &out, &work.0)?;
-    if resume.is_none() {
+    if resume.is_none() && !args.keep_checkpoint {
         let _ = std::fs::remove_file(&ckpt);
     }
     drop(work);
-    println!("{}", report.replace(&staged.display().to_string(), &out.display().to_string()));
+    println!(
+        "{}",
+        report.replace(&staged.display().to_string(), &out.display().to_string())
+    );
     Ok(())
 }
 
@@ -340,7 +357,8 @@ fn publish(staged: &Path, out: &Path, work: &Path) -> Result<()> {
             .with_context(|| format!("{}: cannot move the old folder aside", out.display()))?;
         if let Err(e) = std::fs::rename(staged, out) {
             let _ = std::fs::rename(&old, out);
-            return Err(e).with_context(|| format!("{}: cannot move the model into place", out.display()));
+            return Err(e)
+                .with_context(|| format!("{}: cannot move the model into place", out.display()));
         }
     } else {
         std::fs::rename(staged, out)
@@ -356,7 +374,10 @@ fn manifest_parts(dir: &Path) -> Result<Vec<String>> {
     let v: serde_json::Value =
         serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?;
     Ok(match v.get("parts").and_then(|p| p.as_array()) {
-        Some(a) => a.iter().filter_map(|p| p.as_str().map(String::from)).collect(),
+        Some(a) => a
+            .iter()
+            .filter_map(|p| p.as_str().map(String::from))
+            .collect(),
         None => vec!["flow".into(), "radiance".into()],
     })
 }
@@ -446,7 +467,8 @@ mod tests {
 
     #[test]
     fn trainer_messages_lose_their_prefix_and_python_hint() {
-        let s = "flow: 100%|###| 20/20\rsome warning\nerror: export broke; training had finished and \
+        let s =
+            "flow: 100%|###| 20/20\rsome warning\nerror: export broke; training had finished and \
                  the trained networks are saved in X: retry with --resume X\n";
         assert_eq!(trainer_message(s).as_deref(), Some("export broke"));
         assert_eq!(trainer_message("no message\n"), None);
@@ -458,9 +480,6 @@ mod tests {
             checkpoint_path(Path::new("models/noon.v2")),
             PathBuf::from("models/noon.v2.checkpoint.pt")
         );
-        assert_eq!(
-            sibling(Path::new("m"), ".", ".x"),
-            PathBuf::from("./.m.x")
-        );
+        assert_eq!(sibling(Path::new("m"), ".", ".x"), PathBuf::from("./.m.x"));
     }
 }

@@ -28,12 +28,16 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                     help="override a config field (sections: flow, flow_train, siren, siren_train)")
     ap.add_argument("--threads", type=int, default=1,
-                    help="torch CPU threads (default 1: on a loaded 2-core machine more threads run slower; 0: torch's default)")
-    ap.add_argument("--checkpoint", help="where the trained networks are saved after training (default OUT.checkpoint.pt)")
+                    help="torch CPU threads (default 1: on a loaded 2-core machine more threads run slower; "
+                         "0: torch's default)")
+    ap.add_argument("--checkpoint",
+                    help="where the trained networks are saved after training (default OUT.checkpoint.pt)")
     ap.add_argument("--keep-checkpoint", action="store_true", help="keep the checkpoint after a successful export")
-    ap.add_argument("--resume", metavar="CHECKPOINT", help="skip training: measure and export the networks of a checkpoint")
+    ap.add_argument("--resume", metavar="CHECKPOINT",
+                    help="skip training: measure and export the networks of a checkpoint")
     ap.add_argument("--force", action="store_true", help="replace an existing model folder")
-    ap.add_argument("--check", action="store_true", help="only validate the arguments, print the resolved config as JSON")
+    ap.add_argument("--check", action="store_true",
+                    help="only validate the arguments, print the resolved config as JSON")
     ap.add_argument("--list", action="store_true", help="print the config names as JSON and exit")
     ap.add_argument("--quiet", action="store_true", help="no progress bars")
     return ap

@@ -60,7 +60,7 @@ class ExportError(RuntimeError):
     pass
 
 
-def export_graph(module, example: torch.Tensor, path: Path, input_name: str, output_names: list[str]) -> onnx.ModelProto:
+def export_graph(module, example: torch.Tensor, path: Path, input_name: str, output_names: list[str]):
     module.eval()
     dyn = {input_name: {0: "N"}}
     for o in output_names:
@@ -164,10 +164,10 @@ def golden_values(module, x: torch.Tensor, outputs: list[str]) -> dict:
     ref = run(module)
     spread = [torch.zeros_like(r, dtype=torch.float64) for r in ref]
     for m in _perturbed_copies(module, SLACK_COPIES, SLACK_REL):
-        for s, a, b in zip(spread, run(m), ref):
+        for s, a, b in zip(spread, run(m), ref, strict=False):
             torch.maximum(s, (a.double() - b.double()).abs(), out=s)
     out = {}
-    for name, r, s in zip(outputs, ref, spread):
+    for name, r, s in zip(outputs, ref, spread, strict=False):
         if not torch.all(torch.isfinite(r)):
             raise ExportError(f"PyTorch output {name} is not finite on the golden inputs")
         out[name] = r.numpy().tolist()
@@ -255,7 +255,7 @@ def check_parity(folder: Path, golden: dict, files: dict | None = None) -> dict:
         g = golden[key]
         path = folder / name
         got = _ort_session(path).run(outs, {inp: np.asarray(g[inp], np.float32)})
-        for out, arr in zip(outs, got):
+        for out, arr in zip(outs, got, strict=False):
             want = np.asarray(g[out], np.float64)
             if arr.shape != want.shape:
                 raise ExportError(f"{path}: {out} has shape {arr.shape}, expected {want.shape}")

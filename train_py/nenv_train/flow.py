@@ -150,7 +150,7 @@ class Flow(nn.Module):
         try:
             yield self
         finally:
-            for c, d in zip(self.couplings, prev):
+            for c, d in zip(self.couplings, prev, strict=False):
                 c.spline_dtype = d
 
     def transform(self, uv: torch.Tensor):

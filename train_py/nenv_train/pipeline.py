@@ -95,7 +95,8 @@ def load_checkpoint(path: Path, meta: dict):
         raise ValueError(f"{path}: not a nenv_train checkpoint")
     want = ck["prepared"].get("source_sha256")
     if want and meta.get("source_sha256") and want != meta["source_sha256"]:
-        raise ValueError(f"{path}: trained on another map (sha256 {want[:12]}..., this map {meta['source_sha256'][:12]}...)")
+        raise ValueError(f"{path}: trained on another map (sha256 {want[:12]}..., "
+                         f"this map {meta['source_sha256'][:12]}...)")
     cfg = _config_from_dict(ck["config"])
     flow = radiance = None
     if ck["flow"] is not None:

@@ -47,7 +47,8 @@ def _step(model, opt, loss, tc: TrainConfig) -> bool:
     if not torch.isfinite(loss):
         return False
     loss.backward()
-    norm = torch.nn.utils.clip_grad_norm_(model.parameters(), tc.clip_grad_norm if tc.clip_grad_norm > 0 else float("inf"))
+    clip = tc.clip_grad_norm if tc.clip_grad_norm > 0 else float("inf")
+    norm = torch.nn.utils.clip_grad_norm_(model.parameters(), clip)
     if not torch.isfinite(norm):
         opt.zero_grad(set_to_none=True)
         return False
@@ -65,12 +66,13 @@ def _optimize(model, tc: TrainConfig, desc: str, metric: str, batch_loss, progre
     """The training loop both networks share: Adam with the learning-rate schedule, clipped steps,
     non-finite steps skipped and counted, an EMA of the loss on the progress bar, an optional
     history. ``batch_loss()`` draws one batch and returns its loss. Returns (iterations, wall
-    seconds, skipped steps, history)."""
+    seconds, CPU seconds of this process, skipped steps, history)."""
     opt = torch.optim.Adam(model.parameters(), lr=tc.lr)
     skipped = 0
     ema = None
     history = []
     t0 = time.perf_counter()
+    c0 = time.process_time()
     bar = tqdm(range(tc.iterations), desc=desc, disable=not progress, dynamic_ncols=True)
     done = 0
     for it in bar:
@@ -91,7 +93,7 @@ def _optimize(model, tc: TrainConfig, desc: str, metric: str, batch_loss, progre
             bar.set_postfix({metric: f"{ema:.4f}", "lr": f"{lr:.1e}"})
         if log_every and (it + 1) % log_every == 0:
             history.append({"iteration": it + 1, "wall_s": time.perf_counter() - t0, metric: ema})
-    return done, time.perf_counter() - t0, skipped, history
+    return done, time.perf_counter() - t0, time.process_time() - c0, skipped, history
 
 
 def train_flow(target: PixelDistribution, cfg: FlowConfig, tc: TrainConfig, progress: bool = True, log_every: int = 0):
@@ -105,13 +107,14 @@ def train_flow(target: PixelDistribution, cfg: FlowConfig, tc: TrainConfig, prog
 
     # Float32 splines while training (faster); float64 again for evaluation and export.
     with flow.spline_precision(torch.float32):
-        done, wall, skipped, history = _optimize(flow, tc, "flow", "nll", batch_loss, progress, log_every)
+        done, wall, cpu, skipped, history = _optimize(flow, tc, "flow", "nll", batch_loss, progress, log_every)
     flow.eval()
     _check_finite(flow, "flow")
     final_nll = _eval_nll(flow, target, gen, tc.batch)
     return flow, {
         "iterations": done,
         "wall_s": wall,
+        "cpu_s": cpu,
         "final_nll": final_nll,
         "skipped_steps": skipped,
         "history": history,
@@ -157,12 +160,13 @@ def train_siren(rgb: np.ndarray, cfg: SirenConfig, tc: TrainConfig, progress: bo
         uv = torch.stack([(col.float() + 0.5) / w, (row.float() + 0.5) / h], dim=1)
         return (siren.raw(uv) - target_all[idx]).abs().mean()
 
-    done, wall, skipped, history = _optimize(siren, tc, "radiance", "l1", batch_loss, progress, log_every)
+    done, wall, cpu, skipped, history = _optimize(siren, tc, "radiance", "l1", batch_loss, progress, log_every)
     siren.eval()
     _check_finite(siren, "radiance")
     return siren, {
         "iterations": done,
         "wall_s": wall,
+        "cpu_s": cpu,
         "final_l1": _eval_l1(siren, target_all, w, h),
         "l1_space": cfg.space,
         "skipped_steps": skipped,

@@ -5,8 +5,8 @@ import onnx
 import onnxruntime as ort
 import pytest
 import torch
-
 from conftest import perturbed_flow
+
 from nenv_train import export as ex
 from nenv_train.configs import FlowConfig, SirenConfig
 from nenv_train.export import FILES, ExportError, check_parity, export_graphs, golden_values, within_tolerance
@@ -40,7 +40,7 @@ def _session(path):
 
 def test_graphs_are_valid_default_domain_float32(exported):
     out, *_ = exported
-    for key, name in FILES.items():
+    for _key, name in FILES.items():
         m = onnx.load(str(out / name))
         onnx.checker.check_model(m, full_check=True)
         assert {i.domain for i in m.opset_import} <= {"", "ai.onnx"}
@@ -141,7 +141,7 @@ def test_steep_flow_exports_within_the_slack_and_not_the_fixed_tolerance(tmp_pat
         inp, outs = ex.INTERFACE[key]
         g = golden_values(module, x, outs)
         got = _session(tmp_path / FILES[key]).run(outs, {inp: x.numpy()})
-        for name, arr in zip(outs, got):
+        for name, arr in zip(outs, got, strict=False):
             assert np.all(within_tolerance(arr, g[name], g[name + "_slack"], name)), (key, name)
         lp = g["log_pdf_uv"]
         arr = got[outs.index("log_pdf_uv")]

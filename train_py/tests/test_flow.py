@@ -1,7 +1,7 @@
 import numpy as np
 import torch
-
 from conftest import perturbed_flow
+
 from nenv_train.configs import FlowConfig
 from nenv_train.flow import Flow
 

@@ -7,14 +7,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-
 from conftest import blob_map, write_prepared
+
 from nenv_train import pipeline
 from nenv_train.configs import FlowConfig, SirenConfig, TrainConfig, apply_override, get_config, resolve
 from nenv_train.data import PixelDistribution, PreparedError, load_prepared, resample_rgb, resample_weights
 from nenv_train.flow import Flow
 from nenv_train.metrics import distribution_metrics, flow_metrics, radiance_metrics
-from nenv_train.siren import Radiance, Siren, split_bright_texels
+from nenv_train.siren import Radiance, split_bright_texels
 from nenv_train.train import train_flow, train_siren
 
 TINY_FLOW = FlowConfig(couplings=2, hidden=32, blocks=1, bins=16)
@@ -213,6 +213,13 @@ def test_cli_writes_a_model_folder(tmp_path):
     for f in m["files"].values():
         assert (out / f).is_file()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["model", "prep"]  # no checkpoint, no debris
+    # the metrics are reproduced from the exported graphs by tools/eval_model.py
+    sys.path.insert(0, str(ROOT / "tools"))
+    from eval_model import evaluate
+
+    again = evaluate(out, prep)
+    for k in ("kl", "kl_native", "chi2", "integral", "psnr_db", "energy_ratio"):
+        assert again[k] == pytest.approx(m["metrics"][k], abs=1e-4), k
     # an existing result is replaced only with --force
     r = _cli("--prepared", str(prep), "--out", str(out), *QUICK)
     assert r.returncode == 1 and "--force" in r.stderr and r.stderr.count("\n") == 1

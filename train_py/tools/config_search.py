@@ -20,6 +20,7 @@ import torch
 from nenv_train.configs import apply_override, get_config
 from nenv_train.data import PixelDistribution, load_prepared
 from nenv_train.metrics import flow_metrics, radiance_metrics
+from nenv_train.siren import Radiance
 from nenv_train.train import train_flow, train_siren
 
 FLOW_VARIANTS = {
@@ -74,16 +75,16 @@ def main():
         t0 = time.perf_counter()
         if args.part == "flow":
             model, stats = train_flow(target, cfg.flow, cfg.flow_train, progress=False)
-            metrics = flow_metrics(model, target)
+            metrics = flow_metrics(model, prep.weights)
         else:
             model, stats = train_siren(prep.rgb, cfg.siren, cfg.siren_train, progress=False)
-            metrics = radiance_metrics(model, prep.rgb)
+            metrics = radiance_metrics(Radiance(model), prep.rgb)
         row = {
             "part": args.part, "variant": name, "map": os.path.basename(os.path.normpath(args.prepared)),
             "overrides": overrides[:-2], "iterations": stats["iterations"], "train_s": round(stats["wall_s"], 1),
             "total_s": round(time.perf_counter() - t0, 1),
             "lr": (cfg.flow_train if args.part == "flow" else cfg.siren_train).lr,
-            **{k: (round(v, 5) if isinstance(v, float) else v) for k, v in metrics.items()},
+            **{k: (round(v, 5) if isinstance(v, float) else v) for k, v in metrics.items() if not isinstance(v, list)},
         }
         if args.part == "flow":
             row["final_nll"] = round(stats["final_nll"], 5)

@@ -22,8 +22,9 @@ import sys
 
 import numpy as np
 import onnx
-from nenv_train.manifest import build_manifest
 from onnx import TensorProto, helper
+
+from nenv_train.manifest import build_manifest
 
 OPSET = 17
 IR_VERSION = 8

@@ -96,7 +96,10 @@ impl Graph {
             |kind: &str, have: &[ort::value::Outlet], want: &[(&str, Option<i64>)]| -> Result<()> {
                 let names: Vec<&str> = have.iter().map(|o| o.name()).collect();
                 let wanted: Vec<&str> = want.iter().map(|w| w.0).collect();
-                if names.len() != want.len() || !wanted.iter().all(|w| names.contains(w)) {
+                // Inputs must match exactly (each one is fed); a graph may compute more outputs
+                // than are used (flow_pdf.onnx also returns `z`, the sampler's inverse).
+                let count_ok = kind == "output" || names.len() == want.len();
+                if !count_ok || !wanted.iter().all(|w| names.contains(w)) {
                     return Err(bad(format!(
                         "{kind}s are {names:?}, expected {wanted:?} (is this the right file?)"
                     )));
