@@ -73,7 +73,8 @@ fn info_describes_a_model_folder() {
     let json: serde_json::Value =
         serde_json::from_str(&ok(&nenv(&["info", &fixture(), "--json"]))).unwrap();
     assert_eq!(json["u_offset"], 0.25);
-    assert_eq!(json["golden"].as_array().unwrap().len(), 4);
+    // flow_sample uv and log_pdf_uv, flow_pdf log_pdf_uv and z, radiance rgb.
+    assert_eq!(json["golden"].as_array().unwrap().len(), 5);
     assert!(json["files"]["radiance"]["bytes"].as_u64().unwrap() > 0);
 }
 

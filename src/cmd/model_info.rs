@@ -41,7 +41,7 @@ pub fn run(dir: &Path, json: bool, engine: Engine) -> Result<()> {
     let engines = model.engines();
     // ONNX Runtime is loaded only when a graph runs on it.
     let lib = engines
-        .contains(&Engine::Ort)
+        .contains(&Some(Engine::Ort))
         .then(|| OrtRuntime::global().map(|r| r.library().clone()))
         .transpose()?;
     let failed = || -> Result<()> {
@@ -141,9 +141,21 @@ pub fn run(dir: &Path, json: bool, engine: Engine) -> Result<()> {
             }
         );
     }
+    let name = |e: Option<Engine>| e.map_or("- (not in this model)".to_string(), |e| e.to_string());
     println!(
         "  engines: flow_sample {}, flow_pdf {}, radiance {}",
-        engines[0], engines[1], engines[2]
+        name(engines[0]),
+        name(engines[1]),
+        name(engines[2])
+    );
+    println!(
+        "  parts: {}",
+        model
+            .parts()
+            .iter()
+            .map(|p| format!("{p:?}").to_lowercase())
+            .collect::<Vec<_>>()
+            .join(", ")
     );
     match &lib {
         Some(lib) => println!(

@@ -4,14 +4,11 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 torch.set_num_threads(1)
 
@@ -61,7 +58,7 @@ def perturbed_flow(cfg, scale: float = 0.3, seed: int = 0):
     torch.manual_seed(seed)
     flow = Flow(cfg)
     with torch.no_grad():
-        for name, p in flow.named_parameters():
+        for _name, p in flow.named_parameters():
             p.add_(scale * torch.randn_like(p))
         for m in flow.modules():
             if isinstance(m, torch.nn.BatchNorm1d):

@@ -69,7 +69,7 @@ fn all_models() -> &'static [Arc<NeuralModel>] {
         for d in shipped_dirs() {
             for e in [Engine::Ort, Engine::Native] {
                 let m = load_on(&d, e).unwrap_or_else(|err| panic!("{e}: {err}"));
-                assert_eq!(m.engines(), [e; 3], "{}", d.display());
+                assert_eq!(m.engines(), [Some(e); 3], "{}", d.display());
                 v.push(Arc::new(m));
             }
         }
@@ -79,7 +79,7 @@ fn all_models() -> &'static [Arc<NeuralModel>] {
 
 /// A model's folder and engine, for messages.
 fn name(m: &NeuralModel) -> String {
-    format!("{} ({})", m.dir().display(), m.engines()[0])
+    format!("{} ({:?})", m.dir().display(), m.engines()[0])
 }
 
 /// The fixture's density on the model's unit square, from the constants in its manifest.
@@ -104,11 +104,24 @@ fn golden_vectors_reproduce() {
         let name = name(m);
         let checks = m.check_golden().unwrap();
         assert_eq!(&checks[..], m.golden(), "{name}: the checks run at load");
-        assert_eq!(
-            checks.len(),
-            4,
-            "{name}: golden vectors for all three graphs"
-        );
+        let outputs: Vec<&str> = checks.iter().map(|c| c.output.as_str()).collect();
+        for want in [
+            "flow_sample.uv",
+            "flow_sample.log_pdf_uv",
+            "flow_pdf.log_pdf_uv",
+            "radiance.rgb",
+        ] {
+            assert!(outputs.contains(&want), "{name}: no {want} in {outputs:?}");
+        }
+        // The flow's inverse is checked where the model stores it.
+        if m.manifest()
+            .golden
+            .flow_pdf
+            .as_ref()
+            .is_some_and(|g| g.z.is_some())
+        {
+            assert!(outputs.contains(&"flow_pdf.z"), "{name}: {outputs:?}");
+        }
         for c in &checks {
             assert!(c.values > 0 && c.passes(), "{name}: {c:?}");
             // Whatever the manifest allows: positions to 1e-5, and densities to 1e-5 relative
@@ -273,63 +286,36 @@ fn stratified(n: usize) -> Vec<Vec2> {
     u
 }
 
+/// The contract every sampler's tests check (`stats::check_sampler`: integral, valid samples on
+/// the edges and for wild points, sample density == pdf, no density without a direction, the
+/// inversion round trip, chi-square), on every model and engine.
 #[test]
-fn sample_pdf_equals_pdf_at_the_sample() {
-    let one_m = 1.0 - f32::EPSILON / 2.0;
-    for m in all_models() {
-        let s = NeuralSampler::new(m.clone());
-        let mut u = stratified(64);
-        u.extend([
-            Vec2::ZERO,
-            Vec2::ONE,
-            Vec2::new(0.0, 1.0),
-            Vec2::new(1.0, 0.0),
-            Vec2::splat(one_m),
-            Vec2::new(0.5, 1e-7),
-        ]);
-        let out = s.sample(&u).unwrap();
-        let pdf = s.pdf(&out.dirs).unwrap();
-        for i in 0..u.len() {
-            let (a, b) = (out.pdf[i], pdf[i]);
-            assert!(
-                a.is_finite() && a > 0.0,
-                "{}: sample pdf {a} at {}",
-                name(m),
-                u[i]
-            );
-            assert!((out.dirs[i].length() - 1.0).abs() < 1e-5);
-            assert!(
-                (a - b).abs() <= 1e-4 * b,
-                "{}: u {} dir {}: {a} vs {b}",
-                name(m),
-                u[i],
-                out.dirs[i]
-            );
-        }
-    }
-}
-
-#[test]
-fn chi_square_of_samples_against_the_pdf() {
+fn the_sampler_contract_holds_on_every_model_and_engine() {
     let models = all_models();
     for m in models {
         let s = NeuralSampler::new(m.clone());
-        let cfg = stats::Chi2Config {
+        let cfg = stats::CheckConfig {
             cols: 32,
             rows: 16,
-            samples: 100_000,
-            seed: 5,
             // The expected counts of the cells at the sun need a fine rule.
             quad: stats::Quadrature { sub: 8, order: 3 },
+            // This guards the grid rule, not the model: its integral is held to 1e-3 by the
+            // adaptive rule of `pdf_integrates_to_one_over_the_sphere`. At the sun of the shipped
+            // model the 32x16 grid (8x8 sub-cells, order 3) reads about 1.003.
+            integral_tol: 1e-2,
+            chi2_samples: 100_000,
+            seed: 5,
+            tests: models.len(),
+            // Two graphs in float32: the sample's density and pdf's agree to rounding, not bit
+            // for bit.
+            pdf_rel_tol: 1e-4,
+            // z -> uv -> direction -> uv -> z in float32 through a steep flow.
+            invert_tol: 2e-5,
             ..Default::default()
         };
-        let r = stats::chi2_test(&s, &cfg).unwrap();
+        let r = stats::check_sampler(&s, &cfg).unwrap();
         eprintln!("{}: {r}", name(m));
-        assert!(r.passes(0.01, models.len()), "{}: {r}", name(m));
-        // This guards the grid rule behind the expected counts, not the model: the model's own
-        // integral is held to 1e-3 by the adaptive rule of `pdf_integrates_to_one_over_the_sphere`.
-        // At the sun of the shipped model the 32x16 grid (8x8 sub-cells, order 3) reads 1.0031.
-        assert!((r.pdf_integral - 1.0).abs() < 1e-2, "{}: {r}", name(m));
+        assert!(r.passed(), "{}: {r}", name(m));
     }
 }
 
@@ -389,8 +375,9 @@ fn extremes_of(m: Arc<NeuralModel>) {
     // Empty batches are fine.
     assert!(s.sample(&[]).unwrap().dirs.is_empty());
     assert!(s.pdf(&[]).unwrap().is_empty());
-    // Native models invert (the round trip is its own test); ONNX Runtime needs a `z` output.
-    if m.engines()[1] == Engine::Native {
+    // Models invert where flow_pdf gives z (the round trip is its own test).
+    assert_eq!(s.is_invertible(), m.has_inverse());
+    if m.has_inverse() {
         assert!(s.is_invertible());
         let back = s
             .invert(&[Vec3::ZERO, Vec3::NAN, Vec3::Y, -Vec3::Y])
@@ -751,35 +738,47 @@ fn the_engines_agree_everywhere_not_only_at_the_golden_points() {
             load_on(&d, Engine::Native).unwrap(),
         );
         let m = o.manifest();
-        // Each engine is within the manifest's tolerance of PyTorch, so within twice that of
-        // the other.
-        let close = |what: &str, a: f32, b: f32| {
+        // Each engine is within the manifest's tolerance of PyTorch at the golden points, so
+        // within twice that of the other there. Elsewhere a steep flow is ill-conditioned in
+        // float32 (what the golden slack measures): a few points may differ by more, but never
+        // by more than `worst` (1e-3 in log-density is 0.1% of the density).
+        let mut over = 0usize;
+        let mut checked = 0usize;
+        let mut close = |what: &str, a: f32, b: f32, worst: f64| {
             let t = m.tolerance(what);
             let lim = 2.0 * (t.abs + t.rel * b.abs() as f64);
+            let diff = (a - b).abs() as f64;
             assert!(
-                a.is_finite() && ((a - b).abs() as f64) <= lim,
+                a.is_finite() && diff <= worst.max(lim),
                 "{}: {what} {a} vs {b}",
                 d.display()
             );
+            checked += 1;
+            over += usize::from(diff > lim);
         };
         let x = many_points();
         let (uo, lo) = o.flow_sample(&x).unwrap();
         let (un, ln) = n.flow_sample(&x).unwrap();
         for i in 0..x.len() {
-            close("uv", un[i][0], uo[i][0]);
-            close("uv", un[i][1], uo[i][1]);
-            close("log_pdf_uv", ln[i], lo[i]);
+            close("uv", un[i][0], uo[i][0], 1e-5);
+            close("uv", un[i][1], uo[i][1], 1e-5);
+            close("log_pdf_uv", ln[i], lo[i], 1e-3);
         }
         let (po, pn) = (o.flow_pdf(&x).unwrap(), n.flow_pdf(&x).unwrap());
         for i in 0..x.len() {
-            close("log_pdf_uv", pn[i], po[i]);
+            close("log_pdf_uv", pn[i], po[i], 1e-3);
         }
         let (ro, rn) = (o.radiance(&x).unwrap(), n.radiance(&x).unwrap());
         for i in 0..x.len() {
             for c in 0..3 {
-                close("rgb", rn[i][c], ro[i][c]);
+                close("rgb", rn[i][c], ro[i][c], 1e-3 * ro[i][c].abs() as f64);
             }
         }
+        assert!(
+            over * 1000 <= checked,
+            "{}: {over} of {checked} values differ by more than twice the tolerance",
+            d.display()
+        );
         assert_eq!((o.nonfinite_outputs(), n.nonfinite_outputs()), (0, 0));
     }
 }
@@ -788,11 +787,11 @@ fn the_engines_agree_everywhere_not_only_at_the_golden_points() {
 fn auto_picks_the_native_engine_where_it_runs_the_model() {
     let tiny = &shipped_dirs()[0];
     let m = NeuralModel::load(tiny).unwrap();
-    assert_eq!(m.engines(), [Engine::Native; 3]);
+    assert_eq!(m.engines(), [Some(Engine::Native); 3]);
     assert_eq!(m.sessions_created(), 0, "ONNX Runtime is not used");
     // The analytic fixture is no coupling flow: ONNX Runtime runs it, and asking for the native
     // engine says why it cannot.
-    assert_eq!(fixture().engines(), [Engine::Ort; 3]);
+    assert_eq!(fixture().engines(), [Some(Engine::Ort); 3]);
     let e = load_on(&fixture_dir(), Engine::Native)
         .unwrap_err()
         .to_string();
@@ -829,7 +828,10 @@ fn native_weights_are_checked_against_the_manifest() {
         "{e}"
     );
     let m = NeuralModel::load(&d).unwrap();
-    assert_eq!(m.engines(), [Engine::Ort, Engine::Ort, Engine::Native]);
+    assert_eq!(
+        m.engines(),
+        [Some(Engine::Ort), Some(Engine::Ort), Some(Engine::Native)]
+    );
     // A truncated graph is an error on either engine, naming the file.
     let d = tmp.path().join("cut");
     copy_model(tiny, &d);
@@ -871,6 +873,58 @@ fn invert_undoes_sample() {
                     u[i]
                 );
             }
+        }
+    }
+}
+
+#[test]
+fn a_model_of_one_part_loads_and_refuses_the_other_clearly() {
+    let tmp = tempfile::tempdir().unwrap();
+    for (keep, gone) in [("flow", "radiance"), ("radiance", "flow")] {
+        let d = tmp.path().join(keep);
+        copy_model(&shipped_dirs()[0], &d);
+        edit_manifest(&d, |v| {
+            v["parts"] = serde_json::json!([keep]);
+            let g = v["golden"].as_object_mut().unwrap();
+            if gone == "radiance" {
+                g.remove("radiance");
+            } else {
+                g.remove("flow_sample");
+                g.remove("flow_pdf");
+            }
+        });
+        let files: &[&str] = if gone == "radiance" {
+            &["radiance.onnx"]
+        } else {
+            &["flow_sample.onnx", "flow_pdf.onnx"]
+        };
+        for f in files {
+            std::fs::remove_file(d.join(f)).unwrap();
+        }
+        for engine in [Engine::Ort, Engine::Native] {
+            let m = Arc::new(load_on(&d, engine).unwrap());
+            let uv = [[0.5f32, 0.5]];
+            let e = if gone == "radiance" {
+                assert!(m.flow_pdf(&uv).unwrap()[0].is_finite());
+                assert_eq!(m.engines()[2], None);
+                NeuralRadiance::new(m.clone())
+                    .eval(&[Vec3::Y])
+                    .unwrap_err()
+                    .to_string()
+            } else {
+                assert!(m.radiance(&uv).unwrap()[0][0].is_finite());
+                assert_eq!(m.engines()[..2], [None, None]);
+                NeuralSampler::new(m.clone())
+                    .sample(&[Vec2::splat(0.5)])
+                    .unwrap_err()
+                    .to_string()
+            };
+            assert!(
+                e.contains(&d.display().to_string())
+                    && e.contains(&format!("the model has no {gone}"))
+                    && e.contains(&format!("it holds only: {keep}")),
+                "{e}"
+            );
         }
     }
 }

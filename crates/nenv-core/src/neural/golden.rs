@@ -21,7 +21,14 @@ pub struct GoldenCheck {
 }
 
 impl GoldenCheck {
-    fn new(output: &str, engine: Engine, tol: Tolerance, got: &[f32], want: &[f32]) -> Self {
+    fn new(
+        output: &str,
+        engine: Engine,
+        tol: Tolerance,
+        got: &[f32],
+        want: &[f32],
+        slack: Option<&[f32]>,
+    ) -> Self {
         let mut c = GoldenCheck {
             output: output.to_string(),
             values: want.len(),
@@ -30,14 +37,15 @@ impl GoldenCheck {
             failures: 0,
             engine,
         };
-        for (&g, &w) in got.iter().zip(want) {
+        for (i, (&g, &w)) in got.iter().zip(want).enumerate() {
             let d = (g as f64 - w as f64).abs();
             c.max_abs_diff = if d.is_nan() {
                 f64::INFINITY
             } else {
                 c.max_abs_diff.max(d)
             };
-            if !tol.accepts(g, w) {
+            let slack = slack.and_then(|s| s.get(i)).copied().unwrap_or(0.0);
+            if !tol.accepts_with_slack(g, w, slack) {
                 c.failures += 1;
             }
         }
@@ -52,8 +60,8 @@ impl GoldenCheck {
     /// One line: what failed, how many values, by how much, on which engine.
     pub fn describe(&self) -> String {
         format!(
-            "golden {} not reproduced by {} ({} of {} values outside |diff| <= {:e} + {:e} |golden|, \
-             largest |diff| {:.3e})",
+            "golden {} not reproduced by {} ({} of {} values outside |diff| <= {:e} + {:e} |golden| \
+             + slack, largest |diff| {:.3e})",
             self.output,
             self.engine.describe(),
             self.failures,
@@ -63,6 +71,10 @@ impl GoldenCheck {
             self.max_abs_diff
         )
     }
+}
+
+fn flat<const N: usize>(v: &Option<Vec<[f32; N]>>) -> Option<&[f32]> {
+    v.as_ref().map(|v| v.as_flattened())
 }
 
 /// The checks of `flow_sample` (`uv`, `log_pdf_uv`), `run` mapping flat `z` to `(uv, log_pdf)`.
@@ -82,6 +94,7 @@ pub(crate) fn check_flow_sample(
             m.tolerance("uv"),
             &uv,
             g.uv.as_flattened(),
+            flat(&g.uv_slack),
         ),
         GoldenCheck::new(
             "flow_sample.log_pdf_uv",
@@ -89,27 +102,41 @@ pub(crate) fn check_flow_sample(
             m.tolerance("log_pdf_uv"),
             &lp,
             &g.log_pdf_uv,
+            g.log_pdf_uv_slack.as_deref(),
         ),
     ])
 }
 
-/// The checks of `flow_pdf` (`log_pdf_uv`), `run` mapping flat `uv` to `log_pdf`.
+/// The checks of `flow_pdf` (`log_pdf_uv`, and `z` where both the manifest and the engine have
+/// it), `run` mapping flat `uv` to `(log_pdf, z)` (`z` empty when the graph has none).
 pub(crate) fn check_flow_pdf(
     m: &Manifest,
     engine: Engine,
-    run: impl FnOnce(&[f32]) -> Result<Vec<f32>>,
+    run: impl FnOnce(&[f32]) -> Result<(Vec<f32>, Vec<f32>)>,
 ) -> Result<Vec<GoldenCheck>> {
     let Some(g) = &m.golden.flow_pdf else {
         return Ok(Vec::new());
     };
-    let lp = run(g.uv.as_flattened())?;
-    Ok(vec![GoldenCheck::new(
+    let (lp, z) = run(g.uv.as_flattened())?;
+    let mut out = vec![GoldenCheck::new(
         "flow_pdf.log_pdf_uv",
         engine,
         m.tolerance("log_pdf_uv"),
         &lp,
         &g.log_pdf_uv,
-    )])
+        g.log_pdf_uv_slack.as_deref(),
+    )];
+    if let (Some(want), false) = (&g.z, z.is_empty()) {
+        out.push(GoldenCheck::new(
+            "flow_pdf.z",
+            engine,
+            m.tolerance("z"),
+            &z,
+            want.as_flattened(),
+            flat(&g.z_slack),
+        ));
+    }
+    Ok(out)
 }
 
 /// The checks of `radiance` (`rgb`), `run` mapping flat `uv` to flat `rgb`.
@@ -128,5 +155,6 @@ pub(crate) fn check_radiance(
         m.tolerance("rgb"),
         &rgb,
         g.rgb.as_flattened(),
+        flat(&g.rgb_slack),
     )])
 }

@@ -22,8 +22,10 @@ pub struct SourceInfo {
     pub height: u32,
 }
 
-/// File names of the three graphs, relative to the model folder.
+/// File names of the three graphs, relative to the model folder (a name the manifest leaves out
+/// gets the standard one; only the graphs of the model's [`Manifest::parts`] are read).
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(default)]
 pub struct ModelFiles {
     pub flow_sample: String,
     pub flow_pdf: String,
@@ -40,19 +42,43 @@ impl Default for ModelFiles {
     }
 }
 
-/// Golden vectors of `flow_sample.onnx`.
+/// What a model folder holds: the flow (sampling and density: `flow_sample`, `flow_pdf`), the
+/// radiance (the SIREN), or both (`nenv train --parts`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Part {
+    Flow,
+    Radiance,
+}
+
+fn both_parts() -> Vec<Part> {
+    vec![Part::Flow, Part::Radiance]
+}
+
+/// Golden vectors of `flow_sample.onnx`. A `*_slack` array (same shape as its output, >= 0) widens
+/// the tolerance of each value (docs/FORMATS.md); absent, it counts as 0.
 #[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
 pub struct GoldenSample {
     pub z: Vec<[f32; 2]>,
     pub uv: Vec<[f32; 2]>,
+    #[serde(default)]
+    pub uv_slack: Option<Vec<[f32; 2]>>,
     pub log_pdf_uv: Vec<f32>,
+    #[serde(default)]
+    pub log_pdf_uv_slack: Option<Vec<f32>>,
 }
 
-/// Golden vectors of `flow_pdf.onnx`.
+/// Golden vectors of `flow_pdf.onnx` (`z`, the flow's inverse, where the graph gives it).
 #[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
 pub struct GoldenPdf {
     pub uv: Vec<[f32; 2]>,
     pub log_pdf_uv: Vec<f32>,
+    #[serde(default)]
+    pub log_pdf_uv_slack: Option<Vec<f32>>,
+    #[serde(default)]
+    pub z: Option<Vec<[f32; 2]>>,
+    #[serde(default)]
+    pub z_slack: Option<Vec<[f32; 2]>>,
 }
 
 /// Golden vectors of `radiance.onnx`.
@@ -60,6 +86,8 @@ pub struct GoldenPdf {
 pub struct GoldenRadiance {
     pub uv: Vec<[f32; 2]>,
     pub rgb: Vec<[f32; 3]>,
+    #[serde(default)]
+    pub rgb_slack: Option<Vec<[f32; 3]>>,
 }
 
 /// Input/output pairs computed by the exporter, to be reproduced by every runtime.
@@ -79,6 +107,9 @@ pub struct Golden {
 pub struct Manifest {
     pub format: String,
     pub format_version: u32,
+    /// What the folder holds (absent: both parts).
+    #[serde(default = "both_parts")]
+    pub parts: Vec<Part>,
     #[serde(default)]
     pub source: SourceInfo,
     #[serde(default)]
@@ -117,7 +148,14 @@ pub struct Tolerance {
 
 impl Tolerance {
     pub fn accepts(&self, got: f32, want: f32) -> bool {
-        got.is_finite() && ((got - want).abs() as f64) <= self.abs + self.rel * (want.abs() as f64)
+        self.accepts_with_slack(got, want, 0.0)
+    }
+
+    /// `|got - want| <= abs + rel * |want| + slack` (the per-value slack of docs/FORMATS.md).
+    pub fn accepts_with_slack(&self, got: f32, want: f32, slack: f32) -> bool {
+        got.is_finite()
+            && ((got - want).abs() as f64)
+                <= self.abs + self.rel * (want.abs() as f64) + (slack.max(0.0) as f64)
     }
 }
 
@@ -128,6 +166,11 @@ pub const DEFAULT_GOLDEN_TOLERANCE: Tolerance = Tolerance {
 };
 
 impl Manifest {
+    /// Whether the folder holds `part`.
+    pub fn has(&self, part: Part) -> bool {
+        self.parts.contains(&part)
+    }
+
     /// The tolerance for one output name.
     pub fn tolerance(&self, output: &str) -> Tolerance {
         self.golden_tolerance
@@ -203,20 +246,35 @@ impl Manifest {
                 format!("golden.{what}: lengths differ"),
             ))
         };
+        let len_ok = |n: usize, opt: Option<usize>| opt.is_none_or(|m| m == n);
         if let Some(s) = &g.flow_sample {
-            if s.z.len() != s.uv.len() || s.z.len() != s.log_pdf_uv.len() {
+            let n = s.z.len();
+            if s.uv.len() != n
+                || s.log_pdf_uv.len() != n
+                || !len_ok(n, s.uv_slack.as_ref().map(Vec::len))
+                || !len_ok(n, s.log_pdf_uv_slack.as_ref().map(Vec::len))
+            {
                 return bad("flow_sample");
             }
         }
         if let Some(s) = &g.flow_pdf {
-            if s.uv.len() != s.log_pdf_uv.len() {
+            let n = s.uv.len();
+            if s.log_pdf_uv.len() != n
+                || !len_ok(n, s.log_pdf_uv_slack.as_ref().map(Vec::len))
+                || !len_ok(n, s.z.as_ref().map(Vec::len))
+                || !len_ok(n, s.z_slack.as_ref().map(Vec::len))
+            {
                 return bad("flow_pdf");
             }
         }
         if let Some(s) = &g.radiance {
-            if s.uv.len() != s.rgb.len() {
+            if s.uv.len() != s.rgb.len() || !len_ok(s.uv.len(), s.rgb_slack.as_ref().map(Vec::len))
+            {
                 return bad("radiance");
             }
+        }
+        if m.parts.is_empty() {
+            return Err(NenvError::format(path, "`parts` is empty"));
         }
         Ok(m)
     }

@@ -35,7 +35,7 @@ mod sampler;
 mod session;
 
 pub use golden::GoldenCheck;
-pub use manifest::Manifest;
+pub use manifest::{Manifest, Part};
 pub use model::{nonfinite_outputs_total, Engine, LoadOptions, NeuralModel};
 pub use runtime::{ExecutionProvider, OrtRuntime};
 pub use sampler::{NeuralRadiance, NeuralSampler, EDGE_MARGIN};

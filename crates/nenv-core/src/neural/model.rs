@@ -3,7 +3,7 @@
 //! the model's frame.
 
 use super::golden::{self, GoldenCheck};
-use super::manifest::Manifest;
+use super::manifest::{Manifest, Part};
 use super::native::{NativeFlow, NativeSiren, OnnxGraph, Unsupported};
 use super::runtime::{ExecutionProvider, OrtRuntime};
 use super::session::{Graph, Interface, FLOW_PDF, FLOW_SAMPLE, RADIANCE};
@@ -130,6 +130,23 @@ enum Which {
 }
 
 impl Which {
+    const ALL: [Which; 3] = [Which::FlowSample, Which::FlowPdf, Which::Radiance];
+
+    fn part(self) -> Part {
+        match self {
+            Which::FlowSample | Which::FlowPdf => Part::Flow,
+            Which::Radiance => Part::Radiance,
+        }
+    }
+
+    fn name(self) -> &'static str {
+        match self {
+            Which::FlowSample => "flow_sample",
+            Which::FlowPdf => "flow_pdf",
+            Which::Radiance => "radiance",
+        }
+    }
+
     fn interface(self) -> &'static Interface {
         match self {
             Which::FlowSample => &FLOW_SAMPLE,
@@ -139,9 +156,11 @@ impl Which {
     }
 }
 
-/// A trained NEnv model folder, loaded and checked: `nenv.json` plus `flow_sample.onnx`,
-/// `flow_pdf.onnx` and `radiance.onnx` (names from the manifest's `files`), each graph on the
-/// engine [`LoadOptions::engine`] picks, and each reproducing the manifest's golden vectors.
+/// A trained NEnv model folder, loaded and checked: `nenv.json` plus the graphs of its parts
+/// (`flow_sample.onnx` and `flow_pdf.onnx` for the flow, `radiance.onnx` for the radiance; names
+/// from the manifest's `files`), each graph on the engine [`LoadOptions::engine`] picks, and each
+/// reproducing the manifest's golden vectors. Using a part the folder does not hold is an error
+/// that says so.
 ///
 /// The methods named after the graphs work in the model's rotated frame on the unit square; the
 /// [`NeuralSampler`](super::NeuralSampler) and [`NeuralRadiance`](super::NeuralRadiance) built on
@@ -150,9 +169,8 @@ impl Which {
 pub struct NeuralModel {
     dir: PathBuf,
     manifest: Manifest,
-    flow_sample: Backend,
-    flow_pdf: Backend,
-    radiance: Backend,
+    /// `flow_sample`, `flow_pdf`, `radiance`; `None` for a part the folder does not hold.
+    graphs: [Option<Backend>; 3],
     golden: Vec<GoldenCheck>,
     split: bool,
     nonfinite: AtomicU64,
@@ -173,14 +191,20 @@ fn flat2(v: &[[f32; 2]]) -> &[f32] {
 }
 
 /// Runs one graph on flat input (`[n, 2]`): flow_sample gives `(uv, log_pdf)`, flow_pdf
-/// `(log_pdf, [])`, radiance `(rgb, [])`.
+/// `(log_pdf, z)` (`z` empty unless `want_z` and the engine computes it), radiance `(rgb, [])`.
 fn run_backend(
     b: &Backend,
     which: Which,
     input: &[f32],
     split: bool,
+    want_z: bool,
 ) -> Result<(Vec<f32>, Vec<f32>)> {
     match (b, which) {
+        (Backend::Ort(g), Which::FlowPdf) if want_z && g.has_output("z") => {
+            let mut out = g.run("uv", input, 2, &[("log_pdf_uv", 1), ("z", 2)])?;
+            let z = out.pop().unwrap_or_default();
+            Ok((out.pop().unwrap_or_default(), z))
+        }
         (Backend::Ort(g), Which::FlowSample) => {
             let mut out = g.run("z", input, 2, &[("uv", 2), ("log_pdf_uv", 1)])?;
             let lp = out.pop().unwrap_or_default();
@@ -195,7 +219,10 @@ fn run_backend(
             Ok((out.pop().unwrap_or_default(), Vec::new()))
         }
         (Backend::NativeFlow(f), Which::FlowSample) => Ok(f.run_sample(input, split)),
-        (Backend::NativeFlow(f), Which::FlowPdf) => Ok((f.run_pdf(input, split).0, Vec::new())),
+        (Backend::NativeFlow(f), Which::FlowPdf) => {
+            let (lp, z) = f.run_pdf(input, split);
+            Ok((lp, if want_z { z } else { Vec::new() }))
+        }
         (Backend::NativeSiren(s), Which::Radiance) => Ok((s.run(input, split), Vec::new())),
         _ => unreachable!("backends are built for their graph"),
     }
@@ -204,13 +231,13 @@ fn run_backend(
 fn golden_of(m: &Manifest, b: &Backend, which: Which, split: bool) -> Result<Vec<GoldenCheck>> {
     let e = b.engine();
     match which {
-        Which::FlowSample => golden::check_flow_sample(m, e, |z| run_backend(b, which, z, split)),
-        Which::FlowPdf => {
-            golden::check_flow_pdf(m, e, |uv| run_backend(b, which, uv, split).map(|r| r.0))
+        Which::FlowSample => {
+            golden::check_flow_sample(m, e, |z| run_backend(b, which, z, split, false))
         }
-        Which::Radiance => {
-            golden::check_radiance(m, e, |uv| run_backend(b, which, uv, split).map(|r| r.0))
-        }
+        Which::FlowPdf => golden::check_flow_pdf(m, e, |uv| run_backend(b, which, uv, split, true)),
+        Which::Radiance => golden::check_radiance(m, e, |uv| {
+            run_backend(b, which, uv, split, false).map(|r| r.0)
+        }),
     }
 }
 
@@ -263,7 +290,15 @@ impl NeuralModel {
         }
         let manifest = Manifest::read(&manifest_path)?;
         let files = &manifest.files;
-        let path_of = |name: &str| -> Result<PathBuf> {
+        let path_of = |which: Which| -> Result<Option<PathBuf>> {
+            if !manifest.has(which.part()) {
+                return Ok(None);
+            }
+            let name = match which {
+                Which::FlowSample => &files.flow_sample,
+                Which::FlowPdf => &files.flow_pdf,
+                Which::Radiance => &files.radiance,
+            };
             let p = dir.join(name);
             if name.is_empty() || !p.is_file() {
                 return Err(NenvError::format(
@@ -271,12 +306,12 @@ impl NeuralModel {
                     format!("missing: listed in {}", manifest_path.display()),
                 ));
             }
-            Ok(p)
+            Ok(Some(p))
         };
         let paths = [
-            path_of(&files.flow_sample)?,
-            path_of(&files.flow_pdf)?,
-            path_of(&files.radiance)?,
+            path_of(Which::FlowSample)?,
+            path_of(Which::FlowPdf)?,
+            path_of(Which::Radiance)?,
         ];
         let engine = match (opts.engine, opts.provider) {
             (e, ExecutionProvider::Cpu) => e,
@@ -289,24 +324,16 @@ impl NeuralModel {
         };
         let split = opts.split_long_batches;
         let mut golden = Vec::new();
-        let mut backends = Vec::with_capacity(3);
-        for (which, path) in [Which::FlowSample, Which::FlowPdf, Which::Radiance]
-            .into_iter()
-            .zip(&paths)
-        {
-            let (b, checks) = Self::open_graph(&manifest, which, path, engine, opts)?;
-            golden.extend(checks);
-            backends.push(b);
+        let mut graphs: [Option<Backend>; 3] = [None, None, None];
+        for ((which, path), slot) in Which::ALL.into_iter().zip(&paths).zip(&mut graphs) {
+            if let Some(path) = path {
+                let (b, checks) = Self::open_graph(&manifest, which, path, engine, opts)?;
+                golden.extend(checks);
+                *slot = Some(b);
+            }
         }
-        let mut it = backends.into_iter();
-        let (Some(flow_sample), Some(flow_pdf), Some(radiance)) = (it.next(), it.next(), it.next())
-        else {
-            unreachable!("three graphs were opened")
-        };
         Ok(NeuralModel {
-            flow_sample,
-            flow_pdf,
-            radiance,
+            graphs,
             golden,
             split,
             nonfinite: AtomicU64::new(0),
@@ -391,13 +418,44 @@ impl NeuralModel {
         self.manifest.u_offset
     }
 
-    /// The engine running `flow_sample`, `flow_pdf` and `radiance`.
-    pub fn engines(&self) -> [Engine; 3] {
-        [
-            self.flow_sample.engine(),
-            self.flow_pdf.engine(),
-            self.radiance.engine(),
-        ]
+    /// The engine running `flow_sample`, `flow_pdf` and `radiance` (`None` for a graph of a
+    /// part the folder does not hold).
+    pub fn engines(&self) -> [Option<Engine>; 3] {
+        self.graphs
+            .each_ref()
+            .map(|g| g.as_ref().map(Backend::engine))
+    }
+
+    /// The parts the folder holds.
+    pub fn parts(&self) -> &[Part] {
+        &self.manifest.parts
+    }
+
+    /// The graph `which`, or an error naming the missing part.
+    fn graph(&self, which: Which) -> Result<&Backend> {
+        let i = which as usize;
+        self.graphs[i].as_ref().ok_or_else(|| {
+            let (part, use_) = match which.part() {
+                Part::Flow => ("flow", "a tabular sampler (--sampler pc)"),
+                Part::Radiance => ("radiance", "the map's radiance (--radiance image)"),
+            };
+            let parts: Vec<&str> = self
+                .manifest
+                .parts
+                .iter()
+                .map(|p| match p {
+                    Part::Flow => "flow",
+                    Part::Radiance => "radiance",
+                })
+                .collect();
+            NenvError::Model(format!(
+                "{}: the model has no {part} (it holds only: {}; {} is part of the {part}); \
+                 use {use_} or a model trained with --parts both",
+                self.dir.display(),
+                parts.join(", "),
+                which.name(),
+            ))
+        })
     }
 
     /// The golden checks run at load, one per output, on the engine that runs each graph.
@@ -407,10 +465,12 @@ impl NeuralModel {
 
     /// Runs the golden vectors again on the loaded graphs (the same checks as at load).
     pub fn check_golden(&self) -> Result<Vec<GoldenCheck>> {
-        let m = &self.manifest;
-        let mut out = golden_of(m, &self.flow_sample, Which::FlowSample, self.split)?;
-        out.extend(golden_of(m, &self.flow_pdf, Which::FlowPdf, self.split)?);
-        out.extend(golden_of(m, &self.radiance, Which::Radiance, self.split)?);
+        let mut out = Vec::new();
+        for (which, g) in Which::ALL.into_iter().zip(&self.graphs) {
+            if let Some(b) = g {
+                out.extend(golden_of(&self.manifest, b, which, self.split)?);
+            }
+        }
         Ok(out)
     }
 
@@ -418,10 +478,10 @@ impl NeuralModel {
     /// most one more per thread that ran a graph concurrently with others; none for graphs on the
     /// native engine).
     pub fn sessions_created(&self) -> usize {
-        [&self.flow_sample, &self.flow_pdf, &self.radiance]
+        self.graphs
             .iter()
             .map(|b| match b {
-                Backend::Ort(g) => g.sessions_created(),
+                Some(Backend::Ort(g)) => g.sessions_created(),
                 _ => 0,
             })
             .sum()
@@ -449,7 +509,8 @@ impl NeuralModel {
     }
 
     pub(crate) fn flow_sample_flat(&self, z: &[f32]) -> Result<(Vec<f32>, Vec<f32>)> {
-        let (uv, lp) = run_backend(&self.flow_sample, Which::FlowSample, z, self.split)?;
+        let b = self.graph(Which::FlowSample)?;
+        let (uv, lp) = run_backend(b, Which::FlowSample, z, self.split, false)?;
         self.count_nonfinite(&uv);
         self.count_nonfinite(&lp);
         Ok((uv, lp))
@@ -457,37 +518,43 @@ impl NeuralModel {
 
     /// Runs `flow_pdf`: `log_pdf_uv` at points of the model frame's unit square.
     pub fn flow_pdf(&self, uv: &[[f32; 2]]) -> Result<Vec<f32>> {
-        let (lp, _) = run_backend(&self.flow_pdf, Which::FlowPdf, flat2(uv), self.split)?;
+        let b = self.graph(Which::FlowPdf)?;
+        let (lp, _) = run_backend(b, Which::FlowPdf, flat2(uv), self.split, false)?;
         self.count_nonfinite(&lp);
         Ok(lp)
     }
 
     /// Whether [`Self::flow_inverse`] is available: the native evaluator computes `z` with every
-    /// density; ONNX Runtime needs a `flow_pdf` graph that outputs it.
+    /// density; ONNX Runtime needs a `flow_pdf` graph that outputs it (models exported before
+    /// that output existed have none).
     pub fn has_inverse(&self) -> bool {
-        matches!(self.flow_pdf, Backend::NativeFlow(_))
+        match &self.graphs[Which::FlowPdf as usize] {
+            Some(Backend::NativeFlow(_)) => true,
+            Some(Backend::Ort(g)) => g.has_output("z"),
+            _ => false,
+        }
     }
 
     /// The flow's inverse, `z = T(uv)`: the point of the unit square that `flow_sample` maps to
     /// each `uv` (computed with the density, by `flow_pdf`).
     pub fn flow_inverse(&self, uv: &[[f32; 2]]) -> Result<Vec<[f32; 2]>> {
-        match &self.flow_pdf {
-            Backend::NativeFlow(f) => {
-                let (lp, z) = f.run_pdf(flat2(uv), self.split);
-                self.count_nonfinite(&lp);
-                self.count_nonfinite(&z);
-                Ok(pairs(&z))
-            }
-            _ => Err(NenvError::Unsupported {
+        let b = self.graph(Which::FlowPdf)?;
+        if !self.has_inverse() {
+            return Err(NenvError::Unsupported {
                 method: format!("{} on ONNX Runtime", self.dir.display()),
                 operation: "invert (its flow_pdf graph has no `z` output)",
-            }),
+            });
         }
+        let (lp, z) = run_backend(b, Which::FlowPdf, flat2(uv), self.split, true)?;
+        self.count_nonfinite(&lp);
+        self.count_nonfinite(&z);
+        Ok(pairs(&z))
     }
 
     /// Runs `radiance`: linear RGB at points of the model frame, as the network gives it.
     pub fn radiance(&self, uv: &[[f32; 2]]) -> Result<Vec<[f32; 3]>> {
-        let (rgb, _) = run_backend(&self.radiance, Which::Radiance, flat2(uv), self.split)?;
+        let b = self.graph(Which::Radiance)?;
+        let (rgb, _) = run_backend(b, Which::Radiance, flat2(uv), self.split, false)?;
         self.count_nonfinite(&rgb);
         Ok(rgb.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect())
     }

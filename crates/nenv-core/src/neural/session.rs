@@ -45,6 +45,8 @@ pub(crate) struct Graph {
     pool: Mutex<Vec<Session>>,
     created: AtomicUsize,
     split: bool,
+    /// Names of the graph's outputs.
+    outputs: Vec<String>,
 }
 
 fn ort_err(path: &Path, what: &str, e: impl std::fmt::Display) -> NenvError {
@@ -68,9 +70,12 @@ impl Graph {
             pool: Mutex::new(Vec::new()),
             created: AtomicUsize::new(0),
             split,
+            outputs: Vec::new(),
         };
         let s = g.new_session()?;
         g.check_interface(&s, iface)?;
+        let mut g = g;
+        g.outputs = s.outputs().iter().map(|o| o.name().to_string()).collect();
         g.pool.lock().unwrap_or_else(|p| p.into_inner()).push(s);
         Ok(g)
     }
@@ -96,7 +101,10 @@ impl Graph {
             |kind: &str, have: &[ort::value::Outlet], want: &[(&str, Option<i64>)]| -> Result<()> {
                 let names: Vec<&str> = have.iter().map(|o| o.name()).collect();
                 let wanted: Vec<&str> = want.iter().map(|w| w.0).collect();
-                if names.len() != want.len() || !wanted.iter().all(|w| names.contains(w)) {
+                // Inputs must match exactly (each one is fed); a graph may compute more outputs
+                // than are used (flow_pdf.onnx also returns `z`, the sampler's inverse).
+                let count_ok = kind == "output" || names.len() == want.len();
+                if !count_ok || !wanted.iter().all(|w| names.contains(w)) {
                     return Err(bad(format!(
                         "{kind}s are {names:?}, expected {wanted:?} (is this the right file?)"
                     )));
@@ -248,6 +256,11 @@ fn add_provider(
 }
 
 impl Graph {
+    /// Whether the graph has an output of that name.
+    pub(crate) fn has_output(&self, name: &str) -> bool {
+        self.outputs.iter().any(|o| o == name)
+    }
+
     /// Sessions opened so far on this graph.
     pub(crate) fn sessions_created(&self) -> usize {
         self.created.load(Ordering::Relaxed)

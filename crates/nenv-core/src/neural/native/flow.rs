@@ -5,16 +5,24 @@
 
 use super::kernels::{add_assign, affine_relu, relu, Dense};
 use super::onnx::OnnxGraph;
-use super::spline::{forward_batch, inverse_batch, Knots, Mins};
+use super::spline::{forward_batch, inverse_batch, n_params, Knots, Mins};
 use super::Unsupported;
 use crate::Result;
 
-/// The conditioner's input features of the kept coordinate `c`: `2c - 1`, then (with the
-/// `fourier` encoding) `sin(2 pi k c)` for `k = 1..F`, then `cos(2 pi k c)`.
+/// The conditioner's input features of the kept coordinate `c`: `2c - 1`, or for the azimuth of
+/// a flow with `circular_u` (`periodic`) `cos 2 pi c, sin 2 pi c`; then (the `fourier` encoding)
+/// `sin(f_k c)` for each frequency `f_k = 2 pi k` (`k = 1..F`, from 2 when periodic), then
+/// `cos(f_k c)`. Products and the periodic argument are float32, as in the graphs.
 #[derive(Clone, Debug)]
-enum Encoding {
-    Linear,
-    Fourier { freqs: Vec<f32> },
+struct Encoding {
+    periodic: bool,
+    freqs: Vec<f32>,
+}
+
+impl Encoding {
+    fn n_in(&self) -> usize {
+        (if self.periodic { 2 } else { 1 }) + 2 * self.freqs.len()
+    }
 }
 
 /// A batch-norm layer in eval mode: `x * scale + shift` per channel.
@@ -45,6 +53,8 @@ struct Conditioner {
 struct Coupling {
     /// The coordinate this coupling moves (0 = u, 1 = v); the other conditions it.
     transformed: usize,
+    /// A circular spline (the azimuth u of a flow with `circular_u`).
+    circular: bool,
     cond: Conditioner,
 }
 
@@ -131,40 +141,40 @@ impl NativeFlow {
             .get("batch_norm")
             .and_then(|v| v.as_bool())
             .unwrap_or(true);
-        let encoding = match cfg
+        let fourier = match cfg
             .get("encoding")
             .and_then(|v| v.as_str())
             .unwrap_or("linear")
         {
-            "linear" => Encoding::Linear,
-            "fourier" => {
-                let f = config_usize(cfg, "fourier_features")?;
-                let two_pi = (2.0 * std::f64::consts::PI) as f32;
-                Encoding::Fourier {
-                    freqs: (1..=f).map(|k| two_pi * k as f32).collect(),
-                }
-            }
+            "linear" => 0,
+            "fourier" => config_usize(cfg, "fourier_features")?,
             other => {
                 return Err(Unsupported(format!(
                     "conditioner encoding `{other}` is not implemented natively"
                 )))
             }
         };
-        if let Some(kind) = cfg.get("u_spline").and_then(|v| v.as_str()) {
-            if kind != "bounded" {
-                return Err(Unsupported(format!(
-                    "u spline `{kind}` is not implemented natively"
-                )));
-            }
-        }
-        let n_in = match &encoding {
-            Encoding::Linear => 1,
-            Encoding::Fourier { freqs } => 1 + 2 * freqs.len(),
+        // Absent in models exported before the circular spline: bounded in both coordinates.
+        let circular_u = match cfg.get("circular_u") {
+            None | Some(serde_json::Value::Null) => false,
+            Some(v) => v.as_bool().ok_or_else(|| {
+                Unsupported(format!(
+                    "the manifest's flow.circular_u is {v}, not a boolean"
+                ))
+            })?,
+        };
+        let two_pi = (2.0 * std::f64::consts::PI) as f32;
+        let encoding = |periodic: bool| Encoding {
+            periodic,
+            freqs: ((if periodic { 2 } else { 1 })..=fourier)
+                .map(|k| two_pi * k as f32)
+                .collect(),
         };
         let build = || -> Result<NativeFlow> {
+            let root = g.prefix_of("couplings.0.cond.inp.weight")?;
             let mut cs = Vec::with_capacity(couplings);
             for i in 0..couplings {
-                let p = format!("flow.couplings.{i}.cond");
+                let p = format!("{root}couplings.{i}.cond");
                 let mut bs = Vec::with_capacity(blocks);
                 for b in 0..blocks {
                     let q = format!("{p}.blocks.{b}");
@@ -186,13 +196,19 @@ impl NativeFlow {
                         lin1: dense(g, &format!("{q}.lin1"), hidden, hidden)?,
                     });
                 }
+                let transformed = (1 + i) % 2;
+                // The coupling that moves u has a circular spline; the one that moves v reads u
+                // periodically.
+                let circular = circular_u && transformed == 0;
+                let enc = encoding(circular_u && transformed == 1);
                 cs.push(Coupling {
-                    transformed: (1 + i) % 2,
+                    transformed,
+                    circular,
                     cond: Conditioner {
-                        encoding: encoding.clone(),
-                        inp: dense(g, &format!("{p}.inp"), n_in, hidden)?,
+                        inp: dense(g, &format!("{p}.inp"), enc.n_in(), hidden)?,
+                        encoding: enc,
                         blocks: bs,
-                        out: dense(g, &format!("{p}.out"), hidden, 3 * bins + 1)?,
+                        out: dense(g, &format!("{p}.out"), hidden, n_params(bins, circular))?,
                     },
                 });
             }
@@ -207,13 +223,13 @@ impl NativeFlow {
     }
 
     pub fn scratch(&self, n: usize) -> Scratch {
-        let n_in = self.couplings[0].cond.inp.n_in;
+        let n_in = self.couplings.iter().map(|c| c.cond.inp.n_in).max();
         Scratch {
-            feats: vec![0.0; n * n_in],
+            feats: vec![0.0; n * n_in.unwrap_or(1)],
             h: vec![0.0; n * self.hidden],
             t: vec![0.0; n * self.hidden],
             t2: vec![0.0; n * self.hidden],
-            params: vec![0.0; n * (3 * self.bins + 1)],
+            params: vec![0.0; n * n_params(self.bins, false)],
             knots: Knots::new(self.bins),
         }
     }
@@ -225,17 +241,27 @@ impl NativeFlow {
         let n_in = cond.inp.n_in;
         // Feature-major: row l of `feats` is feature l of every point.
         let feats = &mut s.feats[..n * n_in];
-        for (f, &x) in feats[..n].iter_mut().zip(kept) {
-            *f = 2.0 * x - 1.0;
-        }
-        if let Encoding::Fourier { freqs } = &cond.encoding {
-            let m = freqs.len();
-            for (k, &w) in freqs.iter().enumerate() {
-                for (i, &x) in kept.iter().enumerate() {
-                    let a = (x * w) as f64;
-                    feats[(1 + k) * n + i] = a.sin() as f32;
-                    feats[(1 + m + k) * n + i] = a.cos() as f32;
-                }
+        let e = &cond.encoding;
+        let first = if e.periodic {
+            let two_pi = (2.0 * std::f64::consts::PI) as f32;
+            for (i, &x) in kept.iter().enumerate() {
+                let a = (two_pi * x) as f64;
+                feats[i] = a.cos() as f32;
+                feats[n + i] = a.sin() as f32;
+            }
+            2
+        } else {
+            for (f, &x) in feats[..n].iter_mut().zip(kept) {
+                *f = 2.0 * x - 1.0;
+            }
+            1
+        };
+        let m = e.freqs.len();
+        for (k, &w) in e.freqs.iter().enumerate() {
+            for (i, &x) in kept.iter().enumerate() {
+                let a = (x * w) as f64;
+                feats[(first + k) * n + i] = a.sin() as f32;
+                feats[(first + m + k) * n + i] = a.cos() as f32;
             }
         }
         let hn = n * self.hidden;
@@ -272,9 +298,10 @@ impl NativeFlow {
             let (moved, kept) = if t == 0 { (a, &*b) } else { (b, &*a) };
             self.condition(c, kept, s);
             forward_batch(
+                c.circular,
                 &mut moved[..n],
                 log_pdf,
-                &s.params[..n * (3 * self.bins + 1)],
+                &s.params[..n * n_params(self.bins, c.circular)],
                 &self.mins,
                 &mut s.knots,
             );
@@ -297,9 +324,10 @@ impl NativeFlow {
             let (moved, kept) = if t == 0 { (a, &*b) } else { (b, &*a) };
             self.condition(c, kept, s);
             inverse_batch(
+                c.circular,
                 &mut moved[..n],
                 log_pdf,
-                &s.params[..n * (3 * self.bins + 1)],
+                &s.params[..n * n_params(self.bins, c.circular)],
                 &self.mins,
                 &mut s.knots,
             );

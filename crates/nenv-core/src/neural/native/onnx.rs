@@ -162,6 +162,32 @@ impl OnnxGraph {
         Ok(t)
     }
 
+    /// The prefix the exporter put before the parameter names (`flow.`, `inner.siren.` ...): the
+    /// part before `suffix` of the one float32 initializer whose name ends with it.
+    pub fn prefix_of(&self, suffix: &str) -> Result<String> {
+        let mut found = self
+            .weights
+            .keys()
+            .filter_map(|k| k.strip_suffix(suffix))
+            .filter(|p| p.is_empty() || p.ends_with('.'));
+        match (found.next(), found.next()) {
+            (Some(p), None) => Ok(p.to_string()),
+            (None, _) => Err(NenvError::format(
+                &self.path,
+                format!("no float32 initializer named `...{suffix}`"),
+            )),
+            (Some(_), Some(_)) => Err(NenvError::format(
+                &self.path,
+                format!("several float32 initializers are named `...{suffix}`"),
+            )),
+        }
+    }
+
+    /// The shape of the float32 initializer `name`, if there is one.
+    pub fn weight_dims(&self, name: &str) -> Option<&[usize]> {
+        self.weights.get(name).map(|t| t.dims.as_slice())
+    }
+
     /// The first node of type `op` whose input `index` is `input`.
     pub fn node_with_input(&self, op: &str, index: usize, input: &str) -> Option<&NodeProto> {
         self.nodes

@@ -1,6 +1,8 @@
 //! The rational-quadratic spline of the flow's couplings, fused: for each point, its network's
 //! raw outputs become knots, the bin is found, and the spline (or its inverse) and its
-//! log-derivative are evaluated in one pass, in float64 as in the exported graphs.
+//! log-derivative are evaluated in one pass, in float64 as in the exported graphs. A circular
+//! spline (the coupling that moves the azimuth u) is the same map with `K` derivative parameters
+//! and `d_K = d_0`, so the density is continuous across u = 0 = 1.
 //!
 //! The arithmetic follows `train_py/nenv_train/spline.py` step by step (the same clamps, the
 //! same root formula of the inverse, knots as cumulative sums with the first and last exactly 0
@@ -33,6 +35,12 @@ fn at_least(x: f64, lo: f64) -> f64 {
     } else {
         x
     }
+}
+
+/// Raw parameters of one spline of `k` bins: widths, heights, and `K + 1` derivatives (`K` for a
+/// circular spline).
+pub(crate) fn n_params(k: usize, circular: bool) -> usize {
+    3 * k + usize::from(!circular)
 }
 
 /// Points evaluated together: every loop over a bin runs across this many points at once (one
@@ -194,11 +202,13 @@ fn inverse_in(y: f64, b: &Bin) -> (f32, f32) {
 }
 
 /// Knots of both axes for each group of `LANES` points, then each point's bin and spline.
-/// `params` is feature-major, `[3K + 1, n]` with `n` a multiple of `LANES`; `moved` and
-/// `logdet` hold `n` values (points past the real batch are padding, computed and ignored).
+/// `params` is feature-major, `[3K + 1, n]` (`[3K, n]` when `circular`) with `n` a multiple of
+/// `LANES`; `moved` and `logdet` hold `n` values (points past the real batch are padding,
+/// computed and ignored).
 #[inline(always)]
 fn spline_batch(
     inverse: bool,
+    circular: bool,
     moved: &mut [f32],
     logdet: &mut [f32],
     params: &[f32],
@@ -207,7 +217,9 @@ fn spline_batch(
 ) {
     let k = knots.x.len() - 1;
     let n = moved.len();
-    debug_assert!(n.is_multiple_of(LANES) && params.len() >= (3 * k + 1) * n);
+    debug_assert!(n.is_multiple_of(LANES) && params.len() >= n_params(k, circular) * n);
+    // The derivative row of knot j (a circular spline's last knot is its first).
+    let d_row = |j: usize| if circular && j == k { 0 } else { j };
     let (rw, rest) = params.split_at(k * n);
     let (rh, rd) = rest.split_at(k * n);
     for i0 in (0..n).step_by(LANES) {
@@ -221,7 +233,7 @@ fn spline_batch(
         let idx = bins(&t, if inverse { &knots.y } else { &knots.x }, k);
         for l in 0..LANES {
             let i = i0 + l;
-            let raw_d = [rd[idx[l] * n + i], rd[(idx[l] + 1) * n + i]];
+            let raw_d = [rd[d_row(idx[l]) * n + i], rd[d_row(idx[l] + 1) * n + i]];
             let b = bin_params(idx[l], l, knots, raw_d, mins);
             let (v, ld) = if inverse {
                 inverse_in(t[l], &b)
@@ -236,6 +248,7 @@ fn spline_batch(
 
 simd! {
     fn forward_batch(
+        circular: bool,
         moved: &mut [f32],
         logdet: &mut [f32],
         params: &[f32],
@@ -244,19 +257,20 @@ simd! {
     ) {
         // Each point's coordinate replaced by the spline of it; its log-derivative added (in
         // float32, as the graphs add them).
-        spline_batch(false, moved, logdet, params, mins, knots)
+        spline_batch(false, circular, moved, logdet, params, mins, knots)
     }
 }
 
 simd! {
     fn inverse_batch(
+        circular: bool,
         moved: &mut [f32],
         logdet: &mut [f32],
         params: &[f32],
         mins: &Mins,
         knots: &mut Knots,
     ) {
-        spline_batch(true, moved, logdet, params, mins, knots)
+        spline_batch(true, circular, moved, logdet, params, mins, knots)
     }
 }
 
@@ -283,15 +297,19 @@ mod tests {
     /// The spline of one point (`p` its raw parameters), through the batch code: the point
     /// repeated over one group of lanes.
     fn one(inverse: bool, x: f32, p: &[f32], k: usize) -> (f32, f32) {
+        one_of(inverse, p.len() == 3 * k, x, p, k)
+    }
+
+    fn one_of(inverse: bool, circular: bool, x: f32, p: &[f32], k: usize) -> (f32, f32) {
         let n = LANES;
         let fm: Vec<f32> = p.iter().flat_map(|&v| [v; LANES]).collect();
         let mut moved = vec![x; n];
         let mut ld = vec![0.0; n];
         let mut knots = Knots::new(k);
         if inverse {
-            inverse_batch(&mut moved, &mut ld, &fm, &MINS, &mut knots);
+            inverse_batch(circular, &mut moved, &mut ld, &fm, &MINS, &mut knots);
         } else {
-            forward_batch(&mut moved, &mut ld, &fm, &MINS, &mut knots);
+            forward_batch(circular, &mut moved, &mut ld, &fm, &MINS, &mut knots);
         }
         assert!(moved.iter().all(|&m| m.to_bits() == moved[0].to_bits()));
         (moved[0], ld[0])
@@ -359,9 +377,34 @@ mod tests {
         let xs: Vec<f32> = (0..LANES).map(|l| l as f32 / 7.5).collect();
         let mut moved = xs.clone();
         let mut ld = vec![0.0; LANES];
-        forward_batch(&mut moved, &mut ld, &fm, &MINS, &mut Knots::new(k));
+        forward_batch(false, &mut moved, &mut ld, &fm, &MINS, &mut Knots::new(k));
         for l in 0..LANES {
             assert_eq!((moved[l], ld[l]), one(false, xs[l], &ps[l], k), "lane {l}");
+        }
+    }
+
+    #[test]
+    fn a_circular_spline_has_the_same_derivative_at_both_ends() {
+        let k = 12;
+        for seed in 0..10 {
+            let mut p = params(k, seed + 100);
+            p.truncate(3 * k);
+            let (_, l0) = one(false, 0.0, &p, k);
+            let (_, l1) = one(false, 1.0, &p, k);
+            assert!((l0 - l1).abs() < 1e-5, "seed {seed}: {l0} vs {l1}");
+            // Inside, it is the bounded spline whose last derivative is the first one.
+            let mut q = p.clone();
+            q.push(p[2 * k]);
+            for x in [0.01f32, 0.3, 0.77, 0.999] {
+                assert_eq!(one(false, x, &p, k), one_of(false, false, x, &q, k));
+                let (y, _) = one(false, x, &p, k);
+                assert_eq!(one(true, y, &p, k), one_of(true, false, y, &q, k));
+            }
+            // A bounded spline's ends differ in general.
+            let b = params(k, seed + 100);
+            let (_, b0) = one(false, 0.0, &b, k);
+            let (_, b1) = one(false, 1.0, &b, k);
+            assert!((b0 - b1).abs() > 1e-3, "seed {seed}");
         }
     }
 
