@@ -34,6 +34,8 @@ enum Command {
     Train(cmd::train::Args),
     /// Render a scene file (meshes lit by an environment map) to EXR and PNG.
     Render(cmd::render::RenderArgs),
+    /// Measure every method on maps (and a scene): report.json, report.md, index.html, plots.
+    Eval(cmd::eval::EvalArgs),
 }
 
 fn main() {
@@ -84,5 +86,6 @@ fn run(cli: Cli) -> Result<()> {
         Command::Pdf(args) => cmd::pdf::run(&args),
         Command::Train(args) => cmd::train::run(args),
         Command::Render(args) => cmd::render::run(args),
+        Command::Eval(args) => cmd::eval::run(args),
     }
 }

@@ -1,6 +1,7 @@
 //! One module per subcommand.
 
 pub mod conventions;
+pub mod eval;
 pub mod info;
 pub mod model_info;
 pub mod pdf;

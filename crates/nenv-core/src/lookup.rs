@@ -113,6 +113,11 @@ impl EnvRadiance for ImageRadiance {
         }
         Ok(())
     }
+
+    /// The map's pixels (float32 RGB).
+    fn memory_bytes(&self) -> Option<usize> {
+        Some(std::mem::size_of_val(self.map.pixels()))
+    }
 }
 
 #[cfg(test)]

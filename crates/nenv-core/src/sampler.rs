@@ -108,6 +108,11 @@ pub trait EnvSampler: Send + Sync {
     fn is_fallback(&self) -> bool {
         false
     }
+
+    /// Bytes of the tables or parameters the method keeps in memory, where it knows them.
+    fn memory_bytes(&self) -> Option<usize> {
+        None
+    }
 }
 
 /// Radiance of the environment along directions.
@@ -121,6 +126,11 @@ pub trait EnvRadiance: Send + Sync {
         let mut out = vec![Vec3::ZERO; dirs.len()];
         self.eval_into(dirs, &mut out)?;
         Ok(out)
+    }
+
+    /// Bytes of the image or parameters the method keeps in memory, where it knows them.
+    fn memory_bytes(&self) -> Option<usize> {
+        None
     }
 }
 
@@ -171,6 +181,10 @@ impl EnvSampler for UniformSphere {
     fn is_invertible(&self) -> bool {
         true
     }
+
+    fn memory_bytes(&self) -> Option<usize> {
+        Some(0)
+    }
 }
 
 /// The same radiance in every direction (white-furnace tests).
@@ -182,6 +196,10 @@ impl EnvRadiance for ConstantRadiance {
         check_batch("constant", dirs.len(), &[out.len()])?;
         out.fill(self.0);
         Ok(())
+    }
+
+    fn memory_bytes(&self) -> Option<usize> {
+        Some(std::mem::size_of::<Vec3>())
     }
 }
 

@@ -110,4 +110,8 @@ impl EnvSampler for Tabulated {
     fn is_fallback(&self) -> bool {
         self.inner.is_fallback()
     }
+
+    fn memory_bytes(&self) -> Option<usize> {
+        Some(self.inner.memory_bytes())
+    }
 }

@@ -9,8 +9,11 @@
 //!    rest of the sky too. For one lobe the axis is the weighted mean direction, which is the
 //!    axis of a map that is itself one lobe.
 //! 2. Sharpness: each lobe starts from the angular radius of its cluster
-//!    (`lambda = ln 2 / (1 - cos r)`, half height at `r`), and one common factor on all of them is
-//!    chosen by a golden-section search on the L2 error of step 3's fit.
+//!    (`lambda = ln 2 / (1 - cos r)`, half height at `r`), times one common factor chosen by a
+//!    golden-section search on the L2 error of step 3's fit to a copy of the map whose brightest
+//!    0.5% of pixels are clamped (so that the sun does not set every lobe's width). Then each
+//!    lobe's sharpness is refined on its own (golden section within 1/8x..8x, the other lobes
+//!    held, its amplitude refitted), all lobes in parallel, twice, each pass followed by step 3.
 //! 3. Amplitudes: non-negative least squares in L2 over the sphere, per channel. The Gram matrix
 //!    `integral G_i G_j` is analytic (a product of two lobes is a lobe:
 //!    `4 pi e^(-lambda_i - lambda_j) sinh(r) / r`, `r = |lambda_i mu_i + lambda_j mu_j|`), the
@@ -115,6 +118,32 @@ impl Grid {
             }
         }
         Ok(g)
+    }
+}
+
+impl Grid {
+    /// A copy with each pixel's luminance clamped at the `q` quantile of the luminances (colour
+    /// kept).
+    fn clamped(&self, q: f64) -> Grid {
+        let mut y: Vec<f32> = self.rgb.iter().map(|p| luminance(*p)).collect();
+        y.sort_by(|a, b| a.partial_cmp(b).unwrap_or(std::cmp::Ordering::Equal));
+        let cap = y[((y.len() - 1) as f64 * q) as usize].max(1e-30);
+        Grid {
+            dirs: self.dirs.clone(),
+            d_omega: self.d_omega.clone(),
+            rgb: self
+                .rgb
+                .iter()
+                .map(|p| {
+                    let l = luminance(*p);
+                    if l > cap {
+                        p.map(|c| c * cap / l)
+                    } else {
+                        *p
+                    }
+                })
+                .collect(),
+        }
     }
 }
 
@@ -257,6 +286,80 @@ fn fit_amplitudes(grid: &Grid, axes: &[Vec3], sharp: &[f64]) -> (Vec<Lobe>, f64)
     (lobes, err)
 }
 
+/// Minimum of `f` on `[lo, hi]` by golden-section search with `steps` narrowing steps.
+fn golden_min(mut lo: f64, mut hi: f64, steps: usize, mut f: impl FnMut(f64) -> f64) -> f64 {
+    let ratio = (5f64.sqrt() - 1.0) / 2.0;
+    let mut x1 = hi - ratio * (hi - lo);
+    let mut x2 = lo + ratio * (hi - lo);
+    let (mut f1, mut f2) = (f(x1), f(x2));
+    for _ in 0..steps {
+        if f1 <= f2 {
+            hi = x2;
+            x2 = x1;
+            f2 = f1;
+            x1 = hi - ratio * (hi - lo);
+            f1 = f(x1);
+        } else {
+            lo = x1;
+            x1 = x2;
+            f1 = f2;
+            x2 = lo + ratio * (hi - lo);
+            f2 = f(x2);
+        }
+    }
+    if f1 <= f2 {
+        x1
+    } else {
+        x2
+    }
+}
+
+/// For each lobe, the sharpness (within 1/8x..8x of its own) that minimizes the L2 error when
+/// every other lobe is held and its own amplitude is refitted (non-negative, per channel).
+fn refine_sharpness(grid: &Grid, lobes: &[Lobe]) -> Vec<f64> {
+    (0..lobes.len())
+        .into_par_iter()
+        .map(|i| {
+            let li = lobes[i];
+            let l0 = li.sharpness as f64;
+            // The error change of lobe i with sharpness `lambda` and the best amplitude:
+            // -sum_c max(r_c, 0)^2 / G_ii, r_c = b_ic - sum_{j != i} G_ij a_jc.
+            let err = |log_l: f64| {
+                let lam = log_l.exp();
+                let probe = Lobe {
+                    sharpness: lam as f32,
+                    ..li
+                };
+                let cut = 1.0 + (1e-7f64).ln() / lam; // cos below which the lobe is < 1e-7
+                let mut b = [0.0f64; 3];
+                for ((d, da), rgb) in grid.dirs.iter().zip(&grid.d_omega).zip(&grid.rgb) {
+                    if (li.axis.dot(*d) as f64) < cut {
+                        continue;
+                    }
+                    let g = probe.value(*d) as f64 * da;
+                    for c in 0..3 {
+                        b[c] += g * rgb[c] as f64;
+                    }
+                }
+                let gii = product_integral(li.axis, lam, li.axis, lam);
+                let mut r = b;
+                for (j, lj) in lobes.iter().enumerate() {
+                    if j == i {
+                        continue;
+                    }
+                    let gij = product_integral(li.axis, lam, lj.axis, lj.sharpness as f64);
+                    for c in 0..3 {
+                        r[c] -= gij * lj.amplitude[c] as f64;
+                    }
+                }
+                -r.iter().map(|x| x.max(0.0).powi(2)).sum::<f64>() / gii.max(1e-300)
+            };
+            let best = golden_min(l0.ln() - 8f64.ln(), l0.ln() + 8f64.ln(), 8, err);
+            best.exp().clamp(1e-2, 1e7)
+        })
+        .collect()
+}
+
 impl SgRadiance {
     /// Fits `lobes` spherical Gaussians to `map` (see the module documentation).
     pub fn fit(map: &EnvMap, lobes: usize) -> Result<SgRadiance> {
@@ -283,34 +386,22 @@ impl SgRadiance {
                 (2f64.ln() / (1.0 - r.cos())).clamp(1e-2, 1e6)
             })
             .collect();
-        let fit_with = |log_f: f64| {
+        // The common factor is searched on a copy with the brightest pixels clamped, so that the
+        // sun does not set the width of every lobe; each lobe's own width is refined below.
+        let clamped = grid.clamped(0.995);
+        let fit_with = |g: &Grid, log_f: f64| {
             let f = log_f.exp();
             let sharp: Vec<f64> = base.iter().map(|b| (b * f).clamp(1e-2, 1e7)).collect();
-            fit_amplitudes(&grid, &axes, &sharp)
+            let (lobes, err) = fit_amplitudes(g, &axes, &sharp);
+            (lobes, err, sharp)
         };
-        // Golden-section search of log(factor) in [ln 1/8, ln 8].
-        let (mut lo, mut hi) = ((0.125f64).ln(), 8f64.ln());
-        let ratio = (5f64.sqrt() - 1.0) / 2.0;
-        let mut x1 = hi - ratio * (hi - lo);
-        let mut x2 = lo + ratio * (hi - lo);
-        let (mut f1, mut f2) = (fit_with(x1).1, fit_with(x2).1);
-        for _ in 0..10 {
-            if f1 <= f2 {
-                hi = x2;
-                x2 = x1;
-                f2 = f1;
-                x1 = hi - ratio * (hi - lo);
-                f1 = fit_with(x1).1;
-            } else {
-                lo = x1;
-                x1 = x2;
-                f1 = f2;
-                x2 = lo + ratio * (hi - lo);
-                f2 = fit_with(x2).1;
-            }
+        let best = golden_min(0.125f64.ln(), 8f64.ln(), 10, |x| fit_with(&clamped, x).1);
+        let (mut lobes, _, _) = fit_with(&grid, best);
+        // Each lobe's sharpness, with the others held: two passes, all lobes in parallel.
+        for _ in 0..2 {
+            let sharp = refine_sharpness(&grid, &lobes);
+            lobes = fit_amplitudes(&grid, &axes, &sharp).0;
         }
-        let best = if f1 <= f2 { x1 } else { x2 };
-        let (lobes, _) = fit_with(best);
         Ok(SgRadiance { lobes })
     }
 
@@ -355,6 +446,10 @@ impl EnvRadiance for SgRadiance {
             }
         }
         Ok(())
+    }
+
+    fn memory_bytes(&self) -> Option<usize> {
+        Some(Self::memory_bytes(self))
     }
 }
 

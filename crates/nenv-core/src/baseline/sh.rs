@@ -319,6 +319,10 @@ impl EnvRadiance for ShRadiance {
         }
         Ok(())
     }
+
+    fn memory_bytes(&self) -> Option<usize> {
+        Some(Self::memory_bytes(self))
+    }
 }
 
 #[cfg(test)]

@@ -123,6 +123,10 @@ macro_rules! impl_env_sampler {
             fn is_fallback(&self) -> bool {
                 self.table.is_none()
             }
+
+            fn memory_bytes(&self) -> Option<usize> {
+                Some(<$ty>::memory_bytes(self))
+            }
         }
     };
 }
