@@ -348,8 +348,8 @@ fn refine_sharpness(grid: &Grid, lobes: &[Lobe]) -> Vec<f64> {
                         continue;
                     }
                     let gij = product_integral(li.axis, lam, lj.axis, lj.sharpness as f64);
-                    for c in 0..3 {
-                        r[c] -= gij * lj.amplitude[c] as f64;
+                    for (rc, a) in r.iter_mut().zip(lj.amplitude) {
+                        *rc -= gij * a as f64;
                     }
                 }
                 -r.iter().map(|x| x.max(0.0).powi(2)).sum::<f64>() / gii.max(1e-300)
