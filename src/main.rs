@@ -36,6 +36,8 @@ enum Command {
     Render(cmd::render::RenderArgs),
     /// Measure every method on maps (and a scene): report.json, report.md, index.html, plots.
     Eval(cmd::eval::EvalArgs),
+    /// Measure sample, pdf and radiance throughput on a map (M/s per thread).
+    Bench(cmd::bench::BenchArgs),
 }
 
 fn main() {
@@ -87,5 +89,6 @@ fn run(cli: Cli) -> Result<()> {
         Command::Train(args) => cmd::train::run(args),
         Command::Render(args) => cmd::render::run(args),
         Command::Eval(args) => cmd::eval::run(args),
+        Command::Bench(args) => cmd::bench::run(&args),
     }
 }

@@ -15,7 +15,7 @@
 use crate::baseline::{SgRadiance, ShRadiance, Tabulated, DEFAULT_SG_LOBES, DEFAULT_SH_BANDS};
 use crate::lookup::{Filter, ImageRadiance};
 use crate::neural::{NeuralModel, NeuralRadiance, NeuralSampler};
-use crate::tabular::{Hierarchical2D, PiecewiseConstant2D};
+use crate::tabular::{Alias2D, Hierarchical2D, PiecewiseConstant2D};
 use crate::{ConstantRadiance, EnvMap, EnvRadiance, EnvSampler, NenvError, Result, UniformSphere};
 use glam::Vec3;
 use std::sync::Arc;
@@ -92,6 +92,8 @@ kinds! {
         Pc = "pc" | "piecewise",
         /// Hierarchical warping over a MIP pyramid of the map's weights.
         Hier = "hier" | "hierarchical",
+        /// Alias tables (Walker / Vose) over rows, then columns: O(1) per sample.
+        Alias = "alias",
         /// The trained flow of a model folder, through ONNX Runtime.
         Neural = "neural",
         /// Uniform on the sphere (ignores the map).
@@ -127,7 +129,7 @@ kinds! {
 
 impl SamplerKind {
     /// The exact samplers built from the map's pixels (the ground truth of every comparison).
-    pub const TABULAR: [SamplerKind; 2] = [SamplerKind::Pc, SamplerKind::Hier];
+    pub const TABULAR: [SamplerKind; 3] = [SamplerKind::Pc, SamplerKind::Hier, SamplerKind::Alias];
 }
 
 /// What a method is built from, asked for only when the method needs it. `method` names the
@@ -232,6 +234,7 @@ pub fn build_sampler_with(
     Ok(match kind {
         SamplerKind::Pc => Box::new(PiecewiseConstant2D::new(&*inputs.map(&who)?)),
         SamplerKind::Hier => Box::new(Hierarchical2D::new(&*inputs.map(&who)?)),
+        SamplerKind::Alias => Box::new(Alias2D::new(&*inputs.map(&who)?)),
         SamplerKind::Neural => Box::new(NeuralSampler::new(inputs.model(&who)?)),
         SamplerKind::Uniform => Box::new(UniformSphere),
         SamplerKind::Sh => {
