@@ -297,6 +297,23 @@ fn density_grid(s: &dyn EnvSampler, w: usize, h: usize) -> nenv_core::Result<Vec
 /// Size of the density pictures in the HTML page.
 const PDF_PICTURE: (usize, usize) = (256, 128);
 
+/// What a sampler alone measures (shared by the rows that use it).
+#[derive(Clone)]
+struct SamplerMeasures {
+    sample_mps: f64,
+    pdf_mps: f64,
+    dist: metrics::DistributionMetrics,
+    pdf_png: Vec<u8>,
+}
+
+/// What a radiance source alone measures: its rate and reconstruction `(PSNR, HDR PSNR, SSIM,
+/// FLIP, picture)`.
+#[derive(Clone)]
+struct RadianceMeasures {
+    radiance_mps: f64,
+    recon: Option<(f64, f64, f64, f64, Vec<u8>)>,
+}
+
 struct MapContext<'a> {
     cfg: &'a EvalConfig,
     name: String,
@@ -308,6 +325,8 @@ struct MapContext<'a> {
     mask: Option<Vec<bool>>,
     reference: Option<Picture>,
     fits: Fits,
+    sampler_cache: HashMap<String, SamplerMeasures>,
+    radiance_cache: HashMap<String, RadianceMeasures>,
     budget_s: Option<f64>,
     pc_relmse: Option<f64>,
     bar: &'a ProgressBar,
@@ -405,34 +424,80 @@ impl MapContext<'_> {
         };
         row.build_s = Some(build);
 
-        // Speed.
-        step(self.bar, format!("{}: {label}: timing", self.name));
-        let (s, p) = speed::sampler_rates(&*sampler, self.cfg.speed_time_s)?;
-        row.sample_mps = Some(s);
-        row.pdf_mps = Some(p);
-        row.radiance_mps = Some(speed::radiance_rate(&*radiance, self.cfg.speed_time_s)?);
+        // Measures of the sampler alone and of the radiance alone, shared by the rows that use
+        // the same one (`neural` and `neural/image` sample alike; `neural` and `pc/neural` have
+        // the same radiance).
+        let model_name = model.map_or("", |m| m.name.as_str());
+        let skey = format!(
+            "{}:{}:{}:{model_name}",
+            spec.sampler, spec.sampler_options.sh_bands, spec.sampler_options.sg_lobes
+        );
+        let sm = match self.sampler_cache.get(&skey) {
+            Some(m) => m.clone(),
+            None => {
+                step(self.bar, format!("{}: {label}: timing", self.name));
+                let (sample_mps, pdf_mps) = speed::sampler_rates(&*sampler, self.cfg.speed_time_s)?;
+                step(self.bar, format!("{}: {label}: densities", self.name));
+                let probs = cell_probabilities(&*sampler, self.map.width(), self.map.height())?;
+                let dist = distribution_metrics(&probs, &self.weights)?;
+                let (pw, ph) = PDF_PICTURE;
+                let grid = density_grid(&*sampler, pw, ph)?;
+                let m = SamplerMeasures {
+                    sample_mps,
+                    pdf_mps,
+                    dist,
+                    pdf_png: pictures::density_png(&grid, pw, ph, self.pdf_range)?,
+                };
+                self.sampler_cache.insert(skey, m.clone());
+                m
+            }
+        };
+        row.sample_mps = Some(sm.sample_mps);
+        row.pdf_mps = Some(sm.pdf_mps);
+        row.kl = Some(sm.dist.kl_fi);
+        row.kl_if = Some(sm.dist.kl_if);
+        row.chi2 = Some(sm.dist.chi2);
+        art.pdf_png = Some(sm.pdf_png);
 
-        // Distribution on the map's grid.
-        step(self.bar, format!("{}: {label}: densities", self.name));
-        let probs = cell_probabilities(&*sampler, self.map.width(), self.map.height())?;
-        let d = distribution_metrics(&probs, &self.weights)?;
-        row.kl = Some(d.kl_fi);
-        row.kl_if = Some(d.kl_if);
-        row.chi2 = Some(d.chi2);
-        let (pw, ph) = PDF_PICTURE;
-        let grid = density_grid(&*sampler, pw, ph)?;
-        art.pdf_png = Some(pictures::density_png(&grid, pw, ph, self.pdf_range)?);
-
-        // Reconstruction (not for image radiance: that is the reference itself).
-        if spec.radiance != RadianceKind::Image {
-            step(self.bar, format!("{}: {label}: reconstruction", self.name));
-            let (w, h) = self.cfg.recon_size;
-            let rec = reconstruct(&*radiance, w, h)?;
-            row.psnr_db = Some(metrics::psnr_tonemapped(&rec, &self.recon_ref, 1.0, None)?);
-            row.psnr_hdr_db = Some(metrics::psnr_hdr(&rec, &self.recon_ref, None)?);
-            row.ssim = Some(metrics::ssim(&rec, &self.recon_ref, 1.0, None)?);
-            row.flip = Some(metrics::flip(&rec, &self.recon_ref, 1.0, None)?.0);
-            art.recon_png = Some(pictures::picture_png(&rec, 1.0)?);
+        let rkey = format!(
+            "{}:{}:{}:{model_name}",
+            spec.radiance, spec.radiance_options.sh_bands, spec.radiance_options.sg_lobes
+        );
+        let rm = match self.radiance_cache.get(&rkey) {
+            Some(m) => m.clone(),
+            None => {
+                step(self.bar, format!("{}: {label}: timing radiance", self.name));
+                let radiance_mps = speed::radiance_rate(&*radiance, self.cfg.speed_time_s)?;
+                // Reconstruction (not for image radiance: that is the reference itself).
+                let recon = if spec.radiance != RadianceKind::Image {
+                    step(self.bar, format!("{}: {label}: reconstruction", self.name));
+                    let (w, h) = self.cfg.recon_size;
+                    let rec = reconstruct(&*radiance, w, h)?;
+                    Some((
+                        metrics::psnr_tonemapped(&rec, &self.recon_ref, 1.0, None)?,
+                        metrics::psnr_hdr(&rec, &self.recon_ref, None)?,
+                        metrics::ssim(&rec, &self.recon_ref, 1.0, None)?,
+                        metrics::flip(&rec, &self.recon_ref, 1.0, None)?.0,
+                        pictures::picture_png(&rec, 1.0)?,
+                    ))
+                } else {
+                    None
+                };
+                let m = RadianceMeasures {
+                    radiance_mps,
+                    recon,
+                };
+                self.radiance_cache.insert(rkey, m.clone());
+                m
+            }
+        };
+        row.radiance_mps = Some(rm.radiance_mps);
+        if let Some((psnr, psnr_hdr, ssim, flip, png)) = rm.recon {
+            row.psnr_db = Some(psnr);
+            row.psnr_hdr_db = Some(psnr_hdr);
+            row.ssim = Some(ssim);
+            row.flip = Some(flip);
+            art.recon_png = Some(png);
         }
 
         // Renders.
@@ -686,6 +751,8 @@ fn prepare_map<'a>(
                 mask,
                 reference,
                 fits: Fits::default(),
+                sampler_cache: HashMap::new(),
+                radiance_cache: HashMap::new(),
                 budget_s: cfg.budget_s,
                 pc_relmse: None,
                 bar,

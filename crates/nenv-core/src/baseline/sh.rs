@@ -34,6 +34,8 @@ const PAR_MIN: usize = 2048;
 #[derive(Clone, Debug, PartialEq)]
 pub struct ShRadiance {
     bands: usize,
+    /// The Legendre recurrence's constants, computed once (see [`Recurrence`]).
+    rec: Recurrence,
     /// RGB coefficients, ordered by `m >= 0` first: for each `m` in `0..bands`, for each `l` in
     /// `m..bands`, the cosine coefficient and (for `m > 0`) the sine coefficient. See [`Layout`].
     coeffs: Vec<[f32; 3]>,
@@ -91,6 +93,44 @@ fn legendre(bands: usize, x: f64, s: f64, out: &mut Vec<f64>) {
                 out.push(p);
             }
         }
+    }
+}
+
+/// The constants of the normalized Legendre recurrence for one band count:
+/// `N_m^m = diag[m] sin(theta) N_{m-1}^{m-1}`, `N_{m+1}^m = first[m] cos(theta) N_m^m`,
+/// `N_l^m = a (cos(theta) N_{l-1}^m - b N_{l-2}^m)` with `(a, b) = step[...]` for `l >= m + 2`,
+/// in the order `m` major, `l` minor.
+#[derive(Clone, Debug, PartialEq)]
+struct Recurrence {
+    diag: Vec<f64>,
+    first: Vec<f64>,
+    step: Vec<(f64, f64)>,
+}
+
+impl Recurrence {
+    fn new(bands: usize) -> Recurrence {
+        let mut r = Recurrence {
+            diag: Vec::with_capacity(bands),
+            first: Vec::with_capacity(bands),
+            step: Vec::new(),
+        };
+        for m in 0..bands {
+            r.diag.push(if m == 0 {
+                1.0
+            } else {
+                ((2 * m + 1) as f64 / (2 * m) as f64).sqrt()
+            });
+            r.first.push(((2 * m + 3) as f64).sqrt());
+            for l in (m + 2)..bands {
+                let (lf, mf) = (l as f64, m as f64);
+                let a = ((4.0 * lf * lf - 1.0) / (lf * lf - mf * mf)).sqrt();
+                let b = (((lf - 1.0) * (lf - 1.0) - mf * mf)
+                    / (4.0 * (lf - 1.0) * (lf - 1.0) - 1.0))
+                    .sqrt();
+                r.step.push((a, b));
+            }
+        }
+        r
     }
 }
 
@@ -192,6 +232,7 @@ impl ShRadiance {
         }
         Ok(ShRadiance {
             bands,
+            rec: Recurrence::new(bands),
             coeffs: total.iter().map(|c| c.map(|x| x as f32)).collect(),
         })
     }
@@ -234,6 +275,7 @@ impl ShRadiance {
         let phi = 2.0 * PI * uv.x as f64;
         let (s, x) = theta.sin_cos();
         let bands = self.bands;
+        let rec = &self.rec;
         let (sp, cp) = phi.sin_cos();
         let mut out = [0.0f64; 3];
         let mut pmm = 1.0 / (4.0 * PI).sqrt();
@@ -241,9 +283,10 @@ impl ShRadiance {
         let (mut cm, mut sm) = (1.0f64, 0.0f64);
         let sqrt2 = 2f64.sqrt();
         let mut k = 0;
+        let mut st = 0;
         for m in 0..bands {
             if m > 0 {
-                pmm *= s * ((2 * m + 1) as f64 / (2 * m) as f64).sqrt();
+                pmm *= s * rec.diag[m];
                 let c2 = cm * cp - sm * sp;
                 sm = sm * cp + cm * sp;
                 cm = c2;
@@ -255,13 +298,10 @@ impl ShRadiance {
             for l in m..bands {
                 if l == m + 1 {
                     p_prev = p;
-                    p = x * ((2 * m + 3) as f64).sqrt() * pmm;
+                    p = x * rec.first[m] * pmm;
                 } else if l > m + 1 {
-                    let (lf, mf) = (l as f64, m as f64);
-                    let ra = ((4.0 * lf * lf - 1.0) / (lf * lf - mf * mf)).sqrt();
-                    let rb = (((lf - 1.0) * (lf - 1.0) - mf * mf)
-                        / (4.0 * (lf - 1.0) * (lf - 1.0) - 1.0))
-                        .sqrt();
+                    let (ra, rb) = rec.step[st];
+                    st += 1;
                     let next = ra * (x * p - rb * p_prev);
                     p_prev = p;
                     p = next;
@@ -342,6 +382,7 @@ mod tests {
         let unit = |i: usize| {
             let mut s = ShRadiance {
                 bands,
+                rec: Recurrence::new(bands),
                 coeffs: vec![[0.0; 3]; n],
             };
             s.coeffs[i] = [1.0; 3];
@@ -436,6 +477,7 @@ mod tests {
         let mut rng = rand_pcg::Pcg64::seed_from_u64(7);
         let truth = ShRadiance {
             bands,
+            rec: Recurrence::new(bands),
             coeffs: (0..bands * bands)
                 .map(|_| {
                     [
