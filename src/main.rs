@@ -1,17 +1,21 @@
 //! `nenv`: the command-line front end. Thin: parse, call a library, report.
 //!
-//! Each subcommand lives in its own module under `src/cmd/`.
+//! Each subcommand lives in its own module under `src/cmd/`; what every command does with its
+//! outputs (names, checks before the work, `--force`, clean-up on errors and signals, standard
+//! output) is the one policy of `src/output.rs`.
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 
 mod cmd;
+mod output;
 
 #[derive(Parser)]
 #[command(
     name = "nenv",
     version,
-    about = "Importance sampling of HDR environment maps, neural and tabular"
+    about = "Importance sampling of HDR environment maps, neural and tabular",
+    arg_required_else_help = true
 )]
 struct Cli {
     #[command(subcommand)]
@@ -39,15 +43,26 @@ enum Command {
 fn main() {
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
+        // `nenv` alone: the usage with the command list, on stderr, exit code 1.
+        Err(e) if e.kind() == clap::error::ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand => {
+            output::stderr_line(format_args!("{}", e.render().to_string().trim_end()));
+            std::process::exit(1);
+        }
         // --help and --version print as usual; usage errors become one line and exit code 1.
         Err(e) if e.use_stderr() => {
-            eprintln!("{}", one_line_usage_error(&e.to_string()));
+            output::stderr_line(format_args!("{}", one_line_usage_error(&e.to_string())));
             std::process::exit(1);
         }
         Err(e) => e.exit(),
     };
-    if let Err(e) = run(cli) {
-        eprintln!("error: {}", error_chain(&e));
+    let result = output::install_signal_cleanup()
+        .and_then(|()| run(cli))
+        .and_then(|()| output::flush_stdout());
+    if let Err(e) = result {
+        if let Some(code) = output::quiet_exit_code(&e) {
+            std::process::exit(code);
+        }
+        output::stderr_line(format_args!("error: {}", error_chain(&e)));
         std::process::exit(1);
     }
 }

@@ -1,40 +1,12 @@
 //! End-to-end tests of `nenv info` and `nenv prepare`: the binary on shipped and broken maps.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
+use common::{asset, fails_with, nenv, s};
 use nenv_core::equirect::{luminance, row_sin_theta};
 use nenv_core::io::{load_map, write_exr, LoadOptions};
 use nenv_core::npy::{read_npy_f32, read_npy_f64};
 use nenv_core::prepare::{centre_column, resample_area};
-
-fn nenv(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_nenv"))
-        .args(args)
-        .output()
-        .expect("run nenv")
-}
-
-fn asset(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("assets/envmaps")
-        .join(name)
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
-
-/// A failed run: exit code 1 and exactly one `error: ...` line on stderr that mentions `want`.
-fn assert_one_line_error(out: &Output, want: &str) {
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(1), "stderr: {err}");
-    assert_eq!(err.lines().count(), 1, "stderr: {err}");
-    assert!(
-        err.starts_with("error: ") && err.contains(want),
-        "want {want:?} in {err}"
-    );
-}
 
 #[test]
 fn info_describes_shipped_maps() {
@@ -89,11 +61,11 @@ fn info_reports_and_replaces_invalid_pixels() {
     px[6][0] = -1.0;
     write_exr(&p, 4, 2, &px).unwrap();
     let out = nenv(&["info", s(&p)]);
-    assert_one_line_error(
+    fails_with(
         &out,
         "1 NaN, 0 +Inf, 0 -Inf, 1 negative values; first at row 0, col 3, channel G",
     );
-    assert_one_line_error(&out, "nan.exr");
+    fails_with(&out, "nan.exr");
     let out = nenv(&["info", "--replace-invalid", s(&p)]);
     assert!(out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("warning:"));
@@ -129,11 +101,11 @@ fn bad_inputs_fail_with_one_line() {
         ("missing.hdr", "No such file"),
     ] {
         let p = d.join(name);
-        assert_one_line_error(&nenv(&["info", s(&p)]), want);
-        assert_one_line_error(&nenv(&["info", s(&p)]), name);
+        fails_with(&nenv(&["info", s(&p)]), want);
+        fails_with(&nenv(&["info", s(&p)]), name);
     }
-    assert_one_line_error(&nenv(&["info", s(d)]), "folder");
-    assert_one_line_error(&nenv(&["info"]), "required");
+    fails_with(&nenv(&["info", s(d)]), "folder");
+    fails_with(&nenv(&["info"]), "required");
 }
 
 #[test]
@@ -217,7 +189,7 @@ fn prepare_writes_nothing_on_failure() {
         let mut full = vec!["prepare"];
         full.extend(args);
         full.extend(["--out", s(&out_dir)]);
-        assert_one_line_error(&nenv(&full), want);
+        fails_with(&nenv(&full), want);
         assert!(!out_dir.exists(), "{full:?} created the output folder");
     }
     // --replace-invalid accepts the bad map.
@@ -241,6 +213,6 @@ fn prepare_writes_nothing_on_failure() {
     let file = d.join("file");
     std::fs::write(&file, b"keep").unwrap();
     let out = nenv(&["prepare", s(&good), "--res", "8x4", "--out", s(&file)]);
-    assert_one_line_error(&out, "file");
+    fails_with(&out, "file");
     assert_eq!(std::fs::read(&file).unwrap(), b"keep");
 }

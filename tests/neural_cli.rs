@@ -2,59 +2,23 @@
 //! `nenv pdf` with `--sampler neural --model DIR`. Uses the analytic fixture model (see
 //! `train_py/tools/make_fixture_model.py`); ONNX Runtime from `ORT_DYLIB_PATH` or the `.venv`.
 
+mod common;
+
+use common::{asset, fails_with, nenv, ok, repo, s};
 use nenv_core::neural::NeuralSampler;
 use nenv_core::npy::{read_npy_f32, write_npy_f32};
 use nenv_core::EnvSampler;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-fn nenv(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_nenv"))
-        .args(args)
-        .output()
-        .expect("the nenv binary runs")
-}
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
+use std::path::Path;
 
 fn fixture() -> String {
-    root()
+    repo()
         .join("tests/fixtures/neural/analytic")
         .to_string_lossy()
         .into_owned()
 }
 
 fn map() -> String {
-    root()
-        .join("assets/envmaps/noon_grass_1k.hdr")
-        .to_string_lossy()
-        .into_owned()
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().expect("temporary paths are UTF-8")
-}
-
-fn ok(out: &Output) -> String {
-    assert!(
-        out.status.success(),
-        "failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
-
-fn fails_with(out: &Output, needle: &str) {
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(1), "stderr: {err}");
-    let lines: Vec<&str> = err.lines().collect();
-    assert_eq!(lines.len(), 1, "stderr: {err}");
-    assert!(
-        lines[0].starts_with("error: ") && lines[0].contains(needle),
-        "'{needle}' not in: {err}"
-    );
+    s(&asset("noon_grass_1k.hdr")).to_owned()
 }
 
 #[test]
@@ -153,6 +117,7 @@ fn neural_sample_and_pdf_agree_with_the_library() {
         s(&bad),
         "--out",
         s(&pdf_out),
+        "--force",
     ]));
     let (_, pdf) = read_npy_f32(&pdf_out).unwrap();
     assert_eq!(pdf[0], 0.0);

@@ -1,19 +1,13 @@
 //! End-to-end tests of `nenv render`: a white furnace from a scene file, and bad scenes that must
 //! fail with a clear message and write nothing.
 
-use std::path::{Path, PathBuf};
-use std::process::Command;
+mod common;
 
-fn repo() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
+use common::{files_in, nenv_cmd, repo};
+use std::path::Path;
 
 fn nenv(args: &[&str], cwd: &Path) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_nenv"))
-        .args(args)
-        .current_dir(cwd)
-        .output()
-        .expect("nenv runs")
+    common::nenv_in(cwd, args)
 }
 
 const FURNACE: &str = r#"
@@ -51,18 +45,6 @@ fn scene_dir(text: &str) -> tempfile::TempDir {
     .unwrap();
     std::fs::write(dir.path().join("scene.toml"), text).unwrap();
     dir
-}
-
-fn files_in(dir: &Path) -> Vec<String> {
-    let mut v: Vec<String> = std::fs::read_dir(dir)
-        .map(|rd| {
-            rd.flatten()
-                .map(|e| e.file_name().to_string_lossy().into_owned())
-                .collect()
-        })
-        .unwrap_or_default();
-    v.sort();
-    v
 }
 
 #[test]
@@ -229,7 +211,7 @@ fn default_scene_renders_with_tabular_samplers_without_onnx_runtime() {
     let scene = repo().join("assets/scenes/default.toml");
     for sampler in ["pc", "hier"] {
         let prefix = work.path().join(sampler);
-        let out = Command::new(env!("CARGO_BIN_EXE_nenv"))
+        let out = nenv_cmd()
             .args(["render", scene.to_str().unwrap(), "-q", "--spp", "1"])
             .args(["--width", "24", "--height", "15", "--sampler", sampler])
             .args(["--out", prefix.to_str().unwrap()])

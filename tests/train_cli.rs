@@ -1,19 +1,12 @@
 //! End-to-end test of `nenv train`: prepare, the Python trainer and the Rust check of the folder.
 
-use std::path::Path;
-use std::process::{Command, Output};
+mod common;
 
-fn nenv(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_nenv"))
-        .args(args)
-        .output()
-        .expect("run nenv")
-}
+use common::{asset, nenv};
 
 #[test]
 fn train_writes_a_checked_model_folder() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let map = root.join("assets/envmaps/noon_grass_1k.hdr");
+    let map = asset("noon_grass_1k.hdr");
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("model");
     let o = nenv(&[

@@ -46,25 +46,25 @@ pub fn run(args: Args) -> Result<()> {
                 "negative": rep.negative, "replaced": rep.replaced,
             },
         });
-        println!("{v}");
+        crate::say!("{v}");
         return Ok(());
     }
     let rgb = |x: [f64; 3]| format!("R {:.6e}  G {:.6e}  B {:.6e}", x[0], x[1], x[2]);
     let f = |x: [f32; 3]| x.map(|v| v as f64);
-    println!("map:        {}", args.map.display());
-    println!("resolution: {} x {}", s.width, s.height);
-    println!("min:        {}", rgb(f(s.min)));
-    println!("max:        {}", rgb(f(s.max)));
-    println!("mean:       {}", rgb(s.mean));
-    println!(
+    crate::say!("map:        {}", args.map.display());
+    crate::say!("resolution: {} x {}", s.width, s.height);
+    crate::say!("min:        {}", rgb(f(s.min)));
+    crate::say!("max:        {}", rgb(f(s.max)));
+    crate::say!("mean:       {}", rgb(s.mean));
+    crate::say!(
         "energy:     {:.6e} (integral of luminance over the sphere)",
         s.energy
     );
-    println!(
+    crate::say!(
         "brightest:  row {} col {}, luminance {:.6e}, uv ({:.6}, {:.6}), direction ({:.6}, {:.6}, {:.6})",
         b.row, b.col, b.luminance, b.uv.x, b.uv.y, b.dir.x, b.dir.y, b.dir.z
     );
-    println!(
+    crate::say!(
         "invalid:    {} NaN, {} +Inf, {} -Inf, {} negative{}",
         rep.nan,
         rep.pos_inf,
@@ -77,7 +77,7 @@ pub fn run(args: Args) -> Result<()> {
         }
     );
     if s.weight_sum <= 0.0 {
-        println!(
+        crate::say!(
             "note:       the map has no energy; samplers fall back to uniform sphere sampling"
         );
     }

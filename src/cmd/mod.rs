@@ -21,12 +21,26 @@ impl std::str::FromStr for Resolution {
         let (w, h) = s.split_once(['x', 'X']).ok_or_else(bad)?;
         let w: usize = w.trim().parse().map_err(|_| bad())?;
         let h: usize = h.trim().parse().map_err(|_| bad())?;
-        let max = nenv_core::map::MAX_WIDTH.max(nenv_core::map::MAX_HEIGHT);
-        if w == 0 || h == 0 || w > max || h > max {
-            return Err(format!("resolution {w}x{h} is outside 1x1..{max}x{max}"));
+        let (mw, mh) = (nenv_core::map::MAX_WIDTH, nenv_core::map::MAX_HEIGHT);
+        if w == 0 || h == 0 || w > mw || h > mh {
+            return Err(format!("resolution {w}x{h} is outside 1x1..{mw}x{mh}"));
         }
         Ok(Resolution(w, h))
     }
+}
+
+/// A progress bar on stderr for `total` units of long work (hidden for short work, and by
+/// indicatif when stderr is not a terminal).
+pub fn progress_bar(total: u64, unit: &str) -> indicatif::ProgressBar {
+    if total < 1 << 22 {
+        return indicatif::ProgressBar::hidden();
+    }
+    let bar = indicatif::ProgressBar::new(total);
+    let template = format!("{{bar:40}} {{human_pos}}/{{human_len}} {unit} ({{eta}} left)");
+    if let Ok(style) = indicatif::ProgressStyle::with_template(&template) {
+        bar.set_style(style);
+    }
+    bar
 }
 
 /// Loads a map for a command: invalid pixels are an error unless `replace_invalid`, in which case
@@ -43,9 +57,16 @@ pub fn load_map_for_cli(
             InvalidPolicy::Error
         },
     };
-    let loaded = load_map(path, &opts)?;
+    let loaded = load_map(path, &opts).map_err(|e| match e {
+        // Only the commands with `--replace-invalid` say to pass it.
+        nenv_core::NenvError::InvalidPixels { path, reason } => nenv_core::NenvError::InvalidPixels {
+            path,
+            reason: format!("{reason} (pass --replace-invalid to replace them with 0)"),
+        },
+        other => other,
+    })?;
     for w in loaded.warnings() {
-        eprintln!("warning: {}: {w}", path.display());
+        crate::warn!("{}: {w}", path.display());
     }
     Ok(loaded)
 }

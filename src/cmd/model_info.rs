@@ -71,25 +71,25 @@ pub fn run(dir: &Path, json: bool) -> Result<()> {
             })).collect::<Vec<_>>(),
             "onnx_runtime": lib.path.display().to_string(),
         });
-        println!("{}", serde_json::to_string_pretty(&v)?);
+        crate::say!("{}", serde_json::to_string_pretty(&v)?);
         return Ok(());
     }
-    println!("model folder: {}", dir.display());
-    println!(
+    crate::say!("model folder: {}", dir.display());
+    crate::say!(
         "  format: {} v{}, opset {}",
         m.format,
         m.format_version,
         m.opset.map_or("?".into(), |o| o.to_string())
     );
     let s = &m.source;
-    println!(
+    crate::say!(
         "  source: {} ({}x{}), sha256 {}",
         s.path, s.width, s.height, s.sha256
     );
     if let Some([w, h]) = m.training_resolution {
-        println!("  training resolution: {w}x{h}");
+        crate::say!("  training resolution: {w}x{h}");
     }
-    println!(
+    crate::say!(
         "  u_offset: {} (u_model = wrap(u_world + u_offset))",
         m.u_offset
     );
@@ -98,18 +98,18 @@ pub fn run(dir: &Path, json: bool) -> Result<()> {
         ("flow_pdf", &m.files.flow_pdf),
         ("radiance", &m.files.radiance),
     ] {
-        println!("  file {what}: {name} ({})", size(&dir.join(name)));
+        crate::say!("  file {what}: {name} ({})", size(&dir.join(name)));
     }
-    println!("  flow: {}", compact(&m.flow));
-    println!("  radiance: {}", compact(&m.radiance));
+    crate::say!("  flow: {}", compact(&m.flow));
+    crate::say!("  radiance: {}", compact(&m.radiance));
     if let Value::Object(t) = &m.training {
         for (k, v) in t {
-            println!("  training {k}: {}", compact(v));
+            crate::say!("  training {k}: {}", compact(v));
         }
     }
-    println!("  metrics: {}", compact(&m.metrics));
+    crate::say!("  metrics: {}", compact(&m.metrics));
     for c in &golden {
-        println!(
+        crate::say!(
             "  golden {}: {} values, max |diff| {:.2e} (tolerance {:.0e} + {:.0e} |x|): {}",
             c.output,
             c.values,
@@ -123,7 +123,7 @@ pub fn run(dir: &Path, json: bool) -> Result<()> {
             }
         );
     }
-    println!(
+    crate::say!(
         "  onnx runtime: {} (from {})",
         lib.path.display(),
         lib.source

@@ -12,13 +12,15 @@
 //!   densities (at least 1), so that 99% of the picture shows structure whatever the dynamic range
 //!   (a sun at 1e5 times the sky included). The grey level is what the 8-bit sRGB file stores.
 
-use super::sampler::{parse_resolution, SamplerArgs};
+use super::sampler::SamplerArgs;
+use super::Resolution;
+use crate::output::Plan;
 use anyhow::{bail, Result};
 use clap::Args;
 use glam::Vec3;
 use nenv_core::equirect::{dir_from_uv, pixel_centre_uv};
-use nenv_core::io::{write_exr, write_png};
-use nenv_core::npy::{read_npy_f32, write_npy_f32};
+use nenv_core::io::{stage_exr_with, stage_png};
+use nenv_core::npy::{npy_f32_file_len, read_npy_f32, stage_npy_f32};
 use std::path::{Path, PathBuf};
 
 #[derive(Args, Debug)]
@@ -31,20 +33,26 @@ pub struct PdfArgs {
     /// Directions to evaluate: .npy float [N, 3] (extra columns are ignored).
     #[arg(long)]
     pub dirs: Option<PathBuf>,
-    /// Evaluate at the pixel centres of a WxH equirect picture (e.g. 512x256).
+    /// Evaluate at the pixel centres of a WxH equirect picture, 1x1..8192x8192 (e.g. 512x256).
     #[arg(long)]
-    pub res: Option<String>,
+    pub res: Option<Resolution>,
     /// Output: .npy; with --res also .exr (linear) or .png (log scale, see --decades).
     #[arg(long)]
     pub out: PathBuf,
-    /// PNG only: decades of density below the peak that the grey scale spans (default: down to
-    /// the 1st percentile of the positive densities).
+    /// PNG only: decades of density below the peak that the grey scale spans, in (0, 100]
+    /// (default: down to the 1st percentile of the positive densities).
     #[arg(long)]
     pub decades: Option<f32>,
+    /// Replace the output file if it exists.
+    #[arg(long)]
+    pub force: bool,
 }
 
 /// Batch size of the calls to the sampler.
 const BATCH: usize = 1 << 16;
+
+/// The largest `--decades`: more than the whole range of positive float32 values (83 decades).
+const MAX_DECADES: f32 = 100.0;
 
 #[derive(Clone, Copy, PartialEq)]
 enum OutKind {
@@ -70,66 +78,100 @@ fn out_kind(path: &Path) -> Result<OutKind> {
     }
 }
 
+/// Where the densities are evaluated.
+enum At {
+    Dirs(Vec<Vec3>),
+    Picture(usize, usize),
+}
+
 pub fn run(args: &PdfArgs) -> Result<()> {
     let kind = out_kind(&args.out)?;
     if let Some(d) = args.decades {
-        if !(d.is_finite() && d > 0.0) {
-            bail!("--decades must be a positive number");
+        if !(d.is_finite() && d > 0.0 && d <= MAX_DECADES) {
+            bail!("--decades must be a number in (0, {MAX_DECADES}], got {d}");
         }
     }
-    // Read the inputs before the (slower) sampler build, so that bad input fails fast.
-    let (dirs, image) = match (&args.dirs, &args.res) {
-        (Some(path), _) => {
-            if kind != OutKind::Npy {
-                bail!(
-                    "{}: densities at --dirs are written as .npy only",
-                    args.out.display()
-                );
-            }
-            (read_dirs(path)?, None)
-        }
-        (None, Some(res)) => {
-            let (w, h) = parse_resolution(res)?;
-            let dirs = (0..h)
-                .flat_map(|r| (0..w).map(move |c| dir_from_uv(pixel_centre_uv(r, c, w, h))))
-                .collect();
-            (dirs, Some((w, h)))
-        }
+    let at = match (&args.dirs, &args.res) {
+        (Some(_), _) if kind != OutKind::Npy => bail!(
+            "{}: densities at --dirs are written as .npy only",
+            args.out.display()
+        ),
+        (Some(_), _) => At::Dirs(Vec::new()),
+        (None, Some(Resolution(w, h))) => At::Picture(*w, *h),
         (None, None) => bail!("give --dirs FILE.npy or --res WxH"),
     };
-    let sampler = args.sampler.build(&args.map)?;
-    let mut pdf = Vec::with_capacity(dirs.len());
-    for chunk in dirs.chunks(BATCH) {
-        pdf.extend(sampler.pdf(chunk)?);
+    let mut plan = Plan::new(args.force);
+    plan.input(&args.map);
+    if let Some(p) = &args.dirs {
+        plan.input(p);
     }
-    match (kind, image) {
-        (OutKind::Npy, None) => write_npy_f32(&args.out, &[pdf.len()], &pdf)?,
-        (OutKind::Npy, Some((w, h))) => write_npy_f32(&args.out, &[h, w], &pdf)?,
-        (OutKind::Exr, Some((w, h))) => {
-            let rgb: Vec<[f32; 3]> = pdf.iter().map(|&p| [p; 3]).collect();
-            write_exr(&args.out, w, h, &rgb)?;
+    if let Some(m) = &args.sampler.model {
+        plan.input(m);
+    }
+    let out = plan.file(&args.out)?;
+    // Read the inputs before the (slower) sampler build, so that bad input fails fast.
+    let at = match (at, &args.dirs) {
+        (At::Dirs(_), Some(path)) => At::Dirs(read_dirs(path)?),
+        (at, _) => at,
+    };
+    let count = match &at {
+        At::Dirs(d) => d.len(),
+        At::Picture(w, h) => w * h,
+    };
+    if kind == OutKind::Npy {
+        plan.need_bytes(&out, npy_f32_file_len(&[count]).unwrap_or(u64::MAX))?;
+    }
+    let sampler = args.sampler.build(&args.map)?;
+    let mut pdf = Vec::with_capacity(count);
+    match &at {
+        At::Dirs(dirs) => {
+            for chunk in dirs.chunks(BATCH) {
+                pdf.extend(sampler.pdf(chunk)?);
+            }
         }
-        (OutKind::Png, Some((w, h))) => {
+        At::Picture(w, h) => {
+            let (w, h) = (*w, *h);
+            let mut chunk = Vec::with_capacity(BATCH);
+            for start in (0..count).step_by(BATCH) {
+                chunk.clear();
+                chunk.extend((start..count.min(start + BATCH)).map(|i| {
+                    let (r, c) = (i / w, i % w);
+                    dir_from_uv(pixel_centre_uv(r, c, w, h))
+                }));
+                pdf.extend(sampler.pdf(&chunk)?);
+            }
+        }
+    }
+    let staged = match (kind, &at) {
+        (OutKind::Npy, At::Dirs(_)) => stage_npy_f32(&out, &[pdf.len()], &pdf)?,
+        (OutKind::Npy, At::Picture(w, h)) => stage_npy_f32(&out, &[*h, *w], &pdf)?,
+        (OutKind::Exr, At::Picture(w, h)) => {
+            let w = *w;
+            stage_exr_with(&out, w, *h, |x, y| [pdf[y * w + x]; 3])?
+        }
+        (OutKind::Png, At::Picture(w, h)) => {
             let decades = args.decades.unwrap_or_else(|| auto_decades(&pdf));
             let rgb: Vec<[f32; 3]> = log_grey(&pdf, decades)
                 .into_iter()
                 .map(|g| [srgb_decode(g); 3])
                 .collect();
-            write_png(&args.out, w, h, &rgb, 0.0)?;
+            stage_png(&out, *w, *h, &rgb, 0.0)?
         }
         _ => unreachable!("checked above"),
-    }
-    eprintln!(
+    };
+    plan.commit(vec![staged])?;
+    crate::note!(
         "wrote {} densities of {} ({}) to {}",
         pdf.len(),
         args.map.display(),
         sampler.name(),
-        args.out.display()
+        out.display()
     );
     Ok(())
 }
 
-/// Directions from a `.npy` of shape `[N, k]`, `k >= 3`.
+/// Directions from a `.npy` of shape `[N, k]`, `k >= 3`. Rows that are not finite or have no
+/// length get a warning (their density is 0).
 fn read_dirs(path: &Path) -> Result<Vec<Vec3>> {
     let (shape, data) = read_npy_f32(path)?;
     let k = match shape.as_slice() {
@@ -139,10 +181,25 @@ fn read_dirs(path: &Path) -> Result<Vec<Vec3>> {
             path.display()
         ),
     };
-    Ok(data
+    let dirs: Vec<Vec3> = data
         .chunks_exact(k)
         .map(|r| Vec3::new(r[0], r[1], r[2]))
-        .collect())
+        .collect();
+    let bad: Vec<usize> = dirs
+        .iter()
+        .enumerate()
+        .filter(|(_, d)| !d.is_finite() || d.length_squared() == 0.0)
+        .map(|(i, _)| i)
+        .collect();
+    if let Some(first) = bad.first() {
+        crate::warn!(
+            "{}: {} of {} directions are NaN, infinite or zero (first at row {first}); their density is 0",
+            path.display(),
+            bad.len(),
+            dirs.len()
+        );
+    }
+    Ok(dirs)
 }
 
 /// Decades from the largest density down to the 1st percentile of the positive ones, at least 1.

@@ -2,18 +2,18 @@
 //!
 //! Resamples the map (solid-angle box filter), rotates it so its brightest column sits at
 //! `u = 1/2`, and writes `rgb.npy` (float32 `[H, W, 3]`), `weights.npy` (float64 `[H, W]`,
-//! `Y * sin(theta)`) and `prepared.json` (see docs/FORMATS.md). Everything is computed before anything
-//! is written; each file is written atomically and, if one fails, those already written are
-//! removed.
+//! `Y * sin(theta)`) and `prepared.json` (see docs/FORMATS.md). The folder is checked before the
+//! work; the three files are written together or not at all (see `src/output.rs`).
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use nenv_core::io::{sha256_file, write_bytes};
-use nenv_core::npy::{write_npy_f32, write_npy_f64};
+use nenv_core::io::{sha256_file, stage_bytes};
+use nenv_core::npy::{stage_npy_f32, stage_npy_f64};
 use nenv_core::prepare::{resample_area, rotate_brightest_to_centre};
 
 use super::Resolution;
+use crate::output::Plan;
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -28,9 +28,21 @@ pub struct Args {
     /// Replace NaN, infinite and negative values by 0 (with a warning) instead of failing.
     #[arg(long)]
     pub replace_invalid: bool,
+    /// Replace the files of an earlier `prepare` in the output folder.
+    #[arg(long)]
+    pub force: bool,
 }
 
 pub fn run(args: Args) -> Result<()> {
+    let out = &args.out;
+    let mut plan = Plan::new(args.force);
+    plan.input(&args.map);
+    plan.folder(out)?;
+    let [rgb_path, weights_path, manifest_path] =
+        ["rgb.npy", "weights.npy", "prepared.json"].map(|f| out.join(f));
+    for p in [&rgb_path, &weights_path, &manifest_path] {
+        plan.file(p)?;
+    }
     let loaded = super::load_map_for_cli(&args.map, args.replace_invalid)?;
     let sha = sha256_file(&args.map)?;
     let src = &loaded.map;
@@ -52,38 +64,17 @@ pub fn run(args: Args) -> Result<()> {
     });
     let manifest = serde_json::to_string_pretty(&manifest)? + "\n";
 
-    let out = &args.out;
-    let created = !out.exists();
-    std::fs::create_dir_all(out).with_context(|| format!("{}: cannot create", out.display()))?;
-    let mut written: Vec<PathBuf> = Vec::new();
-    let result = (|| -> Result<()> {
-        let p = out.join("rgb.npy");
-        write_npy_f32(&p, &[h, w, 3], &rgb)?;
-        written.push(p);
-        let p = out.join("weights.npy");
-        write_npy_f64(&p, &[h, w], &weights)?;
-        written.push(p);
-        // The manifest last: its presence says the folder is complete.
-        write_bytes(&out.join("prepared.json"), manifest.as_bytes())?;
-        Ok(())
-    })();
-    if let Err(e) = result {
-        cleanup(out, &written, created);
-        return Err(e);
-    }
-    println!(
+    // The manifest last in the set: its presence says the folder is complete.
+    let staged = vec![
+        stage_npy_f32(&rgb_path, &[h, w, 3], &rgb)?,
+        stage_npy_f64(&weights_path, &[h, w], &weights)?,
+        stage_bytes(&manifest_path, manifest.as_bytes())?,
+    ];
+    plan.commit(staged)?;
+    crate::say!(
         "prepared {} -> {} ({w}x{h}, u_offset {u_offset})",
         args.map.display(),
         out.display()
     );
     Ok(())
-}
-
-fn cleanup(out: &Path, written: &[PathBuf], created: bool) {
-    for p in written {
-        let _ = std::fs::remove_file(p);
-    }
-    if created {
-        let _ = std::fs::remove_dir(out);
-    }
 }

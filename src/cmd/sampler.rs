@@ -4,7 +4,7 @@
 //! needs nothing here. This module only says where the inputs come from on the command line: the
 //! map argument (loaded with the `--replace-invalid` policy) and `--model DIR`.
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use clap::Args;
 use nenv_core::io::sha256_file;
 use nenv_core::neural::NeuralModel;
@@ -42,8 +42,8 @@ impl SamplerArgs {
             );
         }
         if sampler.is_fallback() {
-            eprintln!(
-                "warning: {}: the map has no energy; sampling the sphere uniformly",
+            crate::warn!(
+                "{}: the map has no energy; sampling the sphere uniformly",
                 map_path.display()
             );
         }
@@ -77,35 +77,12 @@ impl Inputs for CliInputs<'_> {
         let want = &model.manifest().source.sha256;
         let have = sha256_file(self.map_path)?;
         if !want.eq_ignore_ascii_case(&have) {
-            eprintln!(
-                "warning: {}: the model in {} was trained on another file (sha256 {want}, this map {have})",
+            crate::warn!(
+                "{}: the model in {} was trained on another file (sha256 {want}, this map {have})",
                 self.map_path.display(),
                 dir.display()
             );
         }
         Ok(Arc::new(model))
     }
-}
-
-/// Parses `WxH` (e.g. `512x256`).
-pub fn parse_resolution(s: &str) -> Result<(usize, usize)> {
-    let (w, h) = s
-        .split_once(['x', 'X'])
-        .with_context(|| format!("resolution '{s}' is not WxH (e.g. 512x256)"))?;
-    let w: usize = w
-        .trim()
-        .parse()
-        .with_context(|| format!("resolution '{s}': bad width"))?;
-    let h: usize = h
-        .trim()
-        .parse()
-        .with_context(|| format!("resolution '{s}': bad height"))?;
-    if w == 0 || h == 0 || w > nenv_core::map::MAX_WIDTH || h > nenv_core::map::MAX_HEIGHT {
-        anyhow::bail!(
-            "resolution '{s}' is outside 1x1..{}x{}",
-            nenv_core::map::MAX_WIDTH,
-            nenv_core::map::MAX_HEIGHT
-        );
-    }
-    Ok((w, h))
 }

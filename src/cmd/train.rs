@@ -98,6 +98,8 @@ pub fn run(args: Args) -> Result<()> {
         res,
         out: prepared.clone(),
         replace_invalid: args.replace_invalid,
+        // The scratch folder of an earlier run (--keep-prepared) is ours to replace.
+        force: true,
     })?;
 
     let mut cmd = Command::new(&py);

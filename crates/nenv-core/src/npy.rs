@@ -4,55 +4,129 @@
 //! header (`{'descr': '<f4', 'fortran_order': False, 'shape': (H, W, 3), }`) padded with spaces to
 //! a multiple of 64 bytes and ended by `\n`, then the raw data in C order.
 //!
-//! - Writers emit version 1.0, little-endian `<f4` or `<f8`, C order, atomically (temporary file
-//!   then rename).
+//! - Writers emit version 1.0, little-endian `<f4` or `<f8`, C order, all-or-nothing: the
+//!   `stage_*` functions write a temporary file for [`crate::io::commit`], the `write_*` ones also
+//!   commit it (replacing an existing file). [`stage_npy_f32_stream`] takes the values in pieces,
+//!   so an array larger than memory can be written.
 //! - The reader accepts versions 1.0, 2.0 and 3.0, `<f4` and `<f8` (converted to f32), C order
 //!   only, and checks that the data length matches the shape. Every error names the file.
 
 use std::io::Write;
 use std::path::Path;
 
+use crate::io::{commit, stage, Sink, Staged};
 use crate::{NenvError, Result};
 
 const MAGIC: &[u8] = b"\x93NUMPY";
 
-/// Writes `data` (C order) with the given shape as `<f4`.
+/// Writes `data` (C order) with the given shape as `<f4`, replacing an existing file.
 pub fn write_npy_f32(path: &Path, shape: &[usize], data: &[f32]) -> Result<()> {
-    write_npy(path, shape, "<f4", data.len(), |w| {
-        for x in data {
-            w.write_all(&x.to_le_bytes())?;
+    commit(vec![stage_npy_f32(path, shape, data)?], true)
+}
+
+/// Writes `data` (C order) with the given shape as `<f8`, replacing an existing file.
+pub fn write_npy_f64(path: &Path, shape: &[usize], data: &[f64]) -> Result<()> {
+    commit(vec![stage_npy_f64(path, shape, data)?], true)
+}
+
+/// Stages `data` (C order) with the given shape as `<f4`.
+pub fn stage_npy_f32(path: &Path, shape: &[usize], data: &[f32]) -> Result<Staged> {
+    stage_npy_f32_stream(path, shape, |w| w.write(data))
+}
+
+/// Stages `data` (C order) with the given shape as `<f8`.
+pub fn stage_npy_f64(path: &Path, shape: &[usize], data: &[f64]) -> Result<Staged> {
+    check_len(path, shape, data.len())?;
+    let header = header(path, shape, "<f8")?;
+    stage(path, |w| {
+        (|| {
+            w.write_all(&header)?;
+            for x in data {
+                w.write_all(&x.to_le_bytes())?;
+            }
+            Ok(())
+        })()
+        .map_err(|e| NenvError::io(path, e))
+    })
+}
+
+/// Stages a `<f4` array of `shape` whose values (C order) `fill` hands, in pieces of any size,
+/// to [`F32Values::write`]; fails unless exactly as many values as the shape holds were written.
+pub fn stage_npy_f32_stream<F>(path: &Path, shape: &[usize], fill: F) -> Result<Staged>
+where
+    F: FnOnce(&mut F32Values) -> Result<()>,
+{
+    let n = shape_len(shape)
+        .ok_or_else(|| NenvError::format(path, format!("shape {shape:?} is too large")))?;
+    let header = header(path, shape, "<f4")?;
+    stage(path, |w| {
+        w.write_all(&header).map_err(|e| NenvError::io(path, e))?;
+        let mut values = F32Values {
+            w,
+            path,
+            left: n,
+            bytes: Vec::new(),
+        };
+        fill(&mut values)?;
+        if values.left != 0 {
+            return Err(NenvError::format(
+                path,
+                format!("{} values do not fill an array of shape {shape:?}", n - values.left),
+            ));
         }
         Ok(())
     })
 }
 
-/// Writes `data` (C order) with the given shape as `<f8`.
-pub fn write_npy_f64(path: &Path, shape: &[usize], data: &[f64]) -> Result<()> {
-    write_npy(path, shape, "<f8", data.len(), |w| {
-        for x in data {
-            w.write_all(&x.to_le_bytes())?;
+/// The values of an array being written by [`stage_npy_f32_stream`].
+pub struct F32Values<'a> {
+    w: &'a mut Sink,
+    path: &'a Path,
+    left: usize,
+    bytes: Vec<u8>,
+}
+
+impl F32Values<'_> {
+    /// Appends `values` (C order) to the array.
+    pub fn write(&mut self, values: &[f32]) -> Result<()> {
+        if values.len() > self.left {
+            return Err(NenvError::format(
+                self.path,
+                "more values than the array's shape holds",
+            ));
         }
-        Ok(())
-    })
+        self.left -= values.len();
+        self.bytes.clear();
+        self.bytes.extend(values.iter().flat_map(|x| x.to_le_bytes()));
+        self.w
+            .write_all(&self.bytes)
+            .map_err(|e| NenvError::io(self.path, e))
+    }
+}
+
+/// The size in bytes of the `.npy` file of a `<f4` array of `shape` (for a free-space check).
+pub fn npy_f32_file_len(shape: &[usize]) -> Option<u64> {
+    let header = header(Path::new(""), shape, "<f4").ok()?;
+    let n = shape_len(shape)? as u64;
+    n.checked_mul(4)?.checked_add(header.len() as u64)
 }
 
 fn shape_len(shape: &[usize]) -> Option<usize> {
     shape.iter().try_fold(1usize, |a, &d| a.checked_mul(d))
 }
 
-fn write_npy(
-    path: &Path,
-    shape: &[usize],
-    descr: &str,
-    len: usize,
-    body: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
-) -> Result<()> {
+fn check_len(path: &Path, shape: &[usize], len: usize) -> Result<()> {
     if shape_len(shape) != Some(len) {
         return Err(NenvError::format(
             path,
             format!("{len} values do not fill an array of shape {shape:?}"),
         ));
     }
+    Ok(())
+}
+
+/// Magic, version 1.0, header length and the header dict, padded to a multiple of 64 bytes.
+fn header(path: &Path, shape: &[usize], descr: &str) -> Result<Vec<u8>> {
     let dims: Vec<String> = shape.iter().map(|d| d.to_string()).collect();
     let shape_txt = match dims.len() {
         1 => format!("({},)", dims[0]),
@@ -66,16 +140,11 @@ fn write_npy(
     header.push('\n');
     let hlen = u16::try_from(header.len())
         .map_err(|_| NenvError::format(path, "array has too many dimensions for a .npy header"))?;
-    crate::io::write_atomic(path, |w| {
-        (|| {
-            w.write_all(MAGIC)?;
-            w.write_all(&[1, 0])?;
-            w.write_all(&hlen.to_le_bytes())?;
-            w.write_all(header.as_bytes())?;
-            body(w)
-        })()
-        .map_err(|e| e.to_string())
-    })
+    let mut out = MAGIC.to_vec();
+    out.extend([1, 0]);
+    out.extend(hlen.to_le_bytes());
+    out.extend(header.as_bytes());
+    Ok(out)
 }
 
 /// Element type of a `.npy` file we can read.
@@ -239,6 +308,31 @@ mod tests {
         write_npy_f32(&p, &[0, 3], &[]).unwrap();
         assert_eq!(read_npy_f32(&p).unwrap(), (vec![0, 3], vec![]));
         assert!(write_npy_f32(&p, &[2, 2], &[1.0]).is_err());
+    }
+
+    #[test]
+    fn streamed_arrays_are_whole_or_errors() {
+        let p = tmp("s.npy");
+        let data: Vec<f32> = (0..30).map(|i| i as f32).collect();
+        let staged = stage_npy_f32_stream(&p, &[10, 3], |w| {
+            for piece in data.chunks(7) {
+                w.write(piece)?;
+            }
+            Ok(())
+        })
+        .unwrap();
+        crate::io::commit(vec![staged], true).unwrap();
+        assert_eq!(read_npy_f32(&p).unwrap(), (vec![10, 3], data.clone()));
+        assert_eq!(
+            npy_f32_file_len(&[10, 3]),
+            Some(std::fs::metadata(&p).unwrap().len())
+        );
+        let short = stage_npy_f32_stream(&p, &[10, 3], |w| w.write(&data[..29]));
+        assert!(short.unwrap_err().to_string().contains("29 values"));
+        let long = stage_npy_f32_stream(&p, &[2], |w| w.write(&data[..3]));
+        assert!(long.unwrap_err().to_string().contains("more values"));
+        // The failed streams left the committed file alone.
+        assert_eq!(read_npy_f32(&p).unwrap().1, data);
     }
 
     /// A file with a hand-written header and `n` data bytes.

@@ -1,10 +1,14 @@
 //! OpenEXR decoding through the `exr` crate.
 //!
-//! We read the first valid layer at its largest resolution level, with all its channels, and pick
-//! the colour channels by name, so the channel order in the file (`A,B,G,R` is the usual one), the
+//! We read the first layer at its largest resolution level, with all its channels, and pick the
+//! colour channels by name, so the channel order in the file (`A,B,G,R` is the usual one), the
 //! sample type (half, float, uint), alpha, and scanline or tiled storage do not matter. A layer
 //! with only a luminance channel `Y` is read as grey. Channel names are matched on their last
 //! `.`-separated part, case-insensitively (`R`, `diffuse.R`, `r`).
+//!
+//! What is not read is said, as notes the caller shows as warnings: the other layers of a
+//! multi-layer file, and the chroma channels (`RY`, `BY`) of a luminance/chroma file, which is
+//! read as grey from its `Y`.
 //!
 //! The `exr` crate returns errors for the malformed files we have tried; as a last line of defence
 //! against a panic deep inside a decoder on hostile input, decoding runs under `catch_unwind` and a
@@ -21,15 +25,23 @@ pub(crate) fn looks_like_exr(bytes: &[u8]) -> bool {
     bytes.starts_with(&[0x76, 0x2f, 0x31, 0x01])
 }
 
-/// Decodes an OpenEXR file held in memory into `(width, height, pixels)`.
-pub(crate) fn decode(bytes: &[u8]) -> Result<(usize, usize, Vec<[f32; 3]>), String> {
+/// A decoded OpenEXR file: `width * height` linear RGB pixels and notes on what was not read.
+pub(crate) struct ExrImage {
+    pub width: usize,
+    pub height: usize,
+    pub pixels: Vec<[f32; 3]>,
+    pub notes: Vec<String>,
+}
+
+/// Decodes an OpenEXR file held in memory.
+pub(crate) fn decode(bytes: &[u8]) -> Result<ExrImage, String> {
     match catch_unwind(AssertUnwindSafe(|| decode_inner(bytes))) {
         Ok(r) => r,
         Err(_) => Err("the OpenEXR decoder failed on corrupt data".into()),
     }
 }
 
-pub(crate) fn decode_inner(bytes: &[u8]) -> Result<(usize, usize, Vec<[f32; 3]>), String> {
+pub(crate) fn decode_inner(bytes: &[u8]) -> Result<ExrImage, String> {
     // Check the sizes in the headers first, so a corrupt header cannot ask for a huge allocation.
     let meta = exr::meta::MetaData::read_from_buffered(Cursor::new(bytes), false)
         .map_err(|e| format!("not a readable OpenEXR file: {e}"))?;
@@ -40,6 +52,24 @@ pub(crate) fn decode_inner(bytes: &[u8]) -> Result<(usize, usize, Vec<[f32; 3]>)
                 "image size {w}x{hh} is above the limit {MAX_WIDTH}x{MAX_HEIGHT}"
             ));
         }
+    }
+    let mut notes = Vec::new();
+    if meta.headers.len() > 1 {
+        let names: Vec<String> = meta
+            .headers
+            .iter()
+            .enumerate()
+            .map(|(i, h)| match &h.own_attributes.layer_name {
+                Some(n) => n.to_string(),
+                None => format!("#{i}"),
+            })
+            .collect();
+        notes.push(format!(
+            "the file has {} layers ({}); reading only the first, {}",
+            names.len(),
+            names.join(", "),
+            names[0]
+        ));
     }
     let image = exr::prelude::read()
         .no_deep_data()
@@ -94,7 +124,15 @@ pub(crate) fn decode_inner(bytes: &[u8]) -> Result<(usize, usize, Vec<[f32; 3]>)
             let (r, g, b) = (values(r)?, values(g)?, values(b)?);
             (0..n).map(|i| [r[i], g[i], b[i]]).collect()
         }
-        (None, None, None, Some(y)) => values(y)?.into_iter().map(|y| [y, y, y]).collect(),
+        (None, None, None, Some(y)) => {
+            if find("RY").is_some() || find("BY").is_some() {
+                notes.push(format!(
+                    "luminance/chroma channels [{}]: read as grey from Y, the colour (RY, BY) is dropped",
+                    names()
+                ));
+            }
+            values(y)?.into_iter().map(|y| [y, y, y]).collect()
+        }
         _ => {
             return Err(format!(
                 "unsupported channels [{}] (need R, G and B, or a single Y)",
@@ -102,5 +140,10 @@ pub(crate) fn decode_inner(bytes: &[u8]) -> Result<(usize, usize, Vec<[f32; 3]>)
             ))
         }
     };
-    Ok((width, height, pixels))
+    Ok(ExrImage {
+        width,
+        height,
+        pixels,
+        notes,
+    })
 }

@@ -1,10 +1,12 @@
 //! Reading and writing environment maps.
 //!
-//! - [`load_map`] reads Radiance `.hdr` (our own decoder, see `hdr.rs` for what it accepts and
-//!   why) and OpenEXR (through the `exr` crate), recognised by their first bytes rather than the
-//!   file name, then validates the pixels (see [`ValidationReport`] and [`InvalidPolicy`]).
-//! - [`write_exr`] and [`write_png`] write pictures atomically (temporary file, then rename);
-//!   [`write_bytes`] does the same for any file (manifests).
+//! - [`load_map`] reads Radiance `.hdr` (through the `image` crate, with our size checks; see
+//!   `hdr.rs`) and OpenEXR (through the `exr` crate), recognised by their first bytes rather than
+//!   the file name, then validates the pixels (see [`ValidationReport`] and [`InvalidPolicy`]).
+//! - Writing is all-or-nothing (see `write.rs`): [`stage`] writes a file to a temporary sibling,
+//!   [`commit`] moves one or several staged files into place together, and [`abandon_pending`]
+//!   removes what an interrupted process was writing. [`write_exr`], [`write_png`] and
+//!   [`write_bytes`] stage and commit one file.
 //! - [`sha256_file`] hashes a source map for the manifests that record where data came from.
 //!
 //! Every error names the file and the cause; no input makes these functions panic.
@@ -15,8 +17,11 @@ mod validate;
 mod write;
 
 pub use validate::{BadValue, InvalidPolicy, ValidationReport};
-pub(crate) use write::write_atomic;
-pub use write::{tonemap_srgb8, write_bytes, write_exr, write_png};
+pub use write::{
+    abandon_pending, commit, remove_on_interrupt, stage, stage_bytes, stage_exr, stage_exr_with,
+    stage_png, tonemap_srgb8, write_bytes, write_exr, write_png, DirCleanup, DirGuard, Sink,
+    Staged,
+};
 
 use std::path::Path;
 
@@ -33,12 +38,16 @@ pub struct LoadOptions {
 pub struct LoadedMap {
     pub map: EnvMap,
     pub report: ValidationReport,
+    /// What the decoder did not read (other layers, chroma channels), one line each.
+    pub notes: Vec<String>,
 }
 
 impl LoadedMap {
-    /// Lines to show the user (empty when the map was clean).
+    /// Lines to show the user (empty when the map was clean and read whole).
     pub fn warnings(&self) -> Vec<String> {
-        self.report.warnings()
+        let mut w = self.notes.clone();
+        w.extend(self.report.warnings());
+        w
     }
 }
 
@@ -53,17 +62,15 @@ pub fn load_map(path: &Path, opts: &LoadOptions) -> Result<LoadedMap> {
 
 /// As [`load_map`], from bytes already in memory; `path` is only used in messages.
 pub fn load_map_from_bytes(path: &Path, bytes: &[u8], opts: &LoadOptions) -> Result<LoadedMap> {
-    let (width, height, mut pixels) = decode_any(bytes).map_err(|r| NenvError::format(path, r))?;
+    let (width, height, mut pixels, notes) =
+        decode_any(bytes).map_err(|r| NenvError::format(path, r))?;
     let mut report = ValidationReport::scan(&pixels, width);
     if !report.is_clean() {
         match opts.invalid {
             InvalidPolicy::Error => {
                 return Err(NenvError::InvalidPixels {
                     path: path.to_path_buf(),
-                    reason: format!(
-                        "{} (pass --replace-invalid to replace them with 0)",
-                        report.summary()
-                    ),
+                    reason: report.summary(),
                 })
             }
             InvalidPolicy::ReplaceWithZero => {
@@ -74,18 +81,22 @@ pub fn load_map_from_bytes(path: &Path, bytes: &[u8], opts: &LoadOptions) -> Res
     }
     let map =
         EnvMap::new(width, height, pixels).map_err(|e| NenvError::format(path, e.to_string()))?;
-    Ok(LoadedMap { map, report })
+    Ok(LoadedMap { map, report, notes })
 }
 
-fn decode_any(bytes: &[u8]) -> std::result::Result<(usize, usize, Vec<[f32; 3]>), String> {
+/// Width, height, pixels and notes on what was not read.
+type Decoded = (usize, usize, Vec<[f32; 3]>, Vec<String>);
+
+fn decode_any(bytes: &[u8]) -> std::result::Result<Decoded, String> {
     if bytes.is_empty() {
         return Err("file is empty".into());
     }
     if hdr::looks_like_hdr(bytes) {
         let img = hdr::decode(bytes)?;
-        Ok((img.width, img.height, img.pixels))
+        Ok((img.width, img.height, img.pixels, Vec::new()))
     } else if exr::looks_like_exr(bytes) {
-        exr::decode(bytes)
+        let img = exr::decode(bytes)?;
+        Ok((img.width, img.height, img.pixels, img.notes))
     } else {
         Err("unsupported file format (expected a Radiance .hdr or an OpenEXR .exr)".into())
     }
@@ -125,7 +136,7 @@ mod tests {
     }
 
     #[test]
-    fn shipped_hdr_maps_match_an_independent_decoder() {
+    fn shipped_hdr_maps_load_as_image_reads_them() {
         for name in ["noon_grass_1k.hdr", "potsdamer_platz_1k.hdr"] {
             let path = asset(name);
             let ours = load(&path).unwrap();
@@ -231,10 +242,26 @@ mod tests {
                 }
             }
         }
-        // Luminance only: grey.
+        // Luminance only: grey, without a warning.
         write_channels(&p, w, h, vec![("Y", float(1))], Encoding::FAST_LOSSLESS);
-        let m = load(&p).unwrap().map;
-        assert_eq!(m.get(2, 3), [val(1, 2 * w + 3); 3]);
+        let lm = load(&p).unwrap();
+        assert_eq!(lm.map.get(2, 3), [val(1, 2 * w + 3); 3]);
+        assert!(lm.warnings().is_empty(), "{:?}", lm.warnings());
+        // Luminance and chroma: grey from Y, and a warning that the colour is dropped.
+        write_channels(
+            &p,
+            w,
+            h,
+            vec![("Y", float(1)), ("RY", float(0)), ("BY", float(2))],
+            Encoding::FAST_LOSSLESS,
+        );
+        let lm = load(&p).unwrap();
+        assert_eq!(lm.map.get(2, 3), [val(1, 2 * w + 3); 3]);
+        let warn = lm.warnings();
+        assert!(
+            warn.len() == 1 && warn[0].contains("luminance/chroma") && warn[0].contains("dropped"),
+            "{warn:?}"
+        );
         // Missing channels: a clear error naming the file and what is there.
         write_channels(
             &p,
@@ -247,6 +274,36 @@ mod tests {
         assert!(
             e.contains("c.exr") && e.contains("unsupported channels [G,R]"),
             "{e}"
+        );
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn a_multi_layer_file_says_which_layer_it_reads() {
+        use ::exr::prelude::{Image, SpecificChannels, WritableImage};
+        let d = tmp_dir("layers");
+        let p = d.join("layers.exr");
+        let layer = |name: &str, v: f32| {
+            Layer::new(
+                (4, 2),
+                LayerAttributes::named(name),
+                Encoding::FAST_LOSSLESS,
+                SpecificChannels::rgb(move |_: ::exr::math::Vec2<usize>| (v, v, v)),
+            )
+        };
+        Image::from_layers(
+            ::exr::prelude::ImageAttributes::with_size((4, 2)),
+            vec![layer("beauty", 1.5), layer("albedo", 0.25)],
+        )
+        .write()
+        .to_file(&p)
+        .unwrap();
+        let lm = load(&p).unwrap();
+        assert_eq!(lm.map.get(1, 1), [1.5; 3]);
+        let w = lm.warnings();
+        assert!(
+            w.len() == 1 && w[0].contains("2 layers (beauty, albedo)") && w[0].contains("first, beauty"),
+            "{w:?}"
         );
         std::fs::remove_dir_all(&d).unwrap();
     }

@@ -1,51 +1,17 @@
 //! End-to-end tests of `nenv sample` and `nenv pdf` on a shipped map and on bad input.
 
+mod common;
+
+use common::{asset, fails_with, nenv, ok, s};
 use nenv_core::io::{load_map, write_exr, LoadOptions};
 use nenv_core::npy::{read_npy_f32, write_npy_f32};
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-fn nenv(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_nenv"))
-        .args(args)
-        .output()
-        .expect("the nenv binary runs")
-}
-
-fn asset(name: &str) -> String {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("assets/envmaps")
-        .join(name)
-        .to_string_lossy()
-        .into_owned()
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().expect("temporary paths are UTF-8")
-}
-
-fn ok(out: &Output) {
-    assert!(
-        out.status.success(),
-        "failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
-
-/// A failed run: exit code 1 and one `error: ...` line that contains `needle`.
-fn fails_with(out: &Output, needle: &str) {
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(1), "stderr: {err}");
-    let lines: Vec<&str> = err.lines().collect();
-    assert_eq!(lines.len(), 1, "stderr: {err}");
-    assert!(lines[0].starts_with("error: "), "stderr: {err}");
-    assert!(lines[0].contains(needle), "'{needle}' not in: {err}");
-}
+use std::path::Path;
 
 #[test]
 fn sample_then_pdf_agree_for_both_samplers() {
     let dir = tempfile::tempdir().unwrap();
     let map = asset("potsdamer_platz_1k.hdr");
+    let map = s(&map);
     for sampler in ["pc", "hier"] {
         let a = dir.path().join(format!("{sampler}_a.npy"));
         let b = dir.path().join(format!("{sampler}_b.npy"));
@@ -53,7 +19,7 @@ fn sample_then_pdf_agree_for_both_samplers() {
         let run = |out: &Path, seed: &str| {
             nenv(&[
                 "sample",
-                &map,
+                map,
                 "--sampler",
                 sampler,
                 "--n",
@@ -82,7 +48,7 @@ fn sample_then_pdf_agree_for_both_samplers() {
         let p = dir.path().join(format!("{sampler}_pdf.npy"));
         ok(&nenv(&[
             "pdf",
-            &map,
+            map,
             "--sampler",
             sampler,
             "--dirs",
@@ -102,13 +68,14 @@ fn sample_then_pdf_agree_for_both_samplers() {
 fn pdf_pictures_in_three_formats() {
     let dir = tempfile::tempdir().unwrap();
     let map = asset("noon_grass_1k.hdr");
+    let map = s(&map);
     let npy = dir.path().join("p.npy");
     let exr = dir.path().join("p.exr");
     let png = dir.path().join("p.png");
     for out in [&npy, &exr, &png] {
         ok(&nenv(&[
             "pdf",
-            &map,
+            map,
             "--sampler",
             "hier",
             "--res",
@@ -149,6 +116,7 @@ fn a_map_without_energy_samples_uniformly_and_says_so() {
 fn bad_input_gives_one_line_errors() {
     let dir = tempfile::tempdir().unwrap();
     let map = asset("noon_grass_1k.hdr");
+    let map = s(&map);
     let out = dir.path().join("o.npy");
     let missing = dir.path().join("missing.hdr");
     fails_with(
@@ -158,7 +126,7 @@ fn bad_input_gives_one_line_errors() {
     fails_with(
         &nenv(&[
             "sample",
-            &map,
+            map,
             "--n",
             "5",
             "--out",
@@ -167,23 +135,23 @@ fn bad_input_gives_one_line_errors() {
         "o.txt",
     );
     fails_with(
-        &nenv(&["pdf", &map, "--res", "64", "--out", s(&out)]),
+        &nenv(&["pdf", map, "--res", "64", "--out", s(&out)]),
         "WxH",
     );
     fails_with(
-        &nenv(&["pdf", &map, "--res", "0x4", "--out", s(&out)]),
+        &nenv(&["pdf", map, "--res", "0x4", "--out", s(&out)]),
         "0x4",
     );
     let bad_dirs = dir.path().join("bad_dirs.npy");
     write_npy_f32(&bad_dirs, &[4, 2], &[0.0; 8]).unwrap();
     fails_with(
-        &nenv(&["pdf", &map, "--dirs", s(&bad_dirs), "--out", s(&out)]),
+        &nenv(&["pdf", map, "--dirs", s(&bad_dirs), "--out", s(&out)]),
         "bad_dirs.npy",
     );
     fails_with(
         &nenv(&[
             "pdf",
-            &map,
+            map,
             "--dirs",
             s(&bad_dirs),
             "--out",
@@ -200,7 +168,7 @@ fn bad_input_gives_one_line_errors() {
     // clap rejects unknown samplers itself (exit code 2).
     let out = nenv(&[
         "sample",
-        &map,
+        map,
         "--sampler",
         "nope",
         "--n",

@@ -1,0 +1,362 @@
+//! The output policy of every command, written once.
+//!
+//! - **Names are taken as given.** A command appends an extension only where it documents one
+//!   (`render -o PREFIX` writes `PREFIX.exr` and `PREFIX.png`); nothing is cut at a dot.
+//! - **Checked before the work.** [`Plan::file`] and [`Plan::folder`] run before a command loads
+//!   or computes anything: missing folders are created (and removed again if the command fails or
+//!   is interrupted), the folder is probed for writability, and a known output size is checked
+//!   against the free space ([`Plan::need_bytes`]).
+//! - **An input is never overwritten** by an output, `--force` or not.
+//! - **An existing result is replaced only with `--force`** (the check runs up front and again,
+//!   atomically, when the files are moved into place).
+//! - **All or nothing.** Files are written to hidden temporary siblings and moved into place
+//!   together by [`Plan::commit`]: an EXR and its PNG appear both or neither. On an error, on
+//!   SIGINT, SIGTERM or SIGHUP, the temporary files and the folders created for the outputs are
+//!   removed; a signal then exits with 128 + its number (130, 143, 129).
+//! - **Standard output**: [`say!`](crate::say) writes a line and turns a write error into an
+//!   [`StdoutError`]; `main` exits quietly with 141 (what a shell reports for a process ended by
+//!   SIGPIPE, as `cat` and `grep` are) when the reader closed the pipe, and prints the one-line
+//!   error with exit 1 otherwise (a full disk).
+
+use std::fmt;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use nenv_core::io::{DirCleanup, DirGuard, Staged};
+
+/// Prints one line on standard output; a failed write returns an [`StdoutError`] from the
+/// enclosing function.
+#[macro_export]
+macro_rules! say {
+    ($($arg:tt)*) => {
+        $crate::output::stdout_line(format_args!($($arg)*))?
+    };
+}
+
+/// Prints one line on standard error; a closed or full standard error is ignored (there is no
+/// better place to report it).
+#[macro_export]
+macro_rules! warn {
+    ($($arg:tt)*) => {
+        $crate::output::stderr_line(format_args!("warning: {}", format_args!($($arg)*)))
+    };
+}
+
+/// Prints one line on standard error (a progress note), ignoring failure.
+#[macro_export]
+macro_rules! note {
+    ($($arg:tt)*) => {
+        $crate::output::stderr_line(format_args!($($arg)*))
+    };
+}
+
+/// A failed write to standard output.
+#[derive(Debug)]
+pub struct StdoutError(pub std::io::Error);
+
+impl fmt::Display for StdoutError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "standard output: {}", self.0)
+    }
+}
+
+impl std::error::Error for StdoutError {}
+
+/// Writes one line to standard output.
+pub fn stdout_line(args: fmt::Arguments) -> Result<()> {
+    let mut out = std::io::stdout().lock();
+    out.write_fmt(args)
+        .and_then(|()| out.write_all(b"\n"))
+        .map_err(|e| StdoutError(e).into())
+}
+
+/// Flushes standard output (at the end of a command).
+pub fn flush_stdout() -> Result<()> {
+    std::io::stdout()
+        .flush()
+        .map_err(|e| StdoutError(e).into())
+}
+
+/// Writes one line to standard error, ignoring failure.
+pub fn stderr_line(args: fmt::Arguments) {
+    let mut err = std::io::stderr().lock();
+    let _ = err.write_fmt(args).and_then(|()| err.write_all(b"\n"));
+}
+
+/// The exit status for an error: `None` for an ordinary one-line error, `Some(code)` for a closed
+/// standard output (quiet).
+pub fn quiet_exit_code(e: &anyhow::Error) -> Option<i32> {
+    e.chain().find_map(|c| match c.downcast_ref::<StdoutError>() {
+        Some(StdoutError(io)) if io.kind() == std::io::ErrorKind::BrokenPipe => Some(141),
+        _ => None,
+    })
+}
+
+/// Installs the handler of SIGINT, SIGTERM and SIGHUP: it removes the temporary files and the
+/// folders created for outputs, then exits with 128 + the signal's number.
+pub fn install_signal_cleanup() -> Result<()> {
+    use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
+    let mut signals = signal_hook::iterator::Signals::new([SIGINT, SIGTERM, SIGHUP])
+        .context("cannot install the signal handlers")?;
+    std::thread::Builder::new()
+        .name("signals".into())
+        .spawn(move || {
+            if let Some(sig) = signals.forever().next() {
+                nenv_core::io::abandon_pending();
+                signal_hook::low_level::exit(128 + sig);
+            }
+        })
+        .context("cannot start the signal thread")?;
+    Ok(())
+}
+
+/// The outputs of one command: checked before the work, written together after it.
+pub struct Plan {
+    force: bool,
+    inputs: Vec<PathBuf>,
+    outputs: Vec<PathBuf>,
+    /// Folders this command created, parents first, with their interrupt registrations.
+    created: Vec<(PathBuf, DirGuard)>,
+    committed: bool,
+}
+
+impl Plan {
+    /// A plan that replaces existing results only if `force`.
+    pub fn new(force: bool) -> Plan {
+        Plan {
+            force,
+            inputs: Vec::new(),
+            outputs: Vec::new(),
+            created: Vec::new(),
+            committed: false,
+        }
+    }
+
+    /// Records an input file or folder of the command: no output may be it.
+    pub fn input(&mut self, path: &Path) -> &mut Plan {
+        self.inputs.push(path.to_path_buf());
+        self
+    }
+
+    /// Plans the output file `path`, taken as given: checks that it is not an input, not a
+    /// folder, and replaced only with `--force`; creates its folder if missing and checks that it
+    /// can be written there. Returns the path (for the messages).
+    pub fn file(&mut self, path: &Path) -> Result<PathBuf> {
+        let shown = path.display();
+        if path.as_os_str().is_empty() {
+            bail!("the output name is empty");
+        }
+        if ends_with_separator(path) || path.file_name().is_none() {
+            bail!("{shown}: is a folder name; give a file name");
+        }
+        if self.outputs.iter().any(|o| o == path) {
+            bail!("{shown}: named twice as an output");
+        }
+        match std::fs::metadata(path) {
+            Ok(meta) => {
+                if let Some(input) = self.same_as_input(path) {
+                    bail!(
+                        "{shown}: is also an input of this command ({}); choose another output",
+                        input.display()
+                    );
+                }
+                if meta.is_dir() {
+                    bail!("{shown}: is a folder; give a file name");
+                }
+                if !meta.is_file() {
+                    bail!("{shown}: exists and is not a regular file");
+                }
+                if !self.force {
+                    bail!("{shown}: exists (pass --force to replace it)");
+                }
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => return Err(e).with_context(|| format!("{shown}: cannot check the output")),
+        }
+        let dir = parent_dir(path);
+        self.ensure_folder(&dir)?;
+        probe_writable(&dir)?;
+        self.outputs.push(path.to_path_buf());
+        Ok(path.to_path_buf())
+    }
+
+    /// Plans an output folder that the command fills with files of its own naming: creates it if
+    /// missing and checks that it can be written. The files in it are then planned with
+    /// [`Plan::file`].
+    pub fn folder(&mut self, dir: &Path) -> Result<()> {
+        if let Some(input) = self.same_as_input(dir) {
+            bail!(
+                "{}: is also an input of this command ({}); choose another output",
+                dir.display(),
+                input.display()
+            );
+        }
+        self.ensure_folder(dir)?;
+        probe_writable(dir)
+    }
+
+    /// Checks that the folder of `path` has room for `bytes` more (when the size is known).
+    pub fn need_bytes(&self, path: &Path, bytes: u64) -> Result<()> {
+        let dir = parent_dir(path);
+        let Ok(st) = rustix::fs::statvfs(&dir) else {
+            return Ok(());
+        };
+        let free = st.f_bavail.saturating_mul(st.f_frsize);
+        if bytes > free {
+            bail!(
+                "{}: the output needs {} and {} has only {} free",
+                path.display(),
+                human_bytes(bytes),
+                dir.display(),
+                human_bytes(free)
+            );
+        }
+        Ok(())
+    }
+
+    /// Moves the staged outputs into place together (replacing existing files only with
+    /// `--force`); afterwards the created folders are kept.
+    pub fn commit(&mut self, staged: Vec<Staged>) -> Result<()> {
+        nenv_core::io::commit(staged, self.force).map_err(|e| {
+            if !self.force && e.to_string().contains("exists already") {
+                anyhow::anyhow!("{e} (pass --force to replace it)")
+            } else {
+                e.into()
+            }
+        })?;
+        self.committed = true;
+        Ok(())
+    }
+
+    /// The input that `path` (an existing file or folder) is the same file as (hard and
+    /// symbolic links included).
+    fn same_as_input(&self, path: &Path) -> Option<&Path> {
+        use std::os::unix::fs::MetadataExt;
+        let out = std::fs::metadata(path).ok()?;
+        self.inputs.iter().map(PathBuf::as_path).find(|input| {
+            std::fs::metadata(input).is_ok_and(|i| (i.dev(), i.ino()) == (out.dev(), out.ino()))
+        })
+    }
+
+    /// Creates `dir` and its missing parents, recording each for removal on failure.
+    fn ensure_folder(&mut self, dir: &Path) -> Result<()> {
+        let mut missing = Vec::new();
+        let mut d = dir;
+        loop {
+            match std::fs::metadata(d) {
+                Ok(m) if m.is_dir() => break,
+                Ok(_) => bail!("{}: is not a folder", d.display()),
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => missing.push(d),
+                Err(e) => return Err(e).with_context(|| format!("{}: cannot open", d.display())),
+            }
+            match d.parent() {
+                Some(p) if !p.as_os_str().is_empty() => d = p,
+                _ => break,
+            }
+        }
+        for d in missing.into_iter().rev() {
+            match std::fs::create_dir(d) {
+                Ok(()) => {
+                    let guard = nenv_core::io::remove_on_interrupt(d, DirCleanup::IfEmpty);
+                    self.created.push((d.to_path_buf(), guard));
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists && d.is_dir() => {}
+                Err(e) => {
+                    return Err(e).with_context(|| format!("{}: cannot create the folder", d.display()))
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Drop for Plan {
+    fn drop(&mut self) {
+        if !self.committed {
+            for (d, _) in self.created.iter().rev() {
+                let _ = std::fs::remove_dir(d);
+            }
+        }
+    }
+}
+
+/// The folder a file is written in (`.` for a bare name).
+fn parent_dir(path: &Path) -> PathBuf {
+    match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    }
+}
+
+/// Whether the path, as typed, ends with a `/` (a folder name).
+pub fn ends_with_separator(path: &Path) -> bool {
+    path.as_os_str()
+        .as_encoded_bytes()
+        .last()
+        .is_some_and(|&b| std::path::is_separator(b as char))
+}
+
+/// Creates and removes a temporary file in `dir`: the real test of whether outputs can go there.
+fn probe_writable(dir: &Path) -> Result<()> {
+    tempfile::Builder::new()
+        .prefix(".nenv-write-test.")
+        .tempfile_in(dir)
+        .map(drop)
+        .with_context(|| format!("{}: cannot write in this folder", dir.display()))
+}
+
+/// `path` with `ext` appended after a dot (never replacing what follows an earlier dot).
+pub fn with_appended_extension(path: &Path, ext: &str) -> PathBuf {
+    let mut s = path.as_os_str().to_owned();
+    s.push(".");
+    s.push(ext);
+    PathBuf::from(s)
+}
+
+fn human_bytes(b: u64) -> String {
+    const GIB: f64 = (1u64 << 30) as f64;
+    const MIB: f64 = (1u64 << 20) as f64;
+    if b as f64 >= GIB {
+        format!("{:.1} GiB", b as f64 / GIB)
+    } else {
+        format!("{:.1} MiB", b as f64 / MIB)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn extensions_are_appended_after_every_dot() {
+        assert_eq!(
+            with_appended_extension(Path::new("out/run.1"), "exr"),
+            PathBuf::from("out/run.1.exr")
+        );
+        assert!(ends_with_separator(Path::new("out/")));
+        assert!(!ends_with_separator(Path::new("out")));
+        assert_eq!(human_bytes(3 << 30), "3.0 GiB");
+    }
+
+    #[test]
+    fn a_failed_plan_removes_the_folders_it_created() {
+        let tmp = tempfile::tempdir().unwrap();
+        let deep = tmp.path().join("a/b/c.npy");
+        {
+            let mut plan = Plan::new(false);
+            plan.file(&deep).unwrap();
+            assert!(tmp.path().join("a/b").is_dir());
+        }
+        assert!(!tmp.path().join("a").exists());
+        // An existing file is refused without force, accepted with it; an input never.
+        let f = tmp.path().join("x.npy");
+        std::fs::write(&f, b"x").unwrap();
+        let e = Plan::new(false).file(&f).unwrap_err().to_string();
+        assert!(e.contains("--force"), "{e}");
+        Plan::new(true).file(&f).unwrap();
+        let e = Plan::new(true).input(&f).file(&f).unwrap_err().to_string();
+        assert!(e.contains("also an input"), "{e}");
+        assert_eq!(std::fs::read(&f).unwrap(), b"x");
+    }
+}
