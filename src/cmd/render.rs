@@ -19,7 +19,7 @@ pub struct RenderArgs {
     scene: PathBuf,
     /// Output: PREFIX writes PREFIX.exr and PREFIX.png (the name is kept whole, dots included;
     /// a final .exr or .png is dropped from it); a folder (ending in /) gets the default name
-    /// [default: out/<scene>_<sampler>_<radiance>].
+    /// [default: out/SCENE_SAMPLER_RADIANCE].
     #[arg(long, short)]
     out: Option<PathBuf>,
     /// Override the scene's sampler.

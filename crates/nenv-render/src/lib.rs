@@ -2,7 +2,7 @@
 //!
 //! - [`scene`]: the TOML scene file (typed, with defaults; unknown keys are errors) and its loading.
 //! - [`camera`], [`mesh`], [`accel`] (a BVH over all triangles, built with `obvhs`), [`material`].
-//! - [`env`]: the environment as the renderer sees it (any [`nenv_core::EnvSampler`] with any
+//! - [`env`](mod@env): the environment as the renderer sees it (any [`nenv_core::EnvSampler`] with any
 //!   [`nenv_core::EnvRadiance`], a scale and a rotation), with timers around every query.
 //! - [`integrator`]: unidirectional path tracing with next-event estimation of the environment and
 //!   BSDF sampling, combined with the power heuristic; a wavefront per tile, so that the environment
