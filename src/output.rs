@@ -73,9 +73,7 @@ pub fn stdout_line(args: fmt::Arguments) -> Result<()> {
 
 /// Flushes standard output (at the end of a command).
 pub fn flush_stdout() -> Result<()> {
-    std::io::stdout()
-        .flush()
-        .map_err(|e| StdoutError(e).into())
+    std::io::stdout().flush().map_err(|e| StdoutError(e).into())
 }
 
 /// Writes one line to standard error, ignoring failure.
@@ -87,9 +85,22 @@ pub fn stderr_line(args: fmt::Arguments) {
 /// The exit status for an error: `None` for an ordinary one-line error, `Some(code)` for a closed
 /// standard output (quiet).
 pub fn quiet_exit_code(e: &anyhow::Error) -> Option<i32> {
-    e.chain().find_map(|c| match c.downcast_ref::<StdoutError>() {
-        Some(StdoutError(io)) if io.kind() == std::io::ErrorKind::BrokenPipe => Some(141),
-        _ => None,
+    e.chain()
+        .find_map(|c| match c.downcast_ref::<StdoutError>() {
+            Some(StdoutError(io)) if io.kind() == std::io::ErrorKind::BrokenPipe => Some(141),
+            _ => None,
+        })
+}
+
+/// Runs the report of a command whose results are already in place: if standard output fails
+/// (other than a closed pipe), the error says that `what` was written all the same.
+pub fn report_written(what: &str, report: impl FnOnce() -> Result<()>) -> Result<()> {
+    report().map_err(|e| {
+        if quiet_exit_code(&e).is_some() {
+            e
+        } else {
+            e.context(format!("{what} written, but the report failed"))
+        }
     })
 }
 
@@ -171,7 +182,12 @@ impl Plan {
                     bail!("{shown}: exists (pass --force to replace it)");
                 }
             }
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            // Missing, or a file where a folder should be (said below).
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::NotFound | std::io::ErrorKind::NotADirectory
+                ) => {}
             Err(e) => return Err(e).with_context(|| format!("{shown}: cannot check the output")),
         }
         let dir = parent_dir(path);
@@ -263,7 +279,8 @@ impl Plan {
                 }
                 Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists && d.is_dir() => {}
                 Err(e) => {
-                    return Err(e).with_context(|| format!("{}: cannot create the folder", d.display()))
+                    return Err(e)
+                        .with_context(|| format!("{}: cannot create the folder", d.display()))
                 }
             }
         }
@@ -303,6 +320,7 @@ fn probe_writable(dir: &Path) -> Result<()> {
         .prefix(".nenv-write-test.")
         .tempfile_in(dir)
         .map(drop)
+        .map_err(nenv_core::io::plain_os_error)
         .with_context(|| format!("{}: cannot write in this folder", dir.display()))
 }
 

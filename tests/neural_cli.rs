@@ -187,7 +187,7 @@ fn outside_a_checkout_the_project_files_are_not_found_clearly() {
         std::fs::copy(env!("CARGO_BIN_EXE_nenv"), &exe).unwrap();
     }
     let run = |args: &[&str]| {
-        Command::new(&exe)
+        std::process::Command::new(&exe)
             .args(args)
             .current_dir(tmp.path())
             .env_remove("ORT_DYLIB_PATH")

@@ -134,10 +134,7 @@ fn bad_input_gives_one_line_errors() {
         ]),
         "o.txt",
     );
-    fails_with(
-        &nenv(&["pdf", map, "--res", "64", "--out", s(&out)]),
-        "WxH",
-    );
+    fails_with(&nenv(&["pdf", map, "--res", "64", "--out", s(&out)]), "WxH");
     fails_with(
         &nenv(&["pdf", map, "--res", "0x4", "--out", s(&out)]),
         "0x4",

@@ -59,10 +59,12 @@ pub fn load_map_for_cli(
     };
     let loaded = load_map(path, &opts).map_err(|e| match e {
         // Only the commands with `--replace-invalid` say to pass it.
-        nenv_core::NenvError::InvalidPixels { path, reason } => nenv_core::NenvError::InvalidPixels {
-            path,
-            reason: format!("{reason} (pass --replace-invalid to replace them with 0)"),
-        },
+        nenv_core::NenvError::InvalidPixels { path, reason } => {
+            nenv_core::NenvError::InvalidPixels {
+                path,
+                reason: format!("{reason} (pass --replace-invalid to replace them with 0)"),
+            }
+        }
         other => other,
     })?;
     for w in loaded.warnings() {

@@ -84,7 +84,10 @@ pub fn run(dir: &Path, json: bool) -> Result<()> {
     let s = &m.source;
     crate::say!(
         "  source: {} ({}x{}), sha256 {}",
-        s.path, s.width, s.height, s.sha256
+        s.path,
+        s.width,
+        s.height,
+        s.sha256
     );
     if let Some([w, h]) = m.training_resolution {
         crate::say!("  training resolution: {w}x{h}");

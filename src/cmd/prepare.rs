@@ -71,10 +71,12 @@ pub fn run(args: Args) -> Result<()> {
         stage_bytes(&manifest_path, manifest.as_bytes())?,
     ];
     plan.commit(staged)?;
-    crate::say!(
-        "prepared {} -> {} ({w}x{h}, u_offset {u_offset})",
-        args.map.display(),
-        out.display()
-    );
-    Ok(())
+    crate::output::report_written(&format!("prepared data in {}", out.display()), || {
+        crate::say!(
+            "prepared {} -> {} ({w}x{h}, u_offset {u_offset})",
+            args.map.display(),
+            out.display()
+        );
+        Ok(())
+    })
 }

@@ -72,7 +72,9 @@ fn output_paths(out: Option<&Path>, default_name: &str) -> (PathBuf, PathBuf) {
     let prefix = match out {
         None => PathBuf::from("out").join(default_name),
         Some(p) if ends_with_separator(p) || p.is_dir() => p.join(default_name),
-        Some(p) if super::sample::has_extension(p, "exr") || super::sample::has_extension(p, "png") => {
+        Some(p)
+            if super::sample::has_extension(p, "exr") || super::sample::has_extension(p, "png") =>
+        {
             p.with_extension("")
         }
         Some(p) => p.to_path_buf(),
@@ -114,7 +116,12 @@ pub fn run(args: RenderArgs) -> Result<()> {
     for mesh in desc.objects.iter().filter_map(|o| o.mesh.as_ref()) {
         plan.input(&base.join(mesh));
     }
-    let default_name = format!("{}_{}_{}", scene_stem(&args.scene), sampler.name(), radiance.name());
+    let default_name = format!(
+        "{}_{}_{}",
+        scene_stem(&args.scene),
+        sampler.name(),
+        radiance.name()
+    );
     let (exr, png) = output_paths(args.out.as_deref(), &default_name);
     plan.file(&exr)?;
     plan.file(&png)?;
@@ -145,27 +152,28 @@ pub fn run(args: RenderArgs) -> Result<()> {
         stage_png(&png, w, h, &image.pixels, args.exposure)?,
     ];
     plan.commit(staged)?;
-
-    let e = &stats.env;
-    crate::say!(
-        "rendered {}: {}x{}, {} spp, sampler {}, radiance {}, {} triangles, {} threads",
-        args.scene.display(),
-        image.width,
-        image.height,
-        scene.settings.spp,
-        sampler.name(),
-        radiance.name(),
-        scene.geometry.triangle_count(),
-        stats.threads
-    );
-    crate::say!(
-        "  scene set-up {:.2} s; render {:.2} s wall, {:.3} M samples/s, {:.2} M rays/s",
-        load_s,
-        stats.wall_s,
-        stats.samples_per_s * 1e-6,
-        stats.rays as f64 / stats.wall_s.max(1e-9) * 1e-6
-    );
-    crate::say!(
+    let written = format!("{} and {}", exr.display(), png.display());
+    crate::output::report_written(&written, || {
+        let e = &stats.env;
+        crate::say!(
+            "rendered {}: {}x{}, {} spp, sampler {}, radiance {}, {} triangles, {} threads",
+            args.scene.display(),
+            image.width,
+            image.height,
+            scene.settings.spp,
+            sampler.name(),
+            radiance.name(),
+            scene.geometry.triangle_count(),
+            stats.threads
+        );
+        crate::say!(
+            "  scene set-up {:.2} s; render {:.2} s wall, {:.3} M samples/s, {:.2} M rays/s",
+            load_s,
+            stats.wall_s,
+            stats.samples_per_s * 1e-6,
+            stats.rays as f64 / stats.wall_s.max(1e-9) * 1e-6
+        );
+        crate::say!(
         "  environment queries: {:.1}% of thread time ({:.2} of {:.2} s): sample {:.2} s ({} calls, {} dirs), pdf {:.2} s ({} calls, {} dirs), radiance {:.2} s ({} calls, {} dirs)",
         100.0 * stats.env_share,
         e.total_s(),
@@ -180,15 +188,16 @@ pub fn run(args: RenderArgs) -> Result<()> {
         e.eval_calls,
         e.eval_dirs
     );
-    if stats.nonfinite > 0 {
-        crate::warn!(
-            "{}: {} non-finite contributions dropped",
-            args.scene.display(),
-            stats.nonfinite
-        );
-    }
-    crate::say!("  wrote {} and {}", exr.display(), png.display());
-    Ok(())
+        if stats.nonfinite > 0 {
+            crate::warn!(
+                "{}: {} non-finite contributions dropped",
+                args.scene.display(),
+                stats.nonfinite
+            );
+        }
+        crate::say!("  wrote {written}");
+        Ok(())
+    })
 }
 
 /// Warns when the scene's model was trained on another file than the scene's map (the model then
@@ -239,7 +248,10 @@ mod tests {
     fn exposure_is_bounded() {
         assert_eq!(parse_exposure("-2.5"), Ok(-2.5));
         for bad in ["nan", "inf", "65", "-1e9", "x"] {
-            assert!(parse_exposure(bad).unwrap_err().contains("-64..=64"), "{bad}");
+            assert!(
+                parse_exposure(bad).unwrap_err().contains("-64..=64"),
+                "{bad}"
+            );
         }
     }
 }

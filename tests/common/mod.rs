@@ -28,7 +28,10 @@ pub fn nenv_cmd() -> Command {
 
 /// Runs the binary with `args` and collects its output.
 pub fn nenv(args: &[&str]) -> Output {
-    nenv_cmd().args(args).output().expect("the nenv binary runs")
+    nenv_cmd()
+        .args(args)
+        .output()
+        .expect("the nenv binary runs")
 }
 
 /// Runs the binary with `args` in the folder `cwd`.

@@ -17,7 +17,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                     help="override a config field (sections: flow, flow_train, siren, siren_train)")
     ap.add_argument("--threads", type=int, default=1,
-                    help="torch CPU threads (default 1: on a loaded 2-core machine more threads run slower; 0: torch's default)")
+                    help="torch CPU threads (default 1: on a loaded 2-core machine more threads run slower; "
+                    "0: torch's default)")
     ap.add_argument("--quiet", action="store_true", help="no progress bars")
     args = ap.parse_args(argv)
     try:

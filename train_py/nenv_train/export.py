@@ -47,7 +47,9 @@ class _Radiance(torch.nn.Module):
         return self.siren(uv)
 
 
-def export_graph(module, example: torch.Tensor, path: Path, input_name: str, output_names: list[str]) -> onnx.ModelProto:
+def export_graph(
+    module, example: torch.Tensor, path: Path, input_name: str, output_names: list[str]
+) -> onnx.ModelProto:
     module.eval()
     dyn = {input_name: {0: "N"}}
     for o in output_names:
@@ -158,7 +160,8 @@ def export_model(out: Path, flow: Flow, siren, manifest: dict) -> dict:
         s_uv, s_lp = flow.sample(xt)
         p_lp = flow.log_prob(xt)
         rgb = siren(xt)
-        for name, arr in (("flow_sample uv", s_uv), ("flow_sample log_pdf_uv", s_lp), ("flow_pdf", p_lp), ("radiance", rgb)):
+        outputs = (("flow_sample uv", s_uv), ("flow_sample log_pdf_uv", s_lp), ("flow_pdf", p_lp), ("radiance", rgb))
+        for name, arr in outputs:
             if not torch.all(torch.isfinite(arr)):
                 raise ExportError(f"{out}: PyTorch {name} is not finite on the golden inputs")
         golden = {

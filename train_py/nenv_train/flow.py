@@ -15,7 +15,7 @@ untrained flow is exactly the identity (uniform density).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, asdict
+from dataclasses import asdict, dataclass
 
 import torch
 from torch import nn

@@ -11,7 +11,7 @@ HDR maps span many decades (a sun near 6e4 next to a sky near 1), so the network
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, asdict
+from dataclasses import asdict, dataclass
 
 import torch
 from torch import nn

@@ -19,9 +19,9 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from . import spline
 from .configs import TrainConfig
 from .data import PixelDistribution
-from . import spline
 from .flow import Flow, FlowConfig
 from .siren import Siren, SirenConfig
 
@@ -48,7 +48,8 @@ def _step(model, opt, loss, tc: TrainConfig) -> bool:
     if not torch.isfinite(loss):
         return False
     loss.backward()
-    norm = torch.nn.utils.clip_grad_norm_(model.parameters(), tc.clip_grad_norm if tc.clip_grad_norm > 0 else float("inf"))
+    max_norm = tc.clip_grad_norm if tc.clip_grad_norm > 0 else float("inf")
+    norm = torch.nn.utils.clip_grad_norm_(model.parameters(), max_norm)
     if not torch.isfinite(norm):
         opt.zero_grad(set_to_none=True)
         return False

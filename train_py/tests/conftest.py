@@ -61,7 +61,7 @@ def perturbed_flow(cfg, scale: float = 0.3, seed: int = 0):
     torch.manual_seed(seed)
     flow = Flow(cfg)
     with torch.no_grad():
-        for name, p in flow.named_parameters():
+        for p in flow.parameters():
             p.add_(scale * torch.randn_like(p))
         for m in flow.modules():
             if isinstance(m, torch.nn.BatchNorm1d):

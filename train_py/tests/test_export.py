@@ -5,9 +5,9 @@ import onnx
 import onnxruntime as ort
 import pytest
 import torch
-
 from conftest import perturbed_flow
-from nenv_train.export import FILES, check_parity, export_model
+
+from nenv_train.export import FILES, ExportError, check_parity, export_model
 from nenv_train.flow import FlowConfig
 from nenv_train.siren import Siren, SirenConfig
 
@@ -32,7 +32,7 @@ def _session(path):
 
 def test_graphs_are_valid_default_domain_float32(exported):
     out, *_ = exported
-    for key, name in FILES.items():
+    for name in FILES.values():
         m = onnx.load(str(out / name))
         onnx.checker.check_model(m, full_check=True)
         assert {i.domain for i in m.opset_import} <= {"", "ai.onnx"}
@@ -41,7 +41,10 @@ def test_graphs_are_valid_default_domain_float32(exported):
         for v in list(m.graph.input) + list(m.graph.output):
             assert v.type.tensor_type.elem_type == onnx.TensorProto.FLOAT
             assert v.type.tensor_type.shape.dim[0].dim_param  # dynamic batch
-    names = lambda p: ([i.name for i in _session(p).get_inputs()], [o.name for o in _session(p).get_outputs()])
+
+    def names(p):
+        return [i.name for i in _session(p).get_inputs()], [o.name for o in _session(p).get_outputs()]
+
     assert names(out / "flow_sample.onnx") == (["z"], ["uv", "log_pdf_uv"])
     assert names(out / "flow_pdf.onnx") == (["uv"], ["log_pdf_uv"])
     assert names(out / "radiance.onnx") == (["uv"], ["rgb"])
@@ -83,7 +86,7 @@ def test_manifest_golden_vectors(exported):
     # a tampered golden vector is caught
     bad = json.loads(json.dumps(g))
     bad["flow_pdf"]["log_pdf_uv"][0] += 0.01
-    with pytest.raises(Exception):
+    with pytest.raises(ExportError):
         check_parity(out, bad)
 
 

@@ -1,7 +1,7 @@
 import numpy as np
 import torch
-
 from conftest import perturbed_flow
+
 from nenv_train.flow import Flow, FlowConfig
 
 CFG = FlowConfig(couplings=2, hidden=16, blocks=1, bins=8)

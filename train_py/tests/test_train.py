@@ -6,8 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-
 from conftest import blob_map, write_prepared
+
 from nenv_train.configs import TrainConfig, apply_override, get_config
 from nenv_train.data import PixelDistribution, PreparedError, load_prepared
 from nenv_train.flow import Flow, FlowConfig
@@ -74,7 +74,8 @@ def test_worst_maps_train_without_nan(tmp_path, name):
     if name == "all_zero":
         assert m["kl"] < 0.02  # stays near uniform
     else:
-        assert m["kl_if"] < flow_metrics(Flow(FlowConfig(couplings=2, hidden=16, blocks=1, bins=8)).eval(), target)["kl_if"]
+        untrained = Flow(FlowConfig(couplings=2, hidden=16, blocks=1, bins=8)).eval()
+        assert m["kl_if"] < flow_metrics(untrained, target)["kl_if"]
     siren, cstats = train_siren(prep.rgb, SirenConfig(hidden=16, layers=2), tc, progress=False)
     assert np.isfinite(cstats["final_l1"])
     cm = radiance_metrics(siren, prep.rgb)

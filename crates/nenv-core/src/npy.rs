@@ -71,7 +71,10 @@ where
         if values.left != 0 {
             return Err(NenvError::format(
                 path,
-                format!("{} values do not fill an array of shape {shape:?}", n - values.left),
+                format!(
+                    "{} values do not fill an array of shape {shape:?}",
+                    n - values.left
+                ),
             ));
         }
         Ok(())
@@ -97,7 +100,8 @@ impl F32Values<'_> {
         }
         self.left -= values.len();
         self.bytes.clear();
-        self.bytes.extend(values.iter().flat_map(|x| x.to_le_bytes()));
+        self.bytes
+            .extend(values.iter().flat_map(|x| x.to_le_bytes()));
         self.w
             .write_all(&self.bytes)
             .map_err(|e| NenvError::io(self.path, e))

@@ -118,8 +118,13 @@ fn check_resolution_line(bytes: &[u8]) -> Result<(), String> {
     let parts: Vec<&str> = line.split_whitespace().collect();
     let bad = || format!("bad resolution line {line:?} (expected \"-Y <height> +X <width>\")");
     let axis = |s: &str| matches!(s, "-Y" | "+Y" | "-X" | "+X");
-    let numbers = parts.len() == 4 && parts[1].parse::<u64>().is_ok() && parts[3].parse::<u64>().is_ok();
-    if !numbers || !axis(parts[0]) || !axis(parts[2]) || parts[0].as_bytes()[1] == parts[2].as_bytes()[1] {
+    let numbers =
+        parts.len() == 4 && parts[1].parse::<u64>().is_ok() && parts[3].parse::<u64>().is_ok();
+    if !numbers
+        || !axis(parts[0])
+        || !axis(parts[2])
+        || parts[0].as_bytes()[1] == parts[2].as_bytes()[1]
+    {
         return Err(bad());
     }
     if parts[0] != "-Y" || parts[2] != "+X" {
@@ -327,7 +332,14 @@ mod tests {
             let f = format!("#?RADIANCE\n\n{o}\n");
             assert!(err(f.as_bytes()).contains("unsupported orientation"), "{o}");
         }
-        for o in ["-Y 4", "-Y x +X 8", "-Y 4 +Y 8", "-Z 4 +X 8", "", "-Y 4 +X 8 9"] {
+        for o in [
+            "-Y 4",
+            "-Y x +X 8",
+            "-Y 4 +Y 8",
+            "-Z 4 +X 8",
+            "",
+            "-Y 4 +X 8 9",
+        ] {
             let f = format!("#?RADIANCE\n\n{o}\n");
             assert!(err(f.as_bytes()).contains("bad resolution"), "{o}");
         }
@@ -345,7 +357,10 @@ mod tests {
         // The largest map the limits allow, in a file far too short to hold it: refused before
         // the pixels are allocated (805 MB), naming the bytes it would need.
         let e = decode(b"#?RADIANCE\n\n-Y 8192 +X 8192\n\x02\x02\x20\x00").unwrap_err();
-        assert!(e.contains("truncated") && e.contains("need at least"), "{e}");
+        assert!(
+            e.contains("truncated") && e.contains("need at least"),
+            "{e}"
+        );
         // The bound is a real lower bound: the shortest encodings of a line pass it.
         for w in [1usize, 2, 7, 8, 200, 256, 257, 8192] {
             let mut row = vec![[9, 9, 9, 130]; w];
@@ -381,8 +396,18 @@ mod tests {
         }
         // Zero-length old-style runs are no-ops, however many (no overflow, in any build).
         let mut f = header(4, 1);
-        f.extend([[7, 7, 7, 130].to_vec(), [1, 1, 1, 0].repeat(12), [7, 7, 7, 130].repeat(3)].concat());
-        assert_eq!(decode(&f).unwrap().pixels, vec![rgbe_to_rgb([7, 7, 7, 130]); 4]);
+        f.extend(
+            [
+                [7, 7, 7, 130].to_vec(),
+                [1, 1, 1, 0].repeat(12),
+                [7, 7, 7, 130].repeat(3),
+            ]
+            .concat(),
+        );
+        assert_eq!(
+            decode(&f).unwrap().pixels,
+            vec![rgbe_to_rgb([7, 7, 7, 130]); 4]
+        );
         // Missing rows.
         let mut f = header(w, 2);
         f.extend(encode_new_rle(&[[1, 2, 3, 4]; 16]));

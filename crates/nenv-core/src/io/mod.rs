@@ -18,9 +18,9 @@ mod write;
 
 pub use validate::{BadValue, InvalidPolicy, ValidationReport};
 pub use write::{
-    abandon_pending, commit, remove_on_interrupt, stage, stage_bytes, stage_exr, stage_exr_with,
-    stage_png, tonemap_srgb8, write_bytes, write_exr, write_png, DirCleanup, DirGuard, Sink,
-    Staged,
+    abandon_pending, commit, plain_os_error, remove_on_interrupt, stage, stage_bytes, stage_exr,
+    stage_exr_with, stage_png, tonemap_srgb8, write_bytes, write_exr, write_png, DirCleanup,
+    DirGuard, Sink, Staged,
 };
 
 use std::path::Path;
@@ -302,7 +302,9 @@ mod tests {
         assert_eq!(lm.map.get(1, 1), [1.5; 3]);
         let w = lm.warnings();
         assert!(
-            w.len() == 1 && w[0].contains("2 layers (beauty, albedo)") && w[0].contains("first, beauty"),
+            w.len() == 1
+                && w[0].contains("2 layers (beauty, albedo)")
+                && w[0].contains("first, beauty"),
             "{w:?}"
         );
         std::fs::remove_dir_all(&d).unwrap();

@@ -143,7 +143,7 @@ where
             .prefix(&format!(".{name}."))
             .suffix(".tmp")
             .tempfile_in(parent_dir(path))
-            .map_err(|e| NenvError::io(path, e))?;
+            .map_err(|e| NenvError::io(path, plain_os_error(e)))?;
         let id = p.next;
         p.next += 1;
         p.files.insert(id, file.path().to_path_buf());
@@ -191,7 +191,7 @@ pub fn commit(mut files: Vec<Staged>, replace: bool) -> Result<()> {
                         std::io::Error::new(e.error.kind(), "exists already"),
                     )
                 } else {
-                    NenvError::io(&f.dest, e.error)
+                    NenvError::io(&f.dest, plain_os_error(e.error))
                 });
                 f.tmp = Some(e.path);
                 break;
@@ -207,6 +207,14 @@ pub fn commit(mut files: Vec<Staged>, replace: bool) -> Result<()> {
     // After the lock: dropping the files not moved removes their temporary files (under the lock).
     drop(files);
     failure.map_or(Ok(()), Err)
+}
+
+/// The operating system's error without the temporary file's name that `tempfile` adds to it
+/// (the messages name the destination instead).
+pub fn plain_os_error(e: std::io::Error) -> std::io::Error {
+    e.raw_os_error()
+        .map(std::io::Error::from_raw_os_error)
+        .unwrap_or(e)
 }
 
 /// The error of a failed write into `path`.
@@ -413,7 +421,10 @@ mod tests {
             false,
         )
         .unwrap_err();
-        assert!(e.to_string().contains("a.png") && e.to_string().contains("exists"), "{e}");
+        assert!(
+            e.to_string().contains("a.png") && e.to_string().contains("exists"),
+            "{e}"
+        );
         assert_eq!(names(dir), ["a.exr", "a.png"]);
         assert_eq!(std::fs::read(&d).unwrap(), old);
         // With `replace` both are replaced.
