@@ -50,7 +50,7 @@ pub struct Args {
     /// Override a trainer setting, `section.key=value` (repeatable; see docs/training.md).
     #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
     pub set: Vec<String>,
-    /// Python interpreter with torch (default: $NENV_PYTHON, else <repo>/.venv/bin/python).
+    /// Python interpreter with torch (default: $NENV_PYTHON, else REPO/.venv/bin/python).
     #[arg(long)]
     pub python: Option<PathBuf>,
     /// CPU threads for torch (1 is fastest on a busy 2-core machine).
