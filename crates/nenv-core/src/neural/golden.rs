@@ -49,7 +49,7 @@ impl GoldenCheck {
 
 impl NeuralModel {
     /// Runs the three graphs on the manifest's golden inputs and compares with its outputs (the
-    /// tolerance per output from [`Manifest::tolerance`]). Graphs without golden values are left
+    /// tolerance per output from [`Manifest::tolerance`](super::Manifest::tolerance)). Graphs without golden values are left
     /// out of the list.
     pub fn check_golden(&self) -> Result<Vec<GoldenCheck>> {
         let m = self.manifest();
