@@ -11,7 +11,7 @@
 //!   degree 7 and 8 on `|r| <= 1/4` after an exact reduction by half turns);
 //! - [`atan2_turns`]: `atan2(y, x) / (2 pi)` with an absolute error below 4e-8 turns (2.5e-7
 //!   radians; an odd polynomial of degree 11 after reduction to `|t| <= tan(pi/8)`);
-//! - [`uv_from_dir`]: `u` and `v` within 1e-7 of the f64 [`super::uv_from_dir`].
+//! - [`locate`]: `u` and `v` within 1e-7 of the f64 [`super::uv_from_dir`].
 //!
 //! `theta` comes from `atan2(sqrt(x^2 + z^2), y)`, never from `acos(y)`, which loses half its
 //! digits at the poles.

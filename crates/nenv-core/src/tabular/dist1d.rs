@@ -53,7 +53,7 @@ impl PiecewiseConstant1D {
         self.last as usize
     }
 
-    /// The cell of `x` in `[0, 1]` and the offset inside it, in `[0, 1]` (see [`sample_cdf`]).
+    /// The cell of `x` in `[0, 1]` and the offset inside it, in `[0, 1]` (see `sample_cdf`).
     pub fn sample(&self, x: f64) -> (usize, f64) {
         sample_cdf(&self.cdf, self.last, x)
     }
