@@ -43,7 +43,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         ..ThroughputConfig::default()
     };
     if !args.json {
-        eprintln!(
+        crate::note!(
             "measuring {} ({}x{}): {} threads, batch {}, {} elements per run, best of {}",
             args.map.display(),
             map.width(),
@@ -79,14 +79,17 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             "figures": ops,
             "wall_clock": walls,
         });
-        println!("{out}");
+        crate::say!("{out}");
     } else {
-        println!("| op | method | M/s per thread (CPU time) | M/s per thread (wall clock) |");
-        println!("|---|---|---:|---:|");
+        crate::say!("| op | method | M/s per thread (CPU time) | M/s per thread (wall clock) |");
+        crate::say!("|---|---|---:|---:|");
         for f in &figures {
-            println!(
+            crate::say!(
                 "| {} | {} | {:.1} | {:.1} |",
-                f.op, f.method, f.mega_per_s_per_thread, f.mega_per_wall_s_per_thread
+                f.op,
+                f.method,
+                f.mega_per_s_per_thread,
+                f.mega_per_wall_s_per_thread
             );
         }
     }
