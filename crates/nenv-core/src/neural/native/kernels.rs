@@ -2,54 +2,12 @@
 //! (`matrixmultiply`, which picks its AVX2/FMA or AVX-512 kernels at run time), and
 //! branch-free `exp` (float64) and `sin` (float32) that the compiler vectorizes over a batch.
 //!
-//! The loops are written once (`#[inline(always)]` bodies) and compiled three times: for the
-//! baseline target and, behind a run-time check, with AVX2 and FMA or with AVX-512 enabled
-//! ([`simd!`]). All give the same numbers: Rust never contracts `a * b + c` into a fused
+//! The batch loops are compiled three times (the `multiversion` crate, as the tabular kernels):
+//! for the baseline target, with AVX2 and FMA, and with AVX-512, the one the CPU has chosen at
+//! run time. All give the same numbers: Rust never contracts `a * b + c` into a fused
 //! multiply-add on its own.
 
-/// Runs `$body` (an expression using only its arguments) compiled with AVX-512 or AVX2 and FMA
-/// where the CPU has them, else for the baseline target.
-macro_rules! simd {
-    (fn $name:ident($($arg:ident : $ty:ty),* $(,)?) $body:block) => {
-        pub(crate) fn $name($($arg: $ty),*) {
-            #[inline(always)]
-            fn body($($arg: $ty),*) $body
-            #[cfg(target_arch = "x86_64")]
-            {
-                #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma")]
-                unsafe fn avx512($($arg: $ty),*) {
-                    body($($arg),*)
-                }
-                #[target_feature(enable = "avx2,fma")]
-                unsafe fn avx2($($arg: $ty),*) {
-                    body($($arg),*)
-                }
-                if $crate::neural::native::kernels::has_avx512() {
-                    // SAFETY: the CPU has the features `avx512` was compiled for (checked).
-                    return unsafe { avx512($($arg),*) };
-                }
-                if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
-                {
-                    // SAFETY: the CPU has the features `avx2` was compiled for (checked above).
-                    return unsafe { avx2($($arg),*) };
-                }
-            }
-            body($($arg),*)
-        }
-    };
-}
-pub(crate) use simd;
-
-/// Whether the CPU has the AVX-512 subsets the kernels are compiled for.
-#[cfg(target_arch = "x86_64")]
-#[inline]
-pub(crate) fn has_avx512() -> bool {
-    std::is_x86_feature_detected!("avx512f")
-        && std::is_x86_feature_detected!("avx512vl")
-        && std::is_x86_feature_detected!("avx512dq")
-        && std::is_x86_feature_detected!("avx2")
-        && std::is_x86_feature_detected!("fma")
-}
+use multiversion::multiversion;
 
 /// A dense layer `y = W x + b` (`W` is `[n_out, n_in]`, PyTorch's layout), on a batch held
 /// feature-major: `x` is `[n_in, n]` (each input channel's values over the batch in one row).
@@ -170,52 +128,62 @@ impl Dense {
     }
 }
 
-simd! {
-    fn axpy(a: f32, x: &[f32], y: &mut [f32]) {
-        for (v, &u) in y.iter_mut().zip(x) {
-            *v += a * u;
+#[multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512vl+avx512dq+avx2+fma+bmi1+bmi2+lzcnt+popcnt",
+    "x86_64+avx2+fma+bmi1+bmi2+lzcnt+popcnt",
+))]
+pub(crate) fn axpy(a: f32, x: &[f32], y: &mut [f32]) {
+    for (v, &u) in y.iter_mut().zip(x) {
+        *v += a * u;
+    }
+}
+
+#[multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512vl+avx512dq+avx2+fma+bmi1+bmi2+lzcnt+popcnt",
+    "x86_64+avx2+fma+bmi1+bmi2+lzcnt+popcnt",
+))]
+pub(crate) fn relu(x: &mut [f32]) {
+    for v in x.iter_mut() {
+        // NaN stays NaN (as in the graphs' Relu).
+        *v = if *v < 0.0 { 0.0 } else { *v };
+    }
+}
+
+#[multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512vl+avx512dq+avx2+fma+bmi1+bmi2+lzcnt+popcnt",
+    "x86_64+avx2+fma+bmi1+bmi2+lzcnt+popcnt",
+))]
+pub(crate) fn affine_relu(x: &[f32], scale: &[f32], shift: &[f32], y: &mut [f32]) {
+    // Feature-major: row j of x (one channel over the batch) to
+    // relu(x * scale[j] + shift[j]).
+    let n = x.len() / scale.len();
+    for (j, (xr, yr)) in x.chunks_exact(n).zip(y.chunks_exact_mut(n)).enumerate() {
+        let (a, b) = (scale[j], shift[j]);
+        for (u, v) in xr.iter().zip(yr.iter_mut()) {
+            let t = u * a + b;
+            *v = if t < 0.0 { 0.0 } else { t };
         }
     }
 }
 
-simd! {
-    fn relu(x: &mut [f32]) {
-        for v in x.iter_mut() {
-            // NaN stays NaN (as in the graphs' Relu).
-            *v = if *v < 0.0 { 0.0 } else { *v };
-        }
+#[multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512vl+avx512dq+avx2+fma+bmi1+bmi2+lzcnt+popcnt",
+    "x86_64+avx2+fma+bmi1+bmi2+lzcnt+popcnt",
+))]
+pub(crate) fn add_assign(x: &mut [f32], y: &[f32]) {
+    for (a, b) in x.iter_mut().zip(y) {
+        *a += *b;
     }
 }
 
-simd! {
-    fn affine_relu(x: &[f32], scale: &[f32], shift: &[f32], y: &mut [f32]) {
-        // Feature-major: row j of x (one channel over the batch) to
-        // relu(x * scale[j] + shift[j]).
-        let n = x.len() / scale.len();
-        for (j, (xr, yr)) in x.chunks_exact(n).zip(y.chunks_exact_mut(n)).enumerate() {
-            let (a, b) = (scale[j], shift[j]);
-            for (u, v) in xr.iter().zip(yr.iter_mut()) {
-                let t = u * a + b;
-                *v = if t < 0.0 { 0.0 } else { t };
-            }
-        }
-    }
-}
-
-simd! {
-    fn add_assign(x: &mut [f32], y: &[f32]) {
-        for (a, b) in x.iter_mut().zip(y) {
-            *a += *b;
-        }
-    }
-}
-
-simd! {
-    fn sin_scaled(x: &mut [f32], omega: f32) {
-        // x = sin(omega * x), the product rounded to float32 first (as the graphs compute it).
-        for v in x.iter_mut() {
-            *v = sin_f32(omega * *v);
-        }
+#[multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512vl+avx512dq+avx2+fma+bmi1+bmi2+lzcnt+popcnt",
+    "x86_64+avx2+fma+bmi1+bmi2+lzcnt+popcnt",
+))]
+pub(crate) fn sin_scaled(x: &mut [f32], omega: f32) {
+    // x = sin(omega * x), the product rounded to float32 first (as the graphs compute it).
+    for v in x.iter_mut() {
+        *v = sin_f32(omega * *v);
     }
 }
 

@@ -10,7 +10,8 @@
 //! to float32 rounding. Clamps keep NaN, as the graphs' `Clip` does, so a model that computes NaN
 //! is reported (see [`super`]) rather than turned into a plausible number.
 
-use super::kernels::{exp_neg_f64, simd};
+use super::kernels::exp_neg_f64;
+use multiversion::multiversion;
 
 /// Floors of the spline's bin widths, heights and knot derivatives (from the manifest).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -246,32 +247,36 @@ fn spline_batch(
     }
 }
 
-simd! {
-    fn forward_batch(
-        circular: bool,
-        moved: &mut [f32],
-        logdet: &mut [f32],
-        params: &[f32],
-        mins: &Mins,
-        knots: &mut Knots,
-    ) {
-        // Each point's coordinate replaced by the spline of it; its log-derivative added (in
-        // float32, as the graphs add them).
-        spline_batch(false, circular, moved, logdet, params, mins, knots)
-    }
+#[multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512vl+avx512dq+avx2+fma+bmi1+bmi2+lzcnt+popcnt",
+    "x86_64+avx2+fma+bmi1+bmi2+lzcnt+popcnt",
+))]
+pub(crate) fn forward_batch(
+    circular: bool,
+    moved: &mut [f32],
+    logdet: &mut [f32],
+    params: &[f32],
+    mins: &Mins,
+    knots: &mut Knots,
+) {
+    // Each point's coordinate replaced by the spline of it; its log-derivative added (in
+    // float32, as the graphs add them).
+    spline_batch(false, circular, moved, logdet, params, mins, knots)
 }
 
-simd! {
-    fn inverse_batch(
-        circular: bool,
-        moved: &mut [f32],
-        logdet: &mut [f32],
-        params: &[f32],
-        mins: &Mins,
-        knots: &mut Knots,
-    ) {
-        spline_batch(true, circular, moved, logdet, params, mins, knots)
-    }
+#[multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512vl+avx512dq+avx2+fma+bmi1+bmi2+lzcnt+popcnt",
+    "x86_64+avx2+fma+bmi1+bmi2+lzcnt+popcnt",
+))]
+pub(crate) fn inverse_batch(
+    circular: bool,
+    moved: &mut [f32],
+    logdet: &mut [f32],
+    params: &[f32],
+    mins: &Mins,
+    knots: &mut Knots,
+) {
+    spline_batch(true, circular, moved, logdet, params, mins, knots)
 }
 
 #[cfg(test)]
