@@ -604,6 +604,72 @@ fn input_used_silently_before_now_gets_a_warning() {
     );
     // The commands that have the flag name it.
     fails_with(&nenv(&["info", s(&nan)]), "pass --replace-invalid");
+    // A neural sampler with a map that is not the model's: said before the work (here the
+    // scene then fails its spp bound, so ONNX Runtime is never needed).
+    let fixture = common::repo().join("tests/fixtures/neural/analytic");
+    let scene = write_scene(
+        tmp.path(),
+        "neural.toml",
+        &QUAD.replace(
+            "sampler = \"uniform\"\nradiance = \"constant\"",
+            &format!(
+                "map = {:?}\nmodel = {:?}\nsampler = \"neural\"\nradiance = \"image\"",
+                s(&m),
+                s(&fixture)
+            ),
+        ),
+    );
+    let out = nenv_in(tmp.path(), &["render", s(&scene), "-q", "--spp", "0"]);
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    let lines: Vec<&str> = err.lines().collect();
+    assert_eq!(lines.len(), 2, "{err}");
+    assert!(
+        lines[0].starts_with("warning: ") && lines[0].contains("trained on another file"),
+        "{err}"
+    );
+    assert!(lines[1].starts_with("error: --spp 0"), "{err}");
+}
+
+/// Runs `cmd` and returns its output with its peak resident memory in bytes (from wait4).
+fn run_measuring_memory(mut cmd: Command) -> (std::process::ExitStatus, u64) {
+    use std::os::unix::process::ExitStatusExt;
+    let child = cmd
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut status = 0;
+    // SAFETY: wait4 on our own child, with valid pointers.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    let pid = unsafe { libc::wait4(child.id() as i32, &mut status, 0, &mut usage) };
+    assert_eq!(pid, child.id() as i32);
+    // ru_maxrss is in KiB on Linux.
+    (
+        std::process::ExitStatus::from_raw(status),
+        usage.ru_maxrss as u64 * 1024,
+    )
+}
+
+#[test]
+fn sample_streams_its_rows_in_bounded_memory() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("big.npy");
+    // 2^22 samples: a 64 MiB file; holding the rows would take that much memory again.
+    let (status, rss) = run_measuring_memory(cmd(&[
+        "sample",
+        s(&map()),
+        "--n",
+        "4194304",
+        "--out",
+        s(&out),
+    ]));
+    assert!(status.success());
+    assert_eq!(
+        std::fs::metadata(&out).unwrap().len(),
+        128 + (4u64 << 22) * 4
+    );
+    assert!(rss < 48 << 20, "peak memory {} MiB", rss >> 20);
 }
 
 #[test]

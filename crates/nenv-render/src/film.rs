@@ -43,8 +43,9 @@ impl Image {
     }
 
     /// Writes `exr` (linear) and `png` (tonemapped with `exposure` stops, sRGB), creating their
-    /// folders. Each file is written to a temporary file and renamed into place; if the PNG
-    /// fails, the EXR is removed again.
+    /// folders and replacing existing files. Both are written to temporary files first and moved
+    /// into place together (`nenv_core::io::commit`): both files or neither. (`nenv render` applies
+    /// the command-line output policy around the same two calls.)
     pub fn write(&self, exr: &Path, png: &Path, exposure: f32) -> Result<()> {
         for p in [exr, png] {
             if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
@@ -53,12 +54,11 @@ impl Image {
             }
         }
         let (w, h) = (self.width as usize, self.height as usize);
-        nenv_core::io::write_exr(exr, w, h, &self.pixels)?;
-        if let Err(e) = nenv_core::io::write_png(png, w, h, &self.pixels, exposure) {
-            // Both files or neither.
-            let _ = std::fs::remove_file(exr);
-            return Err(e.into());
-        }
+        let staged = vec![
+            nenv_core::io::stage_exr(exr, w, h, &self.pixels)?,
+            nenv_core::io::stage_png(png, w, h, &self.pixels, exposure)?,
+        ];
+        nenv_core::io::commit(staged, true)?;
         Ok(())
     }
 }
