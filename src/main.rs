@@ -38,6 +38,8 @@ enum Command {
     Train(cmd::train::Args),
     /// Render a scene file (meshes lit by an environment map) to EXR and PNG.
     Render(cmd::render::RenderArgs),
+    /// Measure every method on maps (and a scene): report.json, report.md, index.html, plots.
+    Eval(cmd::eval::EvalArgs),
     /// Measure sample, pdf and radiance throughput on a map (M/s per thread).
     Bench(cmd::bench::BenchArgs),
 }
@@ -101,6 +103,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Pdf(args) => cmd::pdf::run(&args),
         Command::Train(args) => cmd::train::run(args),
         Command::Render(args) => cmd::render::run(args),
+        Command::Eval(args) => cmd::eval::run(args),
         Command::Bench(args) => cmd::bench::run(&args),
     }
 }

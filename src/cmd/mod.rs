@@ -2,6 +2,7 @@
 
 pub mod bench;
 pub mod conventions;
+pub mod eval;
 pub mod info;
 pub mod model_info;
 pub mod pdf;
