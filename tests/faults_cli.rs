@@ -631,7 +631,9 @@ fn input_used_silently_before_now_gets_a_warning() {
     assert!(lines[1].starts_with("error: --spp 0"), "{err}");
 }
 
-/// Runs `cmd` and returns its output with its peak resident memory in bytes (from wait4).
+/// Runs `cmd` and returns its exit status and its peak resident memory in bytes (from wait4).
+// The child is reaped by wait4 itself, which clippy cannot see.
+#[allow(clippy::zombie_processes)]
 fn run_measuring_memory(mut cmd: Command) -> (std::process::ExitStatus, u64) {
     use std::os::unix::process::ExitStatusExt;
     let child = cmd

@@ -144,25 +144,28 @@ pub fn run(args: EvalArgs) -> Result<()> {
         .write(&args.out, &command)
         .with_context(|| format!("writing the report into {}", args.out.display()))?;
     for w in &report.warnings {
-        eprintln!("warning: {w}");
+        crate::warn!("{w}");
     }
     let failed = report.rows.iter().filter(|r| r.error.is_some()).count();
-    println!(
-        "evaluated {} maps x {} methods in {:.0} s ({} rows, {failed} failed); wrote {}",
-        report.maps().len(),
-        cfg.methods.len(),
-        report.wall_s,
-        report.rows.len(),
-        args.out.join("index.html").display()
-    );
-    for r in &report.recommendations {
-        println!(
-            "  {}: fastest within tolerance {}; smallest {}; most efficient {}",
-            r.map,
-            r.fastest.as_deref().unwrap_or("none"),
-            r.smallest.as_deref().unwrap_or("none"),
-            r.most_efficient.as_deref().unwrap_or("none")
+    let written = format!("the report in {}", args.out.display());
+    crate::output::report_written(&written, || {
+        crate::say!(
+            "evaluated {} maps x {} methods in {:.0} s ({} rows, {failed} failed); wrote {}",
+            report.maps().len(),
+            cfg.methods.len(),
+            report.wall_s,
+            report.rows.len(),
+            args.out.join("index.html").display()
         );
-    }
-    Ok(())
+        for r in &report.recommendations {
+            crate::say!(
+                "  {}: fastest within tolerance {}; smallest {}; most efficient {}",
+                r.map,
+                r.fastest.as_deref().unwrap_or("none"),
+                r.smallest.as_deref().unwrap_or("none"),
+                r.most_efficient.as_deref().unwrap_or("none")
+            );
+        }
+        Ok(())
+    })
 }
