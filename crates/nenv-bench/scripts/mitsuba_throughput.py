@@ -28,8 +28,9 @@ def best(fn, reps=5):
 def main():
     path, n = sys.argv[2], int(sys.argv[3])
     mi.set_variant('llvm_ad_rgb')
-    dr.set_thread_count(1)
+    # Load with the default pool (loading an EXR with one thread hangs), then time on one.
     em = mi.load_dict({'type': 'envmap', 'filename': path})
+    dr.set_thread_count(1)
     it = dr.zeros(mi.Interaction3f)
     rng = np.random.default_rng(1)
     s = rng.random((2, n)).astype(np.float32)

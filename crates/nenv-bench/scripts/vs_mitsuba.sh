@@ -25,9 +25,10 @@ for map in assets/envmaps/*.hdr assets/envmaps/*.exr; do
   for r in $(seq "$rounds"); do
     taskset -c 0 target/release/nenv bench "$map" --threads 1 --batch 625 --n "$n" --json \
       > "$out/$name.nenv.$r.json"
-    HOME="${XDG_CACHE_HOME:-$HOME/.cache}/mitsuba-peer-home" taskset -c 0 \
-      "$venv/bin/python" "$here/mitsuba_throughput.py" "$peer" "$root/$map" "$n" | tail -n 1 \
-      > "$out/$name.mitsuba.$r.json"
+    # A Mitsuba run that hangs (seen once in drjit's thread pool) is dropped after 5 minutes.
+    HOME="${XDG_CACHE_HOME:-$HOME/.cache}/mitsuba-peer-home" timeout 300 taskset -c 0 \
+      "$venv/bin/python" "$here/mitsuba_throughput.py" "$peer" "$root/$map" "$n" \
+      > "$out/$name.mitsuba.$r.json" || rm -f "$out/$name.mitsuba.$r.json"
   done
 done
 python3 - "$out" <<'PY'
@@ -44,7 +45,10 @@ print("| map | operation | nenv method | nenv (M/s per thread) | Mitsuba 3 llvm 
 print("|---|---|---|---:|---:|---:|")
 for name in names:
     ours = [json.load(open(f))["figures"] for f in glob.glob(os.path.join(out, name + ".nenv.*.json"))]
-    theirs = [json.load(open(f))["cpu"] for f in glob.glob(os.path.join(out, name + ".mitsuba.*.json"))]
+    theirs = [json.loads(open(f).read().strip().splitlines()[-1])["cpu"]
+              for f in glob.glob(os.path.join(out, name + ".mitsuba.*.json"))]
+    if not theirs:
+        continue
     for label, op, method, mop in rows:
         a = max(o[op][method] for o in ours)
         b = max(t[mop] for t in theirs)

@@ -1,9 +1,11 @@
 //! Fast f32 trigonometry of the parameterization, written so that the compiler vectorizes it.
 //!
-//! Every function here is a fixed sequence of IEEE operations (`+ - * /`, `sqrt`, `floor`,
-//! comparisons and selects; no table, no branch that depends on the data, no fused multiply-add),
-//! so a scalar call and the same function inlined into a loop over a batch (SSE, AVX2 or AVX-512)
-//! give the same bits. That is what lets the tabular samplers promise that `sample` returns exactly
+//! Every function here is a fixed sequence of correctly rounded IEEE operations (`+ - * /`,
+//! `sqrt`, fused multiply-add through `mul_add`, `floor`, comparisons and selects; no table, no
+//! branch that depends on the data, no approximate reciprocal), so a scalar call and the same
+//! function inlined into a loop over a batch (baseline x86-64, AVX2 or AVX-512) give the same bits.
+//! (`mul_add` is one instruction with FMA, a correctly rounded library call without it: the same
+//! result, much slower; every x86-64 CPU since 2013 has FMA.) That is what lets the tabular samplers promise that `sample` returns exactly
 //! `pdf(direction)` while the two run through different code.
 //!
 //! Accuracy (the tests measure it against f64 over the whole domain):
@@ -24,9 +26,17 @@ pub fn sincospi(x: f32) -> (f32, f32) {
     let r = x - 0.5 * k;
     let q = (k as i32) & 3;
     let r2 = r * r;
-    let s =
-        r * (std::f32::consts::PI + r2 * (-5.167_707_4 + r2 * (2.549_760_6 + r2 * -0.589_007_9)));
-    let c = 1.0 + r2 * (-4.934_802 + r2 * (4.058_707 + r2 * (-1.335_044_6 + r2 * 0.231_330_38)));
+    let s = r * r2.mul_add(
+        r2.mul_add(r2.mul_add(-0.589_007_9, 2.549_760_6), -5.167_707_4),
+        std::f32::consts::PI,
+    );
+    let c = r2.mul_add(
+        r2.mul_add(
+            r2.mul_add(r2.mul_add(0.231_330_38, -1.335_044_6), 4.058_707),
+            -4.934_802,
+        ),
+        1.0,
+    );
     // sin(pi (r + q/2)) and cos(pi (r + q/2)) for the quarter turn q.
     let swap = q & 1 != 0;
     let (sn, cs) = if swap { (c, s) } else { (s, c) };
@@ -47,11 +57,11 @@ pub fn atan2_turns(y: f32, x: f32) -> f32 {
     let (num, den) = if big { (mn - mx, mn + mx) } else { (mn, mx) };
     let t = if den > 0.0 { num / den } else { 0.0 };
     let s = t * t;
-    let p = t
-        * (1.0
-            + s * (-0.333_333_08
-                + s * (0.199_982_12
-                    + s * (-0.142_400_28 + s * (0.105_731_64 + s * -0.060_341_448)))));
+    let q = s.mul_add(-0.060_341_448, 0.105_731_64);
+    let q = s.mul_add(q, -0.142_400_28);
+    let q = s.mul_add(q, 0.199_982_12);
+    let q = s.mul_add(q, -0.333_333_08);
+    let p = t * s.mul_add(q, 1.0);
     // In turns from here on.
     let p = p * (1.0 / std::f32::consts::TAU);
     let r = if big { 0.125 + p } else { p };
