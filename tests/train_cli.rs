@@ -1,21 +1,13 @@
 //! End-to-end tests of `nenv train`: prepare, the Python trainer, the Rust check of the folder, and
 //! what is left on disk when something goes wrong.
 
-use std::path::Path;
-use std::process::{Command, Output};
+mod common;
 
-fn nenv(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_nenv"))
-        .args(args)
-        .output()
-        .expect("run nenv")
-}
+use common::{asset, files_in as names, nenv, s};
+use std::process::Output;
 
 fn map() -> String {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("assets/envmaps/noon_grass_1k.hdr")
-        .to_string_lossy()
-        .into_owned()
+    s(&asset("noon_grass_1k.hdr")).to_owned()
 }
 
 /// A quick tiny training: 32x16, 20 steps of each network (`--config tiny` unless `extra` names
@@ -45,15 +37,6 @@ fn train(out: &str, extra: &[&str]) -> Output {
     let mut args = vec!["train", m.as_str()];
     args.extend(quick(out, extra));
     nenv(&args)
-}
-
-fn names(dir: &Path) -> Vec<String> {
-    let mut v: Vec<String> = std::fs::read_dir(dir)
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .collect();
-    v.sort();
-    v
 }
 
 fn one_line_error(o: &Output) -> String {

@@ -50,7 +50,7 @@ pub struct Args {
     /// Override a trainer setting, `section.key=value` (repeatable; see docs/training.md).
     #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
     pub set: Vec<String>,
-    /// Python interpreter with torch (default: $NENV_PYTHON, else <repo>/.venv/bin/python).
+    /// Python interpreter with torch (default: $NENV_PYTHON, else REPO/.venv/bin/python).
     #[arg(long)]
     pub python: Option<PathBuf>,
     /// CPU threads for torch (1 is fastest on a busy 2-core machine).
@@ -288,6 +288,7 @@ pub fn run(args: Args) -> Result<()> {
         res: Resolution(w, h),
         out: prepared.clone(),
         replace_invalid: args.replace_invalid,
+        force: false,
     })?;
 
     let mut cmd = trainer(&py, &root);
@@ -337,11 +338,13 @@ pub fn run(args: Args) -> Result<()> {
         let _ = std::fs::remove_file(&ckpt);
     }
     drop(work);
-    println!(
-        "{}",
-        report.replace(&staged.display().to_string(), &out.display().to_string())
-    );
-    Ok(())
+    crate::output::report_written(&format!("the model {}", out.display()), || {
+        crate::say!(
+            "{}",
+            report.replace(&staged.display().to_string(), &out.display().to_string())
+        );
+        Ok(())
+    })
 }
 
 /// Moves the checked folder `staged` to `out`, replacing an existing `out` (the caller has checked

@@ -249,6 +249,10 @@ impl<W: Warp> EnvSampler for Tabular<W> {
     fn is_fallback(&self) -> bool {
         self.inner.is_none()
     }
+
+    fn memory_bytes(&self) -> Option<usize> {
+        Some(Tabular::memory_bytes(self))
+    }
 }
 
 /// The targets the batch kernels are compiled for, best first (chosen at run time).
