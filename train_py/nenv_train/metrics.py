@@ -11,8 +11,10 @@ probabilities are then normalised into distributions ``f`` and ``p``, and
 - ``chi2`` = the chi-square distance 0.5 sum (f - p)^2 / (f + p), in [0, 1],
 on ``COARSE_CELLS`` = 512 x 256 cells (width x height; 2 x 2 texels of a 1k map, comparable across
 map resolutions), and the same three with the suffix ``_native`` on the map's own texels.
-``integral`` is the midpoint-rule integral of the flow density over the unit square on the same
-points (1 for an exact flow).
+A density peak narrower than the point spacing (a sun) is missed by such averages, so the
+``REFINE_TEXELS`` texels whose points differ most are averaged over ``REFINE_POINTS`` x
+``REFINE_POINTS`` points instead. ``integral`` is the integral of the flow density over the unit
+square from these texel means (1 for an exact flow).
 
 Radiance, at the centres of the map's texels: ``psnr_db`` is the PSNR of log(1 + rgb) with the
 peak of the map's log(1 + rgb) as the signal range; ``psnr_linear_db`` is the PSNR of linear rgb
@@ -38,6 +40,8 @@ KL_FLOOR = 1e-12
 COARSE_CELLS = (512, 256)
 MIN_POINTS_ACROSS = 2048
 MAX_POINTS_PER_TEXEL = 8
+REFINE_TEXELS = 2048
+REFINE_POINTS = 16
 
 
 def points_per_texel(width: int) -> int:
@@ -75,9 +79,35 @@ def density_on_points(log_pdf: Callable[[np.ndarray], np.ndarray], nx: int, ny: 
     return out.reshape(ny, nx)
 
 
-def _block_mean(a: np.ndarray, s: int) -> np.ndarray:
+def _blocks(a: np.ndarray, s: int) -> np.ndarray:
     h, w = a.shape
-    return a.reshape(h // s, s, w // s, s).mean(axis=(1, 3))
+    return a.reshape(h // s, s, w // s, s).transpose(0, 2, 1, 3).reshape(h // s, w // s, s * s)
+
+
+def refined_texel_means(log_pdf, dens: np.ndarray, w: int, h: int, s: int,
+                        refine: int = REFINE_TEXELS, sub: int = REFINE_POINTS) -> np.ndarray:
+    """Mean density of each texel from its s x s points, and from ``sub`` x ``sub`` points for the
+    ``refine`` texels whose points differ most (a sharp peak between points is what the coarse
+    average misses)."""
+    pts = _blocks(dens, s)
+    means = pts.mean(axis=2)
+    spread = (pts.max(axis=2) - pts.min(axis=2)).ravel()
+    n = min(refine, spread.size)
+    if n == 0 or sub <= s:
+        return means
+    idx = np.argpartition(-spread, n - 1)[:n]
+    offs = (np.arange(sub, dtype=np.float64) + 0.5) / sub
+    ou, ov = np.meshgrid(offs, offs, indexing="xy")
+    ou, ov = ou.ravel(), ov.ravel()
+    flat = means.ravel().copy()
+    per = max(1, 65536 // (sub * sub))
+    for i in range(0, n, per):
+        chunk = idx[i : i + per]
+        col, row = chunk % w, chunk // w
+        uv = np.stack([((col[:, None] + ou[None, :]) / w).ravel(), ((row[:, None] + ov[None, :]) / h).ravel()], 1)
+        d = np.exp(np.asarray(log_pdf(uv.astype(np.float32)), np.float64)).reshape(len(chunk), sub * sub)
+        flat[chunk] = d.mean(axis=1)
+    return flat.reshape(h, w)
 
 
 def flow_metrics_from(log_pdf: Callable[[np.ndarray], np.ndarray], weights: np.ndarray) -> dict:
@@ -85,14 +115,14 @@ def flow_metrics_from(log_pdf: Callable[[np.ndarray], np.ndarray], weights: np.n
     h, w = weights.shape
     s = points_per_texel(w)
     dens = density_on_points(log_pdf, w * s, h * s)
-    texel = _block_mean(dens, s)  # mean density per texel
+    texel = refined_texel_means(log_pdf, dens, w, h, s)  # mean density per texel
     p = normalized_pixel_probs(weights)
     native = distribution_metrics(texel, p)
     cw, ch = min(COARSE_CELLS[0], w), min(COARSE_CELLS[1], h)
     coarse = distribution_metrics(resample_weights(texel, cw, ch), resample_weights(p, cw, ch))
     out = dict(coarse)
     out.update({f"{k}_native": v for k, v in native.items()})
-    out["integral"] = float(dens.mean())
+    out["integral"] = float(texel.mean())
     out["kl_cells"] = [cw, ch]
     out["native_cells"] = [w, h]
     out["points_per_texel"] = s

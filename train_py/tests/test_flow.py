@@ -17,9 +17,10 @@ def test_untrained_flow_is_uniform():
 
 
 def test_density_integrates_to_one():
-    for couplings, fourier, circular in ((2, 0, True), (2, 0, False), (3, 3, True)):
+    for couplings, enc, circular in ((2, "linear", True), (2, "linear", False), (3, "fourier", True),
+                                     (2, "grid", True)):
         cfg = FlowConfig(couplings=couplings, hidden=16, blocks=1, bins=8, circular_u=circular,
-                         encoding="fourier" if fourier else "linear", fourier_features=fourier)
+                         encoding=enc, fourier_features=3, grid_levels=2, grid_base=8)
         # peaks of 16-40 times the mean: steep, and still resolved by 512 x 512 midpoints
         flow = perturbed_flow(cfg, scale=0.2 if couplings == 2 else 0.1, seed=couplings)
         n = 512
@@ -36,12 +37,14 @@ def test_density_integrates_to_one():
 def test_circular_flow_is_continuous_across_the_seam():
     """u = 0 and u = 1 are one azimuth: with circular_u the density and the sampler agree there."""
     v = torch.linspace(0.0, 1.0, 257)
-    for circular in (True, False):
-        flow = perturbed_flow(FlowConfig(couplings=3, hidden=16, blocks=1, bins=8, circular_u=circular), 0.3)
+    for circular, enc in ((True, "linear"), (True, "grid"), (False, "linear")):
+        cfg = FlowConfig(couplings=3, hidden=16, blocks=1, bins=8, circular_u=circular, encoding=enc,
+                         grid_levels=2, grid_base=8)
+        flow = perturbed_flow(cfg, 0.3)
         with torch.no_grad():
             at0 = flow.log_prob(torch.stack([torch.zeros_like(v), v], 1))
             at1 = flow.log_prob(torch.stack([torch.ones_like(v), v], 1))
-            near = flow.log_prob(torch.stack([torch.full_like(v, 1.0 - 1e-4), v], 1))
+            near = flow.log_prob(torch.stack([torch.full_like(v, 1.0 - 1e-5), v], 1))
         jump = float(torch.max(torch.abs(at0 - at1)))
         if circular:
             assert jump < 1e-4, jump

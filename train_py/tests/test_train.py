@@ -278,3 +278,23 @@ def test_a_failed_export_keeps_the_training_and_resume_finishes_it(tmp_path, mon
     r = _cli("--prepared", str(other), "--out", str(tmp_path / "m3"), "--resume", str(ckpt), "--quiet")
     assert r.returncode == 1 and "another map" in r.stderr
     assert os.path.exists(ckpt)
+
+
+def test_refinement_finds_a_peak_between_the_points():
+    """A bump much narrower than a texel: texel means from 8 x 8 points misjudge its mass, the
+    refined ones get the integral right."""
+    from nenv_train import metrics
+
+    w, h = 64, 32
+    c, sig = np.array([0.3017, 0.4431]), 1.5e-3
+
+    def log_pdf(uv):
+        d2 = ((uv.astype(np.float64) - c) ** 2).sum(1)
+        return np.log(0.5 + 0.5 * np.exp(-d2 / (2 * sig * sig)) / (2 * np.pi * sig * sig))
+
+    weights = np.ones((h, w))
+    m = metrics.flow_metrics_from(log_pdf, weights)
+    assert abs(m["integral"] - 1.0) < 1e-3, m["integral"]
+    s = metrics.points_per_texel(w)
+    dens = metrics.density_on_points(log_pdf, w * s, h * s)
+    assert abs(dens.mean() - 1.0) > 3e-3  # what the plain average says
