@@ -131,3 +131,49 @@ fn a_failing_trainer_leaves_nothing_behind() {
     assert_eq!(names(tmp.path()), ["m"]);
     assert_eq!(names(&out), ["keep.txt"]);
 }
+
+#[test]
+fn an_interrupt_during_training_leaves_nothing_behind() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("m");
+    let m = map();
+    let mut child = common::nenv_cmd()
+        .args([
+            "train",
+            m.as_str(),
+            "--config",
+            "tiny",
+            "--res",
+            "32x16",
+            "--quiet",
+        ])
+        .args(["--set", "flow_train.iterations=1000000", "--out", s(&out)])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // wait until the trainer is at work (its working folder holds the prepared map)
+    let t0 = std::time::Instant::now();
+    while !names(tmp.path())
+        .iter()
+        .any(|n| n.starts_with(".m.nenv-train"))
+        || t0.elapsed().as_secs() < 4
+    {
+        assert!(t0.elapsed().as_secs() < 120, "the trainer never started");
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    }
+    let pid = child.id().to_string();
+    assert!(std::process::Command::new("kill")
+        .args(["-INT", &pid])
+        .status()
+        .unwrap()
+        .success());
+    let status = child.wait().unwrap();
+    assert_eq!(status.code(), Some(130));
+    // the trainer (told by its parent's death) removes its own files too
+    let t1 = std::time::Instant::now();
+    while !names(tmp.path()).is_empty() && t1.elapsed().as_secs() < 20 {
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    }
+    assert!(names(tmp.path()).is_empty(), "{:?}", names(tmp.path()));
+}

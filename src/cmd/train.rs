@@ -107,6 +107,21 @@ fn python(explicit: Option<&Path>, root: &Path) -> Result<PathBuf> {
 fn trainer(py: &Path, root: &Path) -> Command {
     let mut cmd = Command::new(py);
     cmd.arg("-m").arg("nenv_train");
+    // If nenv dies (a signal: its handler removes the working folder and exits), the trainer gets
+    // SIGTERM, cleans up its own temporary files and exits instead of training on as an orphan.
+    #[cfg(target_os = "linux")]
+    {
+        use std::os::unix::process::CommandExt;
+        // SAFETY: the closure only makes one async-signal-safe system call (prctl).
+        unsafe {
+            cmd.pre_exec(|| {
+                rustix::process::set_parent_process_death_signal(Some(
+                    rustix::process::Signal::TERM,
+                ))
+                .map_err(std::io::Error::from)
+            });
+        }
+    }
     let train_py = root.join("train_py");
     let pythonpath = match std::env::var_os("PYTHONPATH") {
         Some(old) if !old.is_empty() => {
@@ -277,6 +292,8 @@ pub fn run(args: Args) -> Result<()> {
     ));
     std::fs::create_dir_all(&work.0)
         .with_context(|| format!("{}: cannot create a working folder", work.0.display()))?;
+    // On SIGINT/SIGTERM the output policy's handler removes it (crate::output).
+    let _interrupt = nenv_core::io::remove_on_interrupt(&work.0, nenv_core::io::DirCleanup::Tree);
     let prepared = work.0.join("prepared");
     let staged = work.0.join("model");
     let (w, h) = {
