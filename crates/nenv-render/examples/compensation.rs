@@ -2,11 +2,13 @@
 //! compensation (`environment.compensation = "mean"`), on a scene file.
 //!
 //! ```text
-//! cargo run --release -p nenv-render --example compensation -- SCENE REF_SPP SPP SEEDS [WIDTH HEIGHT] [uniform]
+//! cargo run --release -p nenv-render --example compensation -- SCENE REF_SPP SPP SEEDS [WIDTH HEIGHT] [uniform | near_uniform]
 //! ```
 //!
 //! `uniform` replaces the scene's map by a constant map of the same mean luminance (the case
-//! where compensation leaves nothing and falls back to the full distribution). Times are this
+//! where compensation leaves nothing and falls back to the full distribution); `near_uniform` by
+//! that constant times `1 + 0.05 cos(2 pi u)` (compensation keeps only the brighter half of the
+//! azimuths). Times are this
 //! process's CPU seconds per render (the machine may be shared); "relMSE at equal time" scales each
 //! relMSE by its render time over the uncompensated render's time (Monte Carlo error falls as
 //! 1 / time), and the gain is the uncompensated figure over the compensated one.
@@ -65,19 +67,20 @@ fn build(
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     if args.len() < 4 {
-        return Err("usage: compensation SCENE REF_SPP SPP SEEDS [WIDTH HEIGHT] [uniform]".into());
+        return Err("usage: compensation SCENE REF_SPP SPP SEEDS [WIDTH HEIGHT] [uniform | near_uniform]".into());
     }
     let path = PathBuf::from(&args[0]);
     let (ref_spp, spp, seeds): (u32, u32, u64) =
         (args[1].parse()?, args[2].parse()?, args[3].parse()?);
     let size = match (args.get(4), args.get(5)) {
-        (Some(w), Some(h)) if w != "uniform" => Some((w.parse()?, h.parse()?)),
+        (Some(w), Some(h)) if w.parse::<u32>().is_ok() => Some((w.parse()?, h.parse()?)),
         _ => None,
     };
     let uniform = args.iter().skip(4).any(|a| a == "uniform");
+    let near = args.iter().skip(4).any(|a| a == "near_uniform");
     let mut desc = SceneDesc::read(&path)?;
     let tmp = tempfile_path("uniform_sky.exr");
-    if uniform {
+    if uniform || near {
         let map_path = desc
             .environment
             .map
@@ -86,7 +89,18 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .ok_or("the scene names no map")?;
         let map = nenv_core::io::load_map(&map_path, &Default::default())?.map;
         let y = mean_luminance(&map) as f32;
-        let pixels = vec![[y; 3]; map.width() * map.height()];
+        let w = map.width();
+        let pixels: Vec<[f32; 3]> = (0..w * map.height())
+            .map(|k| {
+                let u = ((k % w) as f32 + 0.5) / w as f32;
+                let f = if near {
+                    1.0 + 0.05 * (std::f32::consts::TAU * u).cos()
+                } else {
+                    1.0
+                };
+                [y * f; 3]
+            })
+            .collect();
         nenv_core::io::write_exr(&tmp, map.width(), map.height(), &pixels)?;
         desc.environment.map = Some(tmp.clone());
     }
@@ -116,7 +130,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         rows.push((comp, err / seeds as f64, time / seeds as f64, note));
     }
-    if uniform {
+    if uniform || near {
         std::fs::remove_file(&tmp)?;
     }
     let t_off = rows[0].2;
@@ -125,7 +139,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "{} ({}), {spp} spp x {seeds} seeds, reference {ref_spp} spp{}",
         path.display(),
         size.map_or("scene size".into(), |(w, h)| format!("{w}x{h}")),
-        if uniform { ", uniform sky" } else { "" }
+        if uniform {
+            ", uniform sky"
+        } else if near {
+            ", near-uniform sky"
+        } else {
+            ""
+        }
     );
     println!("| compensation | CPU s / render | relMSE | relMSE at equal time | gain |");
     println!("|---|---:|---:|---:|---:|");

@@ -96,7 +96,7 @@ pub fn mean_luminance(map: &EnvMap) -> f64 {
 }
 
 /// The map `max(Y - c, 0)` in grey (the samplers weigh pixels by luminance), or `None` where it
-/// is zero everywhere.
+/// is zero everywhere (up to a relative `1e-5` of `c`).
 pub fn compensated_map(map: &EnvMap, c: f64) -> Option<EnvMap> {
     let mut any = false;
     let pixels: Vec<[f32; 3]> = map
@@ -104,8 +104,10 @@ pub fn compensated_map(map: &EnvMap, c: f64) -> Option<EnvMap> {
         .iter()
         .map(|&p| {
             let y = nenv_core::equirect::luminance(p) as f64;
-            let v = if y.is_finite() {
-                (y - c).max(0.0) as f32
+            // Differences within rounding of `c` count as zero, so that a uniform sky is seen as
+            // one (its mean, summed in f64, is not exactly its f32 pixel value).
+            let v = if y.is_finite() && y - c > 1e-5 * c {
+                (y - c) as f32
             } else {
                 0.0
             };

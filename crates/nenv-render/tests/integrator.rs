@@ -408,9 +408,11 @@ fn compensated_mis_is_unbiased() {
         );
     }
     // A uniform sky has nothing left after compensation.
-    let flat = nenv_core::EnvMap::constant(16, 8, [0.5; 3]).unwrap();
-    assert!((mean_luminance(&flat) - 0.5).abs() < 1e-6);
-    assert!(compensated_map(&flat, mean_luminance(&flat)).is_none());
+    for y in [0.5f32, 0.3, 1e-3, 7.7] {
+        let flat = nenv_core::EnvMap::constant(64, 32, [y; 3]).unwrap();
+        assert!((mean_luminance(&flat) / y as f64 - 1.0).abs() < 1e-6);
+        assert!(compensated_map(&flat, mean_luminance(&flat)).is_none());
+    }
 }
 
 /// A diffuse floor under a map, one bounce: every pixel is `albedo / pi` times the irradiance,
