@@ -24,14 +24,8 @@ class FlowConfig:
     # Conditioner input: "linear" feeds the other coordinate as 2x - 1 (the paper); "fourier"
     # adds sin/cos(2 pi k x) for k = 1..fourier_features. The conditioners that read u always see
     # it through functions of period 1 when `circular_u` is set (see flow.py).
-    # "grid" adds a learned multi-resolution 1D grid of features: `grid_levels` levels of
-    # grid_base * 4^l cells (l = 0..), `grid_features` features each, linearly interpolated (cells
-    # wrap around for u), so a conditioner can follow details as small as a texel.
     encoding: str = "linear"
     fourier_features: int = 0
-    grid_levels: int = 4
-    grid_base: int = 16
-    grid_features: int = 4
     batch_norm: bool = True
     # The couplings that transform u use a circular spline (u = 0 and u = 1 are the same azimuth):
     # the density is continuous across the seam. v keeps a bounded spline.
@@ -77,20 +71,10 @@ class TrainConfig:
 
 
 @dataclass
-class FlowTrainConfig(TrainConfig):
-    # The loss is the negative log-likelihood of target samples (KL(I||F) up to a constant) plus
-    # `reverse_kl` times an estimate of KL(F||I), the metric we report: sum f log(f / p) over points
-    # drawn from the mixture q = a U + (1 - a) p, `a = uniform_fraction` of the batch uniform and
-    # the rest from the target, each weighted by f / q (train.py). 0 is plain maximum likelihood.
-    reverse_kl: float = 0.0
-    uniform_fraction: float = 0.25
-
-
-@dataclass
 class Config:
     name: str
     flow: FlowConfig
-    flow_train: FlowTrainConfig
+    flow_train: TrainConfig
     siren: SirenConfig
     siren_train: TrainConfig
     # Resolutions (width, height) the flow and the SIREN are trained at, area-resampled from the
@@ -111,7 +95,7 @@ def _configs() -> dict[str, Config]:
         "tiny": Config(
             name="tiny",
             flow=FlowConfig(couplings=2, hidden=32, blocks=1, bins=16),
-            flow_train=FlowTrainConfig(iterations=400, batch=2048, lr=3e-3, lr_halvings=2),
+            flow_train=TrainConfig(iterations=400, batch=2048, lr=3e-3, lr_halvings=2),
             siren=SirenConfig(hidden=48, layers=3, bright_texels=16),
             siren_train=TrainConfig(iterations=400, batch=2048, lr=1e-3, lr_halvings=2),
             resolution=(128, 64),
@@ -121,8 +105,8 @@ def _configs() -> dict[str, Config]:
             name="fast",
             # Chosen by measurement (docs/training.md). Step-budgeted: the same training on any
             # machine, about 5 minutes on an idle 2-core one; the time budget is a safety stop.
-            flow=FlowConfig(couplings=2, hidden=64, blocks=2, bins=64),
-            flow_train=FlowTrainConfig(iterations=3000, batch=1024, lr=2e-3, lr_halvings=3, time_budget_s=600.0),
+            flow=FlowConfig(couplings=2, hidden=64, blocks=2, bins=64, encoding="fourier", fourier_features=16),
+            flow_train=TrainConfig(iterations=8000, batch=1024, lr=2e-3, lr_halvings=3, time_budget_s=1800.0),
             siren=SirenConfig(hidden=96, layers=4, bright_texels=256),
             siren_train=TrainConfig(iterations=1500, batch=4096, lr=1e-3, lr_halvings=3, time_budget_s=240.0),
             resolution=None,
@@ -132,7 +116,7 @@ def _configs() -> dict[str, Config]:
         "paper": Config(
             name="paper",
             flow=FlowConfig(couplings=2, hidden=256, blocks=2, bins=256),
-            flow_train=FlowTrainConfig(iterations=15000, batch=100000, lr=5e-4, lr_halvings=2),
+            flow_train=TrainConfig(iterations=15000, batch=100000, lr=5e-4, lr_halvings=2),
             siren=SirenConfig(hidden=512, layers=3, bright_texels=256),
             siren_train=TrainConfig(iterations=15000, batch=100000, lr=1e-4, lr_halvings=2),
             resolution=None,
@@ -141,7 +125,7 @@ def _configs() -> dict[str, Config]:
         "xl": Config(
             name="xl",
             flow=FlowConfig(couplings=4, hidden=512, blocks=4, bins=512),
-            flow_train=FlowTrainConfig(iterations=15000, batch=100000, lr=5e-4, lr_halvings=2),
+            flow_train=TrainConfig(iterations=15000, batch=100000, lr=5e-4, lr_halvings=2),
             siren=SirenConfig(hidden=1024, layers=6, bright_texels=256),
             siren_train=TrainConfig(iterations=15000, batch=100000, lr=1e-4, lr_halvings=2),
             resolution=None,

@@ -100,14 +100,6 @@ class PixelDistribution:
         cdf /= cdf[-1]
         self.cdf = torch.from_numpy(cdf)  # float64: 1e-30 ratios stay resolvable
         self.n = self.probs.size
-        self.log_probs = torch.from_numpy(np.log(np.maximum(self.probs.ravel(), 1e-12))).float()
-
-    def log_density(self, uv: torch.Tensor, floor: float = 1e-12) -> torch.Tensor:
-        """log of the density on the unit square at ``uv`` ([N, 2]; a texel's probability floored at
-        ``floor``), float32 [N]."""
-        col = torch.clamp((uv[:, 0] * self.width).long(), 0, self.width - 1)
-        row = torch.clamp((uv[:, 1] * self.height).long(), 0, self.height - 1)
-        return self.log_probs[row * self.width + col] + math.log(self.n)
 
     def pdf_grid(self) -> np.ndarray:
         """Density on the unit square of each pixel, [H, W] float64 (integrates to 1)."""

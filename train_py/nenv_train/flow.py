@@ -41,43 +41,17 @@ class ResidualBlock(nn.Module):
         return h + t
 
 
-class GridEncoding(nn.Module):
-    """Learned features of a coordinate in [0, 1] on ``levels`` 1D grids of ``base * 4^l`` cells,
-    linearly interpolated between cell corners; periodic grids wrap (corner R is corner 0)."""
-
-    def __init__(self, levels: int, base: int, features: int, periodic: bool):
-        super().__init__()
-        self.res = [base * 4**lv for lv in range(levels)]
-        self.periodic = periodic
-        self.tables = nn.ParameterList(
-            nn.Parameter(torch.empty(r + (0 if periodic else 1), features).uniform_(-1e-2, 1e-2)) for r in self.res
-        )
-        self.n_out = levels * features
-
-    def forward(self, c: torch.Tensor) -> torch.Tensor:
-        out = []
-        for r, table in zip(self.res, self.tables, strict=True):
-            t = torch.clamp(c, 0.0, 1.0) * r
-            i0 = torch.clamp(torch.floor(t), 0, r - 1)
-            f = (t - i0).unsqueeze(-1)
-            i0 = i0.to(torch.int64)
-            i1 = torch.remainder(i0 + 1, r) if self.periodic else i0 + 1
-            out.append(table[i0] * (1.0 - f) + table[i1] * f)
-        return torch.cat(out, dim=-1)
-
-
 class Conditioner(nn.Module):
     """Residual MLP: one conditioning coordinate -> the unconstrained parameters of one spline.
 
     The coordinate enters as ``2x - 1`` (the paper), or, when it is the azimuth u of a flow with
     ``circular_u``, as ``(cos 2 pi u, sin 2 pi u)``, so that everything computed from it has period
     1. ``encoding = "fourier"`` with ``fourier_features = F`` adds ``sin/cos(2 pi k x)``, k = 1..F
-    (for u, k = 2..F, since k = 1 is already there); ``encoding = "grid"`` adds a learned
-    multi-resolution grid of features (``GridEncoding``)."""
+    (for u, k = 2..F, since k = 1 is already there)."""
 
     def __init__(self, cfg: FlowConfig, periodic: bool, out_circular: bool):
         super().__init__()
-        if cfg.encoding not in ("linear", "fourier", "grid"):
+        if cfg.encoding not in ("linear", "fourier"):
             raise ValueError(f"unknown conditioner encoding {cfg.encoding!r}")
         self.cfg = cfg
         self.periodic = periodic
@@ -86,10 +60,6 @@ class Conditioner(nn.Module):
         ks = list(range(2 if periodic else 1, f + 1))
         self.n_in = (2 if periodic else 1) + 2 * len(ks)
         self.register_buffer("freqs", 2.0 * math.pi * torch.tensor(ks, dtype=torch.float32), persistent=False)
-        self.grid = None
-        if cfg.encoding == "grid":
-            self.grid = GridEncoding(cfg.grid_levels, cfg.grid_base, cfg.grid_features, periodic)
-            self.n_in += self.grid.n_out
         self.inp = nn.Linear(self.n_in, cfg.hidden)
         self.blocks = nn.ModuleList(ResidualBlock(cfg.hidden, cfg.batch_norm) for _ in range(cfg.blocks))
         n_out = spline.n_params(k, out_circular)
@@ -110,8 +80,6 @@ class Conditioner(nn.Module):
         if self.freqs.numel():
             arg = cc * self.freqs
             feats += [torch.sin(arg), torch.cos(arg)]
-        if self.grid is not None:
-            feats.append(self.grid(c))
         return torch.cat(feats, dim=-1) if len(feats) > 1 else feats[0]
 
     def forward(self, c: torch.Tensor):

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from . import __version__
-from .configs import Config, FlowConfig, FlowTrainConfig, SirenConfig, TrainConfig
+from .configs import Config, FlowConfig, SirenConfig, TrainConfig
 from .data import PixelDistribution, load_prepared, resample_rgb, resample_weights
 from .export import export_graphs
 from .flow import Flow
@@ -46,7 +46,7 @@ def _config_from_dict(d: dict) -> Config:
     return Config(
         name=d["name"],
         flow=FlowConfig(**d["flow"]),
-        flow_train=FlowTrainConfig(**d["flow_train"]),
+        flow_train=TrainConfig(**d["flow_train"]),
         siren=SirenConfig(**d["siren"]),
         siren_train=TrainConfig(**d["siren_train"]),
         resolution=tuple(d["resolution"]) if d.get("resolution") else None,

@@ -104,24 +104,8 @@ def train_flow(target: PixelDistribution, cfg: FlowConfig, tc: TrainConfig, prog
     flow = Flow(cfg)
     flow.train()
 
-    rev = getattr(tc, "reverse_kl", 0.0)
-    n_uni = int(round(tc.batch * getattr(tc, "uniform_fraction", 0.0))) if rev > 0 else 0
-    n_tgt = tc.batch - n_uni
-    a = n_uni / tc.batch
-
     def batch_loss():
-        x = target.sample(n_tgt, gen)
-        if n_uni == 0:
-            return -flow.log_prob(x).mean()
-        x = torch.cat([x, torch.rand(n_uni, 2, generator=gen)])
-        lf = flow.log_prob(x)
-        nll = -lf[:n_tgt].mean()
-        # KL(F||I) = E_q[(f / q) log(f / p)], q = a U + (1 - a) p: the batch is a stratified sample
-        # of q, and f / q <= f / a stays bounded where p is small.
-        lp = target.log_density(x)
-        lq = torch.log(a + (1.0 - a) * torch.exp(lp))
-        kl = (torch.exp(lf - lq) * (lf - lp)).mean()
-        return nll + rev * kl
+        return -flow.log_prob(target.sample(tc.batch, gen)).mean()
 
     # Float32 splines while training (faster); float64 again for evaluation and export.
     with flow.spline_precision(torch.float32):

@@ -17,10 +17,9 @@ def test_untrained_flow_is_uniform():
 
 
 def test_density_integrates_to_one():
-    for couplings, enc, circular in ((2, "linear", True), (2, "linear", False), (3, "fourier", True),
-                                     (2, "grid", True)):
+    for couplings, enc, circular in ((2, "linear", True), (2, "linear", False), (3, "fourier", True)):
         cfg = FlowConfig(couplings=couplings, hidden=16, blocks=1, bins=8, circular_u=circular,
-                         encoding=enc, fourier_features=3, grid_levels=2, grid_base=8)
+                         encoding=enc, fourier_features=3)
         # peaks of 16-40 times the mean: steep, and still resolved by 512 x 512 midpoints
         flow = perturbed_flow(cfg, scale=0.2 if couplings == 2 else 0.1, seed=couplings)
         n = 512
@@ -37,18 +36,23 @@ def test_density_integrates_to_one():
 def test_circular_flow_is_continuous_across_the_seam():
     """u = 0 and u = 1 are one azimuth: with circular_u the density and the sampler agree there."""
     v = torch.linspace(0.0, 1.0, 257)
-    for circular, enc in ((True, "linear"), (True, "grid"), (False, "linear")):
+    for circular, enc in ((True, "linear"), (True, "fourier"), (False, "linear")):
         cfg = FlowConfig(couplings=3, hidden=16, blocks=1, bins=8, circular_u=circular, encoding=enc,
-                         grid_levels=2, grid_base=8)
+                         fourier_features=4)
         flow = perturbed_flow(cfg, 0.3)
         with torch.no_grad():
             at0 = flow.log_prob(torch.stack([torch.zeros_like(v), v], 1))
             at1 = flow.log_prob(torch.stack([torch.ones_like(v), v], 1))
-            near = flow.log_prob(torch.stack([torch.full_like(v, 1.0 - 1e-5), v], 1))
+            near5 = flow.log_prob(torch.stack([torch.full_like(v, 1.0 - 1e-5), v], 1))
+            near6 = flow.log_prob(torch.stack([torch.full_like(v, 1.0 - 1e-6), v], 1))
         jump = float(torch.max(torch.abs(at0 - at1)))
         if circular:
             assert jump < 1e-4, jump
-            assert float(torch.max(torch.abs(near - at0))) < 0.05  # and continuous, not just equal
+            # and continuous, not just equal: the difference to u = 0 shrinks with the distance
+            # (a seam would leave a step that does not)
+            d5 = float(torch.max(torch.abs(near5 - at0)))
+            d6 = float(torch.max(torch.abs(near6 - at0)))
+            assert d6 < 0.2 * d5 + 1e-3, (d5, d6)
         else:
             assert jump > 1e-2, jump  # the bounded spline has a seam
 
