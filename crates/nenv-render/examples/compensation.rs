@@ -67,7 +67,10 @@ fn build(
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     if args.len() < 4 {
-        return Err("usage: compensation SCENE REF_SPP SPP SEEDS [WIDTH HEIGHT] [uniform | near_uniform]".into());
+        return Err(
+            "usage: compensation SCENE REF_SPP SPP SEEDS [WIDTH HEIGHT] [uniform | near_uniform]"
+                .into(),
+        );
     }
     let path = PathBuf::from(&args[0]);
     let (ref_spp, spp, seeds): (u32, u32, u64) =
