@@ -7,14 +7,14 @@
 //! `hidden`, `layers`, `omega_0`, `space`), and the weights from each graph's float32
 //! initializers under the trainer's parameter names (`flow.couplings.{i}.cond.inp.weight`, ...,
 //! `siren.body.{i}.lin.weight`, `siren.head.weight`; see docs/FORMATS.md). A config it does not
-//! implement is reported as [`Unsupported`] and the model runs through ONNX Runtime instead; the
+//! implement is reported as unsupported and the model runs through ONNX Runtime instead; the
 //! golden vectors catch anything else that differs.
 //!
 //! Why it is faster: ONNX Runtime runs the exported flow as about 400 small nodes (casts, slices,
 //! gathers, the spline written as tensor ops in float64), each with its own dispatch and
 //! allocation; here each conditioner layer is one matrix product over the whole batch
-//! ([`kernels::Dense`]) and the spline is one fused loop per point ([`spline`]), in float64
-//! where the graphs use it. Batches are cut into blocks of [`BLOCK`] points so the activations
+//! (`kernels::Dense`) and the spline is one fused loop per point (`spline`), in float64
+//! where the graphs use it. Batches are cut into blocks of `BLOCK` points so the activations
 //! stay in cache; batches above 8192 are split over rayon's workers like the sessions' are.
 
 mod flow;
