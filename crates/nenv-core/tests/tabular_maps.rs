@@ -35,7 +35,7 @@ fn real_maps_pass_every_check() {
                 // 64x32 cells of 16x16 pixels, one midpoint per pixel: exact for these densities.
                 cols: 64,
                 rows: 32,
-                quad: Quadrature { sub: 16, order: 1 },
+                quad: Quadrature::fixed(16, 1),
                 points: 20_000,
                 chi2_samples: 200_000,
                 seed: 17,

@@ -55,11 +55,31 @@ pub struct Quadrature {
     pub sub: usize,
     /// Gauss-Legendre nodes per sub-cell along each axis.
     pub order: usize,
+    /// Adaptive refinement: up to this many times, a sub-cell whose rule and the sum of the same
+    /// rule over its four quarters differ by more than `refine_tol` (absolute probability) is
+    /// replaced by its quarters. 0 keeps the fixed rule. For densities with features smaller than
+    /// the sub-cells (a sun a few texels wide in a trained flow), where a fixed rule fine enough
+    /// everywhere would cost too many evaluations.
+    pub refine: usize,
+    /// See `refine`.
+    pub refine_tol: f64,
+}
+
+impl Quadrature {
+    /// A fixed rule: `sub x sub` sub-cells per cell, `order x order` nodes in each.
+    pub const fn fixed(sub: usize, order: usize) -> Self {
+        Quadrature {
+            sub,
+            order,
+            refine: 0,
+            refine_tol: 0.0,
+        }
+    }
 }
 
 impl Default for Quadrature {
     fn default() -> Self {
-        Quadrature { sub: 2, order: 3 }
+        Quadrature::fixed(2, 3)
     }
 }
 
@@ -75,6 +95,9 @@ pub fn cell_integrals(
         return Err(NenvError::InvalidArgument(format!(
             "quadrature grid {cols}x{rows} is empty"
         )));
+    }
+    if quad.refine > 0 {
+        return adaptive_cell_integrals(sampler, cols, rows, quad);
     }
     let (nodes, weights) = gauss_legendre(quad.order);
     let sub = quad.sub.max(1);
@@ -114,6 +137,113 @@ pub fn cell_integrals(
     Ok(out)
 }
 
+/// A rectangle of texture space: the cell it belongs to, its corner and its size.
+#[derive(Clone, Copy)]
+struct Rect {
+    cell: usize,
+    u0: f64,
+    v0: f64,
+    du: f64,
+    dv: f64,
+}
+
+impl Rect {
+    fn quarters(&self) -> [Rect; 4] {
+        let (du, dv) = (0.5 * self.du, 0.5 * self.dv);
+        [(0.0, 0.0), (du, 0.0), (0.0, dv), (du, dv)].map(|(a, b)| Rect {
+            cell: self.cell,
+            u0: self.u0 + a,
+            v0: self.v0 + b,
+            du,
+            dv,
+        })
+    }
+}
+
+/// The Gauss-Legendre rule over each rectangle (probability under `sampler.pdf`), in batches of
+/// bounded size.
+fn rect_rule(
+    sampler: &dyn EnvSampler,
+    rects: &[Rect],
+    nodes: &[f64],
+    weights: &[f64],
+) -> Result<Vec<f64>> {
+    let k = nodes.len() * nodes.len();
+    let per_batch = (65_536 / k).max(1);
+    let mut out = Vec::with_capacity(rects.len());
+    let (mut dirs, mut jac) = (Vec::new(), Vec::new());
+    for chunk in rects.chunks(per_batch) {
+        dirs.clear();
+        jac.clear();
+        for r in chunk {
+            for (y, wy) in nodes.iter().zip(weights) {
+                let v = r.v0 + y * r.dv;
+                let sin_t = (PI * v).sin();
+                for (x, wx) in nodes.iter().zip(weights) {
+                    let u = r.u0 + x * r.du;
+                    dirs.push(dir_from_uv(Vec2::new(u as f32, v as f32)));
+                    jac.push(wx * wy * r.du * r.dv * TWO_PI_SQ * sin_t);
+                }
+            }
+        }
+        let pdf = sampler.pdf(&dirs)?;
+        out.extend((0..chunk.len()).map(|c| {
+            (c * k..(c + 1) * k)
+                .map(|i| pdf[i] as f64 * jac[i])
+                .sum::<f64>()
+        }));
+    }
+    Ok(out)
+}
+
+/// [`cell_integrals`] with adaptive refinement (`quad.refine > 0`).
+fn adaptive_cell_integrals(
+    sampler: &dyn EnvSampler,
+    cols: usize,
+    rows: usize,
+    quad: Quadrature,
+) -> Result<Vec<f64>> {
+    let (nodes, weights) = gauss_legendre(quad.order);
+    let sub = quad.sub.max(1);
+    let (du, dv) = (1.0 / (cols * sub) as f64, 1.0 / (rows * sub) as f64);
+    let mut rects = Vec::with_capacity(cols * rows * sub * sub);
+    for i in 0..rows * sub {
+        for j in 0..cols * sub {
+            let cell = (i / sub) * cols + j / sub;
+            rects.push(Rect {
+                cell,
+                u0: j as f64 * du,
+                v0: i as f64 * dv,
+                du,
+                dv,
+            });
+        }
+    }
+    let mut coarse = rect_rule(sampler, &rects, &nodes, &weights)?;
+    let mut out = vec![0.0; cols * rows];
+    for level in 0..quad.refine {
+        let quarters: Vec<Rect> = rects.iter().flat_map(Rect::quarters).collect();
+        let fine = rect_rule(sampler, &quarters, &nodes, &weights)?;
+        let (mut next, mut next_val) = (Vec::new(), Vec::new());
+        for (i, (r, c)) in rects.iter().zip(&coarse).enumerate() {
+            let q = &fine[4 * i..4 * i + 4];
+            let f: f64 = q.iter().sum();
+            if (f - c).abs() <= quad.refine_tol || level + 1 == quad.refine {
+                out[r.cell] += f;
+            } else {
+                next.extend_from_slice(&quarters[4 * i..4 * i + 4]);
+                next_val.extend_from_slice(q);
+            }
+        }
+        rects = next;
+        coarse = next_val;
+        if rects.is_empty() {
+            break;
+        }
+    }
+    Ok(out)
+}
+
 /// Integral of `sampler.pdf` over the sphere on a `cols x rows` texture-space grid with an
 /// `order x order` Gauss-Legendre rule per cell. Should be 1 for every sampler.
 pub fn integrate_pdf_over_sphere(
@@ -122,7 +252,7 @@ pub fn integrate_pdf_over_sphere(
     rows: usize,
     order: usize,
 ) -> Result<f64> {
-    let cells = cell_integrals(sampler, cols, rows, Quadrature { sub: 1, order })?;
+    let cells = cell_integrals(sampler, cols, rows, Quadrature::fixed(1, order))?;
     Ok(cells.iter().sum())
 }
 
@@ -144,5 +274,46 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// A von Mises-Fisher lobe (kappa = 1e4, about 0.01 rad wide: a sun of one or two texels of
+    /// a 1k map), normalized on the sphere.
+    struct Lobe(glam::Vec3);
+
+    impl EnvSampler for Lobe {
+        fn name(&self) -> &str {
+            "lobe"
+        }
+        fn sample_into(&self, _: &[Vec2], _: &mut [glam::Vec3], _: &mut [f32]) -> Result<()> {
+            unreachable!("only the density is integrated")
+        }
+        fn pdf_into(&self, dirs: &[glam::Vec3], pdf: &mut [f32]) -> Result<()> {
+            let k = 1e4f64;
+            for (d, p) in dirs.iter().zip(pdf.iter_mut()) {
+                let c = d.normalize().dot(self.0) as f64;
+                *p = (k / (2.0 * PI) * (k * (c - 1.0)).exp()) as f32;
+            }
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn refinement_finds_a_feature_smaller_than_the_sub_cells() {
+        let lobe = Lobe(dir_from_uv(Vec2::new(0.3437, 0.4221)));
+        let fixed: f64 = cell_integrals(&lobe, 16, 8, Quadrature::fixed(4, 3))
+            .unwrap()
+            .iter()
+            .sum();
+        assert!((fixed - 1.0).abs() > 0.05, "the fixed rule is too coarse: {fixed}");
+        let q = Quadrature {
+            refine: 8,
+            refine_tol: 1e-7,
+            ..Quadrature::fixed(4, 3)
+        };
+        let cells = cell_integrals(&lobe, 16, 8, q).unwrap();
+        let total: f64 = cells.iter().sum();
+        assert!((total - 1.0).abs() < 1e-3, "refined: {total}");
+        // The mass stays in the lobe's own cell: (0.3437 * 16, 0.4221 * 8) is cell (5, 3).
+        assert!(cells[3 * 16 + 5] > 0.999, "{}", cells[3 * 16 + 5]);
     }
 }

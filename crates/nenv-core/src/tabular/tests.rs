@@ -34,10 +34,10 @@ fn grid_for(map: &EnvMap, cols: usize, rows: usize) -> (usize, usize, Quadrature
     let (w, h) = (map.width(), map.height());
     if w >= cols && h >= rows && w % cols == 0 && h % rows == 0 && w / cols == h / rows {
         let sub = w / cols;
-        (cols, rows, Quadrature { sub, order: 1 })
+        (cols, rows, Quadrature::fixed(sub, 1))
     } else {
         let (c, r) = (w * cols.div_ceil(w), h * rows.div_ceil(h));
-        (c, r, Quadrature { sub: 1, order: 2 })
+        (c, r, Quadrature::fixed(1, 2))
     }
 }
 
