@@ -5,15 +5,23 @@
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
-bash scripts/setup.sh dev
-export ORT_DYLIB_PATH="$(cat .venv/ort-dylib-path)"
+# The Python set-up (on a fresh checkout mostly unpacking wheels) runs beside the Rust build,
+# which does not need it; the checks that do wait for it.
+bash scripts/setup.sh dev &
+setup=$!
+trap 'kill $setup 2>/dev/null || true' EXIT
+# A from-scratch build is faster without incremental caches (nothing would reuse them here).
+export CARGO_INCREMENTAL="${CARGO_INCREMENTAL:-0}"
 cargo fmt --all --check
-.venv/bin/ruff check --quiet train_py
 # Lints and docs share one metadata build of the dependencies (dev profile, no code generation).
 cargo clippy --workspace --all-targets --quiet -- -D warnings
 RUSTDOCFLAGS="-D warnings" cargo doc --no-deps --workspace --quiet
-# Build every target (benchmarks too) in the test profile, so nothing is compiled twice.
-cargo test --workspace --all-targets --no-run
+# Build the tests (what `cargo test` runs; clippy has already checked the benchmarks).
+cargo test --workspace --no-run --quiet
+wait $setup || { echo "test.sh: scripts/setup.sh dev failed" >&2; exit 1; }
+trap - EXIT
+.venv/bin/ruff check --quiet train_py
+export ORT_DYLIB_PATH="$(cat .venv/ort-dylib-path)"
 cargo test --workspace
 if [ -n "$(ls train_py/tests/test_*.py 2>/dev/null)" ]; then
   .venv/bin/python -m pytest -q train_py/tests

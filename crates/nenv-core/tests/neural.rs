@@ -60,14 +60,25 @@ fn shipped_dirs() -> Vec<PathBuf> {
     dirs
 }
 
-/// Every model the tests know, on every engine it runs on: the fixture (ONNX Runtime), and
-/// each shipped model on ONNX Runtime and on the native evaluator.
+/// Every model the tests know, on the engines it runs on: the fixture (ONNX Runtime), each
+/// shipped model on the native evaluator, and on ONNX Runtime the tiny model and the first
+/// `fast` one. (ONNX Runtime is about 10x slower on these flows: the contract on every model
+/// through it would cost minutes; `the_engines_agree_everywhere_not_only_at_the_golden_points`
+/// compares the two engines on every shipped model.)
 fn all_models() -> &'static [Arc<NeuralModel>] {
     static ALL: OnceLock<Vec<Arc<NeuralModel>>> = OnceLock::new();
     ALL.get_or_init(|| {
         let mut v = vec![fixture()];
+        let mut fast_on_ort = false;
         for d in shipped_dirs() {
-            for e in [Engine::Ort, Engine::Native] {
+            let fast = d.to_string_lossy().ends_with("-fast");
+            let engines: &[Engine] = if fast && fast_on_ort {
+                &[Engine::Native]
+            } else {
+                &[Engine::Ort, Engine::Native]
+            };
+            fast_on_ort |= fast;
+            for &e in engines {
                 let m = load_on(&d, e).unwrap_or_else(|err| panic!("{e}: {err}"));
                 assert_eq!(m.engines(), [Some(e); 3], "{}", d.display());
                 v.push(Arc::new(m));
