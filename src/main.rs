@@ -59,6 +59,7 @@ fn main() {
         }
         Err(e) => e.exit(),
     };
+    install_panic_line();
     let result = output::install_signal_cleanup()
         .and_then(|()| run(cli))
         .and_then(|()| output::flush_stdout());
@@ -115,4 +116,30 @@ fn run(cli: Cli) -> Result<()> {
         Command::Eval(args) => cmd::eval::run(args),
         Command::Bench(args) => cmd::bench::run(&args),
     }
+}
+
+/// A panic is a bug in nenv, never the user's input: it is reported as one line (the message and
+/// where), exit code 101 as before; the backtrace follows only when `RUST_BACKTRACE` asks for it.
+/// Unwinding still runs the clean-up of staged files and created folders.
+fn install_panic_line() {
+    std::panic::set_hook(Box::new(|info| {
+        let msg = info
+            .payload()
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| info.payload().downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "unknown panic".into());
+        let at = info
+            .location()
+            .map(|l| format!(" at {}:{}", l.file(), l.line()))
+            .unwrap_or_default();
+        let msg = msg.replace('\n', " ");
+        output::stderr_line(format_args!(
+            "error: internal error (a bug in nenv, please report it): {msg}{at}"
+        ));
+        if std::env::var_os("RUST_BACKTRACE").is_some_and(|v| v != "0") {
+            let bt = std::backtrace::Backtrace::force_capture();
+            output::stderr_line(format_args!("{bt}"));
+        }
+    }));
 }

@@ -147,6 +147,9 @@ pub fn run(args: RenderArgs) -> Result<()> {
     };
     let t0 = std::time::Instant::now();
     let mut scene = Scene::from_desc(desc, &args.scene, &overrides)?;
+    for w in scene.environment.warnings() {
+        crate::warn!("{w}");
+    }
     let load_s = t0.elapsed().as_secs_f64();
     scene.settings.progress = !args.quiet;
     let (image, stats) = render(&scene)?;

@@ -129,6 +129,7 @@ pub fn build_environment(spec: &EnvSpec) -> Result<Environment> {
     let inputs = SceneInputs {
         spec,
         map: OnceLock::new(),
+        map_warnings: OnceLock::new(),
         model: OnceLock::new(),
     };
     let options = RadianceOptions {
@@ -162,6 +163,9 @@ pub fn build_environment(spec: &EnvSpec) -> Result<Environment> {
             env.compensated = Some(sampler);
         }
     }
+    if let Some(w) = inputs.map_warnings.into_inner() {
+        env.warnings = w;
+    }
     Ok(env)
 }
 
@@ -170,6 +174,8 @@ pub fn build_environment(spec: &EnvSpec) -> Result<Environment> {
 struct SceneInputs<'a> {
     spec: &'a EnvSpec,
     map: OnceLock<Arc<EnvMap>>,
+    /// What loading the map warned about (layers, chroma channels), each naming the file.
+    map_warnings: OnceLock<Vec<String>>,
     model: OnceLock<Arc<NeuralModel>>,
 }
 
@@ -192,7 +198,15 @@ impl Inputs for SceneInputs<'_> {
             .map
             .as_ref()
             .ok_or_else(|| self.missing("map", method))?;
-        let map = Arc::new(nenv_core::io::load_map(path, &LoadOptions::default())?.map);
+        let loaded = nenv_core::io::load_map(path, &LoadOptions::default())?;
+        let warnings = loaded.warnings();
+        let _ = self.map_warnings.set(
+            warnings
+                .into_iter()
+                .map(|w| format!("{}: {w}", path.display()))
+                .collect(),
+        );
+        let map = Arc::new(loaded.map);
         Ok(self.map.get_or_init(|| map).clone())
     }
 
@@ -279,6 +293,7 @@ pub struct Environment {
     sample_t: Counter,
     pdf_t: Counter,
     eval_t: Counter,
+    warnings: Vec<String>,
 }
 
 impl Environment {
@@ -295,7 +310,14 @@ impl Environment {
             sample_t: Counter::default(),
             pdf_t: Counter::default(),
             eval_t: Counter::default(),
+            warnings: Vec::new(),
         }
+    }
+
+    /// What building the environment warned about (the map's loader: several EXR layers,
+    /// luminance/chroma channels read as grey), each naming the file; the caller shows them.
+    pub fn warnings(&self) -> &[String] {
+        &self.warnings
     }
 
     /// Multiplies every radiance value by `scale`.
@@ -528,5 +550,49 @@ mod tests {
         };
         let e = build_environment(&spec).err().unwrap().to_string();
         assert!(e.contains("environment.model"), "{e}");
+    }
+
+    #[test]
+    fn the_map_loader_warnings_reach_the_caller() {
+        use exr::prelude::*;
+        let dir = std::env::temp_dir().join(format!("nenv-env-warn-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("two layers.exr");
+        let layer = |name: &str, v: f32| {
+            Layer::new(
+                (4, 2),
+                LayerAttributes::named(name),
+                Encoding::FAST_LOSSLESS,
+                SpecificChannels::rgb(move |_: exr::math::Vec2<usize>| (v, v, v)),
+            )
+        };
+        Image::from_layers(
+            ImageAttributes::with_size((4, 2)),
+            vec![layer("beauty", 1.5), layer("albedo", 0.25)],
+        )
+        .write()
+        .to_file(&path)
+        .unwrap();
+        let spec = EnvSpec {
+            map: Some(path.clone()),
+            model: None,
+            engine: Engine::Auto,
+            sampler: SamplerKind::Pc,
+            radiance: RadianceKind::Image,
+            constant: [1.0; 3],
+            scale: 1.0,
+            rotation_deg: 0.0,
+            filter: Filter::Bilinear,
+            scene_path: "s.toml".into(),
+            compensation: Compensation::Off,
+        };
+        let env = build_environment(&spec).unwrap();
+        let w = env.warnings();
+        std::fs::remove_dir_all(&dir).unwrap();
+        assert_eq!(w.len(), 1, "{w:?}");
+        assert!(
+            w[0].starts_with(&format!("{}: ", path.display())) && w[0].contains("2 layers"),
+            "{w:?}"
+        );
     }
 }

@@ -304,7 +304,10 @@ mod tests {
             .unwrap()
             .iter()
             .sum();
-        assert!((fixed - 1.0).abs() > 0.05, "the fixed rule is too coarse: {fixed}");
+        assert!(
+            (fixed - 1.0).abs() > 0.05,
+            "the fixed rule is too coarse: {fixed}"
+        );
         let q = Quadrature {
             refine: 8,
             refine_tol: 1e-7,
