@@ -33,10 +33,15 @@ def main(argv: list[str]) -> int:
     def f(v, fmt):
         return "-" if v is None else format(v, fmt)
 
-    print(f"| model | KL(F\\|\\|I), {cells} cells | KL(F\\|\\|I), texels | KL(I\\|\\|F) | integral | SIREN log-PSNR (dB) | training CPU (s) |")
+    kl = "KL(F\\|\\|I)"
+    print(
+        f"| model | {kl}, {cells} cells | {kl}, texels | KL(I\\|\\|F) | integral | SIREN log-PSNR (dB) "
+        "| training CPU (s) |"
+    )
     print("|---|---:|---:|---:|---:|---:|---:|")
     for name, kl, kln, klif, integ, psnr, cpu in rows:
-        print(f"| {name} | {f(kl, '.4f')} | {f(kln, '.4f')} | {f(klif, '.4f')} | {f(integ, '.5f')} | {f(psnr, '.2f')} | {cpu:.0f} |")
+        cols = [f(kl, ".4f"), f(kln, ".4f"), f(klif, ".4f"), f(integ, ".5f"), f(psnr, ".2f"), f"{cpu:.0f}"]
+        print(f"| {name} | " + " | ".join(cols) + " |")
     kls = [r[1] for r in rows if r[1] is not None]
     if kls:
         print(f"\nmedian KL(F||I) on cells {statistics.median(kls):.4f}, max {max(kls):.4f} ({len(kls)} maps)")
