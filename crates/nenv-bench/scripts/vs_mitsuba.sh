@@ -8,7 +8,9 @@
 # install.sh once). N elements per run (default 1000000); nenv at batch 625 (a 25x25 tile).
 # Both sides are timed by CPU time (`nenv bench`, scripts/mitsuba_throughput.py), best of 5 runs
 # each; the two programs alternate ROUNDS times (default 3) and the best figure of each counts, so
-# that load from other work on the machine hits both alike.
+# that load from other work on the machine hits both alike. MAPS (a space-separated list) chooses
+# the maps; the default is the shipped .hdr maps, because Mitsuba's llvm variant hangs loading the
+# shipped EXR (every try so far; a hung run is dropped after 5 minutes).
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 root="$(cd "$here/../../.." && pwd)"
@@ -20,7 +22,7 @@ cd "$root"
 cargo build --release --quiet --bin nenv
 out="$(mktemp -d)"
 trap 'rm -rf "$out"' EXIT
-for map in assets/envmaps/*.hdr assets/envmaps/*.exr; do
+for map in ${MAPS:-assets/envmaps/*.hdr}; do
   name="$(basename "$map")"
   for r in $(seq "$rounds"); do
     taskset -c 0 target/release/nenv bench "$map" --threads 1 --batch 625 --n "$n" --json \

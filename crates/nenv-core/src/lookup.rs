@@ -100,10 +100,10 @@ impl ImageRadiance {
     /// density lookup.
     #[inline(always)]
     fn nearest(&self, u: f32, v: f32) -> Vec3 {
-        let (w, h) = (self.map.width() as u32, self.map.height() as u32);
-        let col = ((u * w as f32) as u32).min(w - 1);
-        let row = ((v.clamp(0.0, 1.0) * h as f32) as u32).min(h - 1);
-        self.texel(row, col)
+        let (w, h) = (self.map.width() as i32, self.map.height() as i32);
+        let col = fast::trunc_i32(u * w as f32, 0, w - 1);
+        let row = fast::trunc_i32(v.clamp(0.0, 1.0) * h as f32, 0, h - 1);
+        self.texel(row as u32, col as u32)
     }
 
     /// Bilinear interpolation between pixel centres at `(u, v)`, `u` in `[0, 1)`: wraps in `u`,
@@ -116,16 +116,34 @@ impl ImageRadiance {
         let (x0, y0) = (x.floor(), y.floor());
         let (fx, fy) = (x - x0, y - y0);
         // x0 in [-1, w - 1], y0 in [-1, h - 1].
-        let c0 = x0 as i32;
+        let c0 = fast::trunc_i32(x0, -1, w - 1);
         let c0 = if c0 < 0 { c0 + w } else { c0.min(w - 1) };
         let c1 = if c0 + 1 >= w { 0 } else { c0 + 1 };
-        let r = y0 as i32;
+        let r = fast::trunc_i32(y0, -1, h - 1);
         // max/min, not clamp: clamp's check of its bounds would keep the loop from vectorizing.
         let (r0, r1) = (r.max(0).min(h - 1), (r + 1).max(0).min(h - 1));
         let (c0, c1, r0, r1) = (c0 as u32, c1 as u32, r0 as u32, r1 as u32);
         let top = self.texel(r0, c0) * (1.0 - fx) + self.texel(r0, c1) * fx;
         let bottom = self.texel(r1, c0) * (1.0 - fx) + self.texel(r1, c1) * fx;
         top * (1.0 - fy) + bottom * fy
+    }
+
+    /// Radiance of a chunk of directions, every one of them unit length with `UNIT`.
+    #[inline(always)]
+    fn lookup_lanes<const BILINEAR: bool, const UNIT: bool>(
+        &self,
+        dirs: &[Vec3],
+        out: &mut [Vec3],
+    ) {
+        for (d, o) in dirs.iter().zip(out.iter_mut()) {
+            let (u, v, _, ok) = fast::locate_in::<UNIT>(d.x, d.y, d.z);
+            let rgb = if BILINEAR {
+                self.bilinear(u, v)
+            } else {
+                self.nearest(u, v)
+            };
+            *o = if ok { rgb } else { Vec3::ZERO };
+        }
     }
 
     fn eval_chunk(&self, dirs: &[Vec3], out: &mut [Vec3]) {
@@ -141,14 +159,21 @@ impl ImageRadiance {
     "x86_64+avx2+fma+bmi1+bmi2+lzcnt+popcnt",
 ))]
 fn lookup_batch<const BILINEAR: bool>(l: &ImageRadiance, dirs: &[Vec3], out: &mut [Vec3]) {
-    for (d, o) in dirs.iter().zip(out.iter_mut()) {
-        let (u, v, _, ok) = fast::locate_lanes(d.x, d.y, d.z);
-        let rgb = if BILINEAR {
-            l.bilinear(u, v)
+    // Chunks of unit directions (the usual case) take the unit path whole, with the same results
+    // as the per-lane choice (see `fast::locate_in`).
+    let (chunks, rest) = dirs.as_chunks::<{ fast::UNIT_CHUNK }>();
+    let (out_chunks, out_rest) = out.as_chunks_mut::<{ fast::UNIT_CHUNK }>();
+    for (d, o) in chunks.iter().zip(out_chunks.iter_mut()) {
+        if fast::all_unit(d) {
+            l.lookup_lanes::<BILINEAR, true>(d, o);
         } else {
-            l.nearest(u, v)
-        };
-        *o = if ok { rgb } else { Vec3::ZERO };
+            l.lookup_lanes::<BILINEAR, false>(d, o);
+        }
+    }
+    if fast::all_unit(rest) {
+        l.lookup_lanes::<BILINEAR, true>(rest, out_rest);
+    } else {
+        l.lookup_lanes::<BILINEAR, false>(rest, out_rest);
     }
 }
 
@@ -182,6 +207,40 @@ mod tests {
 
     fn close(a: Vec3, b: Vec3) -> bool {
         (a - b).abs().max_element() < 1e-4
+    }
+
+    #[test]
+    fn unit_chunks_give_the_per_lane_radiance_bit_for_bit() {
+        // Chunks of unit directions take the unit path whole; the radiance must be that of the
+        // per-lane choice of `fast::locate_lanes`, for every mix and alignment of the batch.
+        use crate::equirect::fast::{edge_directions, mixed_directions};
+        let m = EnvMap::from_fn(37, 19, |r, c| [(r * 37 + c) as f32, 1.0, (c % 3) as f32]).unwrap();
+        let dirs = mixed_directions(&edge_directions(37, 19));
+        assert!(dirs.len() < PAR_MIN);
+        for filter in [Filter::Nearest, Filter::Bilinear] {
+            let l = ImageRadiance::new(m.clone(), filter);
+            let want: Vec<Vec3> = dirs
+                .iter()
+                .map(|d| {
+                    let mut o = [Vec3::NAN];
+                    match filter {
+                        Filter::Nearest => l.lookup_lanes::<false, false>(&[*d], &mut o),
+                        Filter::Bilinear => l.lookup_lanes::<true, false>(&[*d], &mut o),
+                    }
+                    o[0]
+                })
+                .collect();
+            for start in [0, 1, 7, 63, 64, 100] {
+                let got = l.eval(&dirs[start..]).unwrap();
+                for (i, g) in got.iter().enumerate() {
+                    let w = want[start + i];
+                    assert_eq!(
+                        g.to_array().map(f32::to_bits),
+                        w.to_array().map(f32::to_bits)
+                    );
+                }
+            }
+        }
     }
 
     #[test]

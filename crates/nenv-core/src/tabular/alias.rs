@@ -12,6 +12,7 @@
 //! Zero-weight cells get `q = 0` and are never chosen; every alias is a cell of positive weight.
 
 use super::{Placed, Warp, LANES};
+use crate::equirect::fast;
 
 /// One slot of an alias table.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -82,8 +83,9 @@ fn push_alias(w: &[f64], out: &mut Vec<Slot>) {
 #[inline(always)]
 fn sample_slot(table: &[Slot], offset: usize, n: usize, x: f64) -> (u32, f64) {
     let y = x * n as f64;
-    let i = (y as usize).min(n - 1);
+    let i = fast::trunc_i32_f64(y, 0, n as i32 - 1);
     let f = y - i as f64;
+    let i = i as usize;
     // SAFETY: i < n and offset + n <= table.len() (asserted by the callers' construction).
     let slot = unsafe { *table.get_unchecked(offset + i) };
     let q = slot.q as f64;

@@ -48,6 +48,15 @@
 //! probability) and the offsets a warp computes inside a pixel (they carry the low bits of `u`;
 //! in f32 they would be coarse for dim pixels).
 //!
+//! Directions of unit length (squared length within 1e-4 of 1, [`fast::is_unit`]: what renderers
+//! and the samplers themselves produce) are located without the scaling, the division and the
+//! second square root that an arbitrary direction needs ([`fast::locate_unit`]). Each kernel
+//! checks a chunk of [`fast::UNIT_CHUNK`] directions once and takes that path for the whole chunk
+//! when all of them are unit length; the per-lane rule ([`fast::locate_lanes`]) picks the same
+//! path by the direction alone, so the results do not depend on the batch (tests compare the two
+//! bit for bit). Float-to-index conversions go through [`fast::trunc_i32`]: a saturating `as`
+//! cast kept these loops from vectorizing well.
+//!
 //! # Size handling of `Hierarchical2D`
 //! The pyramid is built over the map padded with zero-weight cells to `next_pow2(W) x
 //! next_pow2(H)` (so 1x1, 2x1, 3x2, 1000x500 all work); zero-weight cells are never chosen, so the
@@ -309,9 +318,22 @@ kernel! {
 
 kernel! {
     /// The density of a batch of directions.
+    /// Chunks whose directions are all of unit length (the usual case) take the unit path
+    /// whole; the results are those of the per-lane choice (see [`fast::locate_in`]).
     fn pdf_batch(table: &PixelTable, dirs: &[Vec3], pdf: &mut [f32]) {
-        for (d, p) in dirs.iter().zip(pdf.iter_mut()) {
-            *p = table.lookup(d.x, d.y, d.z).1;
+        let (chunks, rest) = dirs.as_chunks::<{ fast::UNIT_CHUNK }>();
+        let (pdf_chunks, pdf_rest) = pdf.as_chunks_mut::<{ fast::UNIT_CHUNK }>();
+        for (d, p) in chunks.iter().zip(pdf_chunks.iter_mut()) {
+            if fast::all_unit(d) {
+                table.pdf_lanes::<true>(d, p);
+            } else {
+                table.pdf_lanes::<false>(d, p);
+            }
+        }
+        if fast::all_unit(rest) {
+            table.pdf_lanes::<true>(rest, pdf_rest);
+        } else {
+            table.pdf_lanes::<false>(rest, pdf_rest);
         }
     }
 }
@@ -397,10 +419,17 @@ impl PixelTable {
     /// `pdf` and the boundary rule of `sample` both use this one function.
     #[inline(always)]
     fn lookup(&self, x: f32, y: f32, z: f32) -> (u32, f32) {
-        let (u, v, sin, ok) = fast::locate_lanes(x, y, z);
+        self.lookup_in::<false>(x, y, z)
+    }
+
+    /// [`Self::lookup`] inside a batch kernel: with `UNIT`, of a direction that
+    /// [`fast::is_unit`] (the same result, through [`fast::locate_in`]).
+    #[inline(always)]
+    fn lookup_in<const UNIT: bool>(&self, x: f32, y: f32, z: f32) -> (u32, f32) {
+        let (u, v, sin, ok) = fast::locate_in::<UNIT>(x, y, z);
         let (w, h) = (self.width as i32, self.height as i32);
-        let col = ((u * w as f32) as i32).min(w - 1);
-        let row = ((v * h as f32) as i32).min(h - 1);
+        let col = fast::trunc_i32(u * w as f32, 0, w - 1);
+        let row = fast::trunc_i32(v * h as f32, 0, h - 1);
         let idx = row * w + col;
         // SAFETY: 0 <= row < h and 0 <= col < w (u, v >= 0), so 0 <= idx < w * h =
         // density.len() (checked in `new`, below 2^31). A signed index gathers 16 lanes at once.
@@ -411,6 +440,14 @@ impl PixelTable {
             0.0
         };
         (idx as u32, pdf)
+    }
+
+    /// The densities of a chunk of directions, every one of them unit length with `UNIT`.
+    #[inline(always)]
+    fn pdf_lanes<const UNIT: bool>(&self, dirs: &[Vec3], pdf: &mut [f32]) {
+        for (d, p) in dirs.iter().zip(pdf.iter_mut()) {
+            *p = self.lookup_in::<UNIT>(d.x, d.y, d.z).1;
+        }
     }
 
     /// The `(u, v)` of offset `(tx, ty)` in pixel `(row, col)`.
@@ -426,23 +463,46 @@ impl PixelTable {
     /// Places a chunk of points: direction and density, and whether the point lies near an edge
     /// of its pixel. Away from the edges the direction stays in the pixel, so the density is that
     /// pixel's over the direction's `sin(theta)`, the same bits as `pdf` (no `atan2`).
+    ///
+    /// The directions of [`fast::dir_from_uv`] are of unit length to about 1e-6, so `sin(theta)`
+    /// takes the unit path ([`fast::sin_theta_unit`]); should a chunk hold a direction that is
+    /// not [`fast::is_unit`], its densities are computed again the way `pdf` computes them.
     #[inline(always)]
     fn place_lanes(&self, p: &Placed, out: &mut Lanes) {
-        let w = self.width as u32;
         let (mx, my) = (EDGE_UV * self.width as f64, EDGE_UV * self.height as f64);
+        let mut all_unit = true;
         for i in 0..LANES {
             let (u, v) = self.uv(p.row[i], p.col[i], p.tx[i], p.ty[i]);
             let (x, y, z) = fast::dir_from_uv(u, v);
-            let sin = fast::sin_theta_lanes(x, y, z);
-            let idx = p.row[i] * w + p.col[i];
-            // SAFETY: a warp places points in pixels of the map: idx < w * h = density.len().
-            let dens = unsafe { *self.density.as_ptr().add(idx as usize) };
+            all_unit &= fast::is_unit(x, y, z);
+            let sin = fast::sin_theta_unit(x, y, z);
             out.x[i] = x;
             out.y[i] = y;
             out.z[i] = z;
-            out.pdf[i] = dens / sin.max(SIN_THETA_MIN);
+            out.pdf[i] = self.placed_density(p, i) / sin.max(SIN_THETA_MIN);
             let (tx, ty) = (p.tx[i], p.ty[i]);
             out.near_edge[i] = tx.min(1.0 - tx) < mx || ty.min(1.0 - ty) < my;
+        }
+        if !all_unit {
+            self.place_general(p, out);
+        }
+    }
+
+    /// The density of the pixel where a warp placed point `i`.
+    #[inline(always)]
+    fn placed_density(&self, p: &Placed, i: usize) -> f32 {
+        let idx = p.row[i] * self.width as u32 + p.col[i];
+        // SAFETY: a warp places points in pixels of the map: idx < w * h = density.len().
+        unsafe { *self.density.as_ptr().add(idx as usize) }
+    }
+
+    /// The densities of [`Self::place_lanes`] through the per-lane choice of
+    /// [`fast::sin_theta_lanes`], for a chunk with a direction that is not of unit length.
+    #[cold]
+    fn place_general(&self, p: &Placed, out: &mut Lanes) {
+        for i in 0..LANES {
+            let sin = fast::sin_theta_lanes(out.x[i], out.y[i], out.z[i]);
+            out.pdf[i] = self.placed_density(p, i) / sin.max(SIN_THETA_MIN);
         }
     }
 

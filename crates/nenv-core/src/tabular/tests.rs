@@ -346,3 +346,54 @@ fn fast_round_trip_is_far_below_the_edge_margin() {
     }
     assert!(worst < EDGE_UV / 4.0, "round-trip error {worst}");
 }
+
+#[test]
+fn unit_chunks_give_the_per_lane_densities_bit_for_bit() {
+    // `pdf` takes the unit path for a whole chunk when every direction of it is unit length; the
+    // densities must be those of the per-lane rule (`PixelTable::lookup`, which `sample`'s
+    // boundary rule and `invert` use), bit for bit, for every mix and every alignment of the
+    // batch. Zero-weight pixels next to bright ones, so that a wrong pixel shows.
+    use crate::equirect::fast::{edge_directions, mixed_directions};
+    let (w, h) = (37, 19);
+    let map = EnvMap::from_fn(w, h, |r, c| {
+        if (r * w + c) % 5 == 0 {
+            [0.0; 3]
+        } else {
+            [1.0 + ((r * 7 + c * 3) % 11) as f32 * 100.0; 3]
+        }
+    })
+    .unwrap();
+    let dirs = mixed_directions(&edge_directions(w, h));
+    let s = PiecewiseConstant2D::new(&map);
+    let (table, _) = s.inner.as_ref().unwrap();
+    let want: Vec<u32> = dirs
+        .iter()
+        .map(|d| table.lookup(d.x, d.y, d.z).1.to_bits())
+        .collect();
+    assert!(want.iter().any(|&p| p == 0) && want.iter().any(|&p| p > 0));
+    for start in [0, 1, 7, 63, 64, 100] {
+        for len in [dirs.len() - start, 625, 64, 5, 1] {
+            let end = (start + len).min(dirs.len());
+            let batch = &dirs[start..end];
+            let mut got = vec![-1.0f32; batch.len()];
+            s.pdf_into(batch, &mut got).unwrap();
+            for (i, g) in got.iter().enumerate() {
+                assert_eq!(g.to_bits(), want[start + i], "{} at {start}+{i}", batch[i]);
+            }
+        }
+    }
+    // And `sample` still returns exactly the density `pdf` gives its direction, through the
+    // unit path of its placement, for points near the same edges.
+    let u: Vec<Vec2> = edge_directions(w, h)
+        .iter()
+        .map(|d| crate::equirect::uv_from_dir(*d).clamp(Vec2::ZERO, Vec2::ONE))
+        .collect();
+    for s in all(&map).iter().map(|(s, _)| s) {
+        let out = s.sample(&u).unwrap();
+        let pdf = s.pdf(&out.dirs).unwrap();
+        for (d, (p, q)) in out.dirs.iter().zip(out.pdf.iter().zip(&pdf)) {
+            assert_eq!(p.to_bits(), q.to_bits(), "{}: {d}", s.name());
+            assert!(*p > 0.0, "{}: {d} in a zero-weight pixel", s.name());
+        }
+    }
+}
