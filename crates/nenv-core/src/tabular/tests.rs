@@ -370,7 +370,7 @@ fn unit_chunks_give_the_per_lane_densities_bit_for_bit() {
         .iter()
         .map(|d| table.lookup(d.x, d.y, d.z).1.to_bits())
         .collect();
-    assert!(want.iter().any(|&p| p == 0) && want.iter().any(|&p| p > 0));
+    assert!(want.contains(&0) && want.iter().any(|&p| p > 0));
     for start in [0, 1, 7, 63, 64, 100] {
         for len in [dirs.len() - start, 625, 64, 5, 1] {
             let end = (start + len).min(dirs.len());
