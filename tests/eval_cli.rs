@@ -49,6 +49,23 @@ const METHODS: [&str; 7] = [
     "sg:8",
 ];
 
+/// The tiny map (the shipped sky area-resampled to 64x32), the tiny scene and its mesh, in `d`.
+fn setup(d: &std::path::Path) {
+    let loaded = nenv_core::io::load_map(
+        &repo().join("assets/envmaps/noon_grass_1k.hdr"),
+        &Default::default(),
+    )
+    .unwrap();
+    let small = nenv_core::prepare::resample_area(&loaded.map, 64, 32).unwrap();
+    nenv_core::io::write_exr(&d.join("tiny.exr"), 64, 32, small.pixels()).unwrap();
+    std::fs::copy(
+        repo().join("assets/meshes/spot_low_resolution.obj"),
+        d.join("spot.obj"),
+    )
+    .unwrap();
+    std::fs::write(d.join("scene.toml"), SCENE).unwrap();
+}
+
 struct Run {
     _dir: tempfile::TempDir,
     out: PathBuf,
@@ -63,24 +80,12 @@ fn run() -> &'static Run {
     RUN.get_or_init(|| {
         let dir = tempfile::tempdir().unwrap();
         let d = dir.path();
-        let loaded = nenv_core::io::load_map(
-            &repo().join("assets/envmaps/noon_grass_1k.hdr"),
-            &Default::default(),
-        )
-        .unwrap();
-        let small = nenv_core::prepare::resample_area(&loaded.map, 64, 32).unwrap();
-        nenv_core::io::write_exr(&d.join("tiny.exr"), 64, 32, small.pixels()).unwrap();
+        setup(d);
         std::fs::write(
             d.join("bad.hdr"),
             b"#?RADIANCE\nFORMAT=32-bit_rle_rgbe\n\n-Y 8 +X",
         )
         .unwrap();
-        std::fs::copy(
-            repo().join("assets/meshes/spot_low_resolution.obj"),
-            d.join("spot.obj"),
-        )
-        .unwrap();
-        std::fs::write(d.join("scene.toml"), SCENE).unwrap();
         let out = d.join("report");
         let model = repo().join("assets/models/noon_grass_1k-tiny");
         let output = Command::new(env!("CARGO_BIN_EXE_nenv"))
@@ -181,6 +186,7 @@ fn eval_writes_every_file_and_every_measure() {
             "kl",
             "chi2",
             "render_relmse_equal_spp",
+            "render_bias_equal_spp",
             "render_relmse_equal_time",
             "efficiency",
         ] {
@@ -394,4 +400,269 @@ fn bad_arguments_are_one_line_errors() {
             "nothing is written on a bad argument"
         );
     }
+}
+
+/// The bias measure keeps a smooth approximation out of the recommendation: a one-band SH
+/// (a constant environment, the map's mean) renders the tiny scene with less noise than `pc`
+/// (the tiny map's sun is one very bright pixel), so a noise-only tolerance would take it; but
+/// its block means stay wrong where the sun casts its shadow.
+#[test]
+fn a_smooth_biased_method_is_not_recommended() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    setup(d);
+    let o = Command::new(env!("CARGO_BIN_EXE_nenv"))
+        .args([
+            "eval",
+            "tiny.exr",
+            "--scene",
+            "scene.toml",
+            "--methods",
+            "pc,hier,sh:1",
+        ])
+        .args([
+            "--spp",
+            "128",
+            "--reference-spp",
+            "1024",
+            "--recon-size",
+            "32x16",
+        ])
+        .args([
+            "--speed-time-s",
+            "0.01",
+            "--model-search",
+            "none",
+            "--threads",
+            "2",
+        ])
+        .args(["--out", "rep", "-q"])
+        .current_dir(d)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("rep/report.json")).unwrap()).unwrap();
+    let tiny = rows(&j, "tiny.exr");
+    let get = |m: &str, k: &str| {
+        tiny.iter().find(|r| r["method"] == m).unwrap()[k]
+            .as_f64()
+            .unwrap()
+    };
+    let rec = &j["recommendations"][0];
+    let pc = j["pc_relmse"]["tiny.exr"].as_f64().unwrap();
+    let (max_relmse, max_bias) = (
+        rec["max_relmse"].as_f64().unwrap(),
+        rec["max_bias"].as_f64().unwrap(),
+    );
+    assert!((max_bias - 0.25 * pc).abs() < 1e-12 && (max_relmse - 1.25 * pc).abs() < 1e-12);
+    // The flaw: the constant environment passes the noise test...
+    assert!(get("sh:1", "render_relmse_equal_spp") < max_relmse, "{rec}");
+    // ...but not the bias test, while the exact samplers' block means sit far below the bar.
+    assert!(get("sh:1", "render_bias_equal_spp") > max_bias, "{rec}");
+    for m in ["pc", "hier"] {
+        assert!(
+            get(m, "render_bias_equal_spp") < 0.5 * max_bias,
+            "{m}: {rec}"
+        );
+    }
+    let names = |k: &str| -> Vec<String> {
+        rec[k]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_str().unwrap().to_string())
+            .collect()
+    };
+    assert_eq!(names("bias_above_bar"), ["sh:1"], "{rec}");
+    assert!(
+        !names("within_tolerance").contains(&"sh:1".to_string()),
+        "{rec}"
+    );
+    assert!(
+        names("within_tolerance").contains(&"pc".to_string()),
+        "{rec}"
+    );
+    for k in ["fastest", "smallest", "most_efficient"] {
+        assert_ne!(rec[k].as_str(), Some("sh:1"), "{k}: {rec}");
+    }
+    let md = std::fs::read_to_string(d.join("rep/report.md")).unwrap();
+    assert!(md.contains("bias measure") && md.contains("8x8"), "{md}");
+}
+
+/// The scale study compares samplers: the flow's row counts its own graphs, not the image that
+/// `neural/image` also holds.
+#[test]
+fn the_scale_study_counts_the_flows_own_bytes() {
+    let j = report();
+    let dir = repo().join("assets/models/noon_grass_1k-tiny");
+    let manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("nenv.json")).unwrap()).unwrap();
+    let flow: u64 = ["flow_sample", "flow_pdf"]
+        .iter()
+        .map(|k| {
+            std::fs::metadata(dir.join(manifest["files"][k].as_str().unwrap()))
+                .unwrap()
+                .len()
+        })
+        .sum();
+    let with_image = rows(&j, "tiny.exr")
+        .into_iter()
+        .find(|r| r["method"] == "neural/image")
+        .unwrap()["memory_bytes"]
+        .as_u64()
+        .unwrap();
+    assert!(with_image > flow, "neural/image holds the image too");
+    let neural: Vec<&serde_json::Value> = j["scale"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|s| s["method"] == "neural/image")
+        .collect();
+    assert_eq!(neural.len(), 2, "{}", j["scale"]);
+    for s in neural {
+        assert_eq!(s["memory_bytes"].as_u64(), Some(flow), "{s}");
+    }
+    // The crossover sentence names the flow's own size.
+    let md = std::fs::read_to_string(run().out.join("report.md")).unwrap();
+    let kib = format!("`neural/image`'s {:.1} KiB", flow as f64 / 1024.0);
+    assert!(md.contains(&kib), "{kib} not in the scale study:\n{md}");
+}
+
+/// Hidden working folders `nenv eval` leaves beside its output (none once it is done).
+fn leftovers(d: &std::path::Path) -> Vec<String> {
+    std::fs::read_dir(d)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.contains(".nenv-eval-"))
+        .collect()
+}
+
+fn quick_eval(d: &std::path::Path, extra: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_nenv"))
+        .args([
+            "eval",
+            "tiny.exr",
+            "--methods",
+            "pc",
+            "--recon-size",
+            "16x8",
+        ])
+        .args(["--speed-time-s", "0.01", "--model-search", "none", "-q"])
+        .args(extra)
+        .current_dir(d)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn an_existing_report_is_replaced_only_with_force() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    setup(d);
+    std::fs::create_dir(d.join("rep")).unwrap();
+    std::fs::write(d.join("rep/stale.txt"), b"old").unwrap();
+    // Refused before any work, nothing touched.
+    let o = quick_eval(d, &["--out", "rep"]);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && e.contains("--force") && e.contains("rep"),
+        "{e}"
+    );
+    assert_eq!(e.trim().lines().count(), 1, "{e}");
+    assert_eq!(std::fs::read(d.join("rep/stale.txt")).unwrap(), b"old");
+    assert!(leftovers(d).is_empty(), "{:?}", leftovers(d));
+    // An input inside the folder that --force would replace is refused too.
+    std::fs::copy(d.join("tiny.exr"), d.join("rep/in.exr")).unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_nenv"))
+        .args([
+            "eval",
+            "rep/in.exr",
+            "--methods",
+            "pc",
+            "--out",
+            "rep",
+            "--force",
+            "-q",
+        ])
+        .current_dir(d)
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && e.contains("inside the report folder"),
+        "{e}"
+    );
+    assert!(d.join("rep/in.exr").is_file() && d.join("rep/stale.txt").is_file());
+    std::fs::remove_file(d.join("rep/in.exr")).unwrap();
+    // With --force the folder is replaced as a whole.
+    let o = quick_eval(d, &["--out", "rep", "--force"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(d.join("rep/report.json").is_file() && d.join("rep/index.html").is_file());
+    assert!(!d.join("rep/stale.txt").exists(), "the old report is gone");
+    assert!(leftovers(d).is_empty(), "{:?}", leftovers(d));
+    // An empty folder is filled without --force; a file in the way is refused even with it.
+    std::fs::create_dir(d.join("empty")).unwrap();
+    let o = quick_eval(d, &["--out", "empty"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(d.join("empty/report.md").is_file());
+    std::fs::write(d.join("file"), b"x").unwrap();
+    let o = quick_eval(d, &["--out", "file", "--force"]);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && e.contains("not a folder"), "{e}");
+    assert_eq!(std::fs::read(d.join("file")).unwrap(), b"x");
+    // Missing parents are created for the report.
+    let o = quick_eval(d, &["--out", "a/b/rep"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(d.join("a/b/rep/report.json").is_file());
+    assert!(leftovers(&d.join("a/b")).is_empty());
+}
+
+/// SIGTERM during the work removes the working folder and the folders made for the report; an
+/// old report (with --force) stays as it was.
+#[test]
+fn an_interrupted_eval_leaves_nothing_behind() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    setup(d);
+    std::fs::create_dir(d.join("rep")).unwrap();
+    std::fs::write(d.join("rep/stale.txt"), b"old").unwrap();
+    for (out, parent) in [("rep", "."), ("new/rep", "new")] {
+        // A reference render long enough to be interrupted in.
+        let mut child = Command::new(env!("CARGO_BIN_EXE_nenv"))
+            .args([
+                "eval",
+                "tiny.exr",
+                "--scene",
+                "scene.toml",
+                "--methods",
+                "pc",
+            ])
+            .args(["--reference-spp", "1000000", "--model-search", "none"])
+            .args(["--out", out, "--force", "-q", "--threads", "1"])
+            .current_dir(d)
+            .spawn()
+            .unwrap();
+        let t = std::time::Instant::now();
+        while !d.join(parent).is_dir() || leftovers(&d.join(parent)).is_empty() {
+            assert!(t.elapsed().as_secs() < 60, "no working folder appeared");
+            assert!(child.try_wait().unwrap().is_none(), "nenv eval ended early");
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+        // Let the reference render start.
+        std::thread::sleep(std::time::Duration::from_millis(300));
+        let kill = Command::new("kill")
+            .args(["-TERM", &child.id().to_string()])
+            .status()
+            .unwrap();
+        assert!(kill.success());
+        let status = child.wait().unwrap();
+        assert_eq!(status.code(), Some(143), "{out}: {status:?}");
+        assert!(leftovers(d).is_empty(), "{:?}", leftovers(d));
+    }
+    assert_eq!(std::fs::read(d.join("rep/stale.txt")).unwrap(), b"old");
+    assert!(
+        !d.join("new").exists(),
+        "the folder made for the report is removed"
+    );
 }

@@ -15,6 +15,9 @@
 //!   tone-mapped pictures quantized to 8 bits, at FLIP's default 67 pixels per degree; the mean of
 //!   the error map.
 //! - [`relmse`]: `mean((x - r)^2 / (r^2 + eps))`, `eps = 1e-2`, per channel, of linear pictures.
+//! - [`block_relmse`]: the same relMSE between the means of `k x k` pixel blocks: the noise of a
+//!   Monte Carlo render (independent per pixel) shrinks `k^2` times in a block mean, a systematic
+//!   error (bias) that is smooth at that scale does not. The evaluation's bias measure.
 //! - LPIPS is not offered: it needs trained network weights, which cannot be downloaded here.
 //! - [`distribution_metrics`]: KL(F||I), KL(I||F) and the chi-square distance between two
 //!   distributions on the same grid, each normalized to sum 1 first.
@@ -173,6 +176,59 @@ pub fn relmse(test: &Picture, reference: &Picture, mask: Option<&[bool]>) -> Res
         }
     }
     Ok(sum / (3 * n) as f64)
+}
+
+/// relMSE (as [`relmse`]) between the means of `block x block` pixel blocks of the two pictures,
+/// a measure of bias: per-pixel noise shrinks `block^2` times in a block mean, a smooth
+/// systematic error does not. A block mean is taken over its selected pixels; a block counts
+/// only when at least half of a full block's pixels are selected (the partial blocks of the
+/// right and bottom edges included on the same terms), so that its noise is averaged alike.
+/// An error when no block qualifies.
+pub fn block_relmse(
+    test: &Picture,
+    reference: &Picture,
+    mask: Option<&[bool]>,
+    block: usize,
+) -> Result<f64> {
+    const EPS: f64 = 1e-2;
+    check(test, reference, mask)?;
+    if block == 0 {
+        return Err(MetricError::Other("the block size must be positive".into()));
+    }
+    let (w, h) = (test.width, test.height);
+    let need = (block * block).div_ceil(2);
+    let (mut sum, mut blocks) = (0.0f64, 0usize);
+    for by in (0..h).step_by(block) {
+        for bx in (0..w).step_by(block) {
+            let (mut a, mut b, mut n) = ([0.0f64; 3], [0.0f64; 3], 0usize);
+            for y in by..(by + block).min(h) {
+                for x in bx..(bx + block).min(w) {
+                    let i = y * w + x;
+                    if selected(mask, i) {
+                        for c in 0..3 {
+                            a[c] += test.pixels[i][c] as f64;
+                            b[c] += reference.pixels[i][c] as f64;
+                        }
+                        n += 1;
+                    }
+                }
+            }
+            if n < need {
+                continue;
+            }
+            for c in 0..3 {
+                let (x, r) = (a[c] / n as f64, b[c] / n as f64);
+                sum += (x - r) * (x - r) / (r * r + EPS);
+            }
+            blocks += 1;
+        }
+    }
+    if blocks == 0 {
+        return Err(MetricError::Other(format!(
+            "no {block}x{block} block of the {w}x{h} picture has half of its pixels selected"
+        )));
+    }
+    Ok(sum / (3 * blocks) as f64)
 }
 
 /// Mean SSIM of the tone-mapped pictures over the selected pixels (see the module docs). The
@@ -380,6 +436,34 @@ mod tests {
         );
         let small = pic(8, 8, texture);
         assert_eq!(mse(&small, &r, None), Err(MetricError::Size(8, 8, 32, 32)));
+    }
+
+    #[test]
+    fn block_relmse_sees_bias_and_averages_noise() {
+        let r = pic(64, 32, |_, _| [1.0, 1.0, 1.0]);
+        // A constant offset survives the block means unchanged.
+        let biased = pic(64, 32, |_, _| [1.1, 1.1, 1.1]);
+        let want = 0.01 / 1.01;
+        assert!((block_relmse(&biased, &r, None, 8).unwrap() - want).abs() < 1e-6);
+        assert!((relmse(&biased, &r, None).unwrap() - want).abs() < 1e-6);
+        // Zero-mean noise (+-0.5 in a checkerboard) has a large pixel relMSE and cancels in
+        // every 8x8 block.
+        let noisy = pic(64, 32, |x, y| {
+            [1.0 + if (x + y) % 2 == 0 { 0.5 } else { -0.5 }; 3]
+        });
+        assert!(relmse(&noisy, &r, None).unwrap() > 0.2);
+        assert!(block_relmse(&noisy, &r, None, 8).unwrap() < 1e-12);
+        // Identical pictures: 0; a mask that leaves no half block is an error.
+        assert_eq!(block_relmse(&r, &r, None, 8).unwrap(), 0.0);
+        let mut m = vec![false; 64 * 32];
+        m[0] = true;
+        assert!(block_relmse(&biased, &r, Some(&m), 8).is_err());
+        // Only the selected pixels of a block count: bias in a masked-out half is ignored.
+        let half = pic(64, 32, |x, _| [if x < 32 { 1.0 } else { 5.0 }; 3]);
+        let left: Vec<bool> = (0..64 * 32).map(|i| i % 64 < 32).collect();
+        assert_eq!(block_relmse(&half, &r, Some(&left), 8).unwrap(), 0.0);
+        assert!(block_relmse(&half, &r, None, 8).unwrap() > 1.0);
+        assert!(block_relmse(&r, &r, None, 0).is_err());
     }
 
     #[test]

@@ -2,7 +2,7 @@
 //! `report.json`, `report.md`, `index.html` and PNG plots.
 
 use crate::methods::MethodSpec;
-use crate::runner::EvalConfig;
+use crate::runner::{EvalConfig, BIAS_BLOCK};
 use crate::{html, plot, EvalError, Result};
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -19,7 +19,10 @@ pub struct Row {
     pub sampler: String,
     pub radiance: String,
     pub model: Option<String>,
+    /// Sampler and radiance together.
     pub memory_bytes: Option<u64>,
+    /// The sampler's own memory (for a neural sampler: its flow's graphs).
+    pub sampler_memory_bytes: Option<u64>,
     /// Table build, fit or training time (seconds).
     pub build_s: Option<f64>,
     pub sample_mps: Option<f64>,
@@ -38,6 +41,9 @@ pub struct Row {
     pub ssim: Option<f64>,
     pub flip: Option<f64>,
     pub render_relmse_equal_spp: Option<f64>,
+    /// Bias measure: relMSE of the 8x8 block means of the equal-spp render against the
+    /// reference's ([`crate::metrics::block_relmse`]).
+    pub render_bias_equal_spp: Option<f64>,
     pub render_psnr_equal_spp: Option<f64>,
     pub render_ssim_equal_spp: Option<f64>,
     pub render_flip_equal_spp: Option<f64>,
@@ -143,12 +149,19 @@ pub struct Recommendation {
     pub scene: String,
     /// relMSE at equal spp allowed: `(1 + tolerance)` times that of `pc`.
     pub max_relmse: f64,
+    /// Bias measure allowed (8x8 block relMSE at equal spp): `tolerance` times the pixel
+    /// relMSE of `pc` at that spp.
+    pub max_bias: f64,
     pub fastest: Option<String>,
     pub fastest_us_per_sample: Option<f64>,
     pub smallest: Option<String>,
     pub smallest_bytes: Option<u64>,
     pub most_efficient: Option<String>,
     pub within_tolerance: Vec<String>,
+    /// Methods whose bias measure is above `max_bias`: never recommended, however low their
+    /// noise. Biased, or (for an unbiased method) so noisy that its block means still carry more
+    /// than the bar: more than about 16 times `pc`'s relMSE, far outside the noise tolerance.
+    pub bias_above_bar: Vec<String>,
 }
 
 /// Everything `nenv eval` measured.
@@ -222,10 +235,20 @@ impl Report {
         let tol = self.settings.tolerance;
         for (map, &pc) in &self.pc_relmse {
             let max_relmse = pc * (1.0 + tol);
-            let ok: Vec<&Row> = self
-                .rows
-                .iter()
-                .filter(|r| &r.map == map && r.error.is_none())
+            let max_bias = pc * tol;
+            let rendered = || {
+                self.rows
+                    .iter()
+                    .filter(|r| &r.map == map && r.error.is_none())
+                    .filter(|r| r.render_relmse_equal_spp.is_some())
+            };
+            let unbiased = |r: &&Row| r.render_bias_equal_spp.is_some_and(|b| b <= max_bias);
+            let bias_above_bar: Vec<String> = rendered()
+                .filter(|r| !unbiased(r))
+                .map(|r| r.method.clone())
+                .collect();
+            let ok: Vec<&Row> = rendered()
+                .filter(unbiased)
                 .filter(|r| r.render_relmse_equal_spp.is_some_and(|e| e <= max_relmse))
                 .collect();
             let fastest = ok
@@ -240,10 +263,11 @@ impl Report {
                 .iter()
                 .filter(|r| r.memory_bytes.is_some())
                 .min_by_key(|r| r.memory_bytes);
-            let efficient = self
-                .rows
-                .iter()
-                .filter(|r| &r.map == map && r.efficiency.is_some())
+            // Efficiency trades noise for time, so a noisier method may win it; a biased one
+            // may not (its error does not fall with more samples).
+            let efficient = rendered()
+                .filter(unbiased)
+                .filter(|r| r.efficiency.is_some())
                 .max_by(|a, b| {
                     a.efficiency
                         .partial_cmp(&b.efficiency)
@@ -253,12 +277,14 @@ impl Report {
                 map: map.clone(),
                 scene: scene.clone(),
                 max_relmse,
+                max_bias,
                 fastest: fastest.map(|r| r.method.clone()),
                 fastest_us_per_sample: fastest.and_then(|r| r.render_us_per_sample),
                 smallest: smallest.map(|r| r.method.clone()),
                 smallest_bytes: smallest.and_then(|r| r.memory_bytes),
                 most_efficient: efficient.map(|r| r.method.clone()),
                 within_tolerance: ok.iter().map(|r| r.method.clone()).collect(),
+                bias_above_bar,
             });
         }
     }
@@ -351,12 +377,13 @@ impl Report {
                 .unwrap_or_else(|| "the scene's size".into());
             let _ = writeln!(
                 s,
-                "\nRenders: `{scene}` at {size}, {} spp (equal spp) against `pc` at {} spp (reference, other seed){}; equal time = the wall time `pc` takes at {} spp{}. relMSE = mean (x - r)^2 / (r^2 + 0.01).",
+                "\nRenders: `{scene}` at {size}, {} spp (equal spp) against `pc` at {} spp (reference, other seed){}; equal time = the wall time `pc` takes at {} spp{}. relMSE = mean (x - r)^2 / (r^2 + 0.01); bias = the same relMSE between {b}x{b} pixel-block means (noise averages out in a block mean, bias does not).",
                 st.spp.unwrap_or(0),
                 st.reference_spp.unwrap_or(0),
                 if st.mask_background { ", background masked" } else { "" },
                 st.spp.unwrap_or(0),
-                st.budget_s.map(|b| format!(" (here given: {b} s)")).unwrap_or_default()
+                st.budget_s.map(|b| format!(" (here given: {b} s)")).unwrap_or_default(),
+                b = BIAS_BLOCK
             );
         }
         s
@@ -654,13 +681,13 @@ impl Report {
 
     fn recommendation_md(&self) -> String {
         let mut s = format!(
-            "\n## Recommendation\n\nWithin tolerance: relMSE at equal spp at most {:.0}% above that of `pc` (the exact method's own noise).\n\n",
-            100.0 * self.settings.tolerance
+            "\n## Recommendation\n\n{}\n\n",
+            tolerance_rule(self.settings.tolerance)
         );
         for r in &self.recommendations {
             let _ = writeln!(
                 s,
-                "- **{}** in `{}`: fastest per camera sample within tolerance: **{}**{}; smallest within tolerance: **{}**{}; lowest error for the time (efficiency): **{}**. Within tolerance: {}.",
+                "- **{}** in `{}`: fastest per camera sample within tolerance: **{}**{}; smallest within tolerance: **{}**{}; lowest error for the time (efficiency, unbiased methods): **{}**. Within tolerance: {}. Bias measure above the bar ({:.2e}): {}.",
                 r.map,
                 r.scene,
                 r.fastest.clone().unwrap_or_else(|| "none".into()),
@@ -674,11 +701,29 @@ impl Report {
                     "none".to_string()
                 } else {
                     r.within_tolerance.join(", ")
+                },
+                r.max_bias,
+                if r.bias_above_bar.is_empty() {
+                    "none".to_string()
+                } else {
+                    r.bias_above_bar.join(", ")
                 }
             );
         }
         s
     }
+}
+
+/// The recommendation's rule in words (report.md; the README states the same).
+pub fn tolerance_rule(tolerance: f64) -> String {
+    format!(
+        "A method is within tolerance when, at the equal spp, (1) its relMSE is at most {:.0}% above that of `pc` (the exact method's own noise) and (2) it is unbiased as far as the render can tell: its bias measure, the relMSE of the {b}x{b} pixel-block means of its render against the reference's, is at most {:.0}% of `pc`'s pixel relMSE. Block means divide an unbiased render's noise by {}, so an exact method's bias measure is about 1/{} of its relMSE, far below the bar; a smooth approximation (SH, SG, a SIREN used as radiance) keeps its systematic error in the block means and fails (2) even when its low noise passes (1). An unbiased method fails (2) only when it is so noisy (about 16 times `pc`'s relMSE) that it is far outside (1) anyway. The bar follows `pc`'s noise at the chosen spp: more spp, a stricter bias test. The most efficient method is chosen among those that pass (2).",
+        100.0 * tolerance,
+        100.0 * tolerance,
+        BIAS_BLOCK * BIAS_BLOCK,
+        BIAS_BLOCK * BIAS_BLOCK,
+        b = BIAS_BLOCK
+    )
 }
 
 /// The radiance representation of a row, for Table 1.
@@ -711,13 +756,13 @@ fn paper_label(method: &str) -> String {
 
 fn rows_table<'a>(rows: impl Iterator<Item = &'a Row>) -> String {
     let mut s = String::from(
-        "| method | memory | build s | sample M/s | pdf M/s | radiance M/s | KL(F\\|\\|I) | KL(I\\|\\|F) | chi2 | PSNR dB | PSNR HDR dB | SSIM | FLIP | relMSE equal spp | us/sample | relMSE equal time (spp) | efficiency |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
+        "| method | memory | build s | sample M/s | pdf M/s | radiance M/s | KL(F\\|\\|I) | KL(I\\|\\|F) | chi2 | PSNR dB | PSNR HDR dB | SSIM | FLIP | relMSE equal spp | bias | us/sample | relMSE equal time (spp) | efficiency |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
     );
     for r in rows {
         if let Some(e) = &r.error {
             let _ = writeln!(
                 s,
-                "| {} | failed: {} |||||||||||||||||",
+                "| {} | failed: {} ||||||||||||||||||",
                 r.method,
                 e.replace('|', "/")
             );
@@ -725,7 +770,7 @@ fn rows_table<'a>(rows: impl Iterator<Item = &'a Row>) -> String {
         }
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
             r.method,
             r.memory_bytes.map(bytes).unwrap_or_else(|| "-".into()),
             num(r.build_s, 3),
@@ -740,6 +785,7 @@ fn rows_table<'a>(rows: impl Iterator<Item = &'a Row>) -> String {
             num(r.ssim, 3),
             num(r.flip, 3),
             num(r.render_relmse_equal_spp, 5),
+            sci(r.render_bias_equal_spp),
             num(r.render_us_per_sample, 2),
             match (r.render_relmse_equal_time, r.render_spp_equal_time) {
                 (Some(e), Some(n)) => format!("{e:.5} ({n})"),
@@ -829,5 +875,58 @@ mod tests {
         assert_eq!(mean_std(std::iter::empty(), 2), "-");
         assert_eq!(paper_label("neural/image"), "NEnv (F) `neural/image`");
         assert_eq!(paper_label("sh:32"), "`sh:32`");
+    }
+
+    fn rendered(method: &str, relmse: f64, bias: f64, us: f64, mem: u64, eff: f64) -> Row {
+        Row {
+            map: "m".into(),
+            method: method.into(),
+            memory_bytes: Some(mem),
+            render_relmse_equal_spp: Some(relmse),
+            render_bias_equal_spp: Some(bias),
+            render_us_per_sample: Some(us),
+            efficiency: Some(eff),
+            ..Row::default()
+        }
+    }
+
+    /// The known flaw of a noise-only tolerance: a smooth approximation renders with less noise
+    /// than `pc` (lower relMSE at equal spp) and is faster, smaller and "more efficient", but it
+    /// is biased. The bias measure keeps it out of every recommendation.
+    #[test]
+    fn a_smooth_biased_method_is_not_recommended() {
+        let mut rep = Report::new(&EvalConfig::default());
+        rep.settings.scene = Some("scene.toml".into());
+        rep.rows = vec![
+            // pc: relMSE 0.06 of noise, its block means nearly exact (noise / 64).
+            rendered("pc", 0.06, 0.06 / 64.0, 2.0, 12 << 20, 8.0),
+            rendered("alias", 0.065, 0.07 / 64.0, 1.8, 12 << 20, 9.0),
+            rendered("hier", 0.09, 0.09 / 64.0, 1.5, 13 << 20, 7.0),
+            // sg: half pc's relMSE, faster, smaller and more efficient, but its error is all bias.
+            rendered("sg:32", 0.03, 0.028, 1.0, 6 << 20, 20.0),
+        ];
+        rep.pc_relmse.insert("m".into(), 0.06);
+        rep.finish();
+        let r = &rep.recommendations[0];
+        assert_eq!(r.within_tolerance, ["pc", "alias"]);
+        assert_eq!(r.bias_above_bar, ["sg:32"]);
+        assert_eq!(r.fastest.as_deref(), Some("alias"));
+        assert_eq!(r.smallest.as_deref(), Some("pc"));
+        // hier is noisier (outside the relMSE tolerance) but unbiased, so it stays a candidate
+        // for the most efficient; sg:32 is not one.
+        assert_eq!(r.most_efficient.as_deref(), Some("alias"));
+        assert!((r.max_bias - 0.015).abs() < 1e-12 && (r.max_relmse - 0.075).abs() < 1e-12);
+        let md = rep.to_markdown("nenv eval");
+        assert!(
+            md.contains("Bias measure above the bar (1.50e-2): sg:32"),
+            "{md}"
+        );
+        // Without the bias measure the same rows would have recommended sg:32 three times.
+        rep.rows[3].render_bias_equal_spp = Some(0.0);
+        rep.recommendations.clear();
+        rep.finish();
+        let r = &rep.recommendations[0];
+        assert_eq!(r.fastest.as_deref(), Some("sg:32"));
+        assert_eq!(r.most_efficient.as_deref(), Some("sg:32"));
     }
 }

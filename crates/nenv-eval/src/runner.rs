@@ -297,6 +297,10 @@ fn density_grid(s: &dyn EnvSampler, w: usize, h: usize) -> nenv_core::Result<Vec
 /// Size of the density pictures in the HTML page.
 const PDF_PICTURE: (usize, usize) = (256, 128);
 
+/// Side of the pixel blocks of the bias measure ([`metrics::block_relmse`]): a block mean holds
+/// 64 pixels, so an unbiased render's block error is about 1/64 of its pixel error.
+pub const BIAS_BLOCK: usize = 8;
+
 /// What a sampler alone measures (shared by the rows that use it).
 #[derive(Clone)]
 struct SamplerMeasures {
@@ -418,6 +422,7 @@ impl MapContext<'_> {
             (RadianceKind::Neural, Some(m)) => Some(m.radiance_bytes),
             _ => rmem,
         };
+        row.sampler_memory_bytes = memory;
         row.memory_bytes = match (memory, rmem) {
             (Some(a), Some(b)) => Some(a + b),
             _ => None,
@@ -517,6 +522,12 @@ impl MapContext<'_> {
             let eq = scene.render(sampler, radiance, plan.spp, 0, false)?;
             let rel = metrics::relmse(&eq.picture, reference, mask)?;
             row.render_relmse_equal_spp = Some(rel);
+            row.render_bias_equal_spp = Some(metrics::block_relmse(
+                &eq.picture,
+                reference,
+                mask,
+                BIAS_BLOCK,
+            )?);
             row.render_psnr_equal_spp =
                 Some(metrics::psnr_tonemapped(&eq.picture, reference, 1.0, mask)?);
             row.render_ssim_equal_spp = Some(metrics::ssim(&eq.picture, reference, 1.0, mask)?);
@@ -805,7 +816,9 @@ fn scale_study(
                 Err(e) => out.push(ScaleRow::failed(w, h, kind.name(), &e.to_string())),
             }
         }
-        // The models: same size and speed at every resolution of the map.
+        // The models' flows: same size and speed at every resolution of the map. The memory is
+        // the flow's own (its graphs), not the image that `neural/image` also holds: the scale
+        // rows compare samplers.
         for r in rows
             .iter()
             .filter(|r| r.map == name && r.sampler == "neural" && r.radiance == "image")
@@ -814,7 +827,7 @@ fn scale_study(
                 width: w,
                 height: h,
                 method: r.method.clone(),
-                memory_bytes: r.memory_bytes,
+                memory_bytes: r.sampler_memory_bytes,
                 build_s: r.build_s,
                 sample_mps: r.sample_mps,
                 pdf_mps: r.pdf_mps,
