@@ -222,10 +222,22 @@ fn eval_writes_every_file_and_every_measure() {
         "Scale study",
         "## Recommendation",
         "NEnv (F)",
+        "## Time per step",
     ] {
         assert!(md.contains(part), "report.md lacks {part}");
     }
     assert!(r.stdout.contains("index.html"), "{}", r.stdout);
+    // Every step is timed, and the steps add up to the wall time.
+    let steps = j["steps"].as_array().unwrap();
+    assert!(steps
+        .iter()
+        .any(|s| s["step"].as_str().unwrap().contains("reference render")));
+    let total: f64 = steps.iter().map(|s| s["seconds"].as_f64().unwrap()).sum();
+    let wall = j["wall_s"].as_f64().unwrap();
+    assert!(
+        total <= wall + 1e-6 && total > 0.5 * wall,
+        "{total} of {wall}"
+    );
 }
 
 #[test]

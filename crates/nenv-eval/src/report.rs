@@ -125,6 +125,13 @@ pub struct Artifacts {
     pub methods: Vec<MethodArtifacts>,
 }
 
+/// One step of the evaluation and its wall time (the progress bar's messages, timed).
+#[derive(Clone, Debug, Serialize)]
+pub struct StepTime {
+    pub step: String,
+    pub seconds: f64,
+}
+
 /// The settings a report was made with (in report.json).
 #[derive(Clone, Debug, Serialize)]
 pub struct Settings {
@@ -178,6 +185,8 @@ pub struct Report {
     /// The equal-time budget used per map.
     pub budget_s: BTreeMap<String, Option<f64>>,
     pub wall_s: f64,
+    /// Every step with its wall time, in order.
+    pub steps: Vec<StepTime>,
     #[serde(skip)]
     pub artifacts: Vec<Artifacts>,
 }
@@ -223,6 +232,7 @@ impl Report {
             pc_relmse: BTreeMap::new(),
             budget_s: BTreeMap::new(),
             wall_s: 0.0,
+            steps: Vec::new(),
             artifacts: Vec::new(),
         }
     }
@@ -342,6 +352,9 @@ impl Report {
         }
         if !self.recommendations.is_empty() {
             s.push_str(&self.recommendation_md());
+        }
+        if !self.steps.is_empty() {
+            s.push_str(&self.steps_md());
         }
         if !self.warnings.is_empty() {
             let _ = writeln!(s, "\n## Warnings\n");
@@ -679,6 +692,45 @@ impl Report {
         s
     }
 
+    /// Where the time went: the total per kind of step (the words after the method in the
+    /// progress message, sizes and spp dropped) and the ten longest steps.
+    fn steps_md(&self) -> String {
+        let mut kinds: Vec<(String, f64, usize)> = Vec::new();
+        for st in &self.steps {
+            let kind = step_kind(&st.step);
+            match kinds.iter_mut().find(|k| k.0 == kind) {
+                Some(k) => {
+                    k.1 += st.seconds;
+                    k.2 += 1;
+                }
+                None => kinds.push((kind, st.seconds, 1)),
+            }
+        }
+        kinds.sort_by(|a, b| b.1.partial_cmp(&a.1).unwrap_or(std::cmp::Ordering::Equal));
+        let mut s = format!(
+            "\n## Time per step\n\nWall time {:.0} s. Per kind of step:\n\n| step | count | seconds | share |\n|---|---:|---:|---:|\n",
+            self.wall_s
+        );
+        for (k, secs, n) in &kinds {
+            let _ = writeln!(
+                s,
+                "| {k} | {n} | {secs:.1} | {:.0}% |",
+                100.0 * secs / self.wall_s.max(1e-9)
+            );
+        }
+        let mut longest: Vec<&StepTime> = self.steps.iter().collect();
+        longest.sort_by(|a, b| {
+            b.seconds
+                .partial_cmp(&a.seconds)
+                .unwrap_or(std::cmp::Ordering::Equal)
+        });
+        s.push_str("\nLongest steps:\n\n| step | seconds |\n|---|---:|\n");
+        for st in longest.iter().take(10) {
+            let _ = writeln!(s, "| {} | {:.1} |", st.step.replace('|', "/"), st.seconds);
+        }
+        s
+    }
+
     fn recommendation_md(&self) -> String {
         let mut s = format!(
             "\n## Recommendation\n\n{}\n\n",
@@ -712,6 +764,21 @@ impl Report {
         }
         s
     }
+}
+
+/// The kind of a progress message: its last `: `-separated part without numbers, e.g.
+/// `render spp (equal time)` of `noon.hdr: pc: render 80 spp (equal time)`.
+fn step_kind(msg: &str) -> String {
+    let last = msg.rsplit(": ").next().unwrap_or(msg);
+    let last = if msg.starts_with("scale study") {
+        "scale study"
+    } else {
+        last
+    };
+    last.split_whitespace()
+        .filter(|w| !w.chars().any(|c| c.is_ascii_digit()))
+        .collect::<Vec<_>>()
+        .join(" ")
 }
 
 /// The recommendation's rule in words (report.md; the README states the same).
@@ -875,6 +942,18 @@ mod tests {
         assert_eq!(mean_std(std::iter::empty(), 2), "-");
         assert_eq!(paper_label("neural/image"), "NEnv (F) `neural/image`");
         assert_eq!(paper_label("sh:32"), "`sh:32`");
+        assert_eq!(
+            step_kind("noon.hdr: pc: render 80 spp (equal time)"),
+            "render spp (equal time)"
+        );
+        assert_eq!(
+            step_kind("noon.hdr: reference render, pc 1024 spp"),
+            "reference render, pc spp"
+        );
+        assert_eq!(
+            step_kind("scale study: noon.hdr at 2048x1024"),
+            "scale study"
+        );
     }
 
     fn rendered(method: &str, relmse: f64, bias: f64, us: f64, mem: u64, eff: f64) -> Row {

@@ -333,11 +333,39 @@ struct MapContext<'a> {
     radiance_cache: HashMap<String, RadianceMeasures>,
     budget_s: Option<f64>,
     pc_relmse: Option<f64>,
-    bar: &'a ProgressBar,
+    bar: &'a Progress,
 }
 
-fn step(bar: &ProgressBar, msg: String) {
-    bar.set_message(msg);
+/// The progress bar and the log of the steps' start times (report.json's `steps`, report.md's
+/// time per step: where the evaluation's time goes).
+struct Progress {
+    bar: ProgressBar,
+    log: Mutex<Vec<(String, Instant)>>,
+}
+
+fn step(p: &Progress, msg: String) {
+    p.log
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .push((msg.clone(), Instant::now()));
+    p.bar.set_message(msg);
+}
+
+impl Progress {
+    /// Each step with its duration (until the next step or `end`), in order.
+    fn durations(&self, end: Instant) -> Vec<crate::report::StepTime> {
+        let log = self.log.lock().unwrap_or_else(|e| e.into_inner());
+        log.iter()
+            .enumerate()
+            .map(|(i, (msg, t))| {
+                let next = log.get(i + 1).map_or(end, |n| n.1);
+                crate::report::StepTime {
+                    step: msg.clone(),
+                    seconds: next.duration_since(*t).as_secs_f64(),
+                }
+            })
+            .collect()
+    }
 }
 
 impl MapContext<'_> {
@@ -586,7 +614,7 @@ pub fn run(cfg: &EvalConfig) -> Result<Report> {
     // pc first: its render time is the equal-time budget.
     let mut methods = cfg.methods.clone();
     methods.sort_by_key(|m| !(m.sampler == SamplerKind::Pc && m.radiance == RadianceKind::Image));
-    let bar = if cfg.progress {
+    let bar_only = if cfg.progress {
         let b = ProgressBar::new((cfg.maps.len() * methods.len()) as u64);
         if let Ok(style) =
             ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} {msg}")
@@ -597,6 +625,10 @@ pub fn run(cfg: &EvalConfig) -> Result<Report> {
         b
     } else {
         ProgressBar::hidden()
+    };
+    let bar = Progress {
+        bar: bar_only,
+        log: Mutex::new(Vec::new()),
     };
     let mut first_ok_map: Option<(String, Arc<EnvMap>)> = None;
     for map_path in &cfg.maps {
@@ -611,7 +643,7 @@ pub fn run(cfg: &EvalConfig) -> Result<Report> {
             Err(e) => {
                 report.rows.push(Row::failed(&name, "-", &e.to_string()));
                 report.warnings.push(format!("{}: {e}", map_path.display()));
-                bar.inc(methods.len() as u64);
+                bar.bar.inc(methods.len() as u64);
                 continue;
             }
         };
@@ -665,7 +697,7 @@ pub fn run(cfg: &EvalConfig) -> Result<Report> {
                 art.methods.push(ma);
                 report.rows.push(row);
             }
-            bar.inc(1);
+            bar.bar.inc(1);
         }
         if let (Some(tol_ref), Some(_)) = (ctx_ref.pc_relmse, ctx_ref.reference.as_ref()) {
             report.pc_relmse.insert(name.clone(), tol_ref);
@@ -679,8 +711,10 @@ pub fn run(cfg: &EvalConfig) -> Result<Report> {
             report.scale_map = Some(name.clone());
         }
     }
-    bar.finish_and_clear();
-    report.wall_s = started.elapsed().as_secs_f64();
+    bar.bar.finish_and_clear();
+    let end = Instant::now();
+    report.steps = bar.durations(end);
+    report.wall_s = end.duration_since(started).as_secs_f64();
     report.finish();
     Ok(report)
 }
@@ -691,7 +725,7 @@ fn prepare_map<'a>(
     cfg: &'a EvalConfig,
     path: &Path,
     name: &str,
-    bar: &'a ProgressBar,
+    bar: &'a Progress,
 ) -> Result<Prepared<'a>> {
     let loaded = nenv_core::io::load_map(path, &nenv_core::io::LoadOptions::default())?;
     let map = Arc::new(loaded.map);
@@ -781,7 +815,7 @@ fn scale_study(
     name: &str,
     map: &EnvMap,
     rows: &[Row],
-    bar: &ProgressBar,
+    bar: &Progress,
 ) -> Vec<ScaleRow> {
     let mut out = Vec::new();
     for &w in &cfg.scales {
