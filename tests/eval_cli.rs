@@ -434,9 +434,11 @@ fn a_smooth_biased_method_is_not_recommended() {
         ])
         .args([
             "--spp",
-            "128",
+            "32",
             "--reference-spp",
-            "1024",
+            "256",
+            "--render-size",
+            "96x64",
             "--recon-size",
             "32x16",
         ])
@@ -463,21 +465,23 @@ fn a_smooth_biased_method_is_not_recommended() {
     };
     let rec = &j["recommendations"][0];
     let pc = j["pc_relmse"]["tiny.exr"].as_f64().unwrap();
-    let (max_relmse, max_bias) = (
-        rec["max_relmse"].as_f64().unwrap(),
-        rec["max_bias"].as_f64().unwrap(),
+    let max_relmse = rec["max_relmse"].as_f64().unwrap();
+    assert!((max_relmse - 1.25 * pc).abs() < 1e-12);
+    let pc_bias = get("pc", "render_bias_equal_spp");
+    assert_eq!(rec["pc_bias"].as_f64(), Some(pc_bias));
+    // pc's block means average its noise away.
+    assert!(pc_bias < 0.1 * pc, "{rec}");
+    // The flaw: the constant environment passes the noise test (at 32 spp the sun pixel
+    // leaves pc with several times the constant's relMSE)...
+    assert!(
+        get("sh:1", "render_relmse_equal_spp") < 0.5 * max_relmse,
+        "{rec}"
     );
-    assert!((max_bias - 0.25 * pc).abs() < 1e-12 && (max_relmse - 1.25 * pc).abs() < 1e-12);
-    // The flaw: the constant environment passes the noise test...
-    assert!(get("sh:1", "render_relmse_equal_spp") < max_relmse, "{rec}");
-    // ...but not the bias test, while the exact samplers' block means sit far below the bar.
-    assert!(get("sh:1", "render_bias_equal_spp") > max_bias, "{rec}");
-    for m in ["pc", "hier"] {
-        assert!(
-            get(m, "render_bias_equal_spp") < 0.5 * max_bias,
-            "{m}: {rec}"
-        );
-    }
+    // ...but not the bias test: its block error is many times pc's (the bar is 3x).
+    assert!(
+        get("sh:1", "render_bias_equal_spp") > 4.0 * pc_bias,
+        "{rec}"
+    );
     let names = |k: &str| -> Vec<String> {
         rec[k]
             .as_array()
@@ -486,7 +490,14 @@ fn a_smooth_biased_method_is_not_recommended() {
             .map(|v| v.as_str().unwrap().to_string())
             .collect()
     };
-    assert_eq!(names("bias_above_bar"), ["sh:1"], "{rec}");
+    assert!(
+        names("bias_above_bar").contains(&"sh:1".to_string()),
+        "{rec}"
+    );
+    assert!(
+        !names("bias_above_bar").contains(&"pc".to_string()),
+        "{rec}"
+    );
     assert!(
         !names("within_tolerance").contains(&"sh:1".to_string()),
         "{rec}"

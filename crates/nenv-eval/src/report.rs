@@ -156,18 +156,17 @@ pub struct Recommendation {
     pub scene: String,
     /// relMSE at equal spp allowed: `(1 + tolerance)` times that of `pc`.
     pub max_relmse: f64,
-    /// Bias measure allowed (8x8 block relMSE at equal spp): `tolerance` times the pixel
-    /// relMSE of `pc` at that spp.
-    pub max_bias: f64,
+    /// `pc`'s bias measure (8x8 block relMSE at equal spp): pc is unbiased, so this is what
+    /// noise alone leaves in the block means (its own and the reference's).
+    pub pc_bias: f64,
     pub fastest: Option<String>,
     pub fastest_us_per_sample: Option<f64>,
     pub smallest: Option<String>,
     pub smallest_bytes: Option<u64>,
     pub most_efficient: Option<String>,
     pub within_tolerance: Vec<String>,
-    /// Methods whose bias measure is above `max_bias`: never recommended, however low their
-    /// noise. Biased, or (for an unbiased method) so noisy that its block means still carry more
-    /// than the bar: more than about 16 times `pc`'s relMSE, far outside the noise tolerance.
+    /// Methods that fail the bias test ([`bias_bar`]): never recommended, however low their
+    /// noise.
     pub bias_above_bar: Vec<String>,
 }
 
@@ -245,14 +244,20 @@ impl Report {
         let tol = self.settings.tolerance;
         for (map, &pc) in &self.pc_relmse {
             let max_relmse = pc * (1.0 + tol);
-            let max_bias = pc * tol;
             let rendered = || {
                 self.rows
                     .iter()
                     .filter(|r| &r.map == map && r.error.is_none())
                     .filter(|r| r.render_relmse_equal_spp.is_some())
             };
-            let unbiased = |r: &&Row| r.render_bias_equal_spp.is_some_and(|b| b <= max_bias);
+            let pc_bias = rendered()
+                .find(|r| r.sampler == "pc" && r.radiance == "image")
+                .and_then(|r| r.render_bias_equal_spp)
+                .unwrap_or(f64::NAN);
+            let unbiased = |r: &&Row| match (r.render_bias_equal_spp, r.render_relmse_equal_spp) {
+                (Some(b), Some(e)) => b <= bias_bar(pc_bias, pc, e),
+                _ => false,
+            };
             let bias_above_bar: Vec<String> = rendered()
                 .filter(|r| !unbiased(r))
                 .map(|r| r.method.clone())
@@ -287,7 +292,7 @@ impl Report {
                 map: map.clone(),
                 scene: scene.clone(),
                 max_relmse,
-                max_bias,
+                pc_bias,
                 fastest: fastest.map(|r| r.method.clone()),
                 fastest_us_per_sample: fastest.and_then(|r| r.render_us_per_sample),
                 smallest: smallest.map(|r| r.method.clone()),
@@ -739,7 +744,7 @@ impl Report {
         for r in &self.recommendations {
             let _ = writeln!(
                 s,
-                "- **{}** in `{}`: fastest per camera sample within tolerance: **{}**{}; smallest within tolerance: **{}**{}; lowest error for the time (efficiency, unbiased methods): **{}**. Within tolerance: {}. Bias measure above the bar ({:.2e}): {}.",
+                "- **{}** in `{}`: fastest per camera sample within tolerance: **{}**{}; smallest within tolerance: **{}**{}; lowest error for the time (efficiency, unbiased methods): **{}**. Within tolerance: {}. Bias test failed (pc's bias measure: {:.2e}): {}.",
                 r.map,
                 r.scene,
                 r.fastest.clone().unwrap_or_else(|| "none".into()),
@@ -754,7 +759,7 @@ impl Report {
                 } else {
                     r.within_tolerance.join(", ")
                 },
-                r.max_bias,
+                r.pc_bias,
                 if r.bias_above_bar.is_empty() {
                     "none".to_string()
                 } else {
@@ -781,15 +786,27 @@ fn step_kind(msg: &str) -> String {
         .join(" ")
 }
 
+/// How far above the noise-only level a bias measure may be: block errors of exact samplers
+/// differ by up to 1.25x on a 240x150 render and up to 2.5x on a 48x32 one (24 blocks).
+pub const BIAS_FACTOR: f64 = 3.0;
+
+/// The largest bias measure a method with pixel relMSE `relmse` may have: [`BIAS_FACTOR`] times
+/// what noise alone leaves in the block means at its noise level, estimated from `pc` (unbiased,
+/// so its bias measure `pc_bias` is all noise) and scaled by the method's relMSE over `pc`'s
+/// (`pc_relmse`) when that is larger (a noisier unbiased method's block means carry more noise;
+/// a quieter one is held to `pc`'s level).
+pub fn bias_bar(pc_bias: f64, pc_relmse: f64, relmse: f64) -> f64 {
+    BIAS_FACTOR * pc_bias * (relmse / pc_relmse).max(1.0)
+}
+
 /// The recommendation's rule in words (report.md; the README states the same).
 pub fn tolerance_rule(tolerance: f64) -> String {
     format!(
-        "A method is within tolerance when, at the equal spp, (1) its relMSE is at most {:.0}% above that of `pc` (the exact method's own noise) and (2) it is unbiased as far as the render can tell: its bias measure, the relMSE of the {b}x{b} pixel-block means of its render against the reference's, is at most {:.0}% of `pc`'s pixel relMSE. Block means divide an unbiased render's noise by {}, so an exact method's bias measure is about 1/{} of its relMSE, far below the bar; a smooth approximation (SH, SG, a SIREN used as radiance) keeps its systematic error in the block means and fails (2) even when its low noise passes (1). An unbiased method fails (2) only when it is so noisy (about 16 times `pc`'s relMSE) that it is far outside (1) anyway. The bar follows `pc`'s noise at the chosen spp: more spp, a stricter bias test. The most efficient method is chosen among those that pass (2).",
-        100.0 * tolerance,
+        "A method is within tolerance when, at the equal spp, (1) its relMSE is at most {:.0}% above that of `pc` (the exact method's own noise) and (2) it passes the bias test. Its bias measure is the relMSE between the {b}x{b} pixel-block means of its render and of the reference: a block mean divides an unbiased render's noise by {}, a smooth systematic error stays. `pc` is unbiased, so its bias measure is what noise alone leaves; a method passes (2) when its bias measure is at most {f} times `pc`'s, times its relMSE over `pc`'s when that ratio is above 1 (a noisier unbiased method carries more noise into its block means). A smooth approximation (SH, SG, a SIREN used as radiance) renders with less noise than `pc` and passes (1), but fails (2). The most efficient method is chosen among those that pass (2).",
         100.0 * tolerance,
         BIAS_BLOCK * BIAS_BLOCK,
-        BIAS_BLOCK * BIAS_BLOCK,
-        b = BIAS_BLOCK
+        b = BIAS_BLOCK,
+        f = BIAS_FACTOR
     )
 }
 
@@ -971,7 +988,7 @@ mod tests {
 
     /// The known flaw of a noise-only tolerance: a smooth approximation renders with less noise
     /// than `pc` (lower relMSE at equal spp) and is faster, smaller and "more efficient", but it
-    /// is biased. The bias measure keeps it out of every recommendation.
+    /// is biased. The bias test keeps it out of every recommendation.
     #[test]
     fn a_smooth_biased_method_is_not_recommended() {
         let mut rep = Report::new(&EvalConfig::default());
@@ -981,31 +998,41 @@ mod tests {
             rendered("pc", 0.06, 0.06 / 64.0, 2.0, 12 << 20, 8.0),
             rendered("alias", 0.065, 0.07 / 64.0, 1.8, 12 << 20, 9.0),
             rendered("hier", 0.09, 0.09 / 64.0, 1.5, 13 << 20, 7.0),
-            // sg: half pc's relMSE, faster, smaller and more efficient, but its error is all bias.
-            rendered("sg:32", 0.03, 0.028, 1.0, 6 << 20, 20.0),
+            // A noisy unbiased sampler: 4x pc's relMSE, its block error 4x pc's as well.
+            rendered("noisy", 0.24, 0.24 / 64.0, 0.5, 1 << 10, 5.0),
+            // sg: half pc's relMSE, faster, smaller and more efficient, but biased: its block
+            // error is 5x pc's though its noise is lower.
+            rendered("sg:32", 0.03, 5.0 * 0.06 / 64.0, 1.0, 6 << 20, 20.0),
         ];
+        for r in &mut rep.rows {
+            let sg = r.method == "sg:32";
+            r.sampler = if sg { "sg" } else { "pc" }.into();
+            r.radiance = if sg { "sg" } else { "image" }.into();
+        }
         rep.pc_relmse.insert("m".into(), 0.06);
         rep.finish();
         let r = &rep.recommendations[0];
         assert_eq!(r.within_tolerance, ["pc", "alias"]);
+        // The noisy sampler and hier are outside the noise tolerance but pass the bias test.
         assert_eq!(r.bias_above_bar, ["sg:32"]);
         assert_eq!(r.fastest.as_deref(), Some("alias"));
         assert_eq!(r.smallest.as_deref(), Some("pc"));
-        // hier is noisier (outside the relMSE tolerance) but unbiased, so it stays a candidate
-        // for the most efficient; sg:32 is not one.
         assert_eq!(r.most_efficient.as_deref(), Some("alias"));
-        assert!((r.max_bias - 0.015).abs() < 1e-12 && (r.max_relmse - 0.075).abs() < 1e-12);
+        assert!((r.pc_bias - 0.06 / 64.0).abs() < 1e-12 && (r.max_relmse - 0.075).abs() < 1e-12);
+        assert!((bias_bar(0.001, 0.06, 0.03) - 0.003).abs() < 1e-12);
+        assert!((bias_bar(0.001, 0.06, 0.24) - 0.012).abs() < 1e-12);
         let md = rep.to_markdown("nenv eval");
         assert!(
-            md.contains("Bias measure above the bar (1.50e-2): sg:32"),
+            md.contains("Bias test failed (pc's bias measure: 9.37e-4): sg:32"),
             "{md}"
         );
-        // Without the bias measure the same rows would have recommended sg:32 three times.
-        rep.rows[3].render_bias_equal_spp = Some(0.0);
+        // Without the bias test the same rows would have recommended sg:32 three times.
+        rep.rows[4].render_bias_equal_spp = Some(0.0);
         rep.recommendations.clear();
         rep.finish();
         let r = &rep.recommendations[0];
         assert_eq!(r.fastest.as_deref(), Some("sg:32"));
+        assert_eq!(r.smallest.as_deref(), Some("sg:32"));
         assert_eq!(r.most_efficient.as_deref(), Some("sg:32"));
     }
 }
