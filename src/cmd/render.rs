@@ -28,6 +28,9 @@ pub struct RenderArgs {
     /// Override the scene's radiance.
     #[arg(long, value_enum)]
     radiance: Option<RadianceKind>,
+    /// Override the scene's engine for a neural model: auto, ort (ONNX Runtime), native.
+    #[arg(long, value_enum)]
+    engine: Option<nenv_core::neural::Engine>,
     /// Override samples per pixel.
     #[arg(long)]
     spp: Option<u32>,
@@ -133,6 +136,7 @@ pub fn run(args: RenderArgs) -> Result<()> {
 
     let overrides = SceneOverrides {
         sampler: args.sampler,
+        engine: args.engine,
         radiance: args.radiance,
         spp: args.spp,
         threads: args.threads,
@@ -143,6 +147,9 @@ pub fn run(args: RenderArgs) -> Result<()> {
     };
     let t0 = std::time::Instant::now();
     let mut scene = Scene::from_desc(desc, &args.scene, &overrides)?;
+    for w in scene.environment.warnings() {
+        crate::warn!("{w}");
+    }
     let load_s = t0.elapsed().as_secs_f64();
     scene.settings.progress = !args.quiet;
     let (image, stats) = render(&scene)?;

@@ -1,11 +1,13 @@
-//! Tests of the ONNX models through ort: golden vectors, normalization, sample/pdf agreement,
-//! chi-square, extremes, folder validation and runtime discovery.
+//! Tests of the neural models on both engines (ONNX Runtime through ort, and the native
+//! evaluator): golden vectors, agreement between the engines, normalization, sample/pdf
+//! agreement, chi-square, extremes, folder validation, engine choice and runtime discovery.
 //!
 //! The ONNX Runtime library comes from `ORT_DYLIB_PATH` (exported by scripts/test.sh) or the
 //! checkout's `.venv`. The main fixture, `tests/fixtures/neural/analytic`, is written by
 //! `train_py/tools/make_fixture_model.py`: its "flow" is an exact warp with a closed-form density,
-//! so the Rust side can be checked against formulas, not only against itself. Every shipped model
-//! under `assets/models/` is checked as well.
+//! so the Rust side can be checked against formulas, not only against itself (it is no coupling
+//! flow, so it runs on ONNX Runtime only). Every shipped model under `assets/models/` is checked
+//! on both engines.
 
 // Parallel arrays (inputs, outputs, references) read most clearly with one index.
 #![allow(clippy::needless_range_loop)]
@@ -13,7 +15,7 @@
 use glam::{Vec2, Vec3};
 use nenv_core::equirect::{self, dir_from_uv, to_model_u, uv_from_dir};
 use nenv_core::neural::runtime::{self, find_library_from, LibrarySource};
-use nenv_core::neural::{NeuralModel, NeuralRadiance, NeuralSampler};
+use nenv_core::neural::{Engine, LoadOptions, NeuralModel, NeuralRadiance, NeuralSampler};
 use nenv_core::{stats, EnvRadiance, EnvSampler};
 use rand::{Rng, SeedableRng};
 use std::path::{Path, PathBuf};
@@ -33,23 +35,62 @@ fn fixture() -> Arc<NeuralModel> {
         .clone()
 }
 
-/// Every model folder the tests know: the fixture and the shipped ones.
-fn all_models() -> Vec<Arc<NeuralModel>> {
-    let mut v = vec![fixture()];
-    if let Ok(rd) = std::fs::read_dir(repo().join("assets/models")) {
-        let mut dirs: Vec<PathBuf> = rd
-            .flatten()
-            .map(|e| e.path())
-            .filter(|p| p.join("nenv.json").is_file())
-            .collect();
-        dirs.sort();
-        for d in dirs {
-            v.push(Arc::new(
-                NeuralModel::load(&d).unwrap_or_else(|e| panic!("{e}")),
-            ));
+fn load_on(dir: &Path, engine: Engine) -> nenv_core::Result<NeuralModel> {
+    NeuralModel::load_with(
+        dir,
+        &LoadOptions {
+            engine,
+            ..Default::default()
+        },
+    )
+}
+
+/// The shipped model folders.
+fn shipped_dirs() -> Vec<PathBuf> {
+    let mut dirs: Vec<PathBuf> = std::fs::read_dir(repo().join("assets/models"))
+        .map(|rd| {
+            rd.flatten()
+                .map(|e| e.path())
+                .filter(|p| p.join("nenv.json").is_file())
+                .collect()
+        })
+        .unwrap_or_default();
+    dirs.sort();
+    assert!(!dirs.is_empty(), "a model is shipped under assets/models");
+    dirs
+}
+
+/// Every model the tests know, on the engines it runs on: the fixture (ONNX Runtime), each
+/// shipped model on the native evaluator, and on ONNX Runtime the tiny model and the first
+/// `fast` one. (ONNX Runtime is about 10x slower on these flows: the contract on every model
+/// through it would cost minutes; `the_engines_agree_everywhere_not_only_at_the_golden_points`
+/// compares the two engines on every shipped model.)
+fn all_models() -> &'static [Arc<NeuralModel>] {
+    static ALL: OnceLock<Vec<Arc<NeuralModel>>> = OnceLock::new();
+    ALL.get_or_init(|| {
+        let mut v = vec![fixture()];
+        let mut fast_on_ort = false;
+        for d in shipped_dirs() {
+            let fast = d.to_string_lossy().ends_with("-fast");
+            let engines: &[Engine] = if fast && fast_on_ort {
+                &[Engine::Native]
+            } else {
+                &[Engine::Ort, Engine::Native]
+            };
+            fast_on_ort |= fast;
+            for &e in engines {
+                let m = load_on(&d, e).unwrap_or_else(|err| panic!("{e}: {err}"));
+                assert_eq!(m.engines(), [Some(e); 3], "{}", d.display());
+                v.push(Arc::new(m));
+            }
         }
-    }
-    v
+        v
+    })
+}
+
+/// A model's folder and engine, for messages.
+fn name(m: &NeuralModel) -> String {
+    format!("{} ({:?})", m.dir().display(), m.engines()[0])
 }
 
 /// The fixture's density on the model's unit square, from the constants in its manifest.
@@ -71,19 +112,40 @@ fn close(a: f32, b: f32, rel: f32) -> bool {
 #[test]
 fn golden_vectors_reproduce() {
     for m in all_models() {
-        let name = m.dir().display().to_string();
+        let name = name(m);
         let checks = m.check_golden().unwrap();
-        assert_eq!(
-            checks.len(),
-            4,
-            "{name}: golden vectors for all three graphs"
-        );
+        assert_eq!(&checks[..], m.golden(), "{name}: the checks run at load");
+        let outputs: Vec<&str> = checks.iter().map(|c| c.output.as_str()).collect();
+        for want in [
+            "flow_sample.uv",
+            "flow_sample.log_pdf_uv",
+            "flow_pdf.log_pdf_uv",
+            "radiance.rgb",
+        ] {
+            assert!(outputs.contains(&want), "{name}: no {want} in {outputs:?}");
+        }
+        // The flow's inverse is checked where the model stores it.
+        if m.manifest()
+            .golden
+            .flow_pdf
+            .as_ref()
+            .is_some_and(|g| g.z.is_some())
+        {
+            assert!(outputs.contains(&"flow_pdf.z"), "{name}: {outputs:?}");
+        }
         for c in &checks {
             assert!(c.values > 0 && c.passes(), "{name}: {c:?}");
-            // Whatever the manifest allows: positions to 1e-5, and densities to 1e-5 relative
-            // (|d log p| <= 1e-5 is a relative density error of at most 1e-5).
+            // Whatever the manifest allows (its tolerance plus the per-value slack of steep
+            // points): positions to 1e-5, and densities to 1e-4 relative (|d log p| <= 1e-4);
+            // measured at most 2.3e-5 on the shipped `fast` models (studio_small_09's softbox
+            // edges), 4.4e-6 on the tiny one.
+            let bound = if c.output.ends_with("log_pdf_uv") {
+                1e-4
+            } else {
+                1e-5
+            };
             if c.output != "radiance.rgb" {
-                assert!(c.max_abs_diff <= 1e-5, "{name}: {c:?}");
+                assert!(c.max_abs_diff <= bound, "{name}: {c:?}");
             }
         }
         // Radiance to 1e-5 relative (absolute below 1).
@@ -224,11 +286,7 @@ fn pdf_integrates_to_one_over_the_sphere() {
     for m in all_models() {
         let s = NeuralSampler::new(m.clone());
         let total = adaptive_integral(&s, 3e-3, 6);
-        assert!(
-            (total - 1.0).abs() <= 1e-3,
-            "{}: integral {total}",
-            m.dir().display()
-        );
+        assert!((total - 1.0).abs() <= 1e-3, "{}: integral {total}", name(m));
     }
 }
 
@@ -246,74 +304,48 @@ fn stratified(n: usize) -> Vec<Vec2> {
     u
 }
 
+/// The contract every sampler's tests check (`stats::check_sampler`: integral, valid samples on
+/// the edges and for wild points, sample density == pdf, no density without a direction, the
+/// inversion round trip, chi-square), on every model and engine.
 #[test]
-fn sample_pdf_equals_pdf_at_the_sample() {
-    let one_m = 1.0 - f32::EPSILON / 2.0;
-    for m in all_models() {
-        let s = NeuralSampler::new(m.clone());
-        let mut u = stratified(64);
-        u.extend([
-            Vec2::ZERO,
-            Vec2::ONE,
-            Vec2::new(0.0, 1.0),
-            Vec2::new(1.0, 0.0),
-            Vec2::splat(one_m),
-            Vec2::new(0.5, 1e-7),
-        ]);
-        let out = s.sample(&u).unwrap();
-        let pdf = s.pdf(&out.dirs).unwrap();
-        for i in 0..u.len() {
-            let (a, b) = (out.pdf[i], pdf[i]);
-            assert!(
-                a.is_finite() && a > 0.0,
-                "{}: sample pdf {a} at {}",
-                m.dir().display(),
-                u[i]
-            );
-            assert!((out.dirs[i].length() - 1.0).abs() < 1e-5);
-            assert!(
-                (a - b).abs() <= 1e-4 * b,
-                "{}: u {} dir {}: {a} vs {b}",
-                m.dir().display(),
-                u[i],
-                out.dirs[i]
-            );
-        }
-    }
-}
-
-#[test]
-fn chi_square_of_samples_against_the_pdf() {
+fn the_sampler_contract_holds_on_every_model_and_engine() {
     let models = all_models();
-    for m in &models {
+    for m in models {
         let s = NeuralSampler::new(m.clone());
-        let cfg = stats::Chi2Config {
+        let cfg = stats::CheckConfig {
             cols: 32,
             rows: 16,
-            samples: 100_000,
+            // The expected counts of the cells at the sun need a fine rule: a `fast` flow's sun
+            // is a few texels of a 1k map wide, which a fixed 8x8 sub-cell rule misses (it read
+            // 0.88 on noon_grass); sub-cells are refined where their rule and their quarters'
+            // disagree.
+            quad: stats::Quadrature {
+                refine: 6,
+                refine_tol: 1e-7,
+                ..stats::Quadrature::fixed(4, 3)
+            },
+            // The model's integral is held to 1e-3 by `pdf_integrates_to_one_over_the_sphere`.
+            integral_tol: 1e-3,
+            chi2_samples: 100_000,
             seed: 5,
-            // The expected counts of the cells at the sun need a fine rule.
-            quad: stats::Quadrature { sub: 8, order: 3 },
+            tests: models.len(),
+            // Two graphs in float32: the sample's density and pdf's agree to rounding, not bit
+            // for bit; where the flow is steep (studio_small_09's softbox edges) by up to 2e-4.
+            pdf_rel_tol: 1e-3,
+            // z -> uv -> direction -> uv -> z in float32 through a steep flow.
+            invert_tol: 2e-5,
             ..Default::default()
         };
-        let r = stats::chi2_test(&s, &cfg).unwrap();
-        eprintln!("{}: {r}", m.dir().display());
-        assert!(r.passes(0.01, models.len()), "{}: {r}", m.dir().display());
-        // This guards the grid rule behind the expected counts, not the model: the model's own
-        // integral is held to 1e-3 by the adaptive rule of `pdf_integrates_to_one_over_the_sphere`.
-        // At the sun of the shipped model the 32x16 grid (8x8 sub-cells, order 3) reads 1.0031.
-        assert!(
-            (r.pdf_integral - 1.0).abs() < 1e-2,
-            "{}: {r}",
-            m.dir().display()
-        );
+        let r = stats::check_sampler(&s, &cfg).unwrap();
+        eprintln!("{}: {r}", name(m));
+        assert!(r.passed(), "{}: {r}", name(m));
     }
 }
 
 #[test]
 fn extremes_give_finite_densities() {
     for m in all_models() {
-        extremes_of(m);
+        extremes_of(m.clone());
     }
 }
 
@@ -366,7 +398,18 @@ fn extremes_of(m: Arc<NeuralModel>) {
     // Empty batches are fine.
     assert!(s.sample(&[]).unwrap().dirs.is_empty());
     assert!(s.pdf(&[]).unwrap().is_empty());
-    assert!(!s.is_invertible() && s.invert(&[Vec3::Y]).is_err());
+    // Models invert where flow_pdf gives z (the round trip is its own test).
+    assert_eq!(s.is_invertible(), m.has_inverse());
+    if m.has_inverse() {
+        assert!(s.is_invertible());
+        let back = s
+            .invert(&[Vec3::ZERO, Vec3::NAN, Vec3::Y, -Vec3::Y])
+            .unwrap();
+        assert_eq!(back[..2], [None, None]);
+        assert!(back[2].is_some() && back[3].is_some());
+    } else {
+        assert!(!s.is_invertible() && s.invert(&[Vec3::Y]).is_err());
+    }
 }
 
 #[test]
@@ -625,7 +668,7 @@ fn runtime_discovery_order_and_errors() {
 }
 
 #[test]
-fn a_wrong_golden_value_is_caught() {
+fn a_wrong_golden_value_is_caught_at_load() {
     let tmp = tempfile::tempdir().unwrap();
     let d = tmp.path().join("m");
     copy_fixture(&d);
@@ -635,11 +678,277 @@ fn a_wrong_golden_value_is_caught() {
     let x = v["golden"]["flow_pdf"]["log_pdf_uv"][2].as_f64().unwrap();
     v["golden"]["flow_pdf"]["log_pdf_uv"][2] = serde_json::json!(x + 1e-3);
     std::fs::write(&p, serde_json::to_string(&v).unwrap()).unwrap();
-    let m = NeuralModel::load(&d).unwrap();
-    let checks = m.check_golden().unwrap();
-    let bad: Vec<_> = checks.iter().filter(|c| !c.passes()).collect();
-    assert_eq!(bad.len(), 1, "{checks:?}");
+    // Loading checks the golden vectors: the model does not load.
+    let e = load_err(&d);
+    assert!(
+        e.contains("nenv.json")
+            && e.contains("golden flow_pdf.log_pdf_uv not reproduced by ONNX Runtime")
+            && e.contains("1 of"),
+        "{e}"
+    );
+    assert_eq!(e.lines().count(), 1, "{e}");
+    // Asked to load anyway, it says what failed.
+    let opts = LoadOptions {
+        require_golden: false,
+        ..Default::default()
+    };
+    let m = NeuralModel::load_with(&d, &opts).unwrap();
+    let bad: Vec<_> = m.golden().iter().filter(|c| !c.passes()).collect();
+    assert_eq!(bad.len(), 1, "{:?}", m.golden());
     assert_eq!(bad[0].output, "flow_pdf.log_pdf_uv");
     assert_eq!(bad[0].failures, 1);
     assert!((bad[0].max_abs_diff - 1e-3).abs() < 1e-5);
+}
+
+fn copy_model(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap().flatten() {
+        if e.path().is_file() {
+            std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
+        }
+    }
+}
+
+fn edit_manifest(dir: &Path, f: impl FnOnce(&mut serde_json::Value)) {
+    let p = dir.join("nenv.json");
+    let mut v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap();
+    f(&mut v);
+    std::fs::write(&p, serde_json::to_string(&v).unwrap()).unwrap();
+}
+
+#[test]
+fn a_golden_failure_on_a_shipped_model_is_caught_on_both_engines() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("m");
+    copy_model(&shipped_dirs()[0], &d);
+    edit_manifest(&d, |v| {
+        let x = v["golden"]["flow_sample"]["uv"][4][0].as_f64().unwrap();
+        v["golden"]["flow_sample"]["uv"][4][0] = serde_json::json!(x + 1e-3);
+    });
+    // Auto tries the native evaluator, then ONNX Runtime; both fail and the error says so.
+    let e = load_err(&d);
+    assert!(
+        e.contains("golden flow_sample.uv not reproduced by ONNX Runtime")
+            && e.contains("native engine")
+            && e.contains("the native evaluator"),
+        "{e}"
+    );
+    let e = load_on(&d, Engine::Native).unwrap_err().to_string();
+    assert!(
+        e.contains("golden flow_sample.uv not reproduced by the native evaluator"),
+        "{e}"
+    );
+}
+
+/// Points over the whole square: a stratified grid, the edges and corners, and knots.
+fn many_points() -> Vec<[f32; 2]> {
+    let mut p: Vec<[f32; 2]> = stratified(64).iter().map(|u| [u.x, u.y]).collect();
+    let one_m = 1.0 - f32::EPSILON / 2.0;
+    for a in [0.0, 1e-7, 0.5, one_m, 1.0] {
+        for b in [0.0, 1e-7, 0.25, one_m, 1.0] {
+            p.push([a, b]);
+        }
+    }
+    p
+}
+
+#[test]
+fn the_engines_agree_everywhere_not_only_at_the_golden_points() {
+    for d in shipped_dirs() {
+        let (o, n) = (
+            load_on(&d, Engine::Ort).unwrap(),
+            load_on(&d, Engine::Native).unwrap(),
+        );
+        let m = o.manifest();
+        // Each engine is within the manifest's tolerance of PyTorch at the golden points, so
+        // within twice that of the other there. Elsewhere a steep flow is ill-conditioned in
+        // float32 (what the golden slack measures): a few points may differ by more, but never
+        // by more than `worst` (1e-2 in log-density is 1% of the density; the sharpest shipped
+        // model, noon_grass_1k-fast, differs by at most 1.1e-3, at one point in about 10^4).
+        let mut over = 0usize;
+        let mut checked = 0usize;
+        let mut close = |what: &str, a: f32, b: f32, worst: f64| {
+            let t = m.tolerance(what);
+            let lim = 2.0 * (t.abs + t.rel * b.abs() as f64);
+            let diff = (a - b).abs() as f64;
+            assert!(
+                a.is_finite() && diff <= worst.max(lim),
+                "{}: {what} {a} vs {b}",
+                d.display()
+            );
+            checked += 1;
+            over += usize::from(diff > lim);
+        };
+        let x = many_points();
+        let (uo, lo) = o.flow_sample(&x).unwrap();
+        let (un, ln) = n.flow_sample(&x).unwrap();
+        for i in 0..x.len() {
+            close("uv", un[i][0], uo[i][0], 1e-5);
+            close("uv", un[i][1], uo[i][1], 1e-5);
+            close("log_pdf_uv", ln[i], lo[i], 1e-2);
+        }
+        let (po, pn) = (o.flow_pdf(&x).unwrap(), n.flow_pdf(&x).unwrap());
+        for i in 0..x.len() {
+            close("log_pdf_uv", pn[i], po[i], 1e-2);
+        }
+        let (ro, rn) = (o.radiance(&x).unwrap(), n.radiance(&x).unwrap());
+        for i in 0..x.len() {
+            for c in 0..3 {
+                close("rgb", rn[i][c], ro[i][c], 1e-3 * ro[i][c].abs() as f64);
+            }
+        }
+        assert!(
+            over * 1000 <= checked,
+            "{}: {over} of {checked} values differ by more than twice the tolerance",
+            d.display()
+        );
+        assert_eq!((o.nonfinite_outputs(), n.nonfinite_outputs()), (0, 0));
+    }
+}
+
+#[test]
+fn auto_picks_the_native_engine_where_it_runs_the_model() {
+    let tiny = &shipped_dirs()[0];
+    let m = NeuralModel::load(tiny).unwrap();
+    assert_eq!(m.engines(), [Some(Engine::Native); 3]);
+    assert_eq!(m.sessions_created(), 0, "ONNX Runtime is not used");
+    // The analytic fixture is no coupling flow: ONNX Runtime runs it, and asking for the native
+    // engine says why it cannot.
+    assert_eq!(fixture().engines(), [Some(Engine::Ort); 3]);
+    let e = load_on(&fixture_dir(), Engine::Native)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("flow_sample.onnx") && e.contains("native engine cannot run this model"),
+        "{e}"
+    );
+    assert_eq!("native".parse::<Engine>().unwrap(), Engine::Native);
+    assert!("gpu".parse::<Engine>().is_err());
+}
+
+#[test]
+fn native_weights_are_checked_against_the_manifest() {
+    fixture();
+    let tmp = tempfile::tempdir().unwrap();
+    let tiny = &shipped_dirs()[0];
+    // A manifest that describes another architecture than the weights: the native evaluator
+    // names the file and the tensor; Auto falls back to ONNX Runtime for the flow graphs.
+    let d = tmp.path().join("hidden");
+    copy_model(tiny, &d);
+    let hidden = {
+        let mut h = 0;
+        edit_manifest(&d, |v| {
+            h = v["flow"]["hidden"].as_u64().unwrap();
+            v["flow"]["hidden"] = serde_json::json!(h + 1);
+        });
+        h
+    };
+    let e = load_on(&d, Engine::Native).unwrap_err().to_string();
+    assert!(
+        e.contains("flow_sample.onnx")
+            && e.contains("initializer `flow.couplings.0.cond.")
+            && e.contains(&format!("has shape [{hidden}, {hidden}]")),
+        "{e}"
+    );
+    let m = NeuralModel::load(&d).unwrap();
+    assert_eq!(
+        m.engines(),
+        [Some(Engine::Ort), Some(Engine::Ort), Some(Engine::Native)]
+    );
+    // A truncated graph is an error on either engine, naming the file.
+    let d = tmp.path().join("cut");
+    copy_model(tiny, &d);
+    let p = d.join("flow_pdf.onnx");
+    let b = std::fs::read(&p).unwrap();
+    std::fs::write(&p, &b[..b.len() / 3]).unwrap();
+    let e = load_on(&d, Engine::Native).unwrap_err().to_string();
+    assert!(e.contains("flow_pdf.onnx"), "{e}");
+    let e = load_err(&d);
+    assert!(
+        e.contains("flow_pdf.onnx") && e.contains("native engine"),
+        "{e}"
+    );
+}
+
+#[test]
+fn invert_undoes_sample() {
+    for m in all_models().iter().filter(|m| m.has_inverse()) {
+        let s = NeuralSampler::new(m.clone());
+        let mut u = stratified(40);
+        u.extend([Vec2::new(0.5, 0.5), Vec2::new(1e-3, 0.999)]);
+        let out = s.sample(&u).unwrap();
+        let back = s.invert(&out.dirs).unwrap();
+        let again = s
+            .sample(&back.iter().map(|b| b.unwrap()).collect::<Vec<_>>())
+            .unwrap();
+        for i in 0..u.len() {
+            let z = back[i].unwrap();
+            // The same direction again (to float32 rounding through a steep flow)...
+            let gap = (out.dirs[i] - again.dirs[i]).length();
+            assert!(gap < 1e-4, "{}: u {} -> {z}: {gap}", name(m), u[i]);
+            // ... and, away from the poles and the seam, the same point.
+            let uv = uv_from_dir(out.dirs[i]);
+            if uv.y > 0.01 && uv.y < 0.99 {
+                assert!(
+                    (z - u[i]).abs().max_element() < 2e-4,
+                    "{}: {} vs {z}",
+                    name(m),
+                    u[i]
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn a_model_of_one_part_loads_and_refuses_the_other_clearly() {
+    let tmp = tempfile::tempdir().unwrap();
+    for (keep, gone) in [("flow", "radiance"), ("radiance", "flow")] {
+        let d = tmp.path().join(keep);
+        copy_model(&shipped_dirs()[0], &d);
+        edit_manifest(&d, |v| {
+            v["parts"] = serde_json::json!([keep]);
+            let g = v["golden"].as_object_mut().unwrap();
+            if gone == "radiance" {
+                g.remove("radiance");
+            } else {
+                g.remove("flow_sample");
+                g.remove("flow_pdf");
+            }
+        });
+        let files: &[&str] = if gone == "radiance" {
+            &["radiance.onnx"]
+        } else {
+            &["flow_sample.onnx", "flow_pdf.onnx"]
+        };
+        for f in files {
+            std::fs::remove_file(d.join(f)).unwrap();
+        }
+        for engine in [Engine::Ort, Engine::Native] {
+            let m = Arc::new(load_on(&d, engine).unwrap());
+            let uv = [[0.5f32, 0.5]];
+            let e = if gone == "radiance" {
+                assert!(m.flow_pdf(&uv).unwrap()[0].is_finite());
+                assert_eq!(m.engines()[2], None);
+                NeuralRadiance::new(m.clone())
+                    .eval(&[Vec3::Y])
+                    .unwrap_err()
+                    .to_string()
+            } else {
+                assert!(m.radiance(&uv).unwrap()[0][0].is_finite());
+                assert_eq!(m.engines()[..2], [None, None]);
+                NeuralSampler::new(m.clone())
+                    .sample(&[Vec2::splat(0.5)])
+                    .unwrap_err()
+                    .to_string()
+            };
+            assert!(
+                e.contains(&d.display().to_string())
+                    && e.contains(&format!("the model has no {gone}"))
+                    && e.contains(&format!("it holds only: {keep}")),
+                "{e}"
+            );
+        }
+    }
 }

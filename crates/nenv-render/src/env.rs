@@ -24,7 +24,7 @@ use glam::{Quat, Vec2, Vec3};
 use nenv_core::io::LoadOptions;
 use nenv_core::lookup::Filter;
 use nenv_core::method::RadianceOptions;
-use nenv_core::neural::NeuralModel;
+use nenv_core::neural::{Engine, LoadOptions as ModelOptions, NeuralModel};
 use nenv_core::{
     build_radiance, build_sampler_with, EnvMap, EnvRadiance, EnvSampler, Inputs, Loaded, NenvError,
     RadianceKind, SamplerKind, Samples,
@@ -39,6 +39,8 @@ use std::time::Instant;
 pub struct EnvSpec {
     pub map: Option<PathBuf>,
     pub model: Option<PathBuf>,
+    /// Which engine runs the neural model.
+    pub engine: Engine,
     pub sampler: SamplerKind,
     pub radiance: RadianceKind,
     pub constant: [f32; 3],
@@ -96,7 +98,7 @@ pub fn mean_luminance(map: &EnvMap) -> f64 {
 }
 
 /// The map `max(Y - c, 0)` in grey (the samplers weigh pixels by luminance), or `None` where it
-/// is zero everywhere.
+/// is zero everywhere (up to a relative `1e-5` of `c`).
 pub fn compensated_map(map: &EnvMap, c: f64) -> Option<EnvMap> {
     let mut any = false;
     let pixels: Vec<[f32; 3]> = map
@@ -104,8 +106,10 @@ pub fn compensated_map(map: &EnvMap, c: f64) -> Option<EnvMap> {
         .iter()
         .map(|&p| {
             let y = nenv_core::equirect::luminance(p) as f64;
-            let v = if y.is_finite() {
-                (y - c).max(0.0) as f32
+            // Differences within rounding of `c` count as zero, so that a uniform sky is seen as
+            // one (its mean, summed in f64, is not exactly its f32 pixel value).
+            let v = if y.is_finite() && y - c > 1e-5 * c {
+                (y - c) as f32
             } else {
                 0.0
             };
@@ -125,6 +129,7 @@ pub fn build_environment(spec: &EnvSpec) -> Result<Environment> {
     let inputs = SceneInputs {
         spec,
         map: OnceLock::new(),
+        map_warnings: OnceLock::new(),
         model: OnceLock::new(),
     };
     let options = RadianceOptions {
@@ -158,6 +163,9 @@ pub fn build_environment(spec: &EnvSpec) -> Result<Environment> {
             env.compensated = Some(sampler);
         }
     }
+    if let Some(w) = inputs.map_warnings.into_inner() {
+        env.warnings = w;
+    }
     Ok(env)
 }
 
@@ -166,6 +174,8 @@ pub fn build_environment(spec: &EnvSpec) -> Result<Environment> {
 struct SceneInputs<'a> {
     spec: &'a EnvSpec,
     map: OnceLock<Arc<EnvMap>>,
+    /// What loading the map warned about (layers, chroma channels), each naming the file.
+    map_warnings: OnceLock<Vec<String>>,
     model: OnceLock<Arc<NeuralModel>>,
 }
 
@@ -188,7 +198,15 @@ impl Inputs for SceneInputs<'_> {
             .map
             .as_ref()
             .ok_or_else(|| self.missing("map", method))?;
-        let map = Arc::new(nenv_core::io::load_map(path, &LoadOptions::default())?.map);
+        let loaded = nenv_core::io::load_map(path, &LoadOptions::default())?;
+        let warnings = loaded.warnings();
+        let _ = self.map_warnings.set(
+            warnings
+                .into_iter()
+                .map(|w| format!("{}: {w}", path.display()))
+                .collect(),
+        );
+        let map = Arc::new(loaded.map);
         Ok(self.map.get_or_init(|| map).clone())
     }
 
@@ -201,7 +219,11 @@ impl Inputs for SceneInputs<'_> {
             .model
             .as_ref()
             .ok_or_else(|| self.missing("model", method))?;
-        let model = Arc::new(NeuralModel::load(dir)?);
+        let opts = ModelOptions {
+            engine: self.spec.engine,
+            ..ModelOptions::default()
+        };
+        let model = Arc::new(NeuralModel::load_with(dir, &opts)?);
         Ok(self.model.get_or_init(|| model).clone())
     }
 }
@@ -271,6 +293,7 @@ pub struct Environment {
     sample_t: Counter,
     pdf_t: Counter,
     eval_t: Counter,
+    warnings: Vec<String>,
 }
 
 impl Environment {
@@ -287,7 +310,14 @@ impl Environment {
             sample_t: Counter::default(),
             pdf_t: Counter::default(),
             eval_t: Counter::default(),
+            warnings: Vec::new(),
         }
+    }
+
+    /// What building the environment warned about (the map's loader: several EXR layers,
+    /// luminance/chroma channels read as grey), each naming the file; the caller shows them.
+    pub fn warnings(&self) -> &[String] {
+        &self.warnings
     }
 
     /// Multiplies every radiance value by `scale`.
@@ -500,6 +530,7 @@ mod tests {
         let spec = EnvSpec {
             map: None,
             model: None,
+            engine: Engine::Auto,
             sampler: SamplerKind::Pc,
             radiance: RadianceKind::Constant,
             constant: [1.0; 3],
@@ -519,5 +550,49 @@ mod tests {
         };
         let e = build_environment(&spec).err().unwrap().to_string();
         assert!(e.contains("environment.model"), "{e}");
+    }
+
+    #[test]
+    fn the_map_loader_warnings_reach_the_caller() {
+        use exr::prelude::*;
+        let dir = std::env::temp_dir().join(format!("nenv-env-warn-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("two layers.exr");
+        let layer = |name: &str, v: f32| {
+            Layer::new(
+                (4, 2),
+                LayerAttributes::named(name),
+                Encoding::FAST_LOSSLESS,
+                SpecificChannels::rgb(move |_: exr::math::Vec2<usize>| (v, v, v)),
+            )
+        };
+        Image::from_layers(
+            ImageAttributes::with_size((4, 2)),
+            vec![layer("beauty", 1.5), layer("albedo", 0.25)],
+        )
+        .write()
+        .to_file(&path)
+        .unwrap();
+        let spec = EnvSpec {
+            map: Some(path.clone()),
+            model: None,
+            engine: Engine::Auto,
+            sampler: SamplerKind::Pc,
+            radiance: RadianceKind::Image,
+            constant: [1.0; 3],
+            scale: 1.0,
+            rotation_deg: 0.0,
+            filter: Filter::Bilinear,
+            scene_path: "s.toml".into(),
+            compensation: Compensation::Off,
+        };
+        let env = build_environment(&spec).unwrap();
+        let w = env.warnings();
+        std::fs::remove_dir_all(&dir).unwrap();
+        assert_eq!(w.len(), 1, "{w:?}");
+        assert!(
+            w[0].starts_with(&format!("{}: ", path.display())) && w[0].contains("2 layers"),
+            "{w:?}"
+        );
     }
 }

@@ -45,6 +45,8 @@ pub(crate) struct Graph {
     pool: Mutex<Vec<Session>>,
     created: AtomicUsize,
     split: bool,
+    /// Names of the graph's outputs.
+    outputs: Vec<String>,
 }
 
 fn ort_err(path: &Path, what: &str, e: impl std::fmt::Display) -> NenvError {
@@ -68,9 +70,12 @@ impl Graph {
             pool: Mutex::new(Vec::new()),
             created: AtomicUsize::new(0),
             split,
+            outputs: Vec::new(),
         };
         let s = g.new_session()?;
         g.check_interface(&s, iface)?;
+        let mut g = g;
+        g.outputs = s.outputs().iter().map(|o| o.name().to_string()).collect();
         g.pool.lock().unwrap_or_else(|p| p.into_inner()).push(s);
         Ok(g)
     }
@@ -251,6 +256,11 @@ fn add_provider(
 }
 
 impl Graph {
+    /// Whether the graph has an output of that name.
+    pub(crate) fn has_output(&self, name: &str) -> bool {
+        self.outputs.iter().any(|o| o == name)
+    }
+
     /// Sessions opened so far on this graph.
     pub(crate) fn sessions_created(&self) -> usize {
         self.created.load(Ordering::Relaxed)
