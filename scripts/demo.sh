@@ -23,12 +23,12 @@ $nenv info "$map"
 $nenv pdf "$map" --sampler pc --res 1024x512 --out out/noon_grass_pdf.exr --force
 $nenv pdf "$map" --sampler pc --res 1024x512 --out out/noon_grass_pdf.png --force
 $nenv pdf "$map" --sampler neural --model "$model" --res 1024x512 --out out/noon_grass_pdf_neural.png --force
-# pc and the neural model (its flow as the sampler, with the map's radiance, and flow + SIREN),
+# pc and the neural model (its flow as the sampler with the map's radiance, and flow + SIREN),
 # each at equal spp and at equal time (the time pc takes at 64 spp), against pc at 1024 spp
 # (nenv eval; its report and pictures are in out/eval).
 rm -rf out/eval
 # The models are found under assets/models by the map's SHA-256: the fast one and the tiny test one.
-$nenv eval "$map" --scene "$scene" --methods pc,neural,neural/neural --render-size "$size" \
+$nenv eval "$map" --scene "$scene" --methods pc,neural/image,neural --render-size "$size" \
   --spp 64 --reference-spp 1024 --out out/eval --cache out/cache --quiet
 read -r pc_spp neural_spp < <(.venv/bin/python - <<'PY'
 import json
@@ -38,13 +38,16 @@ rows = json.load(open("out/eval/report.json"))["rows"]
 def row(method):
     # Model rows are named "METHOD [MODEL]": the fast model's.
     return next(r for r in rows if r["method"] in (method, f"{method} [noon_grass_1k-fast]"))
-print("method          spp at equal time   relMSE at equal time   relMSE at 64 spp   (against pc at 1024 spp)",
+print("method            spp at equal time   relMSE at equal time   relMSE at 64 spp   bias measure at 64 spp",
       file=sys.stderr)
-for m, label in (("pc", "pc"), ("neural", "neural/image"), ("neural/neural", "neural/neural")):
+for m, label in (("pc", "pc"), ("neural/image", "neural/image"), ("neural", "neural (+SIREN)")):
     r = row(m)
-    print(f"{label:15} {r['render_spp_equal_time']:>17}   {r['render_relmse_equal_time']:>20.5f}   "
-          f"{r['render_relmse_equal_spp']:>16.5f}", file=sys.stderr)
-print(row("pc")["render_spp_equal_time"], row("neural/neural")["render_spp_equal_time"])
+    print(f"{label:17} {r['render_spp_equal_time']:>17}   {r['render_relmse_equal_time']:>20.5f}   "
+          f"{r['render_relmse_equal_spp']:>16.5f}   {r['render_bias_equal_spp']:>22.5f}", file=sys.stderr)
+print("(relMSE against pc at 1024 spp; the bias measure is the relMSE of 8x8-pixel block means, where\n"
+      " noise averages out and a smooth systematic error stays: see the README's Evaluation section)",
+      file=sys.stderr)
+print(row("pc")["render_spp_equal_time"], row("neural")["render_spp_equal_time"])
 PY
 )
 # The two equal-time renders side by side: pc (left), neural sampler and radiance (right).
