@@ -38,9 +38,9 @@ pub struct Geometry {
 }
 
 /// Up to this many triangles the BVH is built with `obvhs`'s most thorough preset (spatial
-/// pre-splits, full reinsertion): 0.15 s for the 23k triangles of the parity Spot, and 5-10%
-/// faster traversal than the medium preset (`examples/bvh_timing.rs`). Larger scenes use the
-/// medium preset, which builds about 3x faster.
+/// pre-splits, full reinsertion), which traverses faster than the medium preset but builds
+/// slower; larger scenes use the medium preset. `examples/bvh_timing.rs` measures both on any
+/// mesh.
 pub const VERY_SLOW_BUILD_MAX_TRIS: usize = 200_000;
 
 impl Geometry {
