@@ -16,6 +16,8 @@ fn size(path: &Path) -> String {
 fn compact(v: &Value) -> String {
     match v {
         Value::Null => "-".into(),
+        // Long arrays (the stored bright texels: indices and colours) as their length.
+        Value::Array(a) if a.len() > 8 => format!("[{} values]", a.len()),
         Value::Object(o) => o
             .iter()
             .map(|(k, v)| format!("{k}={}", compact(v)))
