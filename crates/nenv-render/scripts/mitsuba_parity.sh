@@ -44,7 +44,7 @@ for r in $(seq "$rounds"); do
   HOME="$PEER_HOME" "$venv/bin/python" "$here/mitsuba_render.py" "$peer" "$map" "$work/spot_on_floor.obj" \
     "$spp" "$work/mitsuba.exr" | tail -n 1 > "$work/mitsuba.$r.json"
   /usr/bin/time -f '%U %S' -o "$work/nenv.$r.cpu" target/release/nenv render "$work/spot_on_floor.toml" \
-    --threads 2 --spp "$spp" -q -o "$work/nenv" "$@" > "$work/nenv.$r.txt"
+    --threads 2 --spp "$spp" -q --force -o "$work/nenv" "$@" > "$work/nenv.$r.txt"
   echo "round $r: mitsuba $(cat "$work/mitsuba.$r.json"); nenv $(grep -o 'render [0-9.]* s wall' "$work/nenv.$r.txt") cpu $(cat "$work/nenv.$r.cpu")" >&2
 done
 "$venv/bin/python" "$peer/compare.py" "$work/nenv.exr" "$work/mitsuba.exr" > "$work/compare.json"
