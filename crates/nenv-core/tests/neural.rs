@@ -61,23 +61,22 @@ fn shipped_dirs() -> Vec<PathBuf> {
 }
 
 /// Every model the tests know, on the engines it runs on: the fixture (ONNX Runtime), each
-/// shipped model on the native evaluator, and on ONNX Runtime the tiny model and the first
-/// `fast` one. (ONNX Runtime is about 10x slower on these flows: the contract on every model
-/// through it would cost minutes; `the_engines_agree_everywhere_not_only_at_the_golden_points`
-/// compares the two engines on every shipped model.)
+/// shipped model on the native evaluator, and the tiny model on ONNX Runtime too. (ONNX Runtime
+/// is 2-6x slower on the `fast` flows: the contract through it on every model would cost
+/// minutes; `the_engines_agree_everywhere_not_only_at_the_golden_points` compares the two
+/// engines on every shipped model, and `golden_vectors_reproduce_on_onnx_runtime` checks the
+/// golden vectors through it.)
 fn all_models() -> &'static [Arc<NeuralModel>] {
     static ALL: OnceLock<Vec<Arc<NeuralModel>>> = OnceLock::new();
     ALL.get_or_init(|| {
         let mut v = vec![fixture()];
-        let mut fast_on_ort = false;
         for d in shipped_dirs() {
             let fast = d.to_string_lossy().ends_with("-fast");
-            let engines: &[Engine] = if fast && fast_on_ort {
+            let engines: &[Engine] = if fast {
                 &[Engine::Native]
             } else {
                 &[Engine::Ort, Engine::Native]
             };
-            fast_on_ort |= fast;
             for &e in engines {
                 let m = load_on(&d, e).unwrap_or_else(|err| panic!("{e}: {err}"));
                 assert_eq!(m.engines(), [Some(e); 3], "{}", d.display());
@@ -107,6 +106,16 @@ fn analytic_pdf_uv(m: &NeuralModel, u: f64, v: f64) -> f64 {
 
 fn close(a: f32, b: f32, rel: f32) -> bool {
     (a - b).abs() <= rel * b.abs().max(1.0)
+}
+
+#[test]
+fn golden_vectors_reproduce_on_onnx_runtime() {
+    for d in shipped_dirs() {
+        let m = load_on(&d, Engine::Ort).unwrap();
+        for c in m.check_golden().unwrap() {
+            assert!(c.values > 0 && c.passes(), "{}: {c:?}", d.display());
+        }
+    }
 }
 
 #[test]
@@ -283,7 +292,12 @@ fn pdf_integrates_to_one_over_the_sphere() {
     let f = NeuralSampler::new(fixture());
     let total = stats::integrate_pdf_over_sphere(&f, 64, 32, 4).unwrap();
     assert!((total - 1.0).abs() <= 1e-4, "fixture: integral {total}");
-    for m in all_models() {
+    // A second rule (cells square in angle, refined where they disagree) on the tiny model;
+    // every model's integral is also held to 1e-3 by the contract check's refined grid rule.
+    for m in all_models()
+        .iter()
+        .filter(|m| !m.dir().to_string_lossy().ends_with("-fast"))
+    {
         let s = NeuralSampler::new(m.clone());
         let total = adaptive_integral(&s, 3e-3, 6);
         assert!((total - 1.0).abs() <= 1e-3, "{}: integral {total}", name(m));
