@@ -209,16 +209,7 @@ pub fn page(report: &Report, plots: &[(String, Vec<u8>)], command: &str) -> Stri
     for (map, text) in sections {
         s.push_str(&markdown(&text));
         if let Some(map) = map {
-            let stem: String = map
-                .chars()
-                .map(|c| {
-                    if c.is_ascii_alphanumeric() || c == '_' || c == '-' {
-                        c
-                    } else {
-                        '_'
-                    }
-                })
-                .collect();
+            let stem = crate::plot::file_stem(&map);
             let mine: Vec<&(String, Vec<u8>)> = plots
                 .iter()
                 .filter(|(n, _)| n.starts_with(&format!("{stem}_")))

@@ -232,16 +232,7 @@ pub fn plots(report: &Report) -> Result<Vec<(String, Vec<u8>)>> {
             .iter()
             .filter(|r| r.map == map && r.error.is_none())
             .collect();
-        let stem: String = map
-            .chars()
-            .map(|c| {
-                if c.is_ascii_alphanumeric() || c == '_' || c == '-' {
-                    c
-                } else {
-                    '_'
-                }
-            })
-            .collect();
+        let stem = file_stem(&map);
         for axes in &AXES {
             if let Some(png) = plot_one(&map, &rows, axes, scene)? {
                 out.push((format!("{stem}_{}.png", axes.file), png));
@@ -249,6 +240,20 @@ pub fn plots(report: &Report) -> Result<Vec<(String, Vec<u8>)>> {
         }
     }
     Ok(out)
+}
+
+/// The prefix of a map's plot files: its name with every character other than ASCII letters,
+/// digits, `_` and `-` replaced by `_` (the page finds a map's plots by it).
+pub fn file_stem(map: &str) -> String {
+    map.chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '_' || c == '-' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect()
 }
 
 #[cfg(test)]
