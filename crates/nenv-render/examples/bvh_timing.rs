@@ -1,11 +1,12 @@
 //! Times the BVH on the rays of a path tracer: camera rays, diffuse bounce rays (closest hit) and
-//! shadow rays (any hit), for several `obvhs` build settings, interleaved, best of each.
+//! shadow rays (any hit), for several `obvhs` build settings and both node tests (`obvhs`'s SSE
+//! test and our AVX2 one, where the CPU has it), interleaved, best of each.
 //!
 //! `cargo run --release -p nenv-render --example bvh_timing -- MESH.obj [REPEATS]`
 //! (the mesh stands on a 40 x 40 floor, seen as in the Mitsuba parity scene).
 
 use glam::{Vec2, Vec3};
-use nenv_render::accel::{offset_origin, Geometry};
+use nenv_render::accel::{offset_origin, Geometry, Traversal};
 use nenv_render::material::{cosine_hemisphere, Frame};
 use nenv_render::{Camera, Material, TriMesh};
 use obvhs::BvhBuildParams;
@@ -86,24 +87,32 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             (t.elapsed().as_secs_f64(), g)
         })
         .collect();
-    let mut best = vec![[f64::INFINITY; 3]; variants.len()];
-    let mut checks = vec![0usize; variants.len()];
+    let traversals: Vec<Traversal> = [Traversal::Baseline, Traversal::Avx2]
+        .into_iter()
+        .filter(|t| t.or_baseline() == *t)
+        .collect();
+    let rows: Vec<(usize, Traversal)> = (0..variants.len())
+        .flat_map(|k| traversals.iter().map(move |&t| (k, t)))
+        .collect();
+    let mut best = vec![[f64::INFINITY; 3]; rows.len()];
+    let mut checks = vec![0usize; rows.len()];
     for _ in 0..repeats {
-        for (k, (_, g)) in geos.iter().enumerate() {
+        for (r, &(k, tr)) in rows.iter().enumerate() {
+            let g = &geos[k].1;
             let mut hits = 0;
             for (i, rays) in [&camera, &bounce].into_iter().enumerate() {
                 let t = thread_cpu_s();
                 for &(o, d) in rays.iter() {
-                    hits += g.intersect(o, d, f32::INFINITY).is_some() as usize;
+                    hits += g.intersect_using(tr, o, d, f32::INFINITY).is_some() as usize;
                 }
-                best[k][i] = best[k][i].min(thread_cpu_s() - t);
+                best[r][i] = best[r][i].min(thread_cpu_s() - t);
             }
             let t = thread_cpu_s();
             for &(o, d) in shadow.iter() {
-                hits += g.occluded(o, d, f32::INFINITY) as usize;
+                hits += g.occluded_using(tr, o, d, f32::INFINITY) as usize;
             }
-            best[k][2] = best[k][2].min(thread_cpu_s() - t);
-            checks[k] = hits;
+            best[r][2] = best[r][2].min(thread_cpu_s() - t);
+            checks[r] = hits;
         }
     }
     println!(
@@ -112,16 +121,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         bounce.len(),
         shadow.len()
     );
-    println!("| build | build s | camera | bounce | shadow | hits |");
-    println!("|---|---:|---:|---:|---:|---:|");
-    for (k, (name, _)) in variants.iter().enumerate() {
+    println!("| build | node test | build s | camera | bounce | shadow | hits |");
+    println!("|---|---|---:|---:|---:|---:|---:|");
+    for (r, &(k, tr)) in rows.iter().enumerate() {
         let n = [camera.len(), bounce.len(), shadow.len()];
-        let r: Vec<String> = (0..3)
-            .map(|i| format!("{:.2}", n[i] as f64 / best[k][i] * 1e-6))
+        let m: Vec<String> = (0..3)
+            .map(|i| format!("{:.2}", n[i] as f64 / best[r][i] * 1e-6))
             .collect();
         println!(
-            "| {name} | {:.3} | {} | {} | {} | {} |",
-            geos[k].0, r[0], r[1], r[2], checks[k]
+            "| {} | {tr:?} | {:.3} | {} | {} | {} | {} |",
+            variants[k].0, geos[k].0, m[0], m[1], m[2], checks[r]
         );
     }
     Ok(())

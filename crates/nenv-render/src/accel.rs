@@ -3,10 +3,11 @@
 
 use crate::material::Material;
 use crate::mesh::TriMesh;
-use glam::{Vec2, Vec3, Vec3A};
+use glam::{UVec2, Vec2, Vec3, Vec3A};
 use obvhs::cwbvh::builder::build_cwbvh_from_tris;
+use obvhs::cwbvh::node::CwBvhNode;
 use obvhs::cwbvh::CwBvh;
-use obvhs::ray::{Ray, RayHit};
+use obvhs::ray::Ray;
 use obvhs::rt_triangle::RtTriangle;
 use obvhs::triangle::Triangle;
 use obvhs::BvhBuildParams;
@@ -131,13 +132,73 @@ impl Geometry {
 
     /// The closest surface along `origin + t dir`, `t in (0, tmax)`; `dir` need not be unit.
     pub fn intersect(&self, origin: Vec3, dir: Vec3, tmax: f32) -> Option<Hit> {
+        self.intersect_using(Traversal::detect(), origin, dir, tmax)
+    }
+
+    /// [`Geometry::intersect`] with the given node test (the same hits, bit for bit; a
+    /// `traversal` this CPU lacks runs as [`Traversal::Baseline`]).
+    pub fn intersect_using(
+        &self,
+        traversal: Traversal,
+        origin: Vec3,
+        dir: Vec3,
+        tmax: f32,
+    ) -> Option<Hit> {
+        match traversal.or_baseline() {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `or_baseline` keeps `Avx2` only where the CPU has it.
+            Traversal::Avx2 => unsafe { self.intersect_avx2(origin, dir, tmax) },
+            // SAFETY: the baseline node test needs nothing beyond the target's own features.
+            _ => unsafe { self.intersect_with::<false>(origin, dir, tmax) },
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
+    fn intersect_avx2(&self, origin: Vec3, dir: Vec3, tmax: f32) -> Option<Hit> {
+        // SAFETY: compiled with AVX2.
+        unsafe { self.intersect_with::<true>(origin, dir, tmax) }
+    }
+
+    /// [`Geometry::intersect`], inlined into the caller, with the 8-wide AVX2 node test if
+    /// `WIDE`.
+    ///
+    /// # Safety
+    /// With `WIDE`, the CPU must have AVX2 (call it from a function compiled with AVX2, so that
+    /// the node test is inlined with it).
+    #[inline(always)]
+    pub(crate) unsafe fn intersect_with<const WIDE: bool>(
+        &self,
+        origin: Vec3,
+        dir: Vec3,
+        tmax: f32,
+    ) -> Option<Hit> {
         let bvh = self.bvh.as_ref()?;
         let ray = make_ray(origin, dir, tmax);
-        let mut hit = RayHit::none();
-        if !bvh.ray_traverse(ray, &mut hit, |r, id| self.tris[id].intersect(r)) {
+        let mut t_ray = ray;
+        let mut prim = u32::MAX;
+        let mut state = bvh.new_traversal(ray.direction);
+        let mut node;
+        obvhs::traverse!(
+            bvh,
+            node,
+            state,
+            // SAFETY: the caller's contract.
+            unsafe { node_hits::<WIDE>(node, &t_ray, state.oct_inv4) },
+            {
+                let id = state.primitive_id;
+                let t = self.tris[id as usize].intersect(&t_ray);
+                if t < t_ray.tmax {
+                    prim = id;
+                    t_ray.tmax = t;
+                }
+            }
+        );
+        if prim == u32::MAX {
             return None;
         }
-        let id = hit.primitive_id as usize;
+        let t = t_ray.tmax;
+        let id = prim as usize;
         let tri = &self.tris[id];
         // RtTriangle divides by the edge cross product (Triangle::compute_barycentric in obvhs 0.4
         // divides by the unit normal, which scales the weights by twice the area).
@@ -154,9 +215,9 @@ impl Geometry {
         if ns == Vec3::ZERO || !ns.is_finite() {
             ns = ng;
         }
-        let p = Vec3A::from(origin) + Vec3A::from(dir) * hit.t;
+        let p = Vec3A::from(origin) + Vec3A::from(dir) * t;
         Some(Hit {
-            t: hit.t,
+            t,
             position: p.into(),
             geo_normal: ng,
             shading_normal: ns,
@@ -166,23 +227,196 @@ impl Geometry {
 
     /// Whether anything blocks `origin + t dir` for `t in (0, tmax)`.
     pub fn occluded(&self, origin: Vec3, dir: Vec3, tmax: f32) -> bool {
-        match &self.bvh {
-            None => false,
-            Some(bvh) => {
-                let ray = make_ray(origin, dir, tmax);
-                !bvh.ray_traverse_miss(ray, |r, id| self.tris[id].intersect(r))
-            }
+        self.occluded_using(Traversal::detect(), origin, dir, tmax)
+    }
+
+    /// [`Geometry::occluded`] with the given node test (see [`Geometry::intersect_using`]).
+    pub fn occluded_using(&self, traversal: Traversal, origin: Vec3, dir: Vec3, tmax: f32) -> bool {
+        match traversal.or_baseline() {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `or_baseline` keeps `Avx2` only where the CPU has it.
+            Traversal::Avx2 => unsafe { self.occluded_avx2(origin, dir, tmax) },
+            // SAFETY: the baseline node test needs nothing beyond the target's own features.
+            _ => unsafe { self.occluded_with::<false>(origin, dir, tmax) },
         }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
+    fn occluded_avx2(&self, origin: Vec3, dir: Vec3, tmax: f32) -> bool {
+        // SAFETY: compiled with AVX2.
+        unsafe { self.occluded_with::<true>(origin, dir, tmax) }
+    }
+
+    /// [`Geometry::occluded`], inlined into the caller; it stops at the first blocker found.
+    ///
+    /// # Safety
+    /// As [`Geometry::intersect_with`].
+    #[inline(always)]
+    pub(crate) unsafe fn occluded_with<const WIDE: bool>(
+        &self,
+        origin: Vec3,
+        dir: Vec3,
+        tmax: f32,
+    ) -> bool {
+        let Some(bvh) = &self.bvh else {
+            return false;
+        };
+        let ray = make_ray(origin, dir, tmax);
+        let mut state = bvh.new_traversal(ray.direction);
+        let mut node;
+        let mut blocked = false;
+        'search: {
+            obvhs::traverse!(
+                bvh,
+                node,
+                state,
+                // SAFETY: the caller's contract.
+                unsafe { node_hits::<WIDE>(node, &ray, state.oct_inv4) },
+                {
+                    if self.tris[state.primitive_id as usize].intersect(&ray) < ray.tmax {
+                        blocked = true;
+                        break 'search;
+                    }
+                }
+            );
+        }
+        blocked
+    }
+}
+
+/// The node test a traversal runs with. Both give the same hits, bit for bit (the AVX2 test does
+/// the same f32 operations in the same order, eight children at once, where `obvhs`'s SSE test
+/// converts the quantized child planes one by one, four children at a time).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Traversal {
+    /// `obvhs`'s own node test, for the target's baseline features (SSE2 on x86-64).
+    Baseline,
+    /// Eight children at once with AVX2, chosen at run time where the CPU has AVX2 and FMA.
+    Avx2,
+}
+
+impl Traversal {
+    /// The fastest node test this CPU runs.
+    #[inline]
+    pub fn detect() -> Traversal {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma")
+            && std::arch::is_x86_feature_detected!("bmi1")
+            && std::arch::is_x86_feature_detected!("bmi2")
+            && std::arch::is_x86_feature_detected!("lzcnt")
+            && std::arch::is_x86_feature_detected!("popcnt")
+        {
+            return Traversal::Avx2;
+        }
+        Traversal::Baseline
+    }
+
+    /// `self` if this CPU runs it, else [`Traversal::Baseline`].
+    #[inline]
+    pub fn or_baseline(self) -> Traversal {
+        if self == Traversal::Avx2 && Traversal::detect() == Traversal::Avx2 {
+            Traversal::Avx2
+        } else {
+            Traversal::Baseline
+        }
+    }
+}
+
+/// Where `obvhs`'s node test starts a child box at the earliest (its `EPSILON`).
+const BOX_TMIN: f32 = 1e-4;
+
+/// The child hit mask of `node` for `ray`, in `obvhs`'s format (`CwBvhNode::intersect_ray`).
+///
+/// # Safety
+/// With `WIDE`, the CPU must have AVX2.
+#[inline(always)]
+unsafe fn node_hits<const WIDE: bool>(node: &CwBvhNode, ray: &Ray, oct_inv4: u32) -> u32 {
+    #[cfg(target_arch = "x86_64")]
+    if WIDE {
+        // SAFETY: the caller's contract.
+        return unsafe { node_hits_avx2(node, ray, oct_inv4) };
+    }
+    node.intersect_ray(ray, oct_inv4)
+}
+
+/// `obvhs`'s slab test of the eight quantized child boxes, eight lanes at once: the same f32
+/// operations in the same order (a multiply, then an add: no fused multiply-add), so the same
+/// mask; the near and far planes are picked by address (no branch), and the child bits are
+/// shifted and gathered in vector lanes.
+///
+/// Compiled with AVX2 (its closures too), it inlines into the AVX2 callers.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
+#[inline]
+fn node_hits_avx2(node: &CwBvhNode, ray: &Ray, oct_inv4: u32) -> u32 {
+    use std::arch::x86_64::*;
+    use std::mem::offset_of;
+    let scale = node.compute_extent() * ray.inv_direction;
+    let shift = (Vec3A::from(node.p) - ray.origin) * ray.inv_direction;
+    let d = ray.direction;
+    // Byte offsets of an axis's near and far planes: min then max for a positive direction.
+    let planes_at = |min: usize, neg: bool| (min + 8 * neg as usize, min + 8 - 8 * neg as usize);
+    let (nx, fx) = planes_at(offset_of!(CwBvhNode, child_min_x), d.x < 0.0);
+    let (ny, fy) = planes_at(offset_of!(CwBvhNode, child_min_y), d.y < 0.0);
+    let (nz, fz) = planes_at(offset_of!(CwBvhNode, child_min_z), d.z < 0.0);
+    let base = node as *const CwBvhNode as *const u8;
+    let (child_bits8, bit_index8) = node.get_child_and_index_bits(oct_inv4);
+    // SAFETY: every load reads the 8 bytes of one of the node's `[u8; 8]` plane arrays.
+    unsafe {
+        let planes = |at: usize| {
+            _mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(_mm_loadl_epi64(
+                base.add(at) as *const __m128i
+            )))
+        };
+        let t = |at: usize, s: __m256, o: __m256| _mm256_add_ps(_mm256_mul_ps(planes(at), s), o);
+        let (sx, ox) = (_mm256_set1_ps(scale.x), _mm256_set1_ps(shift.x));
+        let (sy, oy) = (_mm256_set1_ps(scale.y), _mm256_set1_ps(shift.y));
+        let (sz, oz) = (_mm256_set1_ps(scale.z), _mm256_set1_ps(shift.z));
+        let tmin = _mm256_max_ps(t(nx, sx, ox), _mm256_max_ps(t(ny, sy, oy), t(nz, sz, oz)));
+        let tmax = _mm256_min_ps(t(fx, sx, ox), _mm256_min_ps(t(fy, sy, oy), t(fz, sz, oz)));
+        let tmin = _mm256_max_ps(tmin, _mm256_set1_ps(BOX_TMIN));
+        let tmax = _mm256_min_ps(tmax, _mm256_set1_ps(ray.tmax));
+        let hit = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_LE_OQ>(tmin, tmax));
+        // Lane c: child c's bits shifted to their place, kept where the child's box is hit.
+        let bytes = |x: u64| _mm256_cvtepu8_epi32(_mm_cvtsi64_si128(x as i64));
+        let lanes = _mm256_and_si256(
+            _mm256_sllv_epi32(bytes(child_bits8), bytes(bit_index8)),
+            hit,
+        );
+        let x = _mm_or_si128(
+            _mm256_castsi256_si128(lanes),
+            _mm256_extracti128_si256::<1>(lanes),
+        );
+        let x = _mm_or_si128(x, _mm_shuffle_epi32::<0b01_00_11_10>(x));
+        let x = _mm_or_si128(x, _mm_shuffle_epi32::<0b10_11_00_01>(x));
+        _mm_cvtsi128_si32(x) as u32
     }
 }
 
 /// An obvhs ray. Negative zeros in the direction are made positive: the wide BVH's traversal
 /// takes the octant from the sign bits and the slab test from `1 / d`, and the two disagree for
 /// `-0.0` (such rays would miss everything).
-#[inline]
+/// Built here rather than by `Ray::new` (the same fields, `obvhs::ray::safe_inverse` of the
+/// direction) so that it inlines into the traversal.
+#[inline(always)]
 fn make_ray(origin: Vec3, dir: Vec3, tmax: f32) -> Ray {
-    let d = dir + Vec3::ZERO;
-    Ray::new(origin.into(), d.into(), 0.0, tmax)
+    let d = Vec3A::from(dir + Vec3::ZERO);
+    let inv = |x: f32| {
+        if x.abs() <= f32::EPSILON {
+            x.signum() / f32::EPSILON
+        } else {
+            1.0 / x
+        }
+    };
+    Ray {
+        origin: origin.into(),
+        direction: d,
+        inv_direction: Vec3A::new(inv(d.x), inv(d.y), inv(d.z)),
+        tmin: 0.0,
+        tmax,
+    }
 }
 
 /// Origin for a ray leaving `p` on the side of `n`: offset enough to clear the surface it starts
@@ -273,6 +507,66 @@ mod tests {
             err_s = err_s.max(1.0 - hs.shading_normal.dot(hs.position.normalize()));
         }
         assert!(err_s < 0.25 * err_f, "{err_s} vs {err_f}");
+    }
+
+    /// The AVX2 node test finds the same hits as `obvhs`'s, bit for bit, for rays from outside,
+    /// from inside and from surface points (where this CPU has AVX2; elsewhere both run the
+    /// baseline and the test checks the dispatch).
+    #[test]
+    fn node_tests_agree_bit_for_bit() {
+        use rand::{Rng, SeedableRng};
+        let m = Material::Diffuse { albedo: Vec3::ONE };
+        let mut floor = TriMesh::quad([40.0, 40.0], m);
+        floor.transform(&glam::Mat4::from_translation(Vec3::new(0.0, -1.0, 0.0)));
+        let g = Geometry::new(&[sphere(Vec3::ZERO, 1.0, 4, m), floor]);
+        let mut rng = rand_pcg::Pcg32::seed_from_u64(5);
+        let dir = |rng: &mut rand_pcg::Pcg32| {
+            let z: f32 = 2.0 * rng.random::<f32>() - 1.0;
+            let phi = std::f32::consts::TAU * rng.random::<f32>();
+            let r = (1.0 - z * z).max(0.0).sqrt();
+            Vec3::new(r * phi.cos(), r * phi.sin(), z)
+        };
+        let (mut hits, mut blocked) = (0, 0);
+        for k in 0..20_000 {
+            let o = match k % 3 {
+                0 => Vec3::new(0.0, 0.5, 6.0) + 0.5 * dir(&mut rng),
+                1 => 0.5 * dir(&mut rng),
+                _ => Vec3::new(
+                    8.0 * rng.random::<f32>() - 4.0,
+                    -1.0 + 1e-3,
+                    8.0 * rng.random::<f32>() - 4.0,
+                ),
+            };
+            let mut d = dir(&mut rng);
+            if k % 7 == 0 {
+                d.x = 0.0; // axis-parallel planes: 1 / d is clamped
+            }
+            let tmax = if k % 5 == 0 { 2.0 } else { f32::INFINITY };
+            let a = g.intersect_using(Traversal::Baseline, o, d, tmax);
+            let b = g.intersect_using(Traversal::Avx2, o, d, tmax);
+            match (a, b) {
+                (None, None) => {}
+                (Some(a), Some(b)) => {
+                    hits += 1;
+                    assert_eq!(a.t.to_bits(), b.t.to_bits(), "ray {k}");
+                    assert_eq!(a.position, b.position, "ray {k}");
+                    assert_eq!(a.shading_normal, b.shading_normal, "ray {k}");
+                    assert_eq!(a.material, b.material, "ray {k}");
+                }
+                _ => panic!("ray {k}: {a:?} vs {b:?}"),
+            }
+            let oa = g.occluded_using(Traversal::Baseline, o, d, tmax);
+            assert_eq!(oa, g.occluded_using(Traversal::Avx2, o, d, tmax), "ray {k}");
+            assert_eq!(oa, a.is_some(), "ray {k}");
+            blocked += oa as usize;
+        }
+        assert!(hits > 5_000 && hits < 19_000, "{hits}");
+        assert_eq!(blocked, hits);
+        assert_eq!(
+            Traversal::Avx2.or_baseline(),
+            Traversal::detect(),
+            "Avx2 runs where the CPU has it"
+        );
     }
 
     #[test]

@@ -56,11 +56,13 @@ impl Camera {
         self.height
     }
 
+    #[inline]
     pub fn origin(&self) -> Vec3 {
         self.origin
     }
 
     /// The unit direction of the primary ray through film point `(x, y)` (pixels, y down).
+    #[inline]
     pub fn direction(&self, x: f32, y: f32) -> Vec3 {
         let sx = 2.0 * x / self.width as f32 - 1.0;
         let sy = 1.0 - 2.0 * y / self.height as f32;

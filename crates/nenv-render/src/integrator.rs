@@ -23,7 +23,7 @@
 //! Every path has its own random stream, derived from `(seed, pixel, sample)`, and each tile sums
 //! its samples in a fixed order: the image does not depend on the number of threads.
 
-use crate::accel::{offset_origin, Hit};
+use crate::accel::{offset_origin, Hit, Traversal};
 use crate::env::{EnvScratch, EnvStats, LightSampling};
 use crate::film::Image;
 use crate::material::Frame;
@@ -305,8 +305,32 @@ fn add(sum: &mut [Vec3], pixel: u32, v: Vec3, counts: &mut TileCounts) {
     }
 }
 
-/// Advances the wave in `ws.paths` bounce by bounce until all have ended.
+/// Advances the wave in `ws.paths` bounce by bounce until all have ended: compiled twice, for the
+/// target's baseline and with AVX2 (chosen at run time, see [`Traversal`]), so that the BVH
+/// traversal inlined into it runs the 8-wide node test. Both give the same image, bit for bit.
 fn trace_wave(scene: &Scene, ws: &mut Workspace) -> Result<()> {
+    match Traversal::detect() {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `detect` says the CPU has AVX2.
+        Traversal::Avx2 => unsafe { trace_wave_avx2(scene, ws) },
+        // SAFETY: the baseline traversal needs nothing beyond the target's own features.
+        _ => unsafe { trace_wave_with::<false>(scene, ws) },
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
+fn trace_wave_avx2(scene: &Scene, ws: &mut Workspace) -> Result<()> {
+    // SAFETY: compiled with AVX2.
+    unsafe { trace_wave_with::<true>(scene, ws) }
+}
+
+/// [`trace_wave`] with the AVX2 traversal if `WIDE`.
+///
+/// # Safety
+/// With `WIDE`, the CPU must have AVX2 (the caller is compiled with it).
+#[inline(always)]
+unsafe fn trace_wave_with<const WIDE: bool>(scene: &Scene, ws: &mut Workspace) -> Result<()> {
     let s = &scene.settings;
     let env = &scene.environment;
     let geo = &scene.geometry;
@@ -326,7 +350,8 @@ fn trace_wave(scene: &Scene, ws: &mut Workspace) -> Result<()> {
         let process_hits = bounce < s.max_depth;
         ws.counts.rays += ws.paths.len() as u64;
         for (i, p) in ws.paths.iter().enumerate() {
-            match geo.intersect(p.origin, p.dir, f32::INFINITY) {
+            // SAFETY: this function's contract.
+            match unsafe { geo.intersect_with::<WIDE>(p.origin, p.dir, f32::INFINITY) } {
                 None => ws.escaped.push(i as u32),
                 Some(hit) if process_hits => {
                     let wo_world = -p.dir;
@@ -393,7 +418,8 @@ fn trace_wave(scene: &Scene, ws: &mut Workspace) -> Result<()> {
                 }
                 let origin = offset_origin(h.hit.position, h.hit.geo_normal);
                 ws.counts.rays += 1;
-                if geo.occluded(origin, d, f32::INFINITY) {
+                // SAFETY: this function's contract.
+                if unsafe { geo.occluded_with::<WIDE>(origin, d, f32::INFINITY) } {
                     continue;
                 }
                 let w = if s.strategy == Strategy::Mis {

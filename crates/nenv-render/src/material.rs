@@ -32,6 +32,7 @@ pub struct BsdfSample {
 
 impl Material {
     /// `(f * cos(theta_i), pdf)` for outgoing `wo` and incident `wi`, both local, unit, `wo.z > 0`.
+    #[inline]
     pub fn eval(&self, wo: Vec3, wi: Vec3) -> (Vec3, f32) {
         if wo.z <= 0.0 || wi.z <= 0.0 {
             return (Vec3::ZERO, 0.0);
@@ -57,6 +58,7 @@ impl Material {
     }
 
     /// Samples `wi` for `wo` (local, unit, `wo.z > 0`) with two uniform numbers.
+    #[inline]
     pub fn sample(&self, wo: Vec3, u: Vec2) -> Option<BsdfSample> {
         if wo.z <= 0.0 {
             return None;
@@ -141,6 +143,7 @@ fn sample_ggx_vndf(wo: Vec3, a: f32, u: Vec2) -> Vec3 {
 }
 
 /// Cosine-weighted hemisphere (concentric disk mapping lifted to the hemisphere).
+#[inline]
 pub fn cosine_hemisphere(u: Vec2) -> Vec3 {
     let o = 2.0 * u - Vec2::ONE;
     let d = if o.x == 0.0 && o.y == 0.0 {
@@ -165,6 +168,7 @@ pub struct Frame {
 }
 
 impl Frame {
+    #[inline]
     pub fn new(n: Vec3) -> Frame {
         let sign = 1.0f32.copysign(n.z);
         let a = -1.0 / (sign + n.z);
@@ -174,10 +178,12 @@ impl Frame {
         Frame { s, t, n }
     }
 
+    #[inline]
     pub fn to_local(&self, v: Vec3) -> Vec3 {
         Vec3::new(v.dot(self.s), v.dot(self.t), v.dot(self.n))
     }
 
+    #[inline]
     pub fn to_world(&self, v: Vec3) -> Vec3 {
         self.s * v.x + self.t * v.y + self.n * v.z
     }
