@@ -30,6 +30,8 @@ pub struct Hit {
 pub struct Geometry {
     bvh: Option<CwBvh>,
     tris: Vec<RtTriangle>,
+    /// The same triangles as arrays, for the AVX2 leaf test.
+    lanes: TriLanes,
     /// Per triangle: vertex normals (equal to the geometric normal for flat meshes).
     normals: Vec<[Vec3; 3]>,
     material_of: Vec<u32>,
@@ -95,6 +97,7 @@ impl Geometry {
             return Geometry {
                 bvh: None,
                 tris: Vec::new(),
+                lanes: TriLanes::new(&[]),
                 normals,
                 material_of,
                 materials,
@@ -103,7 +106,7 @@ impl Geometry {
         }
         let bvh = build_cwbvh_from_tris(&tris, params, &mut Duration::default());
         let order = &bvh.primitive_indices;
-        let bvh_tris = order
+        let bvh_tris: Vec<RtTriangle> = order
             .iter()
             .map(|&i| {
                 let t = &tris[i as usize];
@@ -115,6 +118,7 @@ impl Geometry {
         Geometry {
             bvh: Some(bvh),
             count: tris.len(),
+            lanes: TriLanes::new(&bvh_tris),
             tris: bvh_tris,
             normals,
             material_of,
@@ -186,6 +190,20 @@ impl Geometry {
             // SAFETY: the caller's contract.
             unsafe { node_hits::<WIDE>(node, &t_ray, state.oct_inv4) },
             {
+                #[cfg(target_arch = "x86_64")]
+                if WIDE {
+                    // Every primitive left in the group at once (`obvhs` takes them one by one,
+                    // from the highest bit; the lane test keeps its choice among equal `t`).
+                    let first = state.primitive_group.x;
+                    let bits = state.primitive_group.y | 1 << (state.primitive_id - first);
+                    state.primitive_group.y = 0;
+                    // SAFETY: the caller's contract.
+                    unsafe {
+                        self.lanes
+                            .closest_avx2(first, bits, &ray, &mut t_ray.tmax, &mut prim)
+                    };
+                    continue;
+                }
                 let id = state.primitive_id;
                 let t = self.tris[id as usize].intersect(&t_ray);
                 if t < t_ray.tmax {
@@ -274,6 +292,18 @@ impl Geometry {
                 // SAFETY: the caller's contract.
                 unsafe { node_hits::<WIDE>(node, &ray, state.oct_inv4) },
                 {
+                    #[cfg(target_arch = "x86_64")]
+                    if WIDE {
+                        let first = state.primitive_group.x;
+                        let bits = state.primitive_group.y | 1 << (state.primitive_id - first);
+                        state.primitive_group.y = 0;
+                        // SAFETY: the caller's contract.
+                        if unsafe { self.lanes.any_avx2(first, bits, &ray) } {
+                            blocked = true;
+                            break 'search;
+                        }
+                        continue;
+                    }
                     if self.tris[state.primitive_id as usize].intersect(&ray) < ray.tmax {
                         blocked = true;
                         break 'search;
@@ -392,6 +422,159 @@ fn node_hits_avx2(node: &CwBvhNode, ray: &Ray, oct_inv4: u32) -> u32 {
         let x = _mm_or_si128(x, _mm_shuffle_epi32::<0b01_00_11_10>(x));
         let x = _mm_or_si128(x, _mm_shuffle_epi32::<0b10_11_00_01>(x));
         _mm_cvtsi128_si32(x) as u32
+    }
+}
+
+/// Triangles as twelve arrays (`v0`, `e1`, `e2`, `ng` of `RtTriangle`, one coordinate each), padded
+/// by a vector's width, so that eight consecutive triangles load as eight lanes.
+struct TriLanes {
+    data: Vec<f32>,
+    stride: usize,
+}
+
+/// Lanes of the AVX2 leaf test.
+const LANES: usize = 8;
+
+impl TriLanes {
+    fn new(tris: &[RtTriangle]) -> TriLanes {
+        let stride = tris.len() + LANES;
+        let mut data = vec![0.0; 12 * stride];
+        for (i, t) in tris.iter().enumerate() {
+            for (k, v) in [t.v0, t.e1, t.e2, t.ng].iter().enumerate() {
+                for (a, x) in v.to_array().into_iter().enumerate() {
+                    data[(3 * k + a) * stride + i] = x;
+                }
+            }
+        }
+        TriLanes { data, stride }
+    }
+
+    /// For the triangles `first + b` of the set bits `b` of `bits` (below 32): the distance `t`
+    /// (lanes where `RtTriangle::intersect` misses are infinite) and the valid lanes' mask, eight
+    /// triangles from `first + lo` on. The same f32 operations in the same order as
+    /// `RtTriangle::intersect` (glam's SSE2 cross and dot products), so the same `t`.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
+    #[inline]
+    fn chunk_avx2(
+        &self,
+        at: usize,
+        lane_bits: u32,
+        ray: &Ray,
+        tmax: f32,
+    ) -> std::arch::x86_64::__m256 {
+        use std::arch::x86_64::*;
+        debug_assert!(at + LANES <= self.stride);
+        // SAFETY: `at + 8 <= stride` (the callers' bits name triangles, and the arrays are padded
+        // by 8), so every load stays inside its array.
+        unsafe {
+            let p = self.data.as_ptr().add(at);
+            let ld = |k: usize| _mm256_loadu_ps(p.add(k * self.stride));
+            let dot = |a: [__m256; 3], b: [__m256; 3]| {
+                _mm256_add_ps(
+                    _mm256_add_ps(_mm256_mul_ps(a[0], b[0]), _mm256_mul_ps(a[1], b[1])),
+                    _mm256_mul_ps(a[2], b[2]),
+                )
+            };
+            let o = ray.origin;
+            let d = ray.direction;
+            let d = [
+                _mm256_set1_ps(d.x),
+                _mm256_set1_ps(d.y),
+                _mm256_set1_ps(d.z),
+            ];
+            let c = [
+                _mm256_sub_ps(ld(0), _mm256_set1_ps(o.x)),
+                _mm256_sub_ps(ld(1), _mm256_set1_ps(o.y)),
+                _mm256_sub_ps(ld(2), _mm256_set1_ps(o.z)),
+            ];
+            let e1 = [ld(3), ld(4), ld(5)];
+            let e2 = [ld(6), ld(7), ld(8)];
+            let ng = [ld(9), ld(10), ld(11)];
+            // r = d x c, each coordinate a difference of two rounded products.
+            let r = [
+                _mm256_sub_ps(_mm256_mul_ps(d[1], c[2]), _mm256_mul_ps(d[2], c[1])),
+                _mm256_sub_ps(_mm256_mul_ps(d[2], c[0]), _mm256_mul_ps(d[0], c[2])),
+                _mm256_sub_ps(_mm256_mul_ps(d[0], c[1]), _mm256_mul_ps(d[1], c[0])),
+            ];
+            let inv_det = _mm256_div_ps(_mm256_set1_ps(1.0), dot(ng, d));
+            let u = _mm256_mul_ps(dot(r, e2), inv_det);
+            let v = _mm256_mul_ps(dot(r, e1), inv_det);
+            let w = _mm256_sub_ps(_mm256_sub_ps(_mm256_set1_ps(1.0), u), v);
+            let t = _mm256_mul_ps(dot(ng, c), inv_det);
+            // Inside: no sign bit among u, v, w; `inv_det != 0` (true for NaN, as in Rust).
+            let signs = _mm256_or_ps(_mm256_or_ps(u, v), w);
+            let inside = _mm256_andnot_ps(
+                _mm256_castsi256_ps(_mm256_srai_epi32::<31>(_mm256_castps_si256(signs))),
+                _mm256_cmp_ps::<_CMP_NEQ_UQ>(inv_det, _mm256_setzero_ps()),
+            );
+            let in_range = _mm256_and_ps(
+                _mm256_cmp_ps::<_CMP_GE_OQ>(t, _mm256_set1_ps(ray.tmin)),
+                _mm256_cmp_ps::<_CMP_LT_OQ>(t, _mm256_set1_ps(tmax)),
+            );
+            let wanted = _mm256_castsi256_ps(_mm256_cmpeq_epi32(
+                _mm256_and_si256(
+                    _mm256_set1_epi32(lane_bits as i32),
+                    _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128),
+                ),
+                _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128),
+            ));
+            let valid = _mm256_and_ps(_mm256_and_ps(inside, in_range), wanted);
+            _mm256_blendv_ps(_mm256_set1_ps(f32::INFINITY), t, valid)
+        }
+    }
+
+    /// The closest of the triangles `first + b` (bits `b` of `bits`) nearer than `*tmax`: moves
+    /// `*tmax` and `*prim` to it, choosing as `obvhs`'s loop does (from the highest index down,
+    /// a later triangle only if strictly nearer).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
+    #[inline]
+    fn closest_avx2(&self, first: u32, bits: u32, ray: &Ray, tmax: &mut f32, prim: &mut u32) {
+        use std::arch::x86_64::*;
+        let lo = bits.trailing_zeros();
+        let hi = 31 - bits.leading_zeros();
+        let mut off = lo + (hi - lo) / LANES as u32 * LANES as u32;
+        loop {
+            let t = self.chunk_avx2((first + off) as usize, bits >> off, ray, *tmax);
+            let x = _mm256_min_ps(t, _mm256_permute2f128_ps::<1>(t, t));
+            let x = _mm256_min_ps(x, _mm256_permute_ps::<0b01_00_11_10>(x));
+            let x = _mm256_min_ps(x, _mm256_permute_ps::<0b10_11_00_01>(x));
+            let eq = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_EQ_OQ>(t, x)) as u32;
+            let m = _mm256_cvtss_f32(x);
+            if m < *tmax {
+                *tmax = m;
+                *prim = first + off + (31 - eq.leading_zeros());
+            }
+            if off == lo {
+                break;
+            }
+            off -= LANES as u32;
+        }
+    }
+
+    /// Whether any of the triangles `first + b` (bits `b` of `bits`) blocks `ray` before its
+    /// `tmax`.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
+    #[inline]
+    fn any_avx2(&self, first: u32, bits: u32, ray: &Ray) -> bool {
+        use std::arch::x86_64::*;
+        let lo = bits.trailing_zeros();
+        let hi = 31 - bits.leading_zeros();
+        let mut off = lo;
+        while off <= hi {
+            let t = self.chunk_avx2((first + off) as usize, bits >> off, ray, ray.tmax);
+            let hit = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LT_OQ>(
+                t,
+                _mm256_set1_ps(f32::INFINITY),
+            ));
+            if hit != 0 {
+                return true;
+            }
+            off += LANES as u32;
+        }
+        false
     }
 }
 
