@@ -3,7 +3,8 @@
 //! test and our AVX2 one, where the CPU has it), interleaved, best of each.
 //!
 //! `cargo run --release -p nenv-render --example bvh_timing -- MESH.obj [REPEATS]`
-//! (the mesh stands on a 40 x 40 floor, seen as in the Mitsuba parity scene).
+//! (the mesh stands on a 40 x 40 floor, seen as in the Mitsuba parity scene; 16 camera rays a pixel,
+//! so that each timing spans many scheduler ticks).
 
 use glam::{Vec2, Vec3};
 use nenv_render::accel::{offset_origin, Geometry, Traversal};
@@ -46,7 +47,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut rng = rand_pcg::Pcg32::seed_from_u64(1);
     let reference = Geometry::new(&meshes);
     let (mut camera, mut bounce, mut shadow) = (Vec::new(), Vec::new(), Vec::new());
-    for k in 0..4 * 256 * 256 {
+    for k in 0..16 * 256 * 256 {
         let (x, y) = ((k % 256) as f32, ((k / 256) % 256) as f32);
         let d = cam.direction(x + rng.random::<f32>(), y + rng.random::<f32>());
         camera.push((cam.origin(), d));
