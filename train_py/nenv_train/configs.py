@@ -30,6 +30,9 @@ class FlowConfig:
     # The couplings that transform u use a circular spline (u = 0 and u = 1 are the same azimuth):
     # the density is continuous across the seam. v keeps a bounded spline.
     circular_u: bool = True
+    # The brightest texels (by sampling weight, at the map's resolution) whose weight above a clamp
+    # is sampled from an exact table beside the flow (0: none); see texels.py.
+    bright_texels: int = 0
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -105,7 +108,8 @@ def _configs() -> dict[str, Config]:
             name="fast",
             # Chosen by measurement (docs/training.md). Step-budgeted: the same training on any
             # machine, about 5 minutes on an idle 2-core one; the time budget is a safety stop.
-            flow=FlowConfig(couplings=2, hidden=64, blocks=2, bins=64, encoding="fourier", fourier_features=16),
+            flow=FlowConfig(couplings=2, hidden=64, blocks=2, bins=64, encoding="fourier", fourier_features=16,
+                            bright_texels=16384),
             flow_train=TrainConfig(iterations=8000, batch=1024, lr=2e-3, lr_halvings=3, time_budget_s=1800.0),
             siren=SirenConfig(hidden=96, layers=4, bright_texels=256),
             siren_train=TrainConfig(iterations=1500, batch=4096, lr=1e-3, lr_halvings=3, time_budget_s=240.0),

@@ -22,6 +22,7 @@ from torch import nn
 
 from . import spline
 from .configs import FlowConfig
+from .texels import BrightTable
 
 
 class ResidualBlock(nn.Module):
@@ -140,6 +141,8 @@ class Flow(nn.Module):
         self.cfg = cfg
         # The first coupling (density direction) transforms v given u, the next u given v, and so on.
         self.couplings = nn.ModuleList(Coupling(cfg, transformed=(1 + i) % 2) for i in range(cfg.couplings))
+        # The exact table beside the flow (texels.py); the trainer sets it, empty: the flow alone.
+        self.bright_table = BrightTable.empty()
 
     @contextlib.contextmanager
     def spline_precision(self, dtype: torch.dtype):

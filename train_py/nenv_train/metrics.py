@@ -135,10 +135,13 @@ def torch_log_pdf(flow) -> Callable[[np.ndarray], np.ndarray]:
 
 
 def flow_metrics(flow, weights: np.ndarray) -> dict:
-    """The flow metrics, with float32 splines (twice as fast on millions of points; the metrics move
-    by less than 1e-4: tools/eval_model.py measures the exported float64 graph)."""
+    """The flow metrics of the sampler (the flow mixed with its bright-texel table, texels.py, where
+    it has one), with float32 splines (twice as fast on millions of points; the metrics move by less
+    than 1e-4: tools/eval_model.py measures the exported float64 graph)."""
+    table = getattr(flow, "bright_table", None)
     with torch.no_grad(), flow.spline_precision(torch.float32):
-        return flow_metrics_from(torch_log_pdf(flow), weights)
+        lp = torch_log_pdf(flow)
+        return flow_metrics_from(table.mix_log_pdf(lp) if table is not None else lp, weights)
 
 
 def radiance_metrics_from(rgb_fn: Callable[[np.ndarray], np.ndarray], rgb: np.ndarray, batch: int = 65536) -> dict:

@@ -26,6 +26,7 @@ from .flow import Flow
 from .manifest import build_manifest, parts_of, write_json_atomic
 from .metrics import flow_metrics, radiance_metrics
 from .siren import Radiance, Siren, split_bright_texels
+from .texels import BrightTable
 from .train import train_flow, train_siren
 
 CHECKPOINT_FORMAT = "nenv-checkpoint"
@@ -66,6 +67,7 @@ def save_checkpoint(path: Path, cfg: Config, parts: list[str], meta: dict, flow,
         "parts": parts,
         "prepared": meta,
         "flow": flow.state_dict() if flow is not None else None,
+        "flow_texels": flow.bright_table.to_state() if flow is not None else None,
         "radiance": None,
         "training": stats,
     }
@@ -103,6 +105,7 @@ def load_checkpoint(path: Path, meta: dict):
         flow = Flow(cfg.flow)
         flow.load_state_dict(ck["flow"])
         flow.eval()
+        flow.bright_table = BrightTable.from_manifest(ck.get("flow_texels"))
     if ck["radiance"] is not None:
         r = ck["radiance"]
         siren = Siren(cfg.siren)
@@ -133,9 +136,13 @@ def train(prep, cfg: Config, parts: list[str], progress: bool):
     stats: dict = {}
     if "flow" in parts:
         fw, fh = cfg.resolution or (w, h)
-        target = PixelDistribution(resample_weights(prep.weights, fw, fh))
+        # The bright texels' excess is a table beside the flow; the flow learns the rest.
+        table, clamped = BrightTable.from_weights(prep.weights, cfg.flow.bright_texels)
+        target = PixelDistribution(resample_weights(clamped, fw, fh))
         flow, fstats = train_flow(target, cfg.flow, cfg.flow_train, progress=progress)
-        stats["flow"] = {"resolution": [fw, fh], **{k: v for k, v in fstats.items() if k != "history"}}
+        flow.bright_table = table
+        stats["flow"] = {"resolution": [fw, fh], **{k: v for k, v in fstats.items() if k != "history"},
+                         "bright_texels": len(table), "bright_mass": table.mass}
     if "radiance" in parts:
         sw, sh = cfg.siren_resolution or cfg.resolution or (w, h)
         clamped, index, residual = split_bright_texels(prep.rgb, cfg.siren.bright_texels)
@@ -210,7 +217,8 @@ def run(
             export=export,
             config=cfg.name,
             trainer=f"nenv_train {__version__}, torch {torch.__version__}",
-            flow={**cfg.flow.to_dict(), "train": cfg.flow_train.to_dict()} if flow is not None else None,
+            flow=({**cfg.flow.to_dict(), "train": cfg.flow_train.to_dict(), "texels": flow.bright_table.to_manifest()}
+                  if flow is not None else None),
             radiance=radiance_info if radiance is not None else None,
             training=stats,
             metrics=metrics,

@@ -223,10 +223,17 @@ def test_cli_writes_a_model_folder(tmp_path):
     # an existing result is replaced only with --force
     r = _cli("--prepared", str(prep), "--out", str(out), *QUICK)
     assert r.returncode == 1 and "--force" in r.stderr and r.stderr.count("\n") == 1
-    cfg = resolve("tiny", ["flow_train.iterations=10"], "16x8")
+    # a flow alone, with a table of its 4 brightest texels (texels.py), which eval_model reads too
+    cfg = resolve("tiny", ["flow_train.iterations=10", "flow.bright_texels=4"], "16x8")
     pipeline.run(prep, cfg, out, parts="flow", progress=False, force=True)
     m = json.loads((out / "nenv.json").read_text())
     assert m["parts"] == ["flow"] and sorted(m["files"]) == ["flow_pdf", "flow_sample"]
+    t = m["flow"]["texels"]
+    assert t["grid"] == [16, 8] and len(t["index"]) == 4 and m["training"]["flow"]["bright_texels"] == 4
+    assert sum(t["prob"]) == pytest.approx(1.0) and 0 < t["mass"] < 1
+    again = evaluate(out, prep)
+    for k in ("kl", "kl_native", "integral"):
+        assert again[k] == pytest.approx(m["metrics"][k], abs=1e-4), k
     assert sorted(p.name for p in out.iterdir()) == ["flow_pdf.onnx", "flow_sample.onnx", "nenv.json"]
     assert m["training_resolution"] == [16, 8] and m["training"]["flow"]["iterations"] == 10
     assert sorted(p.name for p in tmp_path.iterdir()) == ["model", "prep"]

@@ -17,6 +17,7 @@ import onnxruntime as ort
 
 from nenv_train.data import load_prepared
 from nenv_train.metrics import flow_metrics_from, radiance_metrics_from
+from nenv_train.texels import BrightTable
 
 
 def session(path: Path):
@@ -35,7 +36,10 @@ def evaluate(model: Path, prepared: Path) -> dict:
     files = m.get("files", {})
     if "flow_pdf" in files:
         s = session(model / files["flow_pdf"])
-        out.update(flow_metrics_from(lambda uv: s.run(["log_pdf_uv"], {"uv": uv})[0], prep.weights))
+        # The sampler's density: the flow mixed with its bright-texel table where it has one.
+        table = BrightTable.from_manifest(m.get("flow", {}).get("texels"))
+        log_pdf = table.mix_log_pdf(lambda uv: s.run(["log_pdf_uv"], {"uv": uv})[0])
+        out.update(flow_metrics_from(log_pdf, prep.weights))
     if "radiance" in files:
         s = session(model / files["radiance"])
         out.update(radiance_metrics_from(lambda uv: s.run(["rgb"], {"uv": uv})[0], prep.rgb))

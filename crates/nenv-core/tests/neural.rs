@@ -318,6 +318,37 @@ fn stratified(n: usize) -> Vec<Vec2> {
     u
 }
 
+/// The contract check's settings for a model (one of a family of `tests` checks).
+fn contract_config(m: &NeuralModel, tests: usize) -> stats::CheckConfig {
+    let table = m.bright_table().is_some();
+    stats::CheckConfig {
+        cols: 32,
+        rows: 16,
+        // The expected counts of the cells at the sun need a fine rule: a `fast` flow's sun
+        // is a few texels of a 1k map wide, which a fixed 8x8 sub-cell rule misses (it read
+        // 0.88 on noon_grass); sub-cells are refined where their rule and their quarters'
+        // disagree.
+        quad: stats::Quadrature {
+            refine: 6,
+            refine_tol: 1e-7,
+            ..stats::Quadrature::fixed(4, 3)
+        },
+        // The model's integral is held to 1e-3 by `pdf_integrates_to_one_over_the_sphere`.
+        integral_tol: 1e-3,
+        chi2_samples: 100_000,
+        seed: 5,
+        tests,
+        // Two graphs in float32: the sample's density and pdf's agree to rounding, not bit
+        // for bit; where the flow is steep (studio_small_09's softbox edges) by up to 2e-4.
+        pdf_rel_tol: 1e-3,
+        // z -> uv -> direction -> uv -> z in float32 through a steep flow; with a table (a
+        // mixture: two preimages), direction -> z -> direction, in length.
+        invert_tol: if table { 1e-4 } else { 2e-5 },
+        invert_any_preimage: table,
+        ..Default::default()
+    }
+}
+
 /// The contract every sampler's tests check (`stats::check_sampler`: integral, valid samples on
 /// the edges and for wild points, sample density == pdf, no density without a direction, the
 /// inversion round trip, chi-square), on every model and engine.
@@ -326,31 +357,7 @@ fn the_sampler_contract_holds_on_every_model_and_engine() {
     let models = all_models();
     for m in models {
         let s = NeuralSampler::new(m.clone());
-        let cfg = stats::CheckConfig {
-            cols: 32,
-            rows: 16,
-            // The expected counts of the cells at the sun need a fine rule: a `fast` flow's sun
-            // is a few texels of a 1k map wide, which a fixed 8x8 sub-cell rule misses (it read
-            // 0.88 on noon_grass); sub-cells are refined where their rule and their quarters'
-            // disagree.
-            quad: stats::Quadrature {
-                refine: 6,
-                refine_tol: 1e-7,
-                ..stats::Quadrature::fixed(4, 3)
-            },
-            // The model's integral is held to 1e-3 by `pdf_integrates_to_one_over_the_sphere`.
-            integral_tol: 1e-3,
-            chi2_samples: 100_000,
-            seed: 5,
-            tests: models.len(),
-            // Two graphs in float32: the sample's density and pdf's agree to rounding, not bit
-            // for bit; where the flow is steep (studio_small_09's softbox edges) by up to 2e-4.
-            pdf_rel_tol: 1e-3,
-            // z -> uv -> direction -> uv -> z in float32 through a steep flow.
-            invert_tol: 2e-5,
-            ..Default::default()
-        };
-        let r = stats::check_sampler(&s, &cfg).unwrap();
+        let r = stats::check_sampler(&s, &contract_config(m, models.len())).unwrap();
         eprintln!("{}: {r}", name(m));
         assert!(r.passed(), "{}: {r}", name(m));
     }
@@ -901,9 +908,12 @@ fn invert_undoes_sample() {
             // The same direction again (to float32 rounding through a steep flow)...
             let gap = (out.dirs[i] - again.dirs[i]).length();
             assert!(gap < 1e-4, "{}: u {} -> {z}: {gap}", name(m), u[i]);
-            // ... and, away from the poles and the seam, the same point.
+            // ... and, away from the poles and the seam, the same point (with a bright-texel
+            // table, where the flow took it: x >= the table's share; invert gives the flow's
+            // preimage).
             let uv = uv_from_dir(out.dirs[i]);
-            if uv.y > 0.01 && uv.y < 0.99 {
+            let a = m.bright_table().map_or(0.0, |t| t.mass()) as f32;
+            if uv.y > 0.01 && uv.y < 0.99 && u[i].x >= a {
                 assert!(
                     (z - u[i]).abs().max_element() < 2e-4,
                     "{}: {} vs {z}",
@@ -965,4 +975,72 @@ fn a_model_of_one_part_loads_and_refuses_the_other_clearly() {
             );
         }
     }
+}
+
+/// A flow mixed with a table of bright texels (what `flow.bright_texels` trains): the contract
+/// holds, the density is the mixture of the flow's and the table's, and the
+/// table's share of the primary square lands on its texels.
+#[test]
+fn a_bright_texel_table_is_mixed_with_the_flow() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("mixed");
+    let tiny = repo().join("assets/models/noon_grass_1k-tiny");
+    copy_model(&tiny, &dir);
+    // Texels of a 64 x 32 grid (model frame), ascending: on the top row, one inside, one at the
+    // seam's right end, on the last row at the seam.
+    let (gw, gh) = (64u64, 32u64);
+    let index = [5, 12 * gw + 30, 20 * gw + 63, 31 * gw];
+    let prob = [0.4, 0.3, 0.2, 0.1];
+    let mass = 0.25;
+    edit_manifest(&dir, |v| {
+        v["flow"]["texels"] =
+            serde_json::json!({"grid": [gw, gh], "index": index, "prob": prob, "mass": mass});
+    });
+    let plain = NeuralSampler::new(Arc::new(load_on(&tiny, Engine::Native).unwrap()));
+    let table_uv = |m: &NeuralModel, d: Vec3| -> f64 {
+        let uv = uv_from_dir(d);
+        let (u, v) = (to_model_u(uv.x, m.u_offset()) as f64, uv.y as f64);
+        let key = ((v * gh as f64).floor() as u64).min(gh - 1) * gw
+            + ((u * gw as f64).floor() as u64).min(gw - 1);
+        index
+            .iter()
+            .position(|&i| i == key)
+            .map_or(0.0, |k| prob[k] * (gw * gh) as f64)
+    };
+    // The mixture is computed above the engines: the native one suffices.
+    for engine in [Engine::Native] {
+        let m = Arc::new(load_on(&dir, engine).unwrap());
+        assert_eq!(m.bright_table().map(|t| t.len()), Some(4));
+        let s = NeuralSampler::new(m.clone());
+        let r = stats::check_sampler(&s, &contract_config(&m, 2)).unwrap();
+        eprintln!("mixed ({engine}): {r}");
+        assert!(r.passed(), "mixed ({engine}): {r}");
+        let u = stratified(40);
+        let out = s.sample(&u).unwrap();
+        let flow_pdf = plain.pdf(&out.dirs).unwrap();
+        for i in 0..u.len() {
+            let d = out.dirs[i];
+            let t = table_uv(&m, d);
+            if u[i].x < mass as f32 {
+                assert!(t > 0.0, "{engine}: u {} -> {d}: not on a table texel", u[i]);
+            }
+            let sin = (d.x as f64).hypot(d.z as f64) / (d.as_dvec3().length());
+            let want = (1.0 - mass) * flow_pdf[i] as f64 + mass * t / (equirect::TWO_PI_SQ * sin);
+            assert!(
+                (out.pdf[i] as f64 - want).abs() <= 2e-3 * want,
+                "{engine}: u {} -> {d}: pdf {} vs the mixture {want}",
+                u[i],
+                out.pdf[i]
+            );
+        }
+    }
+    // A table the loader cannot use is refused naming the manifest.
+    edit_manifest(&dir, |v| {
+        v["flow"]["texels"]["mass"] = serde_json::json!(1.5)
+    });
+    let e = load_on(&dir, Engine::Native).unwrap_err().to_string();
+    assert!(
+        e.contains("nenv.json") && e.contains("flow.texels: mass 1.5"),
+        "{e}"
+    );
 }

@@ -14,6 +14,7 @@
 //!   golden vectors at every load; the calls that run the graphs; non-finite outputs counted.
 //! - [`GoldenCheck`] (`golden`): the manifest's golden vectors reproduced by the loaded graphs.
 //! - [`NeuralSampler`] and [`NeuralRadiance`] (`sampler`): the two traits, in world directions.
+//! - [`BrightTable`] (`texels`): the exact table of bright texels a flow may be mixed with.
 //!
 //! Threads: both engines run a call on the calling thread and split batches longer than 8192
 //! into chunks over rayon's workers. ONNX Runtime sessions are not shared between concurrent
@@ -33,9 +34,11 @@ pub mod native;
 pub mod runtime;
 mod sampler;
 mod session;
+pub mod texels;
 
 pub use golden::GoldenCheck;
 pub use manifest::{Manifest, Part};
 pub use model::{nonfinite_outputs_total, Engine, LoadOptions, NeuralModel};
 pub use runtime::{ExecutionProvider, OrtRuntime};
 pub use sampler::{NeuralRadiance, NeuralSampler, EDGE_MARGIN};
+pub use texels::BrightTable;

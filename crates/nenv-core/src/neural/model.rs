@@ -7,6 +7,7 @@ use super::manifest::{Manifest, Part};
 use super::native::{NativeFlow, NativeSiren, OnnxGraph, Unsupported};
 use super::runtime::{ExecutionProvider, OrtRuntime};
 use super::session::{Graph, Interface, FLOW_PDF, FLOW_SAMPLE, RADIANCE};
+use super::texels::BrightTable;
 use crate::equirect::{to_model_u, uv_from_dir};
 use crate::{NenvError, Result};
 use glam::Vec3;
@@ -174,6 +175,8 @@ pub struct NeuralModel {
     golden: Vec<GoldenCheck>,
     split: bool,
     nonfinite: AtomicU64,
+    /// The flow's bright-texel table, if the model has one (see [`BrightTable`]).
+    bright: Option<BrightTable>,
 }
 
 impl std::fmt::Debug for NeuralModel {
@@ -289,6 +292,11 @@ impl NeuralModel {
             ));
         }
         let manifest = Manifest::read(&manifest_path)?;
+        let bright = if manifest.has(Part::Flow) {
+            BrightTable::from_flow_config(&manifest.flow, &manifest_path)?
+        } else {
+            None
+        };
         let files = &manifest.files;
         let path_of = |which: Which| -> Result<Option<PathBuf>> {
             if !manifest.has(which.part()) {
@@ -339,6 +347,7 @@ impl NeuralModel {
             nonfinite: AtomicU64::new(0),
             dir,
             manifest,
+            bright,
         })
     }
 
@@ -407,6 +416,12 @@ impl NeuralModel {
 
     pub fn dir(&self) -> &Path {
         &self.dir
+    }
+
+    /// The table of bright texels the flow is mixed with, where the model has one (the sampler
+    /// is then that mixture; see [`BrightTable`]).
+    pub fn bright_table(&self) -> Option<&BrightTable> {
+        self.bright.as_ref()
     }
 
     pub fn manifest(&self) -> &Manifest {

@@ -2,7 +2,9 @@
 //! SIREN), in world directions and solid-angle densities.
 
 use super::model::NeuralModel;
-use crate::equirect::{dir_from_uv, pdf_omega_from_uv, sin_theta, to_world_u};
+use crate::equirect::{
+    dir_from_uv, pdf_omega_from_uv, sin_theta, to_model_u, to_world_u, uv_from_dir,
+};
 use crate::sampler::{check_batch, EnvRadiance, EnvSampler};
 use crate::Result;
 use glam::{Vec2, Vec3};
@@ -48,8 +50,12 @@ fn is_direction(d: Vec3) -> bool {
 /// `flow_pdf.onnx`; directions are world directions and densities are per solid angle
 /// (`pdf_omega = pdf_uv / (2 pi^2 sin(theta))`, via [`crate::equirect`]).
 ///
+/// A model with a bright-texel table ([`super::BrightTable`]) samples the mixture of the flow and
+/// the table, and `pdf` is the mixture's density.
+///
 /// `invert` maps a direction to the point `z = T(uv)` that `sample` takes to it (the flow's
-/// density direction); it is available where the model's `flow_pdf` gives `z`
+/// density direction; with a table, the point of the flow's share `x in [a, 1]` of the square);
+/// it is available where the model's `flow_pdf` gives `z`
 /// ([`NeuralModel::has_inverse`]: always on the native engine). Points `u` outside `[0, 1]^2`
 /// are clamped into it and NaN is taken as 0; directions that are zero or not finite have density
 /// 0 and no preimage.
@@ -73,6 +79,22 @@ impl NeuralSampler {
     }
 }
 
+impl NeuralSampler {
+    /// Sets `pdf[i]` to the density `pdf` gives at `dirs[i]` for each `i` in `which`.
+    fn fill_from_pdf(&self, which: &[usize], dirs: &[Vec3], pdf: &mut [f32]) -> Result<()> {
+        if which.is_empty() {
+            return Ok(());
+        }
+        let at: Vec<Vec3> = which.iter().map(|&i| dirs[i]).collect();
+        let mut p = vec![0.0; at.len()];
+        self.pdf_into(&at, &mut p)?;
+        for (&i, p) in which.iter().zip(p) {
+            pdf[i] = p;
+        }
+        Ok(())
+    }
+}
+
 impl EnvSampler for NeuralSampler {
     fn name(&self) -> &str {
         "neural"
@@ -81,14 +103,7 @@ impl EnvSampler for NeuralSampler {
     fn sample_into(&self, u: &[Vec2], dirs: &mut [Vec3], pdf: &mut [f32]) -> Result<()> {
         check_batch(self.name(), u.len(), &[dirs.len(), pdf.len()])?;
         let inside = |x: f32| (0.0..=1.0).contains(&x);
-        let z: Cow<[f32]> = if u.iter().all(|p| inside(p.x) && inside(p.y)) {
-            // The caller's points are handed to ONNX Runtime as they are, without a copy.
-            Cow::Borrowed(vec2_as_f32(u))
-        } else {
-            let clamp = |x: f32| if x.is_nan() { 0.0 } else { x.clamp(0.0, 1.0) };
-            Cow::Owned(u.iter().flat_map(|p| [clamp(p.x), clamp(p.y)]).collect())
-        };
-        let (uv, lp) = self.model.flow_sample_flat(&z)?;
+        let clamp = |x: f32| if x.is_nan() { 0.0 } else { x.clamp(0.0, 1.0) };
         let off = self.model.u_offset();
         let keep_inside = |x: f32, nan: f32| {
             if x.is_nan() {
@@ -97,35 +112,82 @@ impl EnvSampler for NeuralSampler {
                 x.clamp(EDGE_MARGIN, 1.0 - EDGE_MARGIN)
             }
         };
-        let mut moved = Vec::new();
-        for (i, (m, &l)) in uv.chunks_exact(2).zip(&lp).enumerate() {
+        let place = |m: [f32; 2]| -> (Vec3, bool) {
             let um = keep_inside(m[0], EDGE_MARGIN);
             let vm = keep_inside(m[1], 0.5);
-            if um != m[0] || vm != m[1] {
-                moved.push(i);
+            let moved = um != m[0] || vm != m[1];
+            (dir_from_uv(Vec2::new(to_world_u(um, off), vm)), moved)
+        };
+        // Samples whose density is taken from `pdf` at their direction: those moved inside the
+        // margin (rare: z on the square's edge, or a flow that maps onto the edge: a steep flow
+        // may differ there from the density at the edge by more than rounding) and, with a
+        // table, those the table chose (their flow density is needed at the point).
+        let mut redo = Vec::new();
+        let Some(table) = self.model.bright_table() else {
+            let z: Cow<[f32]> = if u.iter().all(|p| inside(p.x) && inside(p.y)) {
+                // The caller's points are handed to the engine as they are, without a copy.
+                Cow::Borrowed(vec2_as_f32(u))
+            } else {
+                Cow::Owned(u.iter().flat_map(|p| [clamp(p.x), clamp(p.y)]).collect())
+            };
+            let (uv, lp) = self.model.flow_sample_flat(&z)?;
+            for (i, (m, &l)) in uv.chunks_exact(2).zip(&lp).enumerate() {
+                let (d, moved) = place([m[0], m[1]]);
+                if moved {
+                    redo.push(i);
+                }
+                dirs[i] = d;
+                pdf[i] = pdf_omega_from_uv(density(l), sin_theta(d));
             }
-            let d = dir_from_uv(Vec2::new(to_world_u(um, off), vm));
-            dirs[i] = d;
-            pdf[i] = pdf_omega_from_uv(density(l), sin_theta(d));
-        }
-        // A sample moved inside the margin (rare: z on the square's edge, or a flow that maps
-        // onto the edge) takes its density from `pdf` at its direction, where a steep flow may
-        // differ from the density at the edge by more than rounding.
-        if !moved.is_empty() {
-            let at: Vec<Vec3> = moved.iter().map(|&i| dirs[i]).collect();
-            for (&i, p) in moved.iter().zip(self.pdf(&at)?) {
-                pdf[i] = p;
+            return self.fill_from_pdf(&redo, dirs, pdf);
+        };
+        // The mixture (see `texels`): x < a picks the table, else the flow at ((x - a) / (1 - a), y).
+        let a = table.mass();
+        let mut z = Vec::with_capacity(2 * u.len());
+        let mut to_flow = Vec::with_capacity(u.len());
+        for (i, p) in u.iter().enumerate() {
+            let (x, y) = (clamp(p.x) as f64, clamp(p.y));
+            if x < a {
+                let (d, _) = place(table.sample(x / a, y));
+                dirs[i] = d;
+                redo.push(i);
+            } else {
+                z.extend([((x - a) / (1.0 - a)).clamp(0.0, 1.0) as f32, y]);
+                to_flow.push(i);
             }
         }
-        Ok(())
+        if !to_flow.is_empty() {
+            let (uv, lp) = self.model.flow_sample_flat(&z)?;
+            for ((&i, m), &l) in to_flow.iter().zip(uv.chunks_exact(2)).zip(&lp) {
+                let (d, moved) = place([m[0], m[1]]);
+                dirs[i] = d;
+                if moved {
+                    redo.push(i);
+                    continue;
+                }
+                let w = uv_from_dir(d);
+                let t = table.density(to_model_u(w.x, off), w.y);
+                let p_uv = (1.0 - a) * density(l) as f64 + a * t;
+                pdf[i] = pdf_omega_from_uv(p_uv.min(f32::MAX as f64) as f32, sin_theta(d));
+            }
+        }
+        self.fill_from_pdf(&redo, dirs, pdf)
     }
 
     fn invert_into(&self, dirs: &[Vec3], out: &mut [Option<Vec2>]) -> Result<()> {
         check_batch(self.name(), dirs.len(), &[out.len()])?;
         let z = self.model.flow_inverse(&self.model.model_uv(dirs))?;
+        // With a table, the flow's part of the primary square is x in [a, 1] (see `sample_into`).
+        let a = self.model.bright_table().map_or(0.0, |t| t.mass());
         for ((&d, z), o) in dirs.iter().zip(z).zip(out.iter_mut()) {
-            *o = (is_direction(d) && z[0].is_finite() && z[1].is_finite())
-                .then(|| Vec2::new(z[0], z[1]));
+            *o = (is_direction(d) && z[0].is_finite() && z[1].is_finite()).then(|| {
+                let x = if a > 0.0 {
+                    (a + (1.0 - a) * z[0] as f64) as f32
+                } else {
+                    z[0]
+                };
+                Vec2::new(x, z[1])
+            });
         }
         Ok(())
     }
@@ -136,12 +198,18 @@ impl EnvSampler for NeuralSampler {
 
     fn pdf_into(&self, dirs: &[Vec3], pdf: &mut [f32]) -> Result<()> {
         check_batch(self.name(), dirs.len(), &[pdf.len()])?;
-        let lp = self.model.flow_pdf(&self.model.model_uv(dirs))?;
-        for ((&d, l), p) in dirs.iter().zip(lp).zip(pdf.iter_mut()) {
-            *p = if is_direction(d) {
-                pdf_omega_from_uv(density(l), sin_theta(d))
-            } else {
+        let uv = self.model.model_uv(dirs);
+        let lp = self.model.flow_pdf(&uv)?;
+        let table = self.model.bright_table();
+        for (((&d, l), m), p) in dirs.iter().zip(lp).zip(&uv).zip(pdf.iter_mut()) {
+            *p = if !is_direction(d) {
                 0.0
+            } else if let Some(t) = table {
+                let a = t.mass();
+                let p_uv = (1.0 - a) * density(l) as f64 + a * t.density(m[0], m[1]);
+                pdf_omega_from_uv(p_uv.min(f32::MAX as f64) as f32, sin_theta(d))
+            } else {
+                pdf_omega_from_uv(density(l), sin_theta(d))
             };
         }
         Ok(())

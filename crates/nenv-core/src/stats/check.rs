@@ -8,7 +8,8 @@
 //! 3. the density returned with each sample is `pdf(direction)`, bit for bit by default;
 //! 4. `pdf` is 0 for zero and non-finite directions;
 //! 5. where the sampler inverts: `invert(sample(u)) == u` (away from the seam and the poles, where
-//!    one direction has many preimages), and `invert` is `None` for directions without density;
+//!    one direction has many preimages; for a sampler that takes several points to a direction,
+//!    `sample(invert(d)) == d`), and `invert` is `None` for directions without density;
 //! 6. the samples follow the density (chi-square test on the same grid).
 
 use super::chi2::{chi2_test, uniform_points, valid_sample, Chi2Config, Chi2Result};
@@ -41,6 +42,10 @@ pub struct CheckConfig {
     pub pdf_rel_tol: f32,
     /// Largest accepted round-trip error `|invert(sample(u)) - u|` (max norm).
     pub invert_tol: f32,
+    /// The sampler takes several points to most directions (a mixture: the neural flow with its
+    /// bright-texel table), so `invert` returns one preimage of many: the round trip is then
+    /// checked in directions, `|sample(invert(sample(u))) - sample(u)| <= invert_tol` (length).
+    pub invert_any_preimage: bool,
 }
 
 impl Default for CheckConfig {
@@ -57,6 +62,7 @@ impl Default for CheckConfig {
             points: 4000,
             pdf_rel_tol: 0.0,
             invert_tol: 1e-5,
+            invert_any_preimage: false,
         }
     }
 }
@@ -212,6 +218,12 @@ pub fn check_sampler(sampler: &dyn EnvSampler, cfg: &CheckConfig) -> Result<Chec
     if sampler.is_invertible() {
         let dirs = &out.dirs[..in_square];
         let back = sampler.invert(dirs)?;
+        let again = if cfg.invert_any_preimage {
+            let pre: Vec<Vec2> = back.iter().map(|b| b.unwrap_or(Vec2::ZERO)).collect();
+            sampler.sample(&pre)?.dirs
+        } else {
+            Vec::new()
+        };
         for k in 0..in_square {
             let d = dirs[k];
             let Some(b) = back[k] else {
@@ -224,7 +236,9 @@ pub fn check_sampler(sampler: &dyn EnvSampler, cfg: &CheckConfig) -> Result<Chec
                 continue;
             };
             // Away from the seam and the poles, where one direction has many preimages.
-            let err = if u[k].x >= 1.0 - 1e-6 || d.y.abs() >= 1.0 {
+            let err = if cfg.invert_any_preimage {
+                (again[k] - d).length()
+            } else if u[k].x >= 1.0 - 1e-6 || d.y.abs() >= 1.0 {
                 0.0
             } else {
                 (b - u[k]).abs().max_element()
