@@ -3,7 +3,7 @@
 //! matrix product per layer over the batch (activations feature-major, see
 //! [`Dense`]), then the fused spline moves one coordinate.
 
-use super::kernels::{add_assign, affine_relu, relu, Dense};
+use super::kernels::{sincos_rows, Dense, Epilogue};
 use super::onnx::OnnxGraph;
 use super::spline::{forward_batch, inverse_batch, n_params, Knots, Mins};
 use super::Unsupported;
@@ -34,8 +34,8 @@ struct Affine {
 
 #[derive(Clone, Debug)]
 struct Block {
-    /// `bn0` (before the first ReLU); `None` without batch norm (then only the ReLU).
-    bn0: Option<Affine>,
+    /// `bn0` (before the first ReLU); the identity without batch norm (then only the ReLU).
+    bn0: Affine,
     /// `lin0` with `bn1` folded in.
     lin0: Dense,
     lin1: Dense,
@@ -179,17 +179,17 @@ impl NativeFlow {
                 for b in 0..blocks {
                     let q = format!("{p}.blocks.{b}");
                     let mut lin0 = dense(g, &format!("{q}.lin0"), hidden, hidden)?;
-                    let (bn0, bn1) = if with_bn {
-                        (
-                            Some(batch_norm(g, &format!("{q}.bn0"), hidden)?),
-                            Some(batch_norm(g, &format!("{q}.bn1"), hidden)?),
-                        )
-                    } else {
-                        (None, None)
-                    };
-                    if let Some(bn1) = bn1 {
+                    let bn0 = if with_bn {
+                        let bn1 = batch_norm(g, &format!("{q}.bn1"), hidden)?;
                         lin0.fold_affine(&bn1.scale, &bn1.shift);
-                    }
+                        batch_norm(g, &format!("{q}.bn0"), hidden)?
+                    } else {
+                        // x * 1 + 0 is x exactly: the ReLU alone.
+                        Affine {
+                            scale: vec![1.0; hidden],
+                            shift: vec![0.0; hidden],
+                        }
+                    };
                     bs.push(Block {
                         bn0,
                         lin0,
@@ -244,11 +244,8 @@ impl NativeFlow {
         let e = &cond.encoding;
         let first = if e.periodic {
             let two_pi = (2.0 * std::f64::consts::PI) as f32;
-            for (i, &x) in kept.iter().enumerate() {
-                let a = (two_pi * x) as f64;
-                feats[i] = a.cos() as f32;
-                feats[n + i] = a.sin() as f32;
-            }
+            let (cos, sin) = feats[..2 * n].split_at_mut(n);
+            sincos_rows(kept, two_pi, sin, cos);
             2
         } else {
             for (f, &x) in feats[..n].iter_mut().zip(kept) {
@@ -257,29 +254,57 @@ impl NativeFlow {
             1
         };
         let m = e.freqs.len();
-        for (k, &w) in e.freqs.iter().enumerate() {
-            for (i, &x) in kept.iter().enumerate() {
-                let a = (x * w) as f64;
-                feats[(first + k) * n + i] = a.sin() as f32;
-                feats[(first + m + k) * n + i] = a.cos() as f32;
-            }
+        // Rows first..first + m are the sines, then m rows of cosines.
+        let (sines, cosines) = feats[first * n..(first + 2 * m) * n].split_at_mut(m * n);
+        for ((&w, sin), cos) in e
+            .freqs
+            .iter()
+            .zip(sines.chunks_exact_mut(n))
+            .zip(cosines.chunks_exact_mut(n))
+        {
+            sincos_rows(kept, w, sin, cos);
         }
-        let hn = n * self.hidden;
-        cond.inp.forward(feats, &mut s.h, n);
-        for b in &cond.blocks {
-            match &b.bn0 {
-                Some(a) => affine_relu(&s.h[..hn], &a.scale, &a.shift, &mut s.t[..hn]),
-                None => {
-                    s.t[..hn].copy_from_slice(&s.h[..hn]);
-                    relu(&mut s.t[..hn]);
-                }
-            }
-            b.lin0.forward(&s.t, &mut s.t2, n);
-            relu(&mut s.t2[..hn]);
-            b.lin1.forward(&s.t2, &mut s.t, n);
-            add_assign(&mut s.h[..hn], &s.t[..hn]);
+        // h = inp(feats); per block: t = relu(bn0(h)), t2 = relu(lin0(t)) (bn1 folded in),
+        // h += lin1(t2); then params = out(h). Each batch norm and ReLU is applied by the layer
+        // that produces its input, on the outputs it has in registers: block i's bn0 by the
+        // layer before it.
+        let next = |i: usize| {
+            cond.blocks
+                .get(i)
+                .map(|b| (b.bn0.scale.as_slice(), b.bn0.shift.as_slice()))
+        };
+        let (h, t, t2) = (&mut s.h, &mut s.t, &mut s.t2);
+        cond.inp.forward_fused(
+            feats,
+            h,
+            n,
+            Epilogue {
+                then: next(0).map(|(a, b)| (a, b, &mut t[..])),
+                ..Default::default()
+            },
+        );
+        for (i, b) in cond.blocks.iter().enumerate() {
+            b.lin0.forward_fused(
+                t,
+                t2,
+                n,
+                Epilogue {
+                    relu: true,
+                    ..Default::default()
+                },
+            );
+            b.lin1.forward_fused(
+                t2,
+                h,
+                n,
+                Epilogue {
+                    residual: true,
+                    then: next(i + 1).map(|(a, b)| (a, b, &mut t[..])),
+                    ..Default::default()
+                },
+            );
         }
-        cond.out.forward(&s.h, &mut s.params, n);
+        cond.out.forward(h, &mut s.params, n);
     }
 
     /// Density direction (`flow_pdf.onnx`): `uv` as two coordinate arrays, moved to `z` in place;

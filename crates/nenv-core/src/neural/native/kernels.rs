@@ -1,11 +1,14 @@
 //! The arithmetic under the native evaluator: dense layers as one matrix product per batch
-//! (`matrixmultiply`, which picks its AVX2/FMA or AVX-512 kernels at run time), and
-//! branch-free `exp` (float64) and `sin` (float32) that the compiler vectorizes over a batch.
+//! (a hand-written AVX-512 kernel that also applies what follows the layer, see
+//! [`Dense::forward_fused`]; elsewhere `matrixmultiply`, which picks its AVX2/FMA kernels at run
+//! time), and branch-free `exp` (float64), `sin` and `sincos` (float32) that the compiler
+//! vectorizes over a batch.
 //!
 //! The batch loops are compiled three times (the `multiversion` crate, as the tabular kernels):
 //! for the baseline target, with AVX2 and FMA, and with AVX-512, the one the CPU has chosen at
-//! run time. All give the same numbers: Rust never contracts `a * b + c` into a fused
-//! multiply-add on its own.
+//! run time. The elementwise loops give the same numbers on all three (Rust never contracts
+//! `a * b + c` into a fused multiply-add on its own); the matrix products and the `exp` of the
+//! spline use fused multiply-adds where the CPU has them (one rounding per step, not two).
 
 use multiversion::multiversion;
 
@@ -53,16 +56,60 @@ impl Dense {
 
     /// Feature-major in and out: `x` is `[n_in, n]`, `y` is `[n_out, n]`.
     pub fn forward(&self, x: &[f32], y: &mut [f32], n: usize) {
+        self.forward_fused(x, y, n, Epilogue::default());
+    }
+
+    /// [`Self::forward`] with the work that follows a layer done on its outputs while they are
+    /// in registers (see [`Epilogue`]): `y = act(W x + b)`, or `y += W x + b` with
+    /// `residual`, then `then` receives `relu(y * scale + shift)` per output channel.
+    ///
+    /// On a CPU with AVX-512 this is one hand-written kernel (tiles of 8 output channels by 32
+    /// points, 16 accumulators, operands read in place: no packing); elsewhere `matrixmultiply`
+    /// and the elementwise loops. The two round differently (fused multiply-adds, the order of
+    /// the sums) within float32 rounding of each product.
+    pub fn forward_fused(&self, x: &[f32], y: &mut [f32], n: usize, ep: Epilogue<'_>) {
+        self.fused_on(x, y, n, ep, true);
+    }
+
+    /// [`Self::forward_fused`], on the AVX-512 kernel only where `simd` (and the CPU has it).
+    fn fused_on(&self, x: &[f32], y: &mut [f32], n: usize, ep: Epilogue<'_>, simd: bool) {
         let (k, m) = (self.n_in, self.n_out);
         assert!(x.len() >= n * k && y.len() >= n * m);
-        for (row, &b) in y[..n * m].chunks_exact_mut(n.max(1)).zip(&self.b) {
-            row.fill(b);
+        if let Some((scale, shift, out)) = &ep.then {
+            assert!(scale.len() == m && shift.len() == m && out.len() >= n * m);
         }
         if n == 0 {
             return;
         }
+        #[cfg(target_arch = "x86_64")]
+        if simd && k > 4 && std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has AVX-512F (checked); the lengths are checked above.
+            unsafe { avx512::dense(&self.wt, &self.b, k, m, x, y, n, ep) };
+            return;
+        }
+        let yv = &mut y[..n * m];
+        // y = b (or y += b), then the product accumulates onto it.
+        for (row, &b) in yv.chunks_exact_mut(n).zip(&self.b) {
+            if ep.residual {
+                row.iter_mut().for_each(|v| *v += b);
+            } else {
+                row.fill(b);
+            }
+        }
+        self.product(x, yv, n);
+        if ep.relu {
+            relu(yv);
+        }
+        if let Some((scale, shift, out)) = ep.then {
+            affine_relu(yv, scale, shift, &mut out[..n * m]);
+        }
+    }
+
+    /// `y += W x` (feature-major), through `matrixmultiply` or plain loops for a thin `W` (a
+    /// product this thin is cheaper as loops than packed for a kernel).
+    fn product(&self, x: &[f32], y: &mut [f32], n: usize) {
+        let (k, m) = (self.n_in, self.n_out);
         if k <= 4 {
-            // A product this thin is cheaper as plain loops than packed for a kernel.
             for (j, row) in y[..n * m].chunks_exact_mut(n).enumerate() {
                 for l in 0..k {
                     axpy(self.wt[l * m + j], &x[l * n..(l + 1) * n], row);
@@ -72,8 +119,8 @@ impl Dense {
         }
         // Y (m x n) = W (m x k, stored transposed: row stride 1, column stride m) times
         // X (k x n, row stride n): both packed by straight copies.
-        // SAFETY: `wt` holds m * k values, `x` at least k * n, `y` at least m * n (checked
-        // above); the strides stay inside them; `y` does not overlap the inputs.
+        // SAFETY: `wt` holds m * k values, `x` at least k * n, `y` at least m * n (the callers
+        // check); the strides stay inside them; `y` does not overlap the inputs.
         unsafe {
             matrixmultiply::sgemm(
                 m,
@@ -128,6 +175,129 @@ impl Dense {
     }
 }
 
+/// What [`Dense::forward_fused`] does with a layer's outputs.
+#[derive(Debug, Default)]
+pub(crate) struct Epilogue<'a> {
+    /// `y = relu(W x + b)` (NaN stays NaN).
+    pub relu: bool,
+    /// `y += W x + b` (a residual connection; `relu` then applies to the sum).
+    pub residual: bool,
+    /// Also writes `relu(y * scale + shift)` (per output channel: a batch norm and ReLU) here.
+    pub then: Option<(&'a [f32], &'a [f32], &'a mut [f32])>,
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use super::Epilogue;
+    use std::arch::x86_64::*;
+
+    /// Output channels per tile.
+    const MR: usize = 8;
+    /// Points per tile (two registers).
+    const NR: usize = 32;
+
+    /// The mask of the first `c` of 16 lanes.
+    #[inline]
+    fn lanes(c: usize) -> __mmask16 {
+        if c >= 16 {
+            0xFFFF
+        } else {
+            ((1u32 << c) - 1) as __mmask16
+        }
+    }
+
+    /// `Y = epilogue(W X + b)` (see [`super::Dense::forward_fused`]): `wt` is `W^T` (`[k, m]`),
+    /// `x` feature-major `[k, n]`, `y` `[m, n]`.
+    ///
+    /// # Safety
+    /// The CPU has AVX-512F; `wt` holds `k * m` values, `b` `m`, `x` `k * n`, `y` (and `then`'s
+    /// output) `m * n`, `then`'s scale and shift `m`.
+    #[allow(clippy::too_many_arguments)]
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn dense(
+        wt: &[f32],
+        b: &[f32],
+        k: usize,
+        m: usize,
+        x: &[f32],
+        y: &mut [f32],
+        n: usize,
+        mut ep: Epilogue<'_>,
+    ) {
+        for c0 in (0..n).step_by(NR) {
+            let masks = [lanes(n - c0), lanes((n - c0).saturating_sub(16))];
+            let mut j0 = 0;
+            while j0 + MR <= m {
+                tile::<MR>(wt, b, k, m, x, y, n, c0, j0, masks, &mut ep);
+                j0 += MR;
+            }
+            while j0 < m {
+                tile::<1>(wt, b, k, m, x, y, n, c0, j0, masks, &mut ep);
+                j0 += 1;
+            }
+        }
+    }
+
+    /// Output channels `j0..j0 + R` at points `c0..c0 + 32` (the lanes of `masks`).
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn tile<const R: usize>(
+        wt: &[f32],
+        b: &[f32],
+        k: usize,
+        m: usize,
+        x: &[f32],
+        y: &mut [f32],
+        n: usize,
+        c0: usize,
+        j0: usize,
+        masks: [__mmask16; 2],
+        ep: &mut Epilogue<'_>,
+    ) {
+        let mut acc = [[_mm512_setzero_ps(); 2]; R];
+        let (wp, xp) = (wt.as_ptr(), x.as_ptr());
+        for l in 0..k {
+            // SAFETY (all pointer reads): row l of X from point c0, the masked lanes inside
+            // its n points; W^T[l, j0..j0 + R] inside its k * m values.
+            let xr = xp.add(l * n + c0);
+            let x0 = _mm512_maskz_loadu_ps(masks[0], xr);
+            let x1 = _mm512_maskz_loadu_ps(masks[1], xr.add(16));
+            let w = wp.add(l * m + j0);
+            for (r, a) in acc.iter_mut().enumerate() {
+                let wv = _mm512_set1_ps(*w.add(r));
+                a[0] = _mm512_fmadd_ps(wv, x0, a[0]);
+                a[1] = _mm512_fmadd_ps(wv, x1, a[1]);
+            }
+        }
+        let zero = _mm512_setzero_ps();
+        for (r, a) in acc.iter().enumerate() {
+            let j = j0 + r;
+            let yr = y.as_mut_ptr().add(j * n + c0);
+            for (h, &mask) in masks.iter().enumerate() {
+                let p = yr.add(16 * h);
+                // (W x) + b, then h + that: the sums in the order of the separate steps.
+                let mut v = _mm512_add_ps(a[h], _mm512_set1_ps(b[j]));
+                if ep.residual {
+                    v = _mm512_add_ps(_mm512_maskz_loadu_ps(mask, p), v);
+                }
+                if ep.relu {
+                    // max(0, v) returns v where v is NaN.
+                    v = _mm512_max_ps(zero, v);
+                }
+                _mm512_mask_storeu_ps(p, mask, v);
+                if let Some((scale, shift, out)) = &mut ep.then {
+                    // Rounded after the product and after the sum, as `affine_relu`.
+                    let t = _mm512_mul_ps(v, _mm512_set1_ps(scale[j]));
+                    let t = _mm512_add_ps(t, _mm512_set1_ps(shift[j]));
+                    let q = out.as_mut_ptr().add(j * n + c0 + 16 * h);
+                    _mm512_mask_storeu_ps(q, mask, _mm512_max_ps(zero, t));
+                }
+            }
+        }
+    }
+}
+
 #[multiversion(targets(
     "x86_64+avx512f+avx512bw+avx512vl+avx512dq+avx2+fma+bmi1+bmi2+lzcnt+popcnt",
     "x86_64+avx2+fma+bmi1+bmi2+lzcnt+popcnt",
@@ -163,16 +333,6 @@ pub(crate) fn affine_relu(x: &[f32], scale: &[f32], shift: &[f32], y: &mut [f32]
             let t = u * a + b;
             *v = if t < 0.0 { 0.0 } else { t };
         }
-    }
-}
-
-#[multiversion(targets(
-    "x86_64+avx512f+avx512bw+avx512vl+avx512dq+avx2+fma+bmi1+bmi2+lzcnt+popcnt",
-    "x86_64+avx2+fma+bmi1+bmi2+lzcnt+popcnt",
-))]
-pub(crate) fn add_assign(x: &mut [f32], y: &[f32]) {
-    for (a, b) in x.iter_mut().zip(y) {
-        *a += *b;
     }
 }
 
@@ -217,38 +377,80 @@ pub(crate) fn sin_f32(x: f32) -> f32 {
     }
 }
 
+/// `(sin x, cos x)` in float32, one reduction for both (see [`sin_f32`]; the same accuracy).
+#[inline(always)]
+pub(crate) fn sincos_f32(x: f32) -> (f32, f32) {
+    let t = x * std::f32::consts::FRAC_2_PI + ROUND_F32;
+    let q = t.to_bits();
+    let j = t - ROUND_F32;
+    let r = ((x - j * PIO2_1) - j * PIO2_2) - j * PIO2_3;
+    let z = r * r;
+    let s = ((-1.951_529_6e-4 * z + 8.332_161e-3) * z - 1.666_665_5e-1) * z * r + r;
+    let c = ((2.443_315_7e-5 * z - 1.388_731_6e-3) * z + 4.166_664_6e-2) * z * z - 0.5 * z + 1.0;
+    // sin x is +-s or +-c by the quadrant q; cos x = sin(x + pi / 2), the quadrant q + 1.
+    let (vs, vc) = if q & 1 == 0 { (s, c) } else { (c, s) };
+    let sin = if q & 2 == 0 { vs } else { -vs };
+    let cos = if q.wrapping_add(1) & 2 == 0 { vc } else { -vc };
+    (sin, cos)
+}
+
+#[multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512vl+avx512dq+avx2+fma+bmi1+bmi2+lzcnt+popcnt",
+    "x86_64+avx2+fma+bmi1+bmi2+lzcnt+popcnt",
+))]
+pub(crate) fn sincos_rows(x: &[f32], w: f32, sin: &mut [f32], cos: &mut [f32]) {
+    // sin(w x) and cos(w x), the product rounded to float32 first (as the graphs compute it).
+    for ((&v, s), c) in x.iter().zip(sin.iter_mut()).zip(cos.iter_mut()) {
+        (*s, *c) = sincos_f32(w * v);
+    }
+}
+
 const LOG2E: f64 = std::f64::consts::LOG2_E;
 const LN2_HI: f64 = 0.693_147_180_369_123_8;
 const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
 
+/// `1 / k!` for `k = 0..=13`: the Taylor series of `exp` on `|r| <= ln(2) / 2`, where the first
+/// omitted term is below 5e-18.
+const EXP_TAYLOR: [f64; 14] = [
+    1.0,
+    1.0,
+    1.0 / 2.0,
+    1.0 / 6.0,
+    1.0 / 24.0,
+    1.0 / 120.0,
+    1.0 / 720.0,
+    1.0 / 5040.0,
+    1.0 / 40_320.0,
+    1.0 / 362_880.0,
+    1.0 / 3_628_800.0,
+    1.0 / 39_916_800.0,
+    1.0 / 479_001_600.0,
+    1.0 / 6_227_020_800.0,
+];
+
 /// `exp(x)` for `x <= 0` to about 2e-16 relative, without branches (vectorizable). Below -708
 /// it returns `exp(-708)` (1e-308) instead of a subnormal or 0, which no sum of a softmax can
-/// tell apart; NaN gives NaN.
+/// tell apart; NaN gives NaN. With `FMA` the polynomial's steps are fused multiply-adds (call it
+/// so only where the CPU has them: elsewhere `mul_add` is a library call).
 #[inline(always)]
-pub(crate) fn exp_neg_f64(x: f64) -> f64 {
+pub(crate) fn exp_neg_f64<const FMA: bool>(x: f64) -> f64 {
     let x = if x < -708.0 { -708.0 } else { x };
     let t = x * LOG2E + ROUND;
     // Wrapping integer arithmetic: no overflow check, so the loops that call this vectorize.
     let n = (t.to_bits() as i64).wrapping_sub(ROUND.to_bits() as i64);
     let j = t - ROUND;
     let r = (x - j * LN2_HI) - j * LN2_LO;
-    // Taylor series on |r| <= ln(2) / 2: the first omitted term is below 5e-18.
-    // (Not formatted: rustfmt's layout search on this nesting depth does not finish.)
-    #[rustfmt::skip]
-    let p = 1.0
-        + r * (1.0
-            + r * (1.0 / 2.0
-                + r * (1.0 / 6.0
-                    + r * (1.0 / 24.0
-                        + r * (1.0 / 120.0
-                            + r * (1.0 / 720.0
-                                + r * (1.0 / 5040.0
-                                    + r * (1.0 / 40_320.0
-                                        + r * (1.0 / 362_880.0
-                                            + r * (1.0 / 3_628_800.0
-                                                + r * (1.0 / 39_916_800.0
-                                                    + r * (1.0 / 479_001_600.0
-                                                        + r * (1.0 / 6_227_020_800.0)))))))))))));
+    // Horner's rule from the highest power (the fold unrolls).
+    let p = EXP_TAYLOR.iter().rev().fold(
+        0.0,
+        |p: f64, &c| {
+            if FMA {
+                p.mul_add(r, c)
+            } else {
+                p * r + c
+            }
+        },
+    );
     let scale = f64::from_bits((n.wrapping_add(1023) as u64) << 52);
     p * scale
 }
@@ -265,14 +467,28 @@ mod tests {
             let x = (i as f32 - 100_000.0) * 1e-3 * 1.7; // [-170, 170]
             worst_sin = worst_sin.max((sin_f32(x) as f64 - (x as f64).sin()).abs());
             let y = -(i as f64) * 3.5e-3; // [0, -700]
-            worst_exp = worst_exp.max(((exp_neg_f64(y) - y.exp()) / y.exp()).abs());
+            for e in [exp_neg_f64::<false>(y), exp_neg_f64::<true>(y)] {
+                worst_exp = worst_exp.max(((e - y.exp()) / y.exp()).abs());
+            }
         }
         assert!(worst_sin < 2.5e-7, "sin: {worst_sin}");
         assert!(worst_exp < 5e-16, "exp: {worst_exp}");
-        assert_eq!(exp_neg_f64(0.0), 1.0);
-        assert!(exp_neg_f64(-1e6) > 0.0 && exp_neg_f64(-1e6) < 1e-300);
-        assert!(exp_neg_f64(f64::NAN).is_nan() && sin_f32(f32::NAN).is_nan());
+        assert_eq!(exp_neg_f64::<false>(0.0), 1.0);
+        assert_eq!(exp_neg_f64::<true>(0.0), 1.0);
+        assert!(exp_neg_f64::<false>(-1e6) > 0.0 && exp_neg_f64::<true>(-1e6) < 1e-300);
+        assert!(exp_neg_f64::<true>(f64::NAN).is_nan() && sin_f32(f32::NAN).is_nan());
         assert!((sin_f32(8000.0) as f64 - 8000f64.sin()).abs() < 1e-6);
+        let mut worst_sc = 0.0f64;
+        for i in 0..200_001 {
+            let x = (i as f32 - 100_000.0) * 1e-3 * 1.7;
+            let (s, c) = sincos_f32(x);
+            assert_eq!(s.to_bits(), sin_f32(x).to_bits(), "{x}");
+            let x = x as f64;
+            worst_sc = worst_sc.max((s as f64 - x.sin()).abs().max((c as f64 - x.cos()).abs()));
+        }
+        assert!(worst_sc < 2.5e-7, "sincos: {worst_sc}");
+        let (s, c) = sincos_f32(f32::NAN);
+        assert!(s.is_nan() && c.is_nan());
     }
 
     #[test]
@@ -305,6 +521,87 @@ mod tests {
                         );
                     }
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn fused_layers_match_the_separate_steps_on_both_paths() {
+        // Shapes around the tile sizes (8 channels, 32 points), thin and wide layers, tails.
+        for (k, m, n) in [
+            (5, 8, 32),
+            (33, 64, 96),
+            (64, 193, 70),
+            (64, 64, 1),
+            (7, 3, 17),
+        ] {
+            let w: Vec<f32> = (0..k * m)
+                .map(|i| ((i * 37 % 101) as f32 - 50.0) / 64.0)
+                .collect();
+            let b: Vec<f32> = (0..m).map(|j| j as f32 * 0.25 - 1.0).collect();
+            let x: Vec<f32> = (0..n * k)
+                .map(|i| ((i * 13 % 29) as f32 - 14.0) / 8.0)
+                .collect();
+            let h0: Vec<f32> = (0..n * m)
+                .map(|i| ((i * 7 % 11) as f32 - 5.0) / 4.0)
+                .collect();
+            let scale: Vec<f32> = (0..m).map(|j| 0.5 + j as f32 / m as f32).collect();
+            let shift: Vec<f32> = (0..m).map(|j| (j % 3) as f32 - 1.0).collect();
+            let d = Dense::new(k, m, &w, b);
+            // The steps one by one.
+            let mut plain = vec![0.0; n * m];
+            d.forward(&x, &mut plain, n);
+            let close = |got: f32, want: f32| (got - want).abs() <= 1e-5 * want.abs().max(1.0);
+            for simd in [false, true] {
+                let mut y = vec![f32::NAN; n * m];
+                d.fused_on(&x, &mut y, n, Epilogue::default(), simd);
+                assert!(
+                    y.iter().zip(&plain).all(|(&g, &w)| close(g, w)),
+                    "{k} {m} {n}"
+                );
+                let mut y = vec![f32::NAN; n * m];
+                let relu_on = Epilogue {
+                    relu: true,
+                    ..Default::default()
+                };
+                d.fused_on(&x, &mut y, n, relu_on, simd);
+                assert!(y.iter().zip(&plain).all(|(&g, &w)| close(g, w.max(0.0))));
+                // Residual, then a batch norm and ReLU of the sum into a second output.
+                let mut y = h0.clone();
+                let mut t = vec![f32::NAN; n * m];
+                let ep = Epilogue {
+                    residual: true,
+                    then: Some((&scale, &shift, &mut t)),
+                    ..Default::default()
+                };
+                d.fused_on(&x, &mut y, n, ep, simd);
+                for i in 0..n * m {
+                    let want = h0[i] + plain[i];
+                    assert!(
+                        close(y[i], want),
+                        "{k} {m} {n} simd {simd}: {} {want}",
+                        y[i]
+                    );
+                    let j = i / n;
+                    let tw = (want * scale[j] + shift[j]).max(0.0);
+                    assert!(
+                        (t[i] - tw).abs() <= 2e-5 * tw.abs().max(1.0),
+                        "{} {tw}",
+                        t[i]
+                    );
+                }
+            }
+            // NaN in, NaN out through the ReLU of either path.
+            let mut xn = x.clone();
+            xn[0] = f32::NAN;
+            for simd in [false, true] {
+                let mut y = vec![0.0; n * m];
+                let relu_on = Epilogue {
+                    relu: true,
+                    ..Default::default()
+                };
+                d.fused_on(&xn, &mut y, n, relu_on, simd);
+                assert!(y[0].is_nan(), "simd {simd}");
             }
         }
     }

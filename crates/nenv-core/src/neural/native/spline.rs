@@ -11,7 +11,7 @@
 //! is reported (see [`super`]) rather than turned into a plausible number.
 
 use super::kernels::exp_neg_f64;
-use multiversion::multiversion;
+use multiversion::{multiversion, target::selected_target};
 
 /// Floors of the spline's bin widths, heights and knot derivatives (from the manifest).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -54,7 +54,14 @@ type Lanes = [f64; LANES];
 /// parameter block (`raw` row `j` is raw size `j` of every point, rows `n` long): a softmax
 /// floored at `min`, summed up, the first knot 0 and the last 1.
 #[inline(always)]
-fn fill_knots(raw: &[f32], n: usize, i0: usize, k: usize, min: f64, knots: &mut [Lanes]) {
+fn fill_knots<const FMA: bool>(
+    raw: &[f32],
+    n: usize,
+    i0: usize,
+    k: usize,
+    min: f64,
+    knots: &mut [Lanes],
+) {
     let knots = &mut knots[..k + 1];
     // As arrays, so the loops over lanes carry no bounds checks (and vectorize).
     let row = |j: usize| -> &[f32; LANES] {
@@ -77,7 +84,7 @@ fn fill_knots(raw: &[f32], n: usize, i0: usize, k: usize, min: f64, knots: &mut 
         let r = row(j);
         let e = &mut knots[j + 1];
         for l in 0..LANES {
-            e[l] = exp_neg_f64(r[l] as f64 - max[l]);
+            e[l] = exp_neg_f64::<FMA>(r[l] as f64 - max[l]);
             total[l] += e[l];
         }
     }
@@ -207,7 +214,7 @@ fn inverse_in(y: f64, b: &Bin) -> (f32, f32) {
 /// `LANES`; `moved` and `logdet` hold `n` values (points past the real batch are padding,
 /// computed and ignored).
 #[inline(always)]
-fn spline_batch(
+fn spline_batch<const FMA: bool>(
     inverse: bool,
     circular: bool,
     moved: &mut [f32],
@@ -224,8 +231,8 @@ fn spline_batch(
     let (rw, rest) = params.split_at(k * n);
     let (rh, rd) = rest.split_at(k * n);
     for i0 in (0..n).step_by(LANES) {
-        fill_knots(rw, n, i0, k, mins.width, &mut knots.x);
-        fill_knots(rh, n, i0, k, mins.height, &mut knots.y);
+        fill_knots::<FMA>(rw, n, i0, k, mins.width, &mut knots.x);
+        fill_knots::<FMA>(rh, n, i0, k, mins.height, &mut knots.y);
         let mut t = [0.0f64; LANES];
         let m: &[f32; LANES] = moved[i0..i0 + LANES].try_into().expect("whole groups");
         for l in 0..LANES {
@@ -261,7 +268,11 @@ pub(crate) fn forward_batch(
 ) {
     // Each point's coordinate replaced by the spline of it; its log-derivative added (in
     // float32, as the graphs add them).
-    spline_batch(false, circular, moved, logdet, params, mins, knots)
+    if selected_target!().supports_feature_str("fma") {
+        spline_batch::<true>(false, circular, moved, logdet, params, mins, knots)
+    } else {
+        spline_batch::<false>(false, circular, moved, logdet, params, mins, knots)
+    }
 }
 
 #[multiversion(targets(
@@ -276,7 +287,11 @@ pub(crate) fn inverse_batch(
     mins: &Mins,
     knots: &mut Knots,
 ) {
-    spline_batch(true, circular, moved, logdet, params, mins, knots)
+    if selected_target!().supports_feature_str("fma") {
+        spline_batch::<true>(true, circular, moved, logdet, params, mins, knots)
+    } else {
+        spline_batch::<false>(true, circular, moved, logdet, params, mins, knots)
+    }
 }
 
 #[cfg(test)]
