@@ -34,6 +34,8 @@ pub struct Geometry {
     lanes: TriLanes,
     /// Per triangle: vertex normals (equal to the geometric normal for flat meshes).
     normals: Vec<[Vec3; 3]>,
+    /// Per triangle: `RtTriangle::compute_normal` (the unit geometric normal), kept.
+    unit_normals: Vec<Vec3>,
     material_of: Vec<u32>,
     materials: Vec<Material>,
     /// Triangles of the scene (the BVH may list one in several leaves).
@@ -98,6 +100,7 @@ impl Geometry {
                 bvh: None,
                 tris: Vec::new(),
                 lanes: TriLanes::new(&[]),
+                unit_normals: Vec::new(),
                 normals,
                 material_of,
                 materials,
@@ -119,6 +122,10 @@ impl Geometry {
             bvh: Some(bvh),
             count: tris.len(),
             lanes: TriLanes::new(&bvh_tris),
+            unit_normals: bvh_tris
+                .iter()
+                .map(|t| Vec3::from(t.compute_normal()))
+                .collect(),
             tris: bvh_tris,
             normals,
             material_of,
@@ -221,7 +228,7 @@ impl Geometry {
         // RtTriangle divides by the edge cross product (Triangle::compute_barycentric in obvhs 0.4
         // divides by the unit normal, which scales the weights by twice the area).
         let bary: Vec2 = tri.compute_barycentric(&ray);
-        let ng: Vec3 = Vec3::from(tri.compute_normal());
+        let ng = self.unit_normals[id];
         let side = if ng.dot(dir) > 0.0 { -1.0 } else { 1.0 };
         let ng = ng * side;
         let [n0, n1, n2] = self.normals[id];
@@ -586,17 +593,13 @@ impl TriLanes {
 #[inline(always)]
 fn make_ray(origin: Vec3, dir: Vec3, tmax: f32) -> Ray {
     let d = Vec3A::from(dir + Vec3::ZERO);
-    let inv = |x: f32| {
-        if x.abs() <= f32::EPSILON {
-            x.signum() / f32::EPSILON
-        } else {
-            1.0 / x
-        }
-    };
+    // Per lane `if |x| <= EPSILON { signum(x) / EPSILON } else { 1 / x }`, in one division.
+    let small = d.abs().cmple(Vec3A::splat(f32::EPSILON));
+    let inv = Vec3A::select(small, d.signum() / f32::EPSILON, Vec3A::ONE / d);
     Ray {
         origin: origin.into(),
         direction: d,
-        inv_direction: Vec3A::new(inv(d.x), inv(d.y), inv(d.z)),
+        inv_direction: inv,
         tmin: 0.0,
         tmax,
     }
@@ -750,6 +753,34 @@ mod tests {
             Traversal::detect(),
             "Avx2 runs where the CPU has it"
         );
+    }
+
+    /// `make_ray` builds what `Ray::new` builds (after the negative zeros are made positive).
+    #[test]
+    fn rays_match_obvhs() {
+        let o = Vec3::new(1.0, -2.0, 3.0);
+        for d in [
+            Vec3::new(0.3, -0.4, 0.5),
+            Vec3::new(0.0, -0.0, 1.0),
+            Vec3::new(1e-9, -1e-9, -1.0),
+            Vec3::new(f32::EPSILON, -f32::EPSILON, 2.0 * f32::EPSILON),
+            Vec3::new(-1e30, 1e-30, 7.0),
+        ] {
+            let a = make_ray(o, d, 5.0);
+            let b = Ray::new(o.into(), (d + Vec3::ZERO).into(), 0.0, 5.0);
+            for (x, y) in [
+                (a.origin, b.origin),
+                (a.direction, b.direction),
+                (a.inv_direction, b.inv_direction),
+            ] {
+                assert_eq!(
+                    x.to_array().map(f32::to_bits),
+                    y.to_array().map(f32::to_bits),
+                    "{d}"
+                );
+            }
+            assert_eq!((a.tmin, a.tmax), (b.tmin, b.tmax));
+        }
     }
 
     #[test]

@@ -193,9 +193,17 @@ struct Interaction {
 }
 
 /// One unoccluded light sample: where it goes and what it carries before radiance.
+#[derive(Clone, Copy)]
 struct LightPath {
     pixel: u32,
     weight: Vec3,
+}
+
+/// A light sample's shadow ray, and what it carries if nothing blocks it.
+struct ShadowRay {
+    origin: Vec3,
+    dir: Vec3,
+    light: LightPath,
 }
 
 /// The buffers of one worker, kept from tile to tile.
@@ -214,6 +222,7 @@ struct Workspace {
     ls_dirs: Vec<Vec3>,
     ls_pdf: Vec<f32>,
     lights: Vec<LightPath>,
+    shadow: Vec<ShadowRay>,
     /// Directions of the radiance query (escaped rays, then unoccluded light samples) and of the
     /// density query (escaped rays).
     dirs: Vec<Vec3>,
@@ -349,11 +358,20 @@ unsafe fn trace_wave_with<const WIDE: bool>(scene: &Scene, ws: &mut Workspace) -
         ws.hits.clear();
         let process_hits = bounce < s.max_depth;
         ws.counts.rays += ws.paths.len() as u64;
-        for (i, p) in ws.paths.iter().enumerate() {
+        if !process_hits {
+            // The last segment only sees the environment: any hit ends it.
+            for (i, p) in ws.paths.iter().enumerate() {
+                // SAFETY: this function's contract.
+                if !unsafe { geo.occluded_with::<WIDE>(p.origin, p.dir, f32::INFINITY) } {
+                    ws.escaped.push(i as u32);
+                }
+            }
+        }
+        for (i, p) in ws.paths.iter().enumerate().filter(|_| process_hits) {
             // SAFETY: this function's contract.
             match unsafe { geo.intersect_with::<WIDE>(p.origin, p.dir, f32::INFINITY) } {
                 None => ws.escaped.push(i as u32),
-                Some(hit) if process_hits => {
+                Some(hit) => {
                     let wo_world = -p.dir;
                     let mut frame = Frame::new(hit.shading_normal);
                     let mut wo = frame.to_local(wo_world);
@@ -368,7 +386,6 @@ unsafe fn trace_wave_with<const WIDE: bool>(scene: &Scene, ws: &mut Workspace) -
                         wo,
                     });
                 }
-                Some(_) => {}
             }
         }
         if bounce > 0 && s.strategy == Strategy::Light {
@@ -395,6 +412,7 @@ unsafe fn trace_wave_with<const WIDE: bool>(scene: &Scene, ws: &mut Workspace) -
 
         // 2. Next-event estimation: one batched sample call for every interaction.
         ws.lights.clear();
+        ws.shadow.clear();
         if nee && !ws.hits.is_empty() {
             ws.u.clear();
             let paths = &mut ws.paths;
@@ -416,23 +434,29 @@ unsafe fn trace_wave_with<const WIDE: bool>(scene: &Scene, ws: &mut Workspace) -
                 if f == Vec3::ZERO {
                     continue;
                 }
-                let origin = offset_origin(h.hit.position, h.hit.geo_normal);
-                ws.counts.rays += 1;
-                // SAFETY: this function's contract.
-                if unsafe { geo.occluded_with::<WIDE>(origin, d, f32::INFINITY) } {
-                    continue;
-                }
                 let w = if s.strategy == Strategy::Mis {
                     power_heuristic(pl, pb)
                 } else {
                     1.0
                 };
                 let p = &ws.paths[h.path as usize];
-                ws.lights.push(LightPath {
-                    pixel: p.pixel,
-                    weight: p.throughput * f * (w / pl),
+                ws.shadow.push(ShadowRay {
+                    origin: offset_origin(h.hit.position, h.hit.geo_normal),
+                    dir: d,
+                    light: LightPath {
+                        pixel: p.pixel,
+                        weight: p.throughput * f * (w / pl),
+                    },
                 });
-                ws.dirs.push(d);
+            }
+            // The shadow rays in one loop of their own (the traversal alone in it).
+            ws.counts.rays += ws.shadow.len() as u64;
+            for r in &ws.shadow {
+                // SAFETY: this function's contract.
+                if !unsafe { geo.occluded_with::<WIDE>(r.origin, r.dir, f32::INFINITY) } {
+                    ws.lights.push(r.light);
+                    ws.dirs.push(r.dir);
+                }
             }
         }
 
