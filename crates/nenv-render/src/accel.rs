@@ -32,14 +32,22 @@ pub struct Geometry {
     tris: Vec<RtTriangle>,
     /// The same triangles as arrays, for the AVX2 leaf test.
     lanes: TriLanes,
-    /// Per triangle: vertex normals (equal to the geometric normal for flat meshes).
-    normals: Vec<[Vec3; 3]>,
-    /// Per triangle: `RtTriangle::compute_normal` (the unit geometric normal), kept.
-    unit_normals: Vec<Vec3>,
-    material_of: Vec<u32>,
+    /// Per triangle: what a hit reads, in one cache line.
+    shade: Vec<TriShade>,
     materials: Vec<Material>,
     /// Triangles of the scene (the BVH may list one in several leaves).
     count: usize,
+}
+
+/// What a hit on a triangle reads besides its distance, in one cache line.
+#[derive(Clone, Copy)]
+#[repr(C, align(64))]
+struct TriShade {
+    /// Vertex normals (equal to the geometric normal for flat meshes).
+    normals: [Vec3; 3],
+    /// `RtTriangle::compute_normal`: the unit geometric normal.
+    unit_normal: Vec3,
+    material: u32,
 }
 
 /// Up to this many triangles the BVH is built with `obvhs`'s most thorough preset (spatial
@@ -100,9 +108,7 @@ impl Geometry {
                 bvh: None,
                 tris: Vec::new(),
                 lanes: TriLanes::new(&[]),
-                unit_normals: Vec::new(),
-                normals,
-                material_of,
+                shade: Vec::new(),
                 materials,
                 count: 0,
             };
@@ -116,19 +122,21 @@ impl Geometry {
                 RtTriangle::new(t.v0, t.v1, t.v2)
             })
             .collect();
-        let normals = order.iter().map(|&i| normals[i as usize]).collect();
-        let material_of = order.iter().map(|&i| material_of[i as usize]).collect();
+        let shade = order
+            .iter()
+            .zip(&bvh_tris)
+            .map(|(&i, t)| TriShade {
+                normals: normals[i as usize],
+                unit_normal: Vec3::from(t.compute_normal()),
+                material: material_of[i as usize],
+            })
+            .collect();
         Geometry {
             bvh: Some(bvh),
             count: tris.len(),
             lanes: TriLanes::new(&bvh_tris),
-            unit_normals: bvh_tris
-                .iter()
-                .map(|t| Vec3::from(t.compute_normal()))
-                .collect(),
             tris: bvh_tris,
-            normals,
-            material_of,
+            shade,
             materials,
         }
     }
@@ -188,6 +196,8 @@ impl Geometry {
         let ray = make_ray(origin, dir, tmax);
         let mut t_ray = ray;
         let mut prim = u32::MAX;
+        // With `WIDE`: the hit's barycentric numerators and denominator, from the leaf test.
+        let mut parts = [0.0f32; 3];
         let mut state = bvh.new_traversal(ray.direction);
         let mut node;
         obvhs::traverse!(
@@ -206,8 +216,14 @@ impl Geometry {
                     state.primitive_group.y = 0;
                     // SAFETY: the caller's contract.
                     unsafe {
-                        self.lanes
-                            .closest_avx2(first, bits, &ray, &mut t_ray.tmax, &mut prim)
+                        self.lanes.closest_avx2(
+                            first,
+                            bits,
+                            &ray,
+                            &mut t_ray.tmax,
+                            &mut prim,
+                            &mut parts,
+                        )
                     };
                     continue;
                 }
@@ -224,14 +240,19 @@ impl Geometry {
         }
         let t = t_ray.tmax;
         let id = prim as usize;
-        let tri = &self.tris[id];
         // RtTriangle divides by the edge cross product (Triangle::compute_barycentric in obvhs 0.4
-        // divides by the unit normal, which scales the weights by twice the area).
-        let bary: Vec2 = tri.compute_barycentric(&ray);
-        let ng = self.unit_normals[id];
+        // divides by the unit normal, which scales the weights by twice the area). The leaf test
+        // has its numerators and denominator already (the same values).
+        let bary: Vec2 = if WIDE {
+            Vec2::new(parts[0], parts[1]) / parts[2]
+        } else {
+            self.tris[id].compute_barycentric(&ray)
+        };
+        let shade = &self.shade[id];
+        let ng = shade.unit_normal;
         let side = if ng.dot(dir) > 0.0 { -1.0 } else { 1.0 };
         let ng = ng * side;
-        let [n0, n1, n2] = self.normals[id];
+        let [n0, n1, n2] = shade.normals;
         let w = 1.0 - bary.x - bary.y;
         let mut ns = (n0 * w + n1 * bary.x + n2 * bary.y).normalize_or_zero();
         if ns.dot(ng) < 0.0 {
@@ -246,7 +267,7 @@ impl Geometry {
             position: p.into(),
             geo_normal: ng,
             shading_normal: ns,
-            material: self.material_of[id],
+            material: shade.material,
         })
     }
 
@@ -456,9 +477,9 @@ impl TriLanes {
         TriLanes { data, stride }
     }
 
-    /// For the triangles `first + b` of the set bits `b` of `bits` (below 32): the distance `t`
-    /// (lanes where `RtTriangle::intersect` misses are infinite) and the valid lanes' mask, eight
-    /// triangles from `first + lo` on. The same f32 operations in the same order as
+    /// For eight triangles from `at` on, those of the set bits of `lane_bits` (lane `k` for bit
+    /// `k`): the distance `t` (infinite in lanes where `RtTriangle::intersect` misses or the bit is
+    /// clear), and the numerators and denominator of `RtTriangle::compute_barycentric`. The same f32 operations in the same order as
     /// `RtTriangle::intersect` (glam's SSE2 cross and dot products), so the same `t`.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
@@ -469,7 +490,7 @@ impl TriLanes {
         lane_bits: u32,
         ray: &Ray,
         tmax: f32,
-    ) -> std::arch::x86_64::__m256 {
+    ) -> [std::arch::x86_64::__m256; 4] {
         use std::arch::x86_64::*;
         debug_assert!(at + LANES <= self.stride);
         // SAFETY: `at + 8 <= stride` (the callers' bits name triangles, and the arrays are padded
@@ -504,9 +525,11 @@ impl TriLanes {
                 _mm256_sub_ps(_mm256_mul_ps(d[2], c[0]), _mm256_mul_ps(d[0], c[2])),
                 _mm256_sub_ps(_mm256_mul_ps(d[0], c[1]), _mm256_mul_ps(d[1], c[0])),
             ];
-            let inv_det = _mm256_div_ps(_mm256_set1_ps(1.0), dot(ng, d));
-            let u = _mm256_mul_ps(dot(r, e2), inv_det);
-            let v = _mm256_mul_ps(dot(r, e1), inv_det);
+            let det = dot(ng, d);
+            let (a, b) = (dot(r, e2), dot(r, e1));
+            let inv_det = _mm256_div_ps(_mm256_set1_ps(1.0), det);
+            let u = _mm256_mul_ps(a, inv_det);
+            let v = _mm256_mul_ps(b, inv_det);
             let w = _mm256_sub_ps(_mm256_sub_ps(_mm256_set1_ps(1.0), u), v);
             let t = _mm256_mul_ps(dot(ng, c), inv_det);
             // Inside: no sign bit among u, v, w; `inv_det != 0` (true for NaN, as in Rust).
@@ -527,31 +550,49 @@ impl TriLanes {
                 _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128),
             ));
             let valid = _mm256_and_ps(_mm256_and_ps(inside, in_range), wanted);
-            _mm256_blendv_ps(_mm256_set1_ps(f32::INFINITY), t, valid)
+            let t = _mm256_blendv_ps(_mm256_set1_ps(f32::INFINITY), t, valid);
+            [t, a, b, det]
         }
     }
 
     /// The closest of the triangles `first + b` (bits `b` of `bits`) nearer than `*tmax`: moves
-    /// `*tmax` and `*prim` to it, choosing as `obvhs`'s loop does (from the highest index down,
+    /// `*tmax`, `*prim` and `*parts` (barycentric numerators and denominator) to it, choosing as `obvhs`'s loop does (from the highest index down,
     /// a later triangle only if strictly nearer).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
     #[inline]
-    fn closest_avx2(&self, first: u32, bits: u32, ray: &Ray, tmax: &mut f32, prim: &mut u32) {
+    fn closest_avx2(
+        &self,
+        first: u32,
+        bits: u32,
+        ray: &Ray,
+        tmax: &mut f32,
+        prim: &mut u32,
+        parts: &mut [f32; 3],
+    ) {
         use std::arch::x86_64::*;
         let lo = bits.trailing_zeros();
         let hi = 31 - bits.leading_zeros();
         let mut off = lo + (hi - lo) / LANES as u32 * LANES as u32;
         loop {
-            let t = self.chunk_avx2((first + off) as usize, bits >> off, ray, *tmax);
+            let [t, a, b, det] = self.chunk_avx2((first + off) as usize, bits >> off, ray, *tmax);
             let x = _mm256_min_ps(t, _mm256_permute2f128_ps::<1>(t, t));
             let x = _mm256_min_ps(x, _mm256_permute_ps::<0b01_00_11_10>(x));
             let x = _mm256_min_ps(x, _mm256_permute_ps::<0b10_11_00_01>(x));
             let eq = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_EQ_OQ>(t, x)) as u32;
             let m = _mm256_cvtss_f32(x);
             if m < *tmax {
+                let lane = (31 - eq.leading_zeros()) as usize;
                 *tmax = m;
-                *prim = first + off + (31 - eq.leading_zeros());
+                *prim = first + off + lane as u32;
+                let mut v = [[0.0f32; 8]; 3];
+                // SAFETY: 8 floats into each `[f32; 8]`.
+                unsafe {
+                    _mm256_storeu_ps(v[0].as_mut_ptr(), a);
+                    _mm256_storeu_ps(v[1].as_mut_ptr(), b);
+                    _mm256_storeu_ps(v[2].as_mut_ptr(), det);
+                }
+                *parts = [v[0][lane], v[1][lane], v[2][lane]];
             }
             if off == lo {
                 break;
@@ -571,7 +612,7 @@ impl TriLanes {
         let hi = 31 - bits.leading_zeros();
         let mut off = lo;
         while off <= hi {
-            let t = self.chunk_avx2((first + off) as usize, bits >> off, ray, ray.tmax);
+            let [t, ..] = self.chunk_avx2((first + off) as usize, bits >> off, ray, ray.tmax);
             let hit = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LT_OQ>(
                 t,
                 _mm256_set1_ps(f32::INFINITY),
@@ -737,6 +778,7 @@ mod tests {
                     assert_eq!(a.t.to_bits(), b.t.to_bits(), "ray {k}");
                     assert_eq!(a.position, b.position, "ray {k}");
                     assert_eq!(a.shading_normal, b.shading_normal, "ray {k}");
+                    assert_eq!(a.geo_normal, b.geo_normal, "ray {k}");
                     assert_eq!(a.material, b.material, "ray {k}");
                 }
                 _ => panic!("ray {k}: {a:?} vs {b:?}"),
