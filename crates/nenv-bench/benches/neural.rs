@@ -14,9 +14,16 @@
 //! calling thread (the model loaded with `split_long_batches: false`), `tN` the batch split into
 //! one rayon chunk per thread of the global pool. Throughput is in elements per second.
 //!
+//! `t1` is timed in the calling thread's CPU time (`CLOCK_THREAD_CPUTIME_ID`), so that other
+//! processes of a shared machine, which take the core away for a while, do not count: ONNX
+//! Runtime with one intra-op thread runs on the calling thread (its process CPU time equals the
+//! thread's), so both engines are measured alike. `tN` is wall-clock time (the work is on rayon's
+//! workers).
+//!
 //! `cargo bench -p nenv-bench --bench neural` (criterion's name filter selects a part, e.g.
 //! `-- 'neural/sample/neural'`).
 
+use criterion::measurement::{Measurement, ValueFormatter, WallTime};
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use glam::{Vec2, Vec3};
 use nenv_core::equirect::{dir_from_uv, pixel_centre_uv};
@@ -27,7 +34,7 @@ use nenv_core::{EnvMap, EnvRadiance, EnvSampler, UniformSphere};
 use rayon::prelude::*;
 use std::hint::black_box;
 use std::path::PathBuf;
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 use std::time::Duration;
 
 const BATCHES: [usize; 5] = [1, 64, 625, 4096, 65536];
@@ -87,7 +94,63 @@ fn par_eval(r: &dyn EnvRadiance, d: &[Vec3], chunk: usize) -> usize {
         .sum()
 }
 
-fn neural(c: &mut Criterion) {
+/// The calling thread's CPU time, as a criterion measurement (reported like wall time).
+struct ThreadCpu(WallTime);
+
+fn thread_cpu_now() -> Duration {
+    let mut t = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes one timespec, which `t` is.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut t) };
+    assert_eq!(rc, 0, "the thread's CPU clock");
+    Duration::new(t.tv_sec as u64, t.tv_nsec as u32)
+}
+
+impl Measurement for ThreadCpu {
+    type Intermediate = Duration;
+    type Value = Duration;
+
+    fn start(&self) -> Duration {
+        thread_cpu_now()
+    }
+
+    fn end(&self, start: Duration) -> Duration {
+        thread_cpu_now().saturating_sub(start)
+    }
+
+    fn add(&self, a: &Duration, b: &Duration) -> Duration {
+        *a + *b
+    }
+
+    fn zero(&self) -> Duration {
+        Duration::ZERO
+    }
+
+    fn to_f64(&self, v: &Duration) -> f64 {
+        v.as_nanos() as f64
+    }
+
+    fn formatter(&self) -> &dyn ValueFormatter {
+        self.0.formatter()
+    }
+}
+
+/// What both measurements share: the samplers and radiances, built once.
+struct Setup {
+    samplers: Vec<(String, Box<dyn EnvSampler>)>,
+    radiances: Vec<(String, Box<dyn EnvRadiance>)>,
+    u: Vec<Vec2>,
+    d: Vec<Vec3>,
+}
+
+fn setup() -> &'static Setup {
+    static SETUP: OnceLock<Setup> = OnceLock::new();
+    SETUP.get_or_init(build_setup)
+}
+
+fn build_setup() -> Setup {
     let dir = model_dir();
     let load = |engine| {
         let opts = LoadOptions {
@@ -125,35 +188,93 @@ fn neural(c: &mut Criterion) {
         ));
     }
 
-    let threads = rayon::current_num_threads();
     let nmax = *BATCHES.iter().max().unwrap_or(&1);
     let u = uniform_points(nmax, 1);
     let d = UniformSphere
         .sample(&uniform_points(nmax, 2))
         .expect("uniform directions")
         .dirs;
+    let lookup = ImageRadiance::new(map, Filter::Bilinear);
+    let mut radiances: Vec<(String, Box<dyn EnvRadiance>)> =
+        vec![("bilinear".into(), Box::new(lookup))];
+    for (engine, m) in &models {
+        radiances.push((
+            format!("siren-{engine}"),
+            Box::new(NeuralRadiance::new(m.clone())),
+        ));
+    }
+    Setup {
+        samplers,
+        radiances,
+        u,
+        d,
+    }
+}
 
+/// One thread: each call on the calling thread, timed in its CPU time.
+fn neural_t1(c: &mut Criterion<ThreadCpu>) {
+    let Setup {
+        samplers,
+        radiances,
+        u,
+        d,
+    } = setup();
+    for op in ["sample", "pdf"] {
+        let mut g = c.benchmark_group(format!("neural/{op}"));
+        for &n in &BATCHES {
+            g.throughput(Throughput::Elements(n as u64));
+            let (u, d) = (&u[..n], &d[..n]);
+            for (name, s) in samplers {
+                let s = s.as_ref();
+                g.bench_with_input(BenchmarkId::new(format!("{name}/t1"), n), &n, |b, _| {
+                    if op == "sample" {
+                        b.iter(|| black_box(s.sample(black_box(u)).unwrap()))
+                    } else {
+                        b.iter(|| black_box(s.pdf(black_box(d)).unwrap()))
+                    }
+                });
+            }
+        }
+        g.finish();
+    }
+    let mut g = c.benchmark_group("neural/radiance");
+    for &n in &BATCHES {
+        g.throughput(Throughput::Elements(n as u64));
+        let d = &d[..n];
+        for (name, r) in radiances {
+            let r = r.as_ref();
+            g.bench_with_input(BenchmarkId::new(format!("{name}/t1"), n), &n, |b, _| {
+                b.iter(|| black_box(r.eval(black_box(d)).unwrap()))
+            });
+        }
+    }
+    g.finish();
+}
+
+/// All threads: the batch split over rayon's pool, timed on the wall clock.
+fn neural_tn(c: &mut Criterion) {
+    let Setup {
+        samplers,
+        radiances,
+        u,
+        d,
+    } = setup();
+    let threads = rayon::current_num_threads();
     for op in ["sample", "pdf"] {
         let mut g = c.benchmark_group(format!("neural/{op}"));
         for &n in &BATCHES {
             g.throughput(Throughput::Elements(n as u64));
             let chunk = n.div_ceil(threads).max(1);
             let (u, d) = (&u[..n], &d[..n]);
-            for (name, s) in &samplers {
+            for (name, s) in samplers {
                 let s = s.as_ref();
                 if op == "sample" {
-                    g.bench_with_input(BenchmarkId::new(format!("{name}/t1"), n), &n, |b, _| {
-                        b.iter(|| black_box(s.sample(black_box(u)).unwrap()))
-                    });
                     g.bench_with_input(
                         BenchmarkId::new(format!("{name}/t{threads}"), n),
                         &n,
                         |b, _| b.iter(|| black_box(par_sample(s, black_box(u), chunk))),
                     );
                 } else {
-                    g.bench_with_input(BenchmarkId::new(format!("{name}/t1"), n), &n, |b, _| {
-                        b.iter(|| black_box(s.pdf(black_box(d)).unwrap()))
-                    });
                     g.bench_with_input(
                         BenchmarkId::new(format!("{name}/t{threads}"), n),
                         &n,
@@ -165,25 +286,13 @@ fn neural(c: &mut Criterion) {
         g.finish();
     }
 
-    let lookup = ImageRadiance::new(map, Filter::Bilinear);
-    let mut radiances: Vec<(String, Box<dyn EnvRadiance>)> =
-        vec![("bilinear".into(), Box::new(lookup))];
-    for (engine, m) in &models {
-        radiances.push((
-            format!("siren-{engine}"),
-            Box::new(NeuralRadiance::new(m.clone())),
-        ));
-    }
     let mut g = c.benchmark_group("neural/radiance");
     for &n in &BATCHES {
         g.throughput(Throughput::Elements(n as u64));
         let chunk = n.div_ceil(threads).max(1);
         let d = &d[..n];
-        for (name, r) in &radiances {
+        for (name, r) in radiances {
             let r = r.as_ref();
-            g.bench_with_input(BenchmarkId::new(format!("{name}/t1"), n), &n, |b, _| {
-                b.iter(|| black_box(r.eval(black_box(d)).unwrap()))
-            });
             g.bench_with_input(
                 BenchmarkId::new(format!("{name}/t{threads}"), n),
                 &n,
@@ -194,12 +303,20 @@ fn neural(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group! {
-    name = benches;
-    config = Criterion::default()
-        .warm_up_time(Duration::from_millis(300))
+fn config<M: Measurement>(c: Criterion<M>) -> Criterion<M> {
+    c.warm_up_time(Duration::from_millis(300))
         .measurement_time(Duration::from_secs(1))
-        .sample_size(10);
-    targets = neural
+        .sample_size(10)
 }
-criterion_main!(benches);
+
+criterion_group! {
+    name = t1;
+    config = config(Criterion::default().with_measurement(ThreadCpu(WallTime)));
+    targets = neural_t1
+}
+criterion_group! {
+    name = tn;
+    config = config(Criterion::default());
+    targets = neural_tn
+}
+criterion_main!(t1, tn);
