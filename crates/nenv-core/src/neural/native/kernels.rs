@@ -455,6 +455,58 @@ pub(crate) fn exp_neg_f64<const FMA: bool>(x: f64) -> f64 {
     p * scale
 }
 
+/// `1 / (2k + 1)` for `k = 1..=11`: `atanh(s) / s = 1 + z / 3 + z^2 / 5 + ...` (`z = s^2`).
+const ATANH_SERIES: [f64; 11] = [
+    1.0 / 3.0,
+    1.0 / 5.0,
+    1.0 / 7.0,
+    1.0 / 9.0,
+    1.0 / 11.0,
+    1.0 / 13.0,
+    1.0 / 15.0,
+    1.0 / 17.0,
+    1.0 / 19.0,
+    1.0 / 21.0,
+    1.0 / 23.0,
+];
+
+/// `ln(x)` for positive normal `x` to about 2e-16 relative, without branches (vectorizable): `x
+/// = m 2^e` with `m` in `[sqrt(1/2), sqrt(2))`, `ln m = 2 atanh(s)`, `s = (m - 1) / (m + 1)`
+/// (`|s| < 0.172`, the first omitted term of the series below 1e-18). NaN and infinity give
+/// themselves; 0, negative and subnormal `x` do not occur where it is used (clamped above
+/// 1e-30). `FMA` as for [`exp_neg_f64`].
+#[inline(always)]
+pub(crate) fn ln_f64<const FMA: bool>(x: f64) -> f64 {
+    const MANTISSA: u64 = (1 << 52) - 1;
+    let bits = x.to_bits();
+    let mut e = ((bits >> 52) & 0x7FF) as i64 - 1023;
+    let mut m = f64::from_bits((bits & MANTISSA) | 0x3FF0_0000_0000_0000); // [1, 2)
+    let big = m > std::f64::consts::SQRT_2;
+    m = if big { m * 0.5 } else { m };
+    e += big as i64;
+    let f = m - 1.0;
+    let s = f / (2.0 + f);
+    let z = s * s;
+    let p = ATANH_SERIES.iter().rev().fold(
+        0.0,
+        |p: f64, &c| {
+            if FMA {
+                p.mul_add(z, c)
+            } else {
+                p * z + c
+            }
+        },
+    );
+    // ln m = 2 s + 2 s z P(z), summed small to large; e ln 2 in two parts.
+    let ef = e as f64;
+    let r = ef * LN2_HI + ((2.0 * s * z * p + ef * LN2_LO) + 2.0 * s);
+    if x.is_finite() {
+        r
+    } else {
+        x
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -489,6 +541,30 @@ mod tests {
         assert!(worst_sc < 2.5e-7, "sincos: {worst_sc}");
         let (s, c) = sincos_f32(f32::NAN);
         assert!(s.is_nan() && c.is_nan());
+    }
+
+    #[test]
+    fn ln_matches_the_standard_library() {
+        let mut worst = 0.0f64;
+        let mut x = 1e-30f64;
+        while x < 1e30 {
+            for y in [x, x * 1.000_1, x * 1.414, x * 1.415, x * 1.999_999] {
+                for v in [ln_f64::<false>(y), ln_f64::<true>(y)] {
+                    // Relative to max(|ln y|, 1): near y = 1, ln y is small and its absolute
+                    // error is what matters.
+                    worst = worst.max((v - y.ln()).abs() / y.ln().abs().max(1.0));
+                }
+            }
+            x *= 1.37;
+        }
+        for i in 0..=10_000 {
+            let y = 1.0 + i as f64 / 10_000.0;
+            worst = worst.max((ln_f64::<true>(y) - y.ln()).abs());
+        }
+        assert!(worst < 4e-16, "ln: {worst}");
+        assert_eq!(ln_f64::<true>(1.0), 0.0);
+        assert!(ln_f64::<true>(f64::NAN).is_nan() && ln_f64::<false>(f64::NAN).is_nan());
+        assert_eq!(ln_f64::<true>(f64::INFINITY), f64::INFINITY);
     }
 
     #[test]

@@ -10,7 +10,7 @@
 //! to float32 rounding. Clamps keep NaN, as the graphs' `Clip` does, so a model that computes NaN
 //! is reported (see [`super`]) rather than turned into a plausible number.
 
-use super::kernels::exp_neg_f64;
+use super::kernels::{exp_neg_f64, ln_f64};
 use multiversion::{multiversion, target::selected_target};
 
 /// Floors of the spline's bin widths, heights and knot derivatives (from the manifest).
@@ -124,15 +124,22 @@ fn bins(t: &Lanes, knots: &[Lanes], k: usize) -> [usize; LANES] {
 /// Knot derivative from its raw value: `min + softplus(raw)`, softplus written as the graphs
 /// write it (`relu(r) + log(1 + exp(-|r|))`).
 #[inline(always)]
-fn derivative(raw: f32, min: f64) -> f64 {
+fn derivative<const FMA: bool>(raw: f32, min: f64) -> f64 {
     let r = raw as f64;
-    min + (if r < 0.0 { 0.0 } else { r }) + (1.0 + (-r.abs()).exp()).ln()
+    min + (if r < 0.0 { 0.0 } else { r }) + ln_f64::<FMA>(1.0 + exp_neg_f64::<FMA>(-r.abs()))
 }
 
 #[inline(always)]
-fn log_derivative(s: f64, d0: f64, d1: f64, theta: f64, one_m: f64, den: f64) -> f64 {
+fn log_derivative<const FMA: bool>(
+    s: f64,
+    d0: f64,
+    d1: f64,
+    theta: f64,
+    one_m: f64,
+    den: f64,
+) -> f64 {
     let num = s * s * (d1 * theta * theta + 2.0 * s * theta * one_m + d0 * one_m * one_m);
-    at_least(num, TINY).ln() - 2.0 * at_least(den, TINY).ln()
+    ln_f64::<FMA>(at_least(num, TINY)) - 2.0 * ln_f64::<FMA>(at_least(den, TINY))
 }
 
 /// One bin of the spline: its left knot and width in x and y, its end derivatives and slope.
@@ -144,23 +151,6 @@ struct Bin {
     d0: f64,
     d1: f64,
     s: f64,
-}
-
-/// Bin `idx` of lane `l`, `raw_d` the raw derivatives at its two ends.
-#[inline(always)]
-fn bin_params(idx: usize, l: usize, knots: &Knots, raw_d: [f32; 2], mins: &Mins) -> Bin {
-    let (xk, yk) = (&knots.x, &knots.y);
-    let w = xk[idx + 1][l] - xk[idx][l];
-    let h = yk[idx + 1][l] - yk[idx][l];
-    Bin {
-        x0: xk[idx][l],
-        w,
-        y0: yk[idx][l],
-        h,
-        d0: derivative(raw_d[0], mins.derivative),
-        d1: derivative(raw_d[1], mins.derivative),
-        s: h / w,
-    }
 }
 
 /// Working memory of the spline: the knots in x and y of one group of lanes.
@@ -180,19 +170,19 @@ impl Knots {
 
 /// `y = s(x)` and `log |dy/dx|` in bin `b`.
 #[inline(always)]
-fn forward_in(x: f64, b: &Bin) -> (f32, f32) {
+fn forward_in<const FMA: bool>(x: f64, b: &Bin) -> (f32, f32) {
     let theta = clamp01((x - b.x0) / b.w);
     let one_m = 1.0 - theta;
     let t1m = theta * one_m;
     let den = b.s + (b.d0 + b.d1 - 2.0 * b.s) * t1m;
     let y = clamp01(b.y0 + b.h * (b.s * theta * theta + b.d0 * t1m) / den);
-    let ld = log_derivative(b.s, b.d0, b.d1, theta, one_m, den);
+    let ld = log_derivative::<FMA>(b.s, b.d0, b.d1, theta, one_m, den);
     (y as f32, ld as f32)
 }
 
 /// `x = s^-1(y)` and `log |dx/dy|` in bin `b`.
 #[inline(always)]
-fn inverse_in(y: f64, b: &Bin) -> (f32, f32) {
+fn inverse_in<const FMA: bool>(y: f64, b: &Bin) -> (f32, f32) {
     let dy = y - b.y0;
     let dsum = b.d0 + b.d1 - 2.0 * b.s;
     let a = b.h * (b.s - b.d0) + dy * dsum;
@@ -205,7 +195,7 @@ fn inverse_in(y: f64, b: &Bin) -> (f32, f32) {
     let x = clamp01(b.x0 + theta * b.w);
     let one_m = 1.0 - theta;
     let den = b.s + dsum * theta * one_m;
-    let ld = -log_derivative(b.s, b.d0, b.d1, theta, one_m, den);
+    let ld = -log_derivative::<FMA>(b.s, b.d0, b.d1, theta, one_m, den);
     (x as f32, ld as f32)
 }
 
@@ -239,17 +229,41 @@ fn spline_batch<const FMA: bool>(
             t[l] = clamp01(m[l] as f64);
         }
         let idx = bins(&t, if inverse { &knots.y } else { &knots.x }, k);
+        // Each lane's bin gathered (loads only), then the spline of all lanes at once (a loop
+        // without calls or branches, which the compiler vectorizes).
+        let (mut x0, mut x1, mut y0, mut y1) =
+            ([0.0f64; LANES], [0.0; LANES], [0.0; LANES], [0.0; LANES]);
+        let (mut r0, mut r1) = ([0.0f32; LANES], [0.0f32; LANES]);
         for l in 0..LANES {
-            let i = i0 + l;
-            let raw_d = [rd[d_row(idx[l]) * n + i], rd[d_row(idx[l] + 1) * n + i]];
-            let b = bin_params(idx[l], l, knots, raw_d, mins);
-            let (v, ld) = if inverse {
-                inverse_in(t[l], &b)
-            } else {
-                forward_in(t[l], &b)
+            let (j, i) = (idx[l], i0 + l);
+            x0[l] = knots.x[j][l];
+            x1[l] = knots.x[j + 1][l];
+            y0[l] = knots.y[j][l];
+            y1[l] = knots.y[j + 1][l];
+            r0[l] = rd[d_row(j) * n + i];
+            r1[l] = rd[d_row(j + 1) * n + i];
+        }
+        let (mut v, mut ld) = ([0.0f32; LANES], [0.0f32; LANES]);
+        for l in 0..LANES {
+            let (w, h) = (x1[l] - x0[l], y1[l] - y0[l]);
+            let b = Bin {
+                x0: x0[l],
+                w,
+                y0: y0[l],
+                h,
+                d0: derivative::<FMA>(r0[l], mins.derivative),
+                d1: derivative::<FMA>(r1[l], mins.derivative),
+                s: h / w,
             };
-            moved[i] = v;
-            logdet[i] += ld;
+            (v[l], ld[l]) = if inverse {
+                inverse_in::<FMA>(t[l], &b)
+            } else {
+                forward_in::<FMA>(t[l], &b)
+            };
+        }
+        moved[i0..i0 + LANES].copy_from_slice(&v);
+        for (o, d) in logdet[i0..i0 + LANES].iter_mut().zip(&ld) {
+            *o += d;
         }
     }
 }
