@@ -14,11 +14,11 @@
 //! calling thread (the model loaded with `split_long_batches: false`), `tN` the batch split into
 //! one rayon chunk per thread of the global pool. Throughput is in elements per second.
 //!
-//! `t1` is timed in the calling thread's CPU time (`CLOCK_THREAD_CPUTIME_ID`), so that other
-//! processes of a shared machine, which take the core away for a while, do not count: ONNX
-//! Runtime with one intra-op thread runs on the calling thread (its process CPU time equals the
-//! thread's), so both engines are measured alike. `tN` is wall-clock time (the work is on rayon's
-//! workers).
+//! `t1` is timed in the process's CPU time (`CLOCK_PROCESS_CPUTIME_ID`: what a call costs in CPU
+//! seconds, over all of the process's threads), so that other processes of a shared machine,
+//! which take the core away for a while, do not count. The neural samplers and ONNX Runtime (one
+//! intra-op thread) run on the calling thread; `bilinear` splits batches of 4096 and more over
+//! rayon's workers itself and is charged for all of them. `tN` is wall-clock time.
 //!
 //! `cargo bench -p nenv-bench --bench neural` (criterion's name filter selects a part, e.g.
 //! `-- 'neural/sample/neural'`).
@@ -94,30 +94,30 @@ fn par_eval(r: &dyn EnvRadiance, d: &[Vec3], chunk: usize) -> usize {
         .sum()
 }
 
-/// The calling thread's CPU time, as a criterion measurement (reported like wall time).
-struct ThreadCpu(WallTime);
+/// The process's CPU time, as a criterion measurement (reported like wall time).
+struct ProcessCpu(WallTime);
 
-fn thread_cpu_now() -> Duration {
+fn process_cpu_now() -> Duration {
     let mut t = libc::timespec {
         tv_sec: 0,
         tv_nsec: 0,
     };
     // SAFETY: clock_gettime writes one timespec, which `t` is.
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut t) };
-    assert_eq!(rc, 0, "the thread's CPU clock");
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut t) };
+    assert_eq!(rc, 0, "the process's CPU clock");
     Duration::new(t.tv_sec as u64, t.tv_nsec as u32)
 }
 
-impl Measurement for ThreadCpu {
+impl Measurement for ProcessCpu {
     type Intermediate = Duration;
     type Value = Duration;
 
     fn start(&self) -> Duration {
-        thread_cpu_now()
+        process_cpu_now()
     }
 
     fn end(&self, start: Duration) -> Duration {
-        thread_cpu_now().saturating_sub(start)
+        process_cpu_now().saturating_sub(start)
     }
 
     fn add(&self, a: &Duration, b: &Duration) -> Duration {
@@ -211,8 +211,8 @@ fn build_setup() -> Setup {
     }
 }
 
-/// One thread: each call on the calling thread, timed in its CPU time.
-fn neural_t1(c: &mut Criterion<ThreadCpu>) {
+/// One thread: each call on the calling thread, timed in the process's CPU time.
+fn neural_t1(c: &mut Criterion<ProcessCpu>) {
     let Setup {
         samplers,
         radiances,
@@ -311,7 +311,7 @@ fn config<M: Measurement>(c: Criterion<M>) -> Criterion<M> {
 
 criterion_group! {
     name = t1;
-    config = config(Criterion::default().with_measurement(ThreadCpu(WallTime)));
+    config = config(Criterion::default().with_measurement(ProcessCpu(WallTime)));
     targets = neural_t1
 }
 criterion_group! {
