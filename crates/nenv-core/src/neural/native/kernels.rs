@@ -10,7 +10,7 @@
 //! `a * b + c` into a fused multiply-add on its own); the matrix products and the `exp` of the
 //! spline use fused multiply-adds where the CPU has them (one rounding per step, not two).
 
-use multiversion::multiversion;
+use multiversion::{multiversion, target::selected_target};
 
 /// A dense layer `y = W x + b` (`W` is `[n_out, n_in]`, PyTorch's layout), on a batch held
 /// feature-major: `x` is `[n_in, n]` (each input channel's values over the batch in one row).
@@ -342,8 +342,10 @@ pub(crate) fn affine_relu(x: &[f32], scale: &[f32], shift: &[f32], y: &mut [f32]
 ))]
 pub(crate) fn sin_scaled(x: &mut [f32], omega: f32) {
     // x = sin(omega * x), the product rounded to float32 first (as the graphs compute it).
-    for v in x.iter_mut() {
-        *v = sin_f32(omega * *v);
+    if selected_target!().supports_feature_str("fma") {
+        x.iter_mut().for_each(|v| *v = sin_f32::<true>(omega * *v));
+    } else {
+        x.iter_mut().for_each(|v| *v = sin_f32::<false>(omega * *v));
     }
 }
 
@@ -357,27 +359,55 @@ const PIO2_1: f32 = 1.570_312_5;
 const PIO2_2: f32 = 4.837_513e-4;
 const PIO2_3: f32 = (std::f64::consts::FRAC_PI_2 - PIO2_1 as f64 - PIO2_2 as f64) as f32;
 
-/// `sin(x)` in float32 without branches (vectorizable): Cody-Waite reduction to
-/// `|r| <= pi / 4` and Cephes' minimax polynomials (`sinf`, `cosf`). About 1 ulp (an absolute
-/// error below 2.5e-7) for |x| < 8192, the range a SIREN's pre-activations stay far inside.
+// pi in three float32 parts (Cephes' split of pi / 4, times 4): the first two have few
+// significant bits, so `j * PI_1` and `j * PI_2` are exact for the half-turns that occur.
+const PI_1: f32 = 3.140_625;
+const PI_2: f32 = 9.675_026e-4;
+const PI_3: f32 = (std::f64::consts::PI - PI_1 as f64 - PI_2 as f64) as f32;
+/// `(-1)^k / (2k + 1)!` for `k = 1..=6`: the Taylor series of `sin r / r - 1` in `r^2`; on
+/// `|r| <= pi / 2` the first omitted term is below 7e-10.
+const SIN_TAYLOR: [f32; 6] = [
+    -1.0 / 6.0,
+    1.0 / 120.0,
+    -1.0 / 5040.0,
+    1.0 / 362_880.0,
+    -1.0 / 39_916_800.0,
+    1.0 / 6_227_020_800.0,
+];
+
+/// `sin(x)` in float32 without branches (vectorizable): Cody-Waite reduction by half-turns to
+/// `|r| <= pi / 2`, `sin x = (-1)^j sin r`, one odd polynomial. An absolute error below 2.5e-7
+/// for |x| < 8192, the range a SIREN's pre-activations stay far inside. `FMA` as for
+/// [`exp_neg_f64`].
 #[inline(always)]
-pub(crate) fn sin_f32(x: f32) -> f32 {
-    let t = x * std::f32::consts::FRAC_2_PI + ROUND_F32;
-    let q = t.to_bits(); // the quadrant in its low bits
+pub(crate) fn sin_f32<const FMA: bool>(x: f32) -> f32 {
+    let t = x * std::f32::consts::FRAC_1_PI + ROUND_F32;
+    let q = t.to_bits(); // the half-turn j in its low bits
     let j = t - ROUND_F32;
-    let r = ((x - j * PIO2_1) - j * PIO2_2) - j * PIO2_3;
+    let r = ((x - j * PI_1) - j * PI_2) - j * PI_3;
     let z = r * r;
-    let s = ((-1.951_529_6e-4 * z + 8.332_161e-3) * z - 1.666_665_5e-1) * z * r + r;
-    let c = ((2.443_315_7e-5 * z - 1.388_731_6e-3) * z + 4.166_664_6e-2) * z * z - 0.5 * z + 1.0;
-    let v = if q & 1 == 0 { s } else { c };
-    if q & 2 == 0 {
-        v
+    let p = SIN_TAYLOR.iter().rev().fold(
+        0.0,
+        |p: f32, &c| {
+            if FMA {
+                p.mul_add(z, c)
+            } else {
+                p * z + c
+            }
+        },
+    );
+    let v = if FMA {
+        (r * z).mul_add(p, r)
     } else {
-        -v
-    }
+        r * z * p + r
+    };
+    // Odd j: the sign bit flipped.
+    f32::from_bits(v.to_bits() ^ (q << 31))
 }
 
-/// `(sin x, cos x)` in float32, one reduction for both (see [`sin_f32`]; the same accuracy).
+/// `(sin x, cos x)` in float32 without branches, one reduction for both: Cody-Waite reduction to
+/// `|r| <= pi / 4` and Cephes' minimax polynomials (`sinf`, `cosf`). An absolute error below
+/// 2.5e-7 for |x| < 8192.
 #[inline(always)]
 pub(crate) fn sincos_f32(x: f32) -> (f32, f32) {
     let t = x * std::f32::consts::FRAC_2_PI + ROUND_F32;
@@ -517,7 +547,9 @@ mod tests {
         let mut worst_exp = 0.0f64;
         for i in 0..200_001 {
             let x = (i as f32 - 100_000.0) * 1e-3 * 1.7; // [-170, 170]
-            worst_sin = worst_sin.max((sin_f32(x) as f64 - (x as f64).sin()).abs());
+            for s in [sin_f32::<false>(x), sin_f32::<true>(x)] {
+                worst_sin = worst_sin.max((s as f64 - (x as f64).sin()).abs());
+            }
             let y = -(i as f64) * 3.5e-3; // [0, -700]
             for e in [exp_neg_f64::<false>(y), exp_neg_f64::<true>(y)] {
                 worst_exp = worst_exp.max(((e - y.exp()) / y.exp()).abs());
@@ -528,13 +560,15 @@ mod tests {
         assert_eq!(exp_neg_f64::<false>(0.0), 1.0);
         assert_eq!(exp_neg_f64::<true>(0.0), 1.0);
         assert!(exp_neg_f64::<false>(-1e6) > 0.0 && exp_neg_f64::<true>(-1e6) < 1e-300);
-        assert!(exp_neg_f64::<true>(f64::NAN).is_nan() && sin_f32(f32::NAN).is_nan());
-        assert!((sin_f32(8000.0) as f64 - 8000f64.sin()).abs() < 1e-6);
+        assert!(exp_neg_f64::<true>(f64::NAN).is_nan() && sin_f32::<true>(f32::NAN).is_nan());
+        assert!(sin_f32::<false>(f32::NAN).is_nan());
+        for s in [sin_f32::<false>(8000.0), sin_f32::<true>(8000.0)] {
+            assert!((s as f64 - 8000f64.sin()).abs() < 1e-6);
+        }
         let mut worst_sc = 0.0f64;
         for i in 0..200_001 {
             let x = (i as f32 - 100_000.0) * 1e-3 * 1.7;
             let (s, c) = sincos_f32(x);
-            assert_eq!(s.to_bits(), sin_f32(x).to_bits(), "{x}");
             let x = x as f64;
             worst_sc = worst_sc.max((s as f64 - x.sin()).abs().max((c as f64 - x.cos()).abs()));
         }
