@@ -44,13 +44,14 @@ type BlockFn<'a, S> = &'a (dyn Fn(&[f32], &mut [&mut [f32]], &mut S) + Sync);
 
 /// Runs `f` on blocks of `BLOCK` points of a flat batch of `n` points, input width `w_in`, writing
 /// `[n, w_out]` outputs; long batches go over rayon's workers in chunks when `split`.
+/// `scratch(points)` makes the working memory for blocks of at most `points` points.
 fn blocked<S>(
     input: &[f32],
     w_in: usize,
     outs: &mut [&mut [f32]],
     w_outs: &[usize],
     split: bool,
-    scratch: &(dyn Fn() -> S + Sync),
+    scratch: &(dyn Fn(usize) -> S + Sync),
     f: BlockFn<'_, S>,
 ) {
     let n = input.len() / w_in;
@@ -70,7 +71,9 @@ fn blocked<S>(
         });
         return;
     }
-    let mut s = scratch();
+    // Scratch for the largest block, padded to whole groups of lanes: a short batch does not
+    // pay for zeroing a whole block's worth of activations.
+    let mut s = scratch(n.min(BLOCK).next_multiple_of(spline::LANES));
     for (b, inp) in input.chunks(BLOCK * w_in).enumerate() {
         let mut parts: Vec<&mut [f32]> = outs
             .iter_mut()
@@ -108,7 +111,7 @@ impl NativeFlow {
                 &mut outs,
                 &[2, 1],
                 split,
-                &|| (self.scratch(BLOCK), [Vec::new(), Vec::new()], Vec::new()),
+                &|points| (self.scratch(points), [Vec::new(), Vec::new()], Vec::new()),
                 &|inp, outs, (s, coords, lp_pad)| {
                     // The block padded to whole groups of lanes (padding points at 0.5).
                     let m = inp.len() / 2;
@@ -150,7 +153,7 @@ impl NativeSiren {
                 &mut outs,
                 &[3],
                 split,
-                &|| self.scratch(BLOCK),
+                &|points| self.scratch(points),
                 &|inp, outs, s| self.eval(inp, outs[0], s),
             );
         }
