@@ -2,7 +2,8 @@
 # Trains the `fast` recipe on maps it was not tuned on and prints the per-map table of
 # docs/training.md ("Held-out maps"): KL(F||I) against each full-resolution map, the integral, the
 # SIREN's PSNR, the training time. About 5 minutes of CPU per map on a 2-core machine.
-#   bash scripts/heldout_study.sh OUT_DIR MAP [MAP ...]
+#   [PARTS=flow] bash scripts/heldout_study.sh OUT_DIR MAP [MAP ...]
+# PARTS=flow trains the flow only (the sampler's columns; a minute less per map).
 # The held-out maps of docs/training.md are in ../shared/data/envmaps (not shipped).
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -20,7 +21,7 @@ for map in "${maps[@]}"; do
   stem="$(basename "${map%.*}")"
   if [ ! -f "$out/$stem/nenv.json" ]; then
     echo "== $map -> $out/$stem" >&2
-    nice -n 10 ./target/release/nenv train "$map" --config fast --out "$out/$stem" --quiet
+    nice -n 10 ./target/release/nenv train "$map" --config fast --parts "${PARTS:-both}" --out "$out/$stem" --quiet
   fi
   dirs+=("$out/$stem")
 done

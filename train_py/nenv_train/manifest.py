@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import tempfile
 from pathlib import Path
 
@@ -73,13 +74,23 @@ def build_manifest(
     return m
 
 
+# A list of numbers only (no strings, objects or nested lists), as json.dumps(indent=1) writes it.
+_NUMBER_LIST = re.compile(r"\[\s*(-?[0-9][-+0-9.eE]*(?:,\s*-?[0-9][-+0-9.eE]*)*)\s*\]")
+
+
+def dumps(obj) -> str:
+    """JSON with one key per line, and each list of numbers on one line (the bright-texel tables
+    hold tens of thousands of numbers)."""
+    return _NUMBER_LIST.sub(lambda m: "[" + re.sub(r",\s+", ", ", m.group(1)) + "]", json.dumps(obj, indent=1))
+
+
 def write_json_atomic(path: Path, obj) -> None:
-    """Writes ``obj`` as JSON through a temporary sibling file and a rename."""
+    """Writes ``obj`` as JSON (``dumps``) through a temporary sibling file and a rename."""
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
     try:
         with os.fdopen(fd, "w") as f:
-            f.write(json.dumps(obj, indent=1) + "\n")
+            f.write(dumps(obj) + "\n")
         os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     except BaseException:

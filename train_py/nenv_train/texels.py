@@ -108,8 +108,10 @@ class BrightTable:
         return f
 
     def to_manifest(self) -> dict:
-        return {"grid": list(self.grid), "index": self.index.tolist(), "prob": self.prob.tolist(),
-                "mass": self.mass}
+        """The manifest form; ``prob`` to 9 significant digits (what float32 holds; each value moves
+        by at most 5e-10 of itself, the sum by less than 1e-9)."""
+        return {"grid": list(self.grid), "index": self.index.tolist(),
+                "prob": [float(f"{p:.9g}") for p in self.prob], "mass": self.mass}
 
     @classmethod
     def from_manifest(cls, d: dict | None) -> "BrightTable":
