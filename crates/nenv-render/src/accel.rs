@@ -32,12 +32,22 @@ pub struct Geometry {
     tris: Vec<RtTriangle>,
     /// The same triangles as arrays, for the AVX2 leaf test.
     lanes: TriLanes,
-    /// Per triangle: vertex normals (equal to the geometric normal for flat meshes).
-    normals: Vec<[Vec3; 3]>,
-    material_of: Vec<u32>,
+    /// Per triangle: what a hit reads, in one cache line.
+    shade: Vec<TriShade>,
     materials: Vec<Material>,
     /// Triangles of the scene (the BVH may list one in several leaves).
     count: usize,
+}
+
+/// What a hit on a triangle reads besides its distance, in one cache line.
+#[derive(Clone, Copy)]
+#[repr(C, align(64))]
+struct TriShade {
+    /// Vertex normals (equal to the geometric normal for flat meshes).
+    normals: [Vec3; 3],
+    /// `RtTriangle::compute_normal`: the unit geometric normal.
+    unit_normal: Vec3,
+    material: u32,
 }
 
 /// Up to this many triangles the BVH is built with `obvhs`'s most thorough preset (spatial
@@ -98,8 +108,7 @@ impl Geometry {
                 bvh: None,
                 tris: Vec::new(),
                 lanes: TriLanes::new(&[]),
-                normals,
-                material_of,
+                shade: Vec::new(),
                 materials,
                 count: 0,
             };
@@ -113,15 +122,21 @@ impl Geometry {
                 RtTriangle::new(t.v0, t.v1, t.v2)
             })
             .collect();
-        let normals = order.iter().map(|&i| normals[i as usize]).collect();
-        let material_of = order.iter().map(|&i| material_of[i as usize]).collect();
+        let shade = order
+            .iter()
+            .zip(&bvh_tris)
+            .map(|(&i, t)| TriShade {
+                normals: normals[i as usize],
+                unit_normal: Vec3::from(t.compute_normal()),
+                material: material_of[i as usize],
+            })
+            .collect();
         Geometry {
             bvh: Some(bvh),
             count: tris.len(),
             lanes: TriLanes::new(&bvh_tris),
             tris: bvh_tris,
-            normals,
-            material_of,
+            shade,
             materials,
         }
     }
@@ -181,6 +196,8 @@ impl Geometry {
         let ray = make_ray(origin, dir, tmax);
         let mut t_ray = ray;
         let mut prim = u32::MAX;
+        // With `WIDE`: the hit's barycentric numerators and denominator, from the leaf test.
+        let mut parts = [0.0f32; 3];
         let mut state = bvh.new_traversal(ray.direction);
         let mut node;
         obvhs::traverse!(
@@ -199,8 +216,14 @@ impl Geometry {
                     state.primitive_group.y = 0;
                     // SAFETY: the caller's contract.
                     unsafe {
-                        self.lanes
-                            .closest_avx2(first, bits, &ray, &mut t_ray.tmax, &mut prim)
+                        self.lanes.closest_avx2(
+                            first,
+                            bits,
+                            &ray,
+                            &mut t_ray.tmax,
+                            &mut prim,
+                            &mut parts,
+                        )
                     };
                     continue;
                 }
@@ -217,14 +240,19 @@ impl Geometry {
         }
         let t = t_ray.tmax;
         let id = prim as usize;
-        let tri = &self.tris[id];
         // RtTriangle divides by the edge cross product (Triangle::compute_barycentric in obvhs 0.4
-        // divides by the unit normal, which scales the weights by twice the area).
-        let bary: Vec2 = tri.compute_barycentric(&ray);
-        let ng: Vec3 = Vec3::from(tri.compute_normal());
+        // divides by the unit normal, which scales the weights by twice the area). The leaf test
+        // has its numerators and denominator already (the same values).
+        let bary: Vec2 = if WIDE {
+            Vec2::new(parts[0], parts[1]) / parts[2]
+        } else {
+            self.tris[id].compute_barycentric(&ray)
+        };
+        let shade = &self.shade[id];
+        let ng = shade.unit_normal;
         let side = if ng.dot(dir) > 0.0 { -1.0 } else { 1.0 };
         let ng = ng * side;
-        let [n0, n1, n2] = self.normals[id];
+        let [n0, n1, n2] = shade.normals;
         let w = 1.0 - bary.x - bary.y;
         let mut ns = (n0 * w + n1 * bary.x + n2 * bary.y).normalize_or_zero();
         if ns.dot(ng) < 0.0 {
@@ -239,7 +267,7 @@ impl Geometry {
             position: p.into(),
             geo_normal: ng,
             shading_normal: ns,
-            material: self.material_of[id],
+            material: shade.material,
         })
     }
 
@@ -425,131 +453,157 @@ fn node_hits_avx2(node: &CwBvhNode, ray: &Ray, oct_inv4: u32) -> u32 {
     }
 }
 
-/// Triangles as twelve arrays (`v0`, `e1`, `e2`, `ng` of `RtTriangle`, one coordinate each), padded
-/// by a vector's width, so that eight consecutive triangles load as eight lanes.
+/// Triangles in blocks of eight (`v0`, `e1`, `e2`, `ng` of `RtTriangle`, one coordinate of the
+/// eight triangles per row): the eight triangles of a block load as eight lanes from six cache
+/// lines.
 struct TriLanes {
-    data: Vec<f32>,
-    stride: usize,
+    blocks: Vec<TriBlock>,
 }
 
 /// Lanes of the AVX2 leaf test.
 const LANES: usize = 8;
 
+#[derive(Clone, Copy)]
+#[repr(C, align(64))]
+struct TriBlock([[f32; LANES]; 12]);
+
 impl TriLanes {
     fn new(tris: &[RtTriangle]) -> TriLanes {
-        let stride = tris.len() + LANES;
-        let mut data = vec![0.0; 12 * stride];
+        let mut blocks = vec![TriBlock([[0.0; LANES]; 12]); tris.len().div_ceil(LANES)];
         for (i, t) in tris.iter().enumerate() {
             for (k, v) in [t.v0, t.e1, t.e2, t.ng].iter().enumerate() {
                 for (a, x) in v.to_array().into_iter().enumerate() {
-                    data[(3 * k + a) * stride + i] = x;
+                    blocks[i / LANES].0[3 * k + a][i % LANES] = x;
                 }
             }
         }
-        TriLanes { data, stride }
+        TriLanes { blocks }
     }
 
-    /// For the triangles `first + b` of the set bits `b` of `bits` (below 32): the distance `t`
-    /// (lanes where `RtTriangle::intersect` misses are infinite) and the valid lanes' mask, eight
-    /// triangles from `first + lo` on. The same f32 operations in the same order as
-    /// `RtTriangle::intersect` (glam's SSE2 cross and dot products), so the same `t`.
+    /// For the triangles `first + b` of the set bits `b` of `bits` (below 2^24): their bits
+    /// counted from the start of `first`'s block, and the first and last blocks they lie in.
+    #[inline(always)]
+    fn blocks_of(first: u32, bits: u32) -> (u64, usize, usize) {
+        let base = first as usize / LANES;
+        let m = (bits as u64) << (first as usize % LANES);
+        let lo = base + m.trailing_zeros() as usize / LANES;
+        let hi = base + (63 - m.leading_zeros() as usize) / LANES;
+        (m, lo, hi)
+    }
+
+    /// For the eight triangles of block `j`, those of the set bits of `lane_bits` (lane `k` for
+    /// bit `k`): the distance `t` (infinite in lanes where `RtTriangle::intersect` misses or the
+    /// bit is clear), and the numerators and denominator of `RtTriangle::compute_barycentric`.
+    /// The same f32 operations in the same order as `RtTriangle::intersect` (glam's SSE2 cross
+    /// and dot products), so the same `t`.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
     #[inline]
     fn chunk_avx2(
         &self,
-        at: usize,
+        j: usize,
         lane_bits: u32,
         ray: &Ray,
         tmax: f32,
-    ) -> std::arch::x86_64::__m256 {
+    ) -> [std::arch::x86_64::__m256; 4] {
         use std::arch::x86_64::*;
-        debug_assert!(at + LANES <= self.stride);
-        // SAFETY: `at + 8 <= stride` (the callers' bits name triangles, and the arrays are padded
-        // by 8), so every load stays inside its array.
-        unsafe {
-            let p = self.data.as_ptr().add(at);
-            let ld = |k: usize| _mm256_loadu_ps(p.add(k * self.stride));
-            let dot = |a: [__m256; 3], b: [__m256; 3]| {
-                _mm256_add_ps(
-                    _mm256_add_ps(_mm256_mul_ps(a[0], b[0]), _mm256_mul_ps(a[1], b[1])),
-                    _mm256_mul_ps(a[2], b[2]),
-                )
-            };
-            let o = ray.origin;
-            let d = ray.direction;
-            let d = [
-                _mm256_set1_ps(d.x),
-                _mm256_set1_ps(d.y),
-                _mm256_set1_ps(d.z),
-            ];
-            let c = [
-                _mm256_sub_ps(ld(0), _mm256_set1_ps(o.x)),
-                _mm256_sub_ps(ld(1), _mm256_set1_ps(o.y)),
-                _mm256_sub_ps(ld(2), _mm256_set1_ps(o.z)),
-            ];
-            let e1 = [ld(3), ld(4), ld(5)];
-            let e2 = [ld(6), ld(7), ld(8)];
-            let ng = [ld(9), ld(10), ld(11)];
-            // r = d x c, each coordinate a difference of two rounded products.
-            let r = [
-                _mm256_sub_ps(_mm256_mul_ps(d[1], c[2]), _mm256_mul_ps(d[2], c[1])),
-                _mm256_sub_ps(_mm256_mul_ps(d[2], c[0]), _mm256_mul_ps(d[0], c[2])),
-                _mm256_sub_ps(_mm256_mul_ps(d[0], c[1]), _mm256_mul_ps(d[1], c[0])),
-            ];
-            let inv_det = _mm256_div_ps(_mm256_set1_ps(1.0), dot(ng, d));
-            let u = _mm256_mul_ps(dot(r, e2), inv_det);
-            let v = _mm256_mul_ps(dot(r, e1), inv_det);
-            let w = _mm256_sub_ps(_mm256_sub_ps(_mm256_set1_ps(1.0), u), v);
-            let t = _mm256_mul_ps(dot(ng, c), inv_det);
-            // Inside: no sign bit among u, v, w; `inv_det != 0` (true for NaN, as in Rust).
-            let signs = _mm256_or_ps(_mm256_or_ps(u, v), w);
-            let inside = _mm256_andnot_ps(
-                _mm256_castsi256_ps(_mm256_srai_epi32::<31>(_mm256_castps_si256(signs))),
-                _mm256_cmp_ps::<_CMP_NEQ_UQ>(inv_det, _mm256_setzero_ps()),
-            );
-            let in_range = _mm256_and_ps(
-                _mm256_cmp_ps::<_CMP_GE_OQ>(t, _mm256_set1_ps(ray.tmin)),
-                _mm256_cmp_ps::<_CMP_LT_OQ>(t, _mm256_set1_ps(tmax)),
-            );
-            let wanted = _mm256_castsi256_ps(_mm256_cmpeq_epi32(
-                _mm256_and_si256(
-                    _mm256_set1_epi32(lane_bits as i32),
-                    _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128),
-                ),
-                _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128),
-            ));
-            let valid = _mm256_and_ps(_mm256_and_ps(inside, in_range), wanted);
-            _mm256_blendv_ps(_mm256_set1_ps(f32::INFINITY), t, valid)
-        }
+        let block = &self.blocks[j].0;
+        // SAFETY: each load reads one `[f32; 8]` row of the (64-byte aligned) block.
+        let ld = |k: usize| unsafe { _mm256_load_ps(block[k].as_ptr()) };
+        let dot = |a: [__m256; 3], b: [__m256; 3]| {
+            _mm256_add_ps(
+                _mm256_add_ps(_mm256_mul_ps(a[0], b[0]), _mm256_mul_ps(a[1], b[1])),
+                _mm256_mul_ps(a[2], b[2]),
+            )
+        };
+        let o = ray.origin;
+        let d = ray.direction;
+        let d = [
+            _mm256_set1_ps(d.x),
+            _mm256_set1_ps(d.y),
+            _mm256_set1_ps(d.z),
+        ];
+        let c = [
+            _mm256_sub_ps(ld(0), _mm256_set1_ps(o.x)),
+            _mm256_sub_ps(ld(1), _mm256_set1_ps(o.y)),
+            _mm256_sub_ps(ld(2), _mm256_set1_ps(o.z)),
+        ];
+        let e1 = [ld(3), ld(4), ld(5)];
+        let e2 = [ld(6), ld(7), ld(8)];
+        let ng = [ld(9), ld(10), ld(11)];
+        // r = d x c, each coordinate a difference of two rounded products.
+        let r = [
+            _mm256_sub_ps(_mm256_mul_ps(d[1], c[2]), _mm256_mul_ps(d[2], c[1])),
+            _mm256_sub_ps(_mm256_mul_ps(d[2], c[0]), _mm256_mul_ps(d[0], c[2])),
+            _mm256_sub_ps(_mm256_mul_ps(d[0], c[1]), _mm256_mul_ps(d[1], c[0])),
+        ];
+        let det = dot(ng, d);
+        let (a, b) = (dot(r, e2), dot(r, e1));
+        let inv_det = _mm256_div_ps(_mm256_set1_ps(1.0), det);
+        let u = _mm256_mul_ps(a, inv_det);
+        let v = _mm256_mul_ps(b, inv_det);
+        let w = _mm256_sub_ps(_mm256_sub_ps(_mm256_set1_ps(1.0), u), v);
+        let t = _mm256_mul_ps(dot(ng, c), inv_det);
+        // Inside: no sign bit among u, v, w; `inv_det != 0` (true for NaN, as in Rust).
+        let signs = _mm256_or_ps(_mm256_or_ps(u, v), w);
+        let inside = _mm256_andnot_ps(
+            _mm256_castsi256_ps(_mm256_srai_epi32::<31>(_mm256_castps_si256(signs))),
+            _mm256_cmp_ps::<_CMP_NEQ_UQ>(inv_det, _mm256_setzero_ps()),
+        );
+        let in_range = _mm256_and_ps(
+            _mm256_cmp_ps::<_CMP_GE_OQ>(t, _mm256_set1_ps(ray.tmin)),
+            _mm256_cmp_ps::<_CMP_LT_OQ>(t, _mm256_set1_ps(tmax)),
+        );
+        let lane = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
+        let wanted = _mm256_castsi256_ps(_mm256_cmpeq_epi32(
+            _mm256_and_si256(_mm256_set1_epi32(lane_bits as i32), lane),
+            lane,
+        ));
+        let valid = _mm256_and_ps(_mm256_and_ps(inside, in_range), wanted);
+        let t = _mm256_blendv_ps(_mm256_set1_ps(f32::INFINITY), t, valid);
+        [t, a, b, det]
     }
 
     /// The closest of the triangles `first + b` (bits `b` of `bits`) nearer than `*tmax`: moves
-    /// `*tmax` and `*prim` to it, choosing as `obvhs`'s loop does (from the highest index down,
-    /// a later triangle only if strictly nearer).
+    /// `*tmax`, `*prim` and `*parts` (barycentric numerators and denominator) to it, choosing as
+    /// `obvhs`'s loop does (from the highest index down, a later triangle only if strictly
+    /// nearer).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
     #[inline]
-    fn closest_avx2(&self, first: u32, bits: u32, ray: &Ray, tmax: &mut f32, prim: &mut u32) {
+    fn closest_avx2(
+        &self,
+        first: u32,
+        bits: u32,
+        ray: &Ray,
+        tmax: &mut f32,
+        prim: &mut u32,
+        parts: &mut [f32; 3],
+    ) {
         use std::arch::x86_64::*;
-        let lo = bits.trailing_zeros();
-        let hi = 31 - bits.leading_zeros();
-        let mut off = lo + (hi - lo) / LANES as u32 * LANES as u32;
-        loop {
-            let t = self.chunk_avx2((first + off) as usize, bits >> off, ray, *tmax);
+        let (mask, lo, hi) = Self::blocks_of(first, bits);
+        let base = first as usize / LANES;
+        for j in (lo..=hi).rev() {
+            let lane_bits = (mask >> (LANES * (j - base))) as u32 & 0xff;
+            let [t, a, b, det] = self.chunk_avx2(j, lane_bits, ray, *tmax);
             let x = _mm256_min_ps(t, _mm256_permute2f128_ps::<1>(t, t));
             let x = _mm256_min_ps(x, _mm256_permute_ps::<0b01_00_11_10>(x));
             let x = _mm256_min_ps(x, _mm256_permute_ps::<0b10_11_00_01>(x));
             let eq = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_EQ_OQ>(t, x)) as u32;
             let m = _mm256_cvtss_f32(x);
             if m < *tmax {
+                let lane = (31 - eq.leading_zeros()) as usize;
                 *tmax = m;
-                *prim = first + off + (31 - eq.leading_zeros());
+                *prim = (LANES * j + lane) as u32;
+                let mut v = [[0.0f32; 8]; 3];
+                // SAFETY: 8 floats into each `[f32; 8]`.
+                unsafe {
+                    _mm256_storeu_ps(v[0].as_mut_ptr(), a);
+                    _mm256_storeu_ps(v[1].as_mut_ptr(), b);
+                    _mm256_storeu_ps(v[2].as_mut_ptr(), det);
+                }
+                *parts = [v[0][lane], v[1][lane], v[2][lane]];
             }
-            if off == lo {
-                break;
-            }
-            off -= LANES as u32;
         }
     }
 
@@ -560,11 +614,11 @@ impl TriLanes {
     #[inline]
     fn any_avx2(&self, first: u32, bits: u32, ray: &Ray) -> bool {
         use std::arch::x86_64::*;
-        let lo = bits.trailing_zeros();
-        let hi = 31 - bits.leading_zeros();
-        let mut off = lo;
-        while off <= hi {
-            let t = self.chunk_avx2((first + off) as usize, bits >> off, ray, ray.tmax);
+        let (mask, lo, hi) = Self::blocks_of(first, bits);
+        let base = first as usize / LANES;
+        for j in lo..=hi {
+            let lane_bits = (mask >> (LANES * (j - base))) as u32 & 0xff;
+            let [t, ..] = self.chunk_avx2(j, lane_bits, ray, ray.tmax);
             let hit = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LT_OQ>(
                 t,
                 _mm256_set1_ps(f32::INFINITY),
@@ -572,7 +626,6 @@ impl TriLanes {
             if hit != 0 {
                 return true;
             }
-            off += LANES as u32;
         }
         false
     }
@@ -586,17 +639,13 @@ impl TriLanes {
 #[inline(always)]
 fn make_ray(origin: Vec3, dir: Vec3, tmax: f32) -> Ray {
     let d = Vec3A::from(dir + Vec3::ZERO);
-    let inv = |x: f32| {
-        if x.abs() <= f32::EPSILON {
-            x.signum() / f32::EPSILON
-        } else {
-            1.0 / x
-        }
-    };
+    // Per lane `if |x| <= EPSILON { signum(x) / EPSILON } else { 1 / x }`, in one division.
+    let small = d.abs().cmple(Vec3A::splat(f32::EPSILON));
+    let inv = Vec3A::select(small, d.signum() / f32::EPSILON, Vec3A::ONE / d);
     Ray {
         origin: origin.into(),
         direction: d,
-        inv_direction: Vec3A::new(inv(d.x), inv(d.y), inv(d.z)),
+        inv_direction: inv,
         tmin: 0.0,
         tmax,
     }
@@ -734,6 +783,7 @@ mod tests {
                     assert_eq!(a.t.to_bits(), b.t.to_bits(), "ray {k}");
                     assert_eq!(a.position, b.position, "ray {k}");
                     assert_eq!(a.shading_normal, b.shading_normal, "ray {k}");
+                    assert_eq!(a.geo_normal, b.geo_normal, "ray {k}");
                     assert_eq!(a.material, b.material, "ray {k}");
                 }
                 _ => panic!("ray {k}: {a:?} vs {b:?}"),
@@ -750,6 +800,34 @@ mod tests {
             Traversal::detect(),
             "Avx2 runs where the CPU has it"
         );
+    }
+
+    /// `make_ray` builds what `Ray::new` builds (after the negative zeros are made positive).
+    #[test]
+    fn rays_match_obvhs() {
+        let o = Vec3::new(1.0, -2.0, 3.0);
+        for d in [
+            Vec3::new(0.3, -0.4, 0.5),
+            Vec3::new(0.0, -0.0, 1.0),
+            Vec3::new(1e-9, -1e-9, -1.0),
+            Vec3::new(f32::EPSILON, -f32::EPSILON, 2.0 * f32::EPSILON),
+            Vec3::new(-1e30, 1e-30, 7.0),
+        ] {
+            let a = make_ray(o, d, 5.0);
+            let b = Ray::new(o.into(), (d + Vec3::ZERO).into(), 0.0, 5.0);
+            for (x, y) in [
+                (a.origin, b.origin),
+                (a.direction, b.direction),
+                (a.inv_direction, b.inv_direction),
+            ] {
+                assert_eq!(
+                    x.to_array().map(f32::to_bits),
+                    y.to_array().map(f32::to_bits),
+                    "{d}"
+                );
+            }
+            assert_eq!((a.tmin, a.tmax), (b.tmin, b.tmax));
+        }
     }
 
     #[test]
