@@ -6,7 +6,9 @@ with the bfloat16 dense layers of the README's "Half precision, measured and not
     PYTHONPATH=train_py .venv/bin/python crates/nenv-bench/scripts/bf16_kl.py \
         assets/models/noon_grass_1k-fast /tmp/noon_1k f32|bf16
 
-One JSON line: `kl` on the trainer's coarse cells, `kl_native` on the prepared map's texels.
+One JSON line: `kl` on the trainer's coarse cells, `kl_native` on the prepared map's texels. The
+flow alone: a model with a bright-texel table mixes it in after the flow (the table is exact, not
+in the dense layers), so for such a model this is not the sampler's KL.
 """
 
 import json
