@@ -6,9 +6,9 @@ with the bfloat16 dense layers of the README's "Half precision, measured and not
     PYTHONPATH=train_py .venv/bin/python crates/nenv-bench/scripts/bf16_kl.py \
         assets/models/noon_grass_1k-fast /tmp/noon_1k f32|bf16
 
-One JSON line: `kl` on the trainer's coarse cells, `kl_native` on the prepared map's texels. The
-flow alone: a model with a bright-texel table mixes it in after the flow (the table is exact, not
-in the dense layers), so for such a model this is not the sampler's KL.
+One JSON line: `kl` on the trainer's coarse cells, `kl_native` on the prepared map's texels, of the
+sampler: the flow (through the example, in float32 or bfloat16) mixed with the model's bright-texel
+table where it has one (the table is exact and not in the dense layers), as the trainer measures it.
 """
 
 import json
@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 from nenv_train.data import load_prepared
 from nenv_train.metrics import flow_metrics_from
+from nenv_train.texels import BrightTable
 
 EXAMPLE = Path("target/release/examples/bf16")
 
@@ -43,8 +44,10 @@ def main() -> int:
             raise SystemExit(f"{EXAMPLE}: stopped answering (exit status {server.wait()})")
         return np.frombuffer(out, np.float32).astype(np.float64)
 
+    manifest = json.loads((Path(model) / "nenv.json").read_text())
+    table = BrightTable.from_manifest((manifest.get("flow") or {}).get("texels"))
     with np.errstate(all="ignore"):
-        metrics = flow_metrics_from(log_pdf, weights)
+        metrics = flow_metrics_from(table.mix_log_pdf(log_pdf), weights)
     server.stdin.close()
     server.wait()
     rounded = {k: round(v, 6) if isinstance(v, float) else v for k, v in metrics.items()}
