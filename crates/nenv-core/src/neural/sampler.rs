@@ -2,6 +2,7 @@
 //! SIREN), in world directions and solid-angle densities.
 
 use super::model::NeuralModel;
+use super::texels::BrightTable;
 use crate::equirect::{
     dir_from_uv, pdf_omega_from_uv, sin_theta, to_model_u, to_world_u, uv_from_dir,
 };
@@ -41,6 +42,15 @@ fn density(log_pdf: f32) -> f32 {
     }
 }
 
+/// The solid-angle density of the flow mixed with its table at direction `d` (model-frame point
+/// `uv`), from the flow's log-density `log_pdf` there: `(1 - a) q + a t`, per solid angle.
+#[inline]
+fn mixture(table: &BrightTable, log_pdf: f32, uv: [f32; 2], d: Vec3) -> f32 {
+    let a = table.mass();
+    let p_uv = (1.0 - a) * density(log_pdf) as f64 + a * table.density(uv[0], uv[1]);
+    pdf_omega_from_uv(p_uv.min(f32::MAX as f64) as f32, sin_theta(d))
+}
+
 #[inline]
 fn is_direction(d: Vec3) -> bool {
     d.is_finite() && d != Vec3::ZERO
@@ -77,9 +87,7 @@ impl NeuralSampler {
     pub fn model(&self) -> &Arc<NeuralModel> {
         &self.model
     }
-}
 
-impl NeuralSampler {
     /// Sets `pdf[i]` to the density `pdf` gives at `dirs[i]` for each `i` in `which`.
     fn fill_from_pdf(&self, which: &[usize], dirs: &[Vec3], pdf: &mut [f32]) -> Result<()> {
         if which.is_empty() {
@@ -166,9 +174,7 @@ impl EnvSampler for NeuralSampler {
                     continue;
                 }
                 let w = uv_from_dir(d);
-                let t = table.density(to_model_u(w.x, off), w.y);
-                let p_uv = (1.0 - a) * density(l) as f64 + a * t;
-                pdf[i] = pdf_omega_from_uv(p_uv.min(f32::MAX as f64) as f32, sin_theta(d));
+                pdf[i] = mixture(table, l, [to_model_u(w.x, off), w.y], d);
             }
         }
         self.fill_from_pdf(&redo, dirs, pdf)
@@ -205,9 +211,7 @@ impl EnvSampler for NeuralSampler {
             *p = if !is_direction(d) {
                 0.0
             } else if let Some(t) = table {
-                let a = t.mass();
-                let p_uv = (1.0 - a) * density(l) as f64 + a * t.density(m[0], m[1]);
-                pdf_omega_from_uv(p_uv.min(f32::MAX as f64) as f32, sin_theta(d))
+                mixture(t, l, *m, d)
             } else {
                 pdf_omega_from_uv(density(l), sin_theta(d))
             };
