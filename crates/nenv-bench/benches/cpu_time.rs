@@ -1,35 +1,43 @@
-//! A criterion measurement of the calling thread's CPU time (`CLOCK_THREAD_CPUTIME_ID`).
+//! A criterion measurement of CPU time: the calling thread's ([`CpuTime::THREAD`],
+//! `CLOCK_THREAD_CPUTIME_ID`: only meaningful for work done on the calling thread) or the
+//! process's ([`CpuTime::PROCESS`], `CLOCK_PROCESS_CPUTIME_ID`: also counts worker threads).
 //!
-//! On a shared machine, wall-clock time of a single-threaded benchmark includes the time the
-//! thread waited for a core; its CPU time does not. (Cache and memory-bandwidth contention still
-//! show.) Only meaningful for work done on the calling thread.
+//! On a shared machine, wall-clock time of a benchmark includes the time it waited for a core;
+//! its CPU time does not. (Cache and memory-bandwidth contention still show.)
 
 use criterion::measurement::{Measurement, ValueFormatter};
 use criterion::Throughput;
 use std::time::Duration;
 
-pub struct ThreadCpuTime;
+pub struct CpuTime(libc::clockid_t);
 
-fn now() -> Duration {
+// Each bench file that includes this module uses one of the two.
+#[allow(dead_code)]
+impl CpuTime {
+    pub const THREAD: CpuTime = CpuTime(libc::CLOCK_THREAD_CPUTIME_ID);
+    pub const PROCESS: CpuTime = CpuTime(libc::CLOCK_PROCESS_CPUTIME_ID);
+}
+
+fn now(clock: libc::clockid_t) -> Duration {
     let mut ts = libc::timespec {
         tv_sec: 0,
         tv_nsec: 0,
     };
     // SAFETY: `ts` is a valid, writable timespec; the clock id is a constant Linux provides.
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-    assert_eq!(rc, 0, "clock_gettime(CLOCK_THREAD_CPUTIME_ID) failed");
+    let rc = unsafe { libc::clock_gettime(clock, &mut ts) };
+    assert_eq!(rc, 0, "clock_gettime({clock}) failed");
     Duration::new(ts.tv_sec as u64, ts.tv_nsec as u32)
 }
 
-impl Measurement for ThreadCpuTime {
+impl Measurement for CpuTime {
     type Intermediate = Duration;
     type Value = Duration;
 
     fn start(&self) -> Duration {
-        now()
+        now(self.0)
     }
     fn end(&self, start: Duration) -> Duration {
-        now().saturating_sub(start)
+        now(self.0).saturating_sub(start)
     }
     fn add(&self, a: &Duration, b: &Duration) -> Duration {
         *a + *b

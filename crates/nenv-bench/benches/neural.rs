@@ -23,7 +23,10 @@
 //! `cargo bench -p nenv-bench --bench neural` (criterion's name filter selects a part, e.g.
 //! `-- 'neural/sample/neural'`).
 
-use criterion::measurement::{Measurement, ValueFormatter, WallTime};
+mod cpu_time;
+
+use criterion::measurement::Measurement;
+
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use glam::{Vec2, Vec3};
 use nenv_core::equirect::{dir_from_uv, pixel_centre_uv};
@@ -92,49 +95,6 @@ fn par_eval(r: &dyn EnvRadiance, d: &[Vec3], chunk: usize) -> usize {
     d.par_chunks(chunk)
         .map(|c| r.eval(c).map(|r| r.len()).unwrap_or(0))
         .sum()
-}
-
-/// The process's CPU time, as a criterion measurement (reported like wall time).
-struct ProcessCpu(WallTime);
-
-fn process_cpu_now() -> Duration {
-    let mut t = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: clock_gettime writes one timespec, which `t` is.
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut t) };
-    assert_eq!(rc, 0, "the process's CPU clock");
-    Duration::new(t.tv_sec as u64, t.tv_nsec as u32)
-}
-
-impl Measurement for ProcessCpu {
-    type Intermediate = Duration;
-    type Value = Duration;
-
-    fn start(&self) -> Duration {
-        process_cpu_now()
-    }
-
-    fn end(&self, start: Duration) -> Duration {
-        process_cpu_now().saturating_sub(start)
-    }
-
-    fn add(&self, a: &Duration, b: &Duration) -> Duration {
-        *a + *b
-    }
-
-    fn zero(&self) -> Duration {
-        Duration::ZERO
-    }
-
-    fn to_f64(&self, v: &Duration) -> f64 {
-        v.as_nanos() as f64
-    }
-
-    fn formatter(&self) -> &dyn ValueFormatter {
-        self.0.formatter()
-    }
 }
 
 /// What both measurements share: the samplers and radiances, built once.
@@ -212,7 +172,7 @@ fn build_setup() -> Setup {
 }
 
 /// One thread: each call on the calling thread, timed in the process's CPU time.
-fn neural_t1(c: &mut Criterion<ProcessCpu>) {
+fn neural_t1(c: &mut Criterion<cpu_time::CpuTime>) {
     let Setup {
         samplers,
         radiances,
@@ -311,7 +271,7 @@ fn config<M: Measurement>(c: Criterion<M>) -> Criterion<M> {
 
 criterion_group! {
     name = t1;
-    config = config(Criterion::default().with_measurement(ProcessCpu(WallTime)));
+    config = config(Criterion::default().with_measurement(cpu_time::CpuTime::PROCESS));
     targets = neural_t1
 }
 criterion_group! {

@@ -97,7 +97,7 @@ fn wall(c: &mut Criterion<WallTime>) {
     matrix(c, "t1", true);
 }
 
-fn cpu(c: &mut Criterion<cpu_time::ThreadCpuTime>) {
+fn cpu(c: &mut Criterion<cpu_time::CpuTime>) {
     matrix(c, "t1cpu", false);
 }
 
@@ -113,7 +113,7 @@ criterion_group! {
 criterion_group! {
     name = thread_cpu;
     config = Criterion::default()
-        .with_measurement(cpu_time::ThreadCpuTime)
+        .with_measurement(cpu_time::CpuTime::THREAD)
         .warm_up_time(Duration::from_millis(300))
         .measurement_time(Duration::from_millis(1200))
         .sample_size(10);

@@ -410,8 +410,7 @@ mod avx512 {
         acc
     }
 
-    #[cfg(feature = "bf16-experiment")]
-    /// The epilogue of one tile (as in [`tile`]).
+    /// The epilogue of one tile: bias, residual, ReLU, and the next block's batch norm + ReLU.
     #[allow(clippy::too_many_arguments)]
     #[inline]
     #[target_feature(enable = "avx512f")]
@@ -431,15 +430,18 @@ mod avx512 {
             let yr = y.as_mut_ptr().add(j * n + c0);
             for (h, &mask) in masks.iter().enumerate() {
                 let p = yr.add(16 * h);
+                // (W x) + b, then h + that: the sums in the order of the separate steps.
                 let mut v = _mm512_add_ps(a[h], _mm512_set1_ps(b[j]));
                 if ep.residual {
                     v = _mm512_add_ps(_mm512_maskz_loadu_ps(mask, p), v);
                 }
                 if ep.relu {
+                    // max(0, v) returns v where v is NaN.
                     v = _mm512_max_ps(zero, v);
                 }
                 _mm512_mask_storeu_ps(p, mask, v);
                 if let Some((scale, shift, out)) = &mut ep.then {
+                    // Rounded after the product and after the sum, as `affine_relu`.
                     let t = _mm512_mul_ps(v, _mm512_set1_ps(scale[j]));
                     let t = _mm512_add_ps(t, _mm512_set1_ps(shift[j]));
                     let q = out.as_mut_ptr().add(j * n + c0 + 16 * h);
@@ -481,31 +483,7 @@ mod avx512 {
                 a[1] = _mm512_fmadd_ps(wv, x1, a[1]);
             }
         }
-        let zero = _mm512_setzero_ps();
-        for (r, a) in acc.iter().enumerate() {
-            let j = j0 + r;
-            let yr = y.as_mut_ptr().add(j * n + c0);
-            for (h, &mask) in masks.iter().enumerate() {
-                let p = yr.add(16 * h);
-                // (W x) + b, then h + that: the sums in the order of the separate steps.
-                let mut v = _mm512_add_ps(a[h], _mm512_set1_ps(b[j]));
-                if ep.residual {
-                    v = _mm512_add_ps(_mm512_maskz_loadu_ps(mask, p), v);
-                }
-                if ep.relu {
-                    // max(0, v) returns v where v is NaN.
-                    v = _mm512_max_ps(zero, v);
-                }
-                _mm512_mask_storeu_ps(p, mask, v);
-                if let Some((scale, shift, out)) = &mut ep.then {
-                    // Rounded after the product and after the sum, as `affine_relu`.
-                    let t = _mm512_mul_ps(v, _mm512_set1_ps(scale[j]));
-                    let t = _mm512_add_ps(t, _mm512_set1_ps(shift[j]));
-                    let q = out.as_mut_ptr().add(j * n + c0 + 16 * h);
-                    _mm512_mask_storeu_ps(q, mask, _mm512_max_ps(zero, t));
-                }
-            }
-        }
+        store(&acc, b, y, n, c0, j0, masks, ep);
     }
 }
 
