@@ -5,6 +5,8 @@
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
+# Each phase's end, in seconds since the start, on stderr (where a slow run spends its time).
+phase() { echo "test.sh: $1 done at ${SECONDS} s" >&2; }
 # The Python set-up (on a fresh checkout mostly unpacking wheels) runs beside the Rust build,
 # which does not need it; the checks that do wait for it.
 bash scripts/setup.sh dev &
@@ -13,16 +15,23 @@ trap 'kill $setup 2>/dev/null || true' EXIT
 # A from-scratch build is faster without incremental caches (nothing would reuse them here).
 export CARGO_INCREMENTAL="${CARGO_INCREMENTAL:-0}"
 cargo fmt --all --check
+phase "rustfmt"
 # Lints and docs share one metadata build of the dependencies (dev profile, no code generation).
 cargo clippy --workspace --all-targets --quiet -- -D warnings
+phase "clippy"
 RUSTDOCFLAGS="-D warnings" cargo doc --no-deps --workspace --quiet
+phase "rustdoc"
 # Build the tests (what `cargo test` runs; clippy has already checked the benchmarks).
 cargo test --workspace --no-run --quiet
+phase "building the tests"
 wait $setup || { echo "test.sh: scripts/setup.sh dev failed" >&2; exit 1; }
+phase "Python set-up"
 trap - EXIT
 .venv/bin/ruff check --quiet train_py
 export ORT_DYLIB_PATH="$(cat .venv/ort-dylib-path)"
 cargo test --workspace
+phase "Rust tests"
 if [ -n "$(ls train_py/tests/test_*.py 2>/dev/null)" ]; then
   .venv/bin/python -m pytest -q train_py/tests
+  phase "Python tests"
 fi

@@ -135,14 +135,24 @@ impl ImageRadiance {
         dirs: &[Vec3],
         out: &mut [Vec3],
     ) {
-        for (d, o) in dirs.iter().zip(out.iter_mut()) {
-            let (u, v, _, ok) = fast::locate_in::<UNIT>(d.x, d.y, d.z);
-            let rgb = if BILINEAR {
-                self.bilinear(u, v)
-            } else {
-                self.nearest(u, v)
-            };
-            *o = if ok { rgb } else { Vec3::ZERO };
+        // Two passes over the chunk: the coordinates (arithmetic only), then the texel loads,
+        // which then have little between them, so that more of their cache misses overlap.
+        const N: usize = fast::UNIT_CHUNK;
+        let mut u = [0.0f32; N];
+        let mut v = [0.0f32; N];
+        let mut ok = [false; N];
+        for (dirs, out) in dirs.chunks(N).zip(out.chunks_mut(N)) {
+            for (i, d) in dirs.iter().enumerate() {
+                (u[i], v[i], _, ok[i]) = fast::locate_in::<UNIT>(d.x, d.y, d.z);
+            }
+            for (i, o) in out.iter_mut().enumerate() {
+                let rgb = if BILINEAR {
+                    self.bilinear(u[i], v[i])
+                } else {
+                    self.nearest(u[i], v[i])
+                };
+                *o = if ok[i] { rgb } else { Vec3::ZERO };
+            }
         }
     }
 

@@ -120,13 +120,14 @@ impl Warp for AliasWarp {
     #[inline(always)]
     fn warp(&self, ux: &[f32; LANES], uy: &[f32; LANES], out: &mut Placed) {
         let (w, h) = (self.width, self.height);
-        for i in 0..LANES {
-            let (row, ty) = sample_slot(&self.rows, 0, h, uy[i] as f64);
-            let (col, tx) = sample_slot(&self.cols, row as usize * w, w, ux[i] as f64);
-            out.row[i] = row;
-            out.col[i] = col;
-            out.tx[i] = tx;
-            out.ty[i] = ty;
+        // Rows first (their table is small), then columns (a load from a large table per lane,
+        // with little between them, so that their cache misses overlap).
+        for (i, &y) in uy.iter().enumerate() {
+            (out.row[i], out.ty[i]) = sample_slot(&self.rows, 0, h, y as f64);
+        }
+        for (i, &x) in ux.iter().enumerate() {
+            let offset = out.row[i] as usize * w;
+            (out.col[i], out.tx[i]) = sample_slot(&self.cols, offset, w, x as f64);
         }
     }
 

@@ -470,8 +470,10 @@ impl PixelTable {
     #[inline(always)]
     fn place_lanes(&self, p: &Placed, out: &mut Lanes) {
         let (mx, my) = (EDGE_UV * self.width as f64, EDGE_UV * self.height as f64);
+        // The pixels' densities first (a load per lane from a large table, overlapping).
+        let density: [f32; LANES] = std::array::from_fn(|i| self.placed_density(p, i));
         let mut all_unit = true;
-        for i in 0..LANES {
+        for (i, &dens) in density.iter().enumerate() {
             let (u, v) = self.uv(p.row[i], p.col[i], p.tx[i], p.ty[i]);
             let (x, y, z) = fast::dir_from_uv(u, v);
             all_unit &= fast::is_unit(x, y, z);
@@ -479,7 +481,7 @@ impl PixelTable {
             out.x[i] = x;
             out.y[i] = y;
             out.z[i] = z;
-            out.pdf[i] = self.placed_density(p, i) / sin.max(SIN_THETA_MIN);
+            out.pdf[i] = dens / sin.max(SIN_THETA_MIN);
             let (tx, ty) = (p.tx[i], p.ty[i]);
             out.near_edge[i] = tx.min(1.0 - tx) < mx || ty.min(1.0 - ty) < my;
         }
