@@ -272,11 +272,12 @@ impl Plan {
             }
         }
         for d in missing.into_iter().rev() {
+            // Registered for removal on a signal before it exists: a signal that arrives right
+            // after the folder is made must find it registered (removing a folder that is not
+            // there yet, or is not empty, does nothing).
+            let guard = nenv_core::io::remove_on_interrupt(d, DirCleanup::IfEmpty);
             match std::fs::create_dir(d) {
-                Ok(()) => {
-                    let guard = nenv_core::io::remove_on_interrupt(d, DirCleanup::IfEmpty);
-                    self.created.push((d.to_path_buf(), guard));
-                }
+                Ok(()) => self.created.push((d.to_path_buf(), guard)),
                 Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists && d.is_dir() => {}
                 Err(e) => {
                     return Err(e)

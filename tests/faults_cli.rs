@@ -631,26 +631,34 @@ fn input_used_silently_before_now_gets_a_warning() {
     assert!(lines[1].starts_with("error: --spp 0"), "{err}");
 }
 
-/// Runs `cmd` and returns its exit status and its peak resident memory in bytes (from wait4).
-// The child is reaped by wait4 itself, which clippy cannot see.
-#[allow(clippy::zombie_processes)]
+/// Runs `cmd` and returns its exit status and its peak resident memory in bytes: the child's
+/// `VmHWM` (Linux), read every millisecond while it runs. Not wait4's `ru_maxrss`: a child
+/// spawned with vfork (as `Command` does) inherits there the peak of the parent's memory, the test
+/// process's, which other tests running beside this one raise.
 fn run_measuring_memory(mut cmd: Command) -> (std::process::ExitStatus, u64) {
-    use std::os::unix::process::ExitStatusExt;
-    let child = cmd
+    let mut child = cmd
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
-    let mut status = 0;
-    // SAFETY: wait4 on our own child, with valid pointers.
-    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
-    let pid = unsafe { libc::wait4(child.id() as i32, &mut status, 0, &mut usage) };
-    assert_eq!(pid, child.id() as i32);
-    // ru_maxrss is in KiB on Linux.
-    (
-        std::process::ExitStatus::from_raw(status),
-        usage.ru_maxrss as u64 * 1024,
-    )
+    let status_file = format!("/proc/{}/status", child.id());
+    let mut peak = 0u64;
+    loop {
+        // The child's own peak so far, once it has replaced the spawning process's image.
+        if let Ok(text) = std::fs::read_to_string(&status_file) {
+            let kib = text
+                .lines()
+                .find_map(|l| l.strip_prefix("VmHWM:"))
+                .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<u64>().ok());
+            if let Some(kib) = kib {
+                peak = peak.max(kib * 1024);
+            }
+        }
+        if let Some(status) = child.try_wait().unwrap() {
+            return (status, peak);
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
 }
 
 #[test]
@@ -671,6 +679,7 @@ fn sample_streams_its_rows_in_bounded_memory() {
         std::fs::metadata(&out).unwrap().len(),
         128 + (4u64 << 22) * 4
     );
+    assert!(rss > 1 << 20, "no memory reading: {rss} bytes");
     assert!(rss < 48 << 20, "peak memory {} MiB", rss >> 20);
 }
 
