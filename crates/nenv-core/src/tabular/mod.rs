@@ -42,8 +42,12 @@
 //! A batch is cut into chunks of [`LANES`] points kept as structure-of-arrays on the stack; each
 //! step (the warp, the placement, the density lookup) is a loop over the chunk with no
 //! data-dependent branch, which the compiler vectorizes, compiled for AVX-512, AVX2 and baseline
-//! x86-64 and chosen at run time (the `multiversion` crate). Directions, `(u, v)` and densities are
-//! f32 with the trigonometry of [`crate::equirect::fast`] (stated error bounds). What stays f64:
+//! x86-64 and chosen at run time (the `multiversion` crate). Loads from the large tables (the alias
+//! column slots, the pixels' densities; the texels in [`crate::lookup`]) get a pass over the chunk
+//! of their own, after the arithmetic that computes their indices: with random points each of them
+//! misses the cache, and a pass with little else in it keeps many of those misses in flight.
+//! Directions, `(u, v)` and densities are f32 with the trigonometry of [`crate::equirect::fast`]
+//! (stated error bounds). What stays f64:
 //! the CDFs and the pyramid (see [`PiecewiseConstant1D`]: f32 would drop cells of tiny
 //! probability) and the offsets a warp computes inside a pixel (they carry the low bits of `u`;
 //! in f32 they would be coarse for dim pixels).
