@@ -13,9 +13,11 @@
 
 mod exr;
 mod hdr;
+mod input;
 mod validate;
 mod write;
 
+pub use input::{check_input, read_input, read_input_text, MAX_INPUT_BYTES};
 pub use validate::{BadValue, InvalidPolicy, ValidationReport};
 pub use write::{
     abandon_pending, commit, plain_os_error, remove_on_interrupt, stage, stage_bytes, stage_exr,
@@ -53,10 +55,7 @@ impl LoadedMap {
 
 /// Loads a `.hdr` or `.exr` map and validates it according to `opts`.
 pub fn load_map(path: &Path, opts: &LoadOptions) -> Result<LoadedMap> {
-    if path.is_dir() {
-        return Err(NenvError::format(path, "is a folder, not a map file"));
-    }
-    let bytes = std::fs::read(path).map_err(|e| NenvError::io(path, e))?;
+    let bytes = read_input(path, "map", MAX_INPUT_BYTES)?;
     load_map_from_bytes(path, &bytes, opts)
 }
 
@@ -105,7 +104,7 @@ fn decode_any(bytes: &[u8]) -> std::result::Result<Decoded, String> {
 /// The SHA-256 of a file's bytes, as lowercase hex.
 pub fn sha256_file(path: &Path) -> Result<String> {
     use sha2::{Digest, Sha256};
-    let bytes = std::fs::read(path).map_err(|e| NenvError::io(path, e))?;
+    let bytes = read_input(path, "input", MAX_INPUT_BYTES)?;
     let digest = Sha256::digest(&bytes);
     Ok(digest.iter().map(|b| format!("{b:02x}")).collect())
 }
