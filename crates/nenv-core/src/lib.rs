@@ -11,8 +11,12 @@
 //! - [`lookup`]: [`lookup::ImageRadiance`], radiance looked up in the image (bilinear, nearest).
 //! - [`method`]: the names of every sampler and radiance source ([`SamplerKind`],
 //!   [`RadianceKind`]) and the one factory that builds them.
+//! - [`inputs`]: [`MethodInputs`], the one lazy, caching source of what a method is built from
+//!   (a map file, a model folder, the SH/SG fits), with its warnings as data.
 //! - [`summary`]: range, energy and brightest pixel of a map (what `nenv info` shows).
-//! - [`neural`]: NEnv models (flow + SIREN) through ONNX Runtime.
+//! - `neural` (cargo feature `neural`, on by default): NEnv models (flow + SIREN) through ONNX
+//!   Runtime or the native evaluator. Without it the crate builds without `ort`, `prost`,
+//!   `ndarray` and `matrixmultiply`: the exact samplers, the baselines, map I/O and the statistics.
 //! - [`sampler`]: the batched [`EnvSampler`] and [`EnvRadiance`] traits every method implements.
 //! - [`tabular`]: the exact samplers (piecewise-constant 2D, hierarchical warping).
 //! - [`stats`]: sphere quadrature of densities and the chi-square test of samplers.
@@ -23,10 +27,13 @@
 pub mod baseline;
 pub mod equirect;
 pub mod error;
+pub mod inputs;
 pub mod io;
+mod kinds;
 pub mod lookup;
 pub mod map;
 pub mod method;
+#[cfg(feature = "neural")]
 pub mod neural;
 pub mod npy;
 pub mod prepare;
@@ -37,6 +44,7 @@ pub mod summary;
 pub mod tabular;
 
 pub use error::{NenvError, Result};
+pub use inputs::{InputNames, InputWarning, MethodInputs};
 pub use map::EnvMap;
 pub use method::{
     build_radiance, build_sampler, build_sampler_with, Inputs, Loaded, RadianceKind, SamplerKind,

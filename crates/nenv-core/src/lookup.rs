@@ -28,7 +28,7 @@ use multiversion::multiversion;
 use rayon::prelude::*;
 
 use crate::equirect::fast;
-use crate::method::kinds;
+use crate::kinds::kinds;
 use crate::sampler::check_batch;
 use crate::{EnvMap, EnvRadiance, Result};
 use std::sync::Arc;

@@ -8,80 +8,23 @@
 //!
 //! What a method is built from (a map, a trained model) comes through [`Inputs`], asked only when
 //! the chosen method needs it: a scene that samples `uniform` with `constant` radiance never opens
-//! its map, and ONNX Runtime is loaded only for a neural choice. [`Loaded`] is the plain
-//! implementation (already-loaded inputs); the renderer and the CLI implement it to load lazily and
-//! name the scene key or flag that is missing.
+//! its map, and ONNX Runtime is loaded only for a neural choice. [`crate::inputs::MethodInputs`] is
+//! the implementation every front end uses (lazy, caching, naming the flag or scene key that is
+//! missing); [`Loaded`] holds inputs already in memory.
+//!
+//! Without the `neural` feature the neural kinds still parse (scene files and tables keep one
+//! vocabulary) but building one is an error that says so.
 
 use crate::baseline::{SgRadiance, ShRadiance, Tabulated, DEFAULT_SG_LOBES, DEFAULT_SH_BANDS};
 use crate::lookup::{Filter, ImageRadiance};
+#[cfg(feature = "neural")]
 use crate::neural::{NeuralModel, NeuralRadiance, NeuralSampler};
 use crate::tabular::{Alias2D, Hierarchical2D, PiecewiseConstant2D};
 use crate::{ConstantRadiance, EnvMap, EnvRadiance, EnvSampler, NenvError, Result, UniformSphere};
 use glam::Vec3;
 use std::sync::Arc;
 
-/// Declares a kind enum with its names: the name (command line, scene files, tables) and any
-/// aliases accepted when parsing, once per variant. Generates the serde and clap derives,
-/// [`std::fmt::Display`], [`std::str::FromStr`], `name()` and `all()`.
-macro_rules! kinds {
-    (
-        $(#[$meta:meta])*
-        pub enum $ty:ident ($what:literal) {
-            $( $(#[$vmeta:meta])* $var:ident = $name:literal $(| $alias:literal)* ),+ $(,)?
-        }
-    ) => {
-        $(#[$meta])*
-        #[derive(
-            Clone, Copy, Debug, PartialEq, Eq, Hash,
-            ::serde::Serialize, ::serde::Deserialize, ::clap::ValueEnum,
-        )]
-        pub enum $ty {
-            $(
-                $(#[$vmeta])*
-                #[serde(rename = $name $(, alias = $alias)*)]
-                #[value(name = $name $(, alias = $alias)*)]
-                $var,
-            )+
-        }
-
-        impl $ty {
-            /// Every kind, in declaration order.
-            pub fn all() -> &'static [$ty] {
-                &[$($ty::$var),+]
-            }
-
-            /// The name used on the command line, in scene files and in tables.
-            pub fn name(self) -> &'static str {
-                match self {
-                    $($ty::$var => $name),+
-                }
-            }
-        }
-
-        impl ::std::fmt::Display for $ty {
-            fn fmt(&self, f: &mut ::std::fmt::Formatter<'_>) -> ::std::fmt::Result {
-                f.write_str(self.name())
-            }
-        }
-
-        impl ::std::str::FromStr for $ty {
-            type Err = $crate::NenvError;
-
-            fn from_str(s: &str) -> $crate::Result<Self> {
-                <$ty as ::clap::ValueEnum>::from_str(s, true).map_err(|_| {
-                    let names: Vec<&str> = Self::all().iter().map(|k| k.name()).collect();
-                    $crate::NenvError::InvalidArgument(format!(
-                        "unknown {} '{s}' (expected one of: {})",
-                        $what,
-                        names.join(", ")
-                    ))
-                })
-            }
-        }
-    };
-}
-
-pub(crate) use kinds;
+use crate::kinds::kinds;
 
 kinds! {
     /// An importance sampler of directions (`pc` by default).
@@ -138,6 +81,7 @@ pub trait Inputs {
     /// The environment map.
     fn map(&self, method: &str) -> Result<Arc<EnvMap>>;
     /// The trained model folder, loaded.
+    #[cfg(feature = "neural")]
     fn model(&self, method: &str) -> Result<Arc<NeuralModel>>;
 
     /// The map's spherical-harmonics projection with `bands` bands. By default projected from
@@ -158,6 +102,7 @@ pub trait Inputs {
 #[derive(Clone, Debug, Default)]
 pub struct Loaded {
     pub map: Option<Arc<EnvMap>>,
+    #[cfg(feature = "neural")]
     pub model: Option<Arc<NeuralModel>>,
 }
 
@@ -166,11 +111,12 @@ impl Loaded {
     pub fn map(map: impl Into<Arc<EnvMap>>) -> Self {
         Loaded {
             map: Some(map.into()),
-            model: None,
+            ..Loaded::default()
         }
     }
 
     /// Only a model.
+    #[cfg(feature = "neural")]
     pub fn model(model: impl Into<Arc<NeuralModel>>) -> Self {
         Loaded {
             map: None,
@@ -186,6 +132,7 @@ impl Inputs for Loaded {
             .ok_or_else(|| NenvError::InvalidArgument(format!("{method} needs a map")))
     }
 
+    #[cfg(feature = "neural")]
     fn model(&self, method: &str) -> Result<Arc<NeuralModel>> {
         self.model
             .clone()
@@ -235,7 +182,10 @@ pub fn build_sampler_with(
         SamplerKind::Pc => Box::new(PiecewiseConstant2D::new(&*inputs.map(&who)?)),
         SamplerKind::Hier => Box::new(Hierarchical2D::new(&*inputs.map(&who)?)),
         SamplerKind::Alias => Box::new(Alias2D::new(&*inputs.map(&who)?)),
+        #[cfg(feature = "neural")]
         SamplerKind::Neural => Box::new(NeuralSampler::new(inputs.model(&who)?)),
+        #[cfg(not(feature = "neural"))]
+        SamplerKind::Neural => return Err(without_neural(&who)),
         SamplerKind::Uniform => Box::new(UniformSphere),
         SamplerKind::Sh => {
             let map = inputs.map(&who)?;
@@ -250,6 +200,14 @@ pub fn build_sampler_with(
     })
 }
 
+/// The error for a neural method in a build without the `neural` feature.
+#[cfg(not(feature = "neural"))]
+fn without_neural(who: &str) -> NenvError {
+    NenvError::InvalidArgument(format!(
+        "{who} needs nenv-core's `neural` cargo feature (this build has no ONNX support)"
+    ))
+}
+
 /// Builds the radiance source of a kind. Asks `inputs` only for what that kind needs.
 pub fn build_radiance(
     kind: RadianceKind,
@@ -259,7 +217,10 @@ pub fn build_radiance(
     let who = format!("radiance `{kind}`");
     Ok(match kind {
         RadianceKind::Image => Box::new(ImageRadiance::new(inputs.map(&who)?, options.filter)),
+        #[cfg(feature = "neural")]
         RadianceKind::Neural => Box::new(NeuralRadiance::new(inputs.model(&who)?)),
+        #[cfg(not(feature = "neural"))]
+        RadianceKind::Neural => return Err(without_neural(&who)),
         RadianceKind::Constant => Box::new(ConstantRadiance(options.constant)),
         RadianceKind::Sh => Box::new((*inputs.sh(&who, options.sh_bands)?).clone()),
         RadianceKind::Sg => Box::new((*inputs.sg(&who, options.sg_lobes)?).clone()),
@@ -309,7 +270,13 @@ mod tests {
             .err()
             .unwrap()
             .to_string();
+        #[cfg(feature = "neural")]
         assert!(e.contains("radiance `neural` needs a trained model"), "{e}");
+        #[cfg(not(feature = "neural"))]
+        assert!(
+            e.contains("radiance `neural` needs nenv-core's `neural`"),
+            "{e}"
+        );
         let map = Loaded::map(EnvMap::constant(8, 4, [1.0; 3]).unwrap());
         for &k in &SamplerKind::TABULAR {
             assert_eq!(build_sampler(k, &map).unwrap().name(), k.name());

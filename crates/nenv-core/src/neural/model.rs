@@ -9,70 +9,34 @@ use super::runtime::{ExecutionProvider, OrtRuntime};
 use super::session::{Graph, Interface, FLOW_PDF, FLOW_SAMPLE, RADIANCE};
 use super::texels::BrightTable;
 use crate::equirect::{to_model_u, uv_from_dir};
+use crate::kinds::kinds;
 use crate::{NenvError, Result};
 use glam::Vec3;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 
-/// Which implementation evaluates a model's graphs.
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    Default,
-    PartialEq,
-    Eq,
-    serde::Serialize,
-    serde::Deserialize,
-    clap::ValueEnum,
-)]
-#[serde(rename_all = "lowercase")]
-pub enum Engine {
-    /// Per graph, the native evaluator where it implements the model and reproduces the golden
-    /// vectors, else ONNX Runtime (the native one is the faster: README "Neural next to
-    /// tabular"). With a non-CPU execution provider, ONNX Runtime.
-    #[default]
-    Auto,
-    /// ONNX Runtime (the reference).
-    Ort,
-    /// The native evaluator ([`super::native`]); a model it cannot run is an error.
-    Native,
+kinds! {
+    /// Which implementation evaluates a model's graphs.
+    #[derive(Default)]
+    pub enum Engine ("engine") {
+        /// Per graph, the native evaluator where it implements the model and reproduces the
+        /// golden vectors (it is the faster of the two), else ONNX Runtime. With a non-CPU
+        /// execution provider, ONNX Runtime.
+        #[default]
+        Auto = "auto",
+        /// ONNX Runtime (the reference).
+        Ort = "ort",
+        /// The native evaluator ([`super::native`]); a model it cannot run is an error.
+        Native = "native",
+    }
 }
 
 impl Engine {
-    /// The command-line names.
-    pub const NAMES: [&'static str; 3] = ["auto", "ort", "native"];
-
     pub(crate) fn describe(self) -> &'static str {
         match self {
             Engine::Auto => "auto",
             Engine::Ort => "ONNX Runtime",
             Engine::Native => "the native evaluator",
-        }
-    }
-}
-
-impl std::fmt::Display for Engine {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(match self {
-            Engine::Auto => "auto",
-            Engine::Ort => "ort",
-            Engine::Native => "native",
-        })
-    }
-}
-
-impl std::str::FromStr for Engine {
-    type Err = NenvError;
-
-    fn from_str(s: &str) -> Result<Engine> {
-        match s {
-            "auto" => Ok(Engine::Auto),
-            "ort" => Ok(Engine::Ort),
-            "native" => Ok(Engine::Native),
-            _ => Err(NenvError::InvalidArgument(format!(
-                "engine `{s}`: expected auto, ort or native"
-            ))),
         }
     }
 }
