@@ -59,8 +59,17 @@ pub fn load_map_for_cli(
             InvalidPolicy::Error
         },
     };
-    let loaded = load_map(path, &opts).map_err(|e| match e {
-        // Only the commands with `--replace-invalid` say to pass it.
+    let loaded = load_map(path, &opts).map_err(replace_invalid_hint)?;
+    for w in loaded.warnings() {
+        crate::warn!("{}: {w}", path.display());
+    }
+    Ok(loaded)
+}
+
+/// Invalid pixels, with the hint to pass `--replace-invalid` (only the commands that have the
+/// flag say to pass it); other errors unchanged.
+pub fn replace_invalid_hint(e: nenv_core::NenvError) -> nenv_core::NenvError {
+    match e {
         nenv_core::NenvError::InvalidPixels { path, reason } => {
             nenv_core::NenvError::InvalidPixels {
                 path,
@@ -68,9 +77,5 @@ pub fn load_map_for_cli(
             }
         }
         other => other,
-    })?;
-    for w in loaded.warnings() {
-        crate::warn!("{}: {w}", path.display());
     }
-    Ok(loaded)
 }

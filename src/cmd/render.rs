@@ -3,10 +3,10 @@
 use crate::output::{ends_with_separator, with_appended_extension, Plan};
 use anyhow::Result;
 use clap::Args;
-use nenv_core::io::{sha256_file, stage_exr, stage_png};
-use nenv_core::neural::Manifest;
+use nenv_core::inputs::check_model_source;
+use nenv_core::io::{stage_exr, stage_png};
 use nenv_core::{RadianceKind, SamplerKind};
-use nenv_render::scene::SceneDesc;
+use nenv_render::scene::{SceneDesc, SceneFiles};
 use nenv_render::{render, Scene, SceneOverrides, Strategy};
 use std::path::{Path, PathBuf};
 
@@ -108,16 +108,11 @@ pub fn run(args: RenderArgs) -> Result<()> {
     let radiance = args.radiance.unwrap_or(desc.environment.radiance);
 
     // The outputs, checked before the (long) work.
-    let base = args.scene.parent().unwrap_or(Path::new(""));
-    let map = desc.environment.map.as_ref().map(|m| base.join(m));
-    let model = desc.environment.model.as_ref().map(|m| base.join(m));
+    let files = SceneFiles::of(&desc, &args.scene);
     let mut plan = Plan::new(args.force);
     plan.input(&args.scene);
-    for p in map.iter().chain(&model) {
+    for p in files.map.iter().chain(&files.model).chain(&files.meshes) {
         plan.input(p);
-    }
-    for mesh in desc.objects.iter().filter_map(|o| o.mesh.as_ref()) {
-        plan.input(&base.join(mesh));
     }
     let default_name = format!(
         "{}_{}_{}",
@@ -128,9 +123,14 @@ pub fn run(args: RenderArgs) -> Result<()> {
     let (exr, png) = output_paths(args.out.as_deref(), &default_name);
     plan.file(&exr)?;
     plan.file(&png)?;
+    // A model trained on another file than the map samples a density that does not follow the
+    // radiance (correct, with more noise): said before the work. A model or map that does not
+    // read is reported by the scene build.
     if sampler == SamplerKind::Neural {
-        if let (Some(map), Some(model)) = (&map, &model) {
-            warn_if_model_of_another_map(map, model);
+        if let (Some(map), Some(model)) = (&files.map, &files.model) {
+            if let Ok(Some(w)) = check_model_source(map, model) {
+                crate::warn!("{w}; the neural sampler will not follow this map");
+            }
         }
     }
 
@@ -205,25 +205,6 @@ pub fn run(args: RenderArgs) -> Result<()> {
         crate::say!("  wrote {written}");
         Ok(())
     })
-}
-
-/// Warns when the scene's model was trained on another file than the scene's map (the model then
-/// samples a density that does not follow the radiance: correct, but with more noise).
-fn warn_if_model_of_another_map(map: &Path, model: &Path) {
-    let Ok(manifest) = Manifest::read(&model.join("nenv.json")) else {
-        return; // The scene build reports a model that does not load.
-    };
-    let Ok(have) = sha256_file(map) else {
-        return;
-    };
-    let want = &manifest.source.sha256;
-    if !want.eq_ignore_ascii_case(&have) {
-        crate::warn!(
-            "{}: the model in {} was trained on another file (sha256 {want}, this map {have}); the neural sampler will not follow this map",
-            map.display(),
-            model.display()
-        );
-    }
 }
 
 #[cfg(test)]

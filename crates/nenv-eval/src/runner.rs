@@ -8,11 +8,13 @@ use crate::report::{Artifacts, MethodArtifacts, Report, Row, ScaleRow};
 use crate::{pictures, speed, EvalError, Result};
 use glam::{Vec2, Vec3};
 use indicatif::{ProgressBar, ProgressStyle};
-use nenv_core::baseline::{SgRadiance, ShRadiance};
 use nenv_core::equirect::{dir_from_uv, pixel_centre_uv};
+use nenv_core::inputs::model_of_another_map;
 use nenv_core::method::{build_radiance, build_sampler_with, Inputs};
-use nenv_core::neural::NeuralModel;
-use nenv_core::{EnvMap, EnvRadiance, EnvSampler, NenvError, RadianceKind, SamplerKind};
+use nenv_core::neural::Engine;
+use nenv_core::{
+    EnvMap, EnvRadiance, EnvSampler, InputNames, MethodInputs, RadianceKind, SamplerKind,
+};
 use rayon::prelude::*;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -63,91 +65,6 @@ impl Default for EvalConfig {
             speed_time_s: 0.3,
             progress: false,
         }
-    }
-}
-
-/// Fits of the approximations, made once per map and shared by the methods that use them,
-/// with the time each took.
-#[derive(Default)]
-struct Fits {
-    sh: Mutex<HashMap<usize, (Arc<ShRadiance>, f64)>>,
-    sg: Mutex<HashMap<usize, (Arc<SgRadiance>, f64)>>,
-}
-
-struct EvalInputs<'a> {
-    map: Arc<EnvMap>,
-    model: Option<Arc<NeuralModel>>,
-    fits: &'a Fits,
-}
-
-impl Inputs for EvalInputs<'_> {
-    fn map(&self, _method: &str) -> nenv_core::Result<Arc<EnvMap>> {
-        Ok(self.map.clone())
-    }
-
-    fn model(&self, method: &str) -> nenv_core::Result<Arc<NeuralModel>> {
-        self.model.clone().ok_or_else(|| {
-            NenvError::InvalidArgument(format!("{method} needs a trained model of this map"))
-        })
-    }
-
-    fn sh(&self, _method: &str, bands: usize) -> nenv_core::Result<Arc<ShRadiance>> {
-        if let Some((s, _)) = self
-            .fits
-            .sh
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .get(&bands)
-        {
-            return Ok(s.clone());
-        }
-        let t = Instant::now();
-        let s = Arc::new(ShRadiance::project(&self.map, bands)?);
-        let dt = t.elapsed().as_secs_f64();
-        self.fits
-            .sh
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .insert(bands, (s.clone(), dt));
-        Ok(s)
-    }
-
-    fn sg(&self, _method: &str, lobes: usize) -> nenv_core::Result<Arc<SgRadiance>> {
-        if let Some((s, _)) = self
-            .fits
-            .sg
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .get(&lobes)
-        {
-            return Ok(s.clone());
-        }
-        let t = Instant::now();
-        let s = Arc::new(SgRadiance::fit(&self.map, lobes)?);
-        let dt = t.elapsed().as_secs_f64();
-        self.fits
-            .sg
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .insert(lobes, (s.clone(), dt));
-        Ok(s)
-    }
-}
-
-impl Fits {
-    fn sh_time(&self, bands: usize) -> f64 {
-        self.sh
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .get(&bands)
-            .map_or(0.0, |x| x.1)
-    }
-    fn sg_time(&self, lobes: usize) -> f64 {
-        self.sg
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .get(&lobes)
-            .map_or(0.0, |x| x.1)
     }
 }
 
@@ -202,11 +119,8 @@ fn models_for(
     for dir in &cfg.models {
         match model_info(dir) {
             Ok((info, src)) => {
-                if src != sha {
-                    warnings.push(format!(
-                        "{map}: the model {} was trained on another file (sha256 {src}); evaluated anyway",
-                        dir.display()
-                    ));
+                if let Some(w) = model_of_another_map(Path::new(map), sha, dir, &src) {
+                    warnings.push(format!("{w}; evaluated anyway"));
                 }
                 out.push(info);
             }
@@ -328,7 +242,8 @@ struct MapContext<'a> {
     scene: Option<MapScene>,
     mask: Option<Vec<bool>>,
     reference: Option<Picture>,
-    fits: Fits,
+    /// The map, and the fits made from it once for every method.
+    inputs: MethodInputs,
     sampler_cache: HashMap<String, SamplerMeasures>,
     radiance_cache: HashMap<String, RadianceMeasures>,
     budget_s: Option<f64>,
@@ -377,14 +292,15 @@ impl MapContext<'_> {
         row: &mut Row,
     ) -> Result<()> {
         let label = &row.method;
-        let model_arc = match model {
-            Some(m) => Some(Arc::new(NeuralModel::load(&m.dir)?)),
-            None => None,
-        };
-        let inputs = EvalInputs {
-            map: self.map.clone(),
-            model: model_arc,
-            fits: &self.fits,
+        let with_model;
+        let inputs = match model {
+            Some(m) => {
+                with_model = self.inputs.for_model(&m.dir, Engine::Auto);
+                // Loaded before the build is timed (its training time is the method's build).
+                with_model.model("the model")?;
+                &with_model
+            }
+            None => &self.inputs,
         };
         // Fit the approximations first, so that their time is counted once.
         for (k, o) in [
@@ -407,9 +323,9 @@ impl MapContext<'_> {
         }
         step(self.bar, format!("{}: {label}: building", self.name));
         let t = Instant::now();
-        let sampler = build_sampler_with(spec.sampler, &inputs, &spec.sampler_options)?;
+        let sampler = build_sampler_with(spec.sampler, inputs, &spec.sampler_options)?;
         let sampler_build = t.elapsed().as_secs_f64();
-        let radiance = build_radiance(spec.radiance, &inputs, &spec.radiance_options)?;
+        let radiance = build_radiance(spec.radiance, inputs, &spec.radiance_options)?;
 
         // Build (or training) time and memory.
         let mut build = sampler_build;
@@ -429,11 +345,12 @@ impl MapContext<'_> {
         fits_used.sort_unstable();
         fits_used.dedup();
         for (is_sh, n) in fits_used {
-            build += if is_sh {
-                self.fits.sh_time(n)
+            let fit_s = if is_sh {
+                self.inputs.sh_fit_s(n)
             } else {
-                self.fits.sg_time(n)
+                self.inputs.sg_fit_s(n)
             };
+            build += fit_s.unwrap_or(0.0);
         }
         let mut memory = sampler.memory_bytes().map(|b| b as u64);
         let rmem = radiance.memory_bytes().map(|b| b as u64);
@@ -587,8 +504,8 @@ impl MapContext<'_> {
                     self.bar,
                     format!("{}: {label}: render {spp_t} spp (equal time)", self.name),
                 );
-                let sampler = build_sampler_with(spec.sampler, &inputs, &spec.sampler_options)?;
-                let radiance = build_radiance(spec.radiance, &inputs, &spec.radiance_options)?;
+                let sampler = build_sampler_with(spec.sampler, inputs, &spec.sampler_options)?;
+                let radiance = build_radiance(spec.radiance, inputs, &spec.radiance_options)?;
                 let r = scene.render(sampler, radiance, spp_t, 0, false)?;
                 (metrics::relmse(&r.picture, reference, mask)?, r.wall_s)
             };
@@ -783,6 +700,12 @@ fn prepare_map<'a>(
             (Some(scene), Some(mask), Some(reference))
         }
     };
+    let inputs = MethodInputs::new()
+        .with_map(map.clone())
+        .with_names(InputNames {
+            model: "a trained model of this map".into(),
+            ..InputNames::default()
+        });
     Ok((
         (
             MapContext {
@@ -795,7 +718,7 @@ fn prepare_map<'a>(
                 scene,
                 mask,
                 reference,
-                fits: Fits::default(),
+                inputs,
                 sampler_cache: HashMap::new(),
                 radiance_cache: HashMap::new(),
                 budget_s: cfg.budget_s,

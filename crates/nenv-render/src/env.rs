@@ -21,17 +21,16 @@
 
 use crate::{RenderError, Result};
 use glam::{Quat, Vec2, Vec3};
-use nenv_core::io::LoadOptions;
+use nenv_core::io::InvalidPolicy;
 use nenv_core::lookup::Filter;
 use nenv_core::method::RadianceOptions;
-use nenv_core::neural::{Engine, LoadOptions as ModelOptions, NeuralModel};
+use nenv_core::neural::Engine;
 use nenv_core::{
-    build_radiance, build_sampler_with, EnvMap, EnvRadiance, EnvSampler, Inputs, Loaded, NenvError,
-    RadianceKind, SamplerKind, Samples,
+    build_radiance, build_sampler_with, EnvMap, EnvRadiance, EnvSampler, InputNames, Inputs,
+    Loaded, MethodInputs, RadianceKind, SamplerKind, Samples,
 };
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Arc, OnceLock};
 use std::time::Instant;
 
 /// A resolved `[environment]` table: paths are absolute (or relative to the working directory).
@@ -65,6 +64,20 @@ pub enum Compensation {
     Mean,
     /// `c` = this luminance, in the map's units (before the environment's `scale`).
     Level(f32),
+}
+
+impl Compensation {
+    /// The one rule of where compensation applies: a sampler built from the map's pixels (the
+    /// compensated distribution is built the same way from `max(Y - c, 0)`). `Err` holds the
+    /// cause, for the `environment.compensation` key.
+    pub fn check(self, sampler: SamplerKind) -> std::result::Result<(), String> {
+        if self != Compensation::Off && !SamplerKind::TABULAR.contains(&sampler) {
+            return Err(format!(
+                "needs a sampler built from the map's pixels, not `{sampler}`"
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// Which distribution light samples come from: the full one, or the compensated one where the
@@ -123,15 +136,27 @@ pub fn compensated_map(map: &EnvMap, c: f64) -> Option<EnvMap> {
     EnvMap::new(map.width(), map.height(), pixels).ok()
 }
 
-/// Builds the environment a scene asks for, through [`nenv_core::method`]'s factory. The map is
-/// loaded only if the sampler or the radiance needs it, the model likewise, and each once.
+/// Builds the environment a scene asks for, through [`nenv_core::method`]'s factory and one
+/// [`MethodInputs`]: the map is loaded only if the sampler or the radiance needs it, the model
+/// likewise, and each once; a missing one is an error naming the scene file and its key.
 pub fn build_environment(spec: &EnvSpec) -> Result<Environment> {
-    let inputs = SceneInputs {
-        spec,
-        map: OnceLock::new(),
-        map_warnings: OnceLock::new(),
-        model: OnceLock::new(),
-    };
+    spec.compensation.check(spec.sampler).map_err(|cause| {
+        RenderError::scene(
+            &spec.scene_path,
+            format!("environment.compensation: {cause}"),
+        )
+    })?;
+    let mut inputs = MethodInputs::new().with_names(InputNames::in_file(
+        &spec.scene_path,
+        "environment.map",
+        "environment.model",
+    ));
+    if let Some(map) = &spec.map {
+        inputs = inputs.with_map_file(map, InvalidPolicy::Error);
+    }
+    if let Some(model) = &spec.model {
+        inputs = inputs.with_model_dir(model, spec.engine);
+    }
     let options = RadianceOptions {
         filter: spec.filter,
         constant: Vec3::from(spec.constant),
@@ -143,15 +168,6 @@ pub fn build_environment(spec: &EnvSpec) -> Result<Environment> {
         .with_scale(spec.scale)
         .with_rotation_deg(spec.rotation_deg);
     if spec.compensation != Compensation::Off {
-        if !SamplerKind::TABULAR.contains(&spec.sampler) {
-            return Err(RenderError::scene(
-                &spec.scene_path,
-                format!(
-                    "environment.compensation: needs a sampler built from the map's pixels, not `{}`",
-                    spec.sampler
-                ),
-            ));
-        }
         let map = inputs.map("environment.compensation")?;
         let c = match spec.compensation {
             Compensation::Level(c) => c as f64,
@@ -163,69 +179,8 @@ pub fn build_environment(spec: &EnvSpec) -> Result<Environment> {
             env.compensated = Some(sampler);
         }
     }
-    if let Some(w) = inputs.map_warnings.into_inner() {
-        env.warnings = w;
-    }
+    env.warnings = inputs.warnings().iter().map(|w| w.to_string()).collect();
     Ok(env)
-}
-
-/// The `[environment]` table's files, loaded on first use; a missing key is an error naming the
-/// scene file and the key.
-struct SceneInputs<'a> {
-    spec: &'a EnvSpec,
-    map: OnceLock<Arc<EnvMap>>,
-    /// What loading the map warned about (layers, chroma channels), each naming the file.
-    map_warnings: OnceLock<Vec<String>>,
-    model: OnceLock<Arc<NeuralModel>>,
-}
-
-impl SceneInputs<'_> {
-    fn missing(&self, key: &str, method: &str) -> NenvError {
-        NenvError::format(
-            &self.spec.scene_path,
-            format!("environment.{key}: required by {method}"),
-        )
-    }
-}
-
-impl Inputs for SceneInputs<'_> {
-    fn map(&self, method: &str) -> nenv_core::Result<Arc<EnvMap>> {
-        if let Some(m) = self.map.get() {
-            return Ok(m.clone());
-        }
-        let path = self
-            .spec
-            .map
-            .as_ref()
-            .ok_or_else(|| self.missing("map", method))?;
-        let loaded = nenv_core::io::load_map(path, &LoadOptions::default())?;
-        let warnings = loaded.warnings();
-        let _ = self.map_warnings.set(
-            warnings
-                .into_iter()
-                .map(|w| format!("{}: {w}", path.display()))
-                .collect(),
-        );
-        let map = Arc::new(loaded.map);
-        Ok(self.map.get_or_init(|| map).clone())
-    }
-
-    fn model(&self, method: &str) -> nenv_core::Result<Arc<NeuralModel>> {
-        if let Some(m) = self.model.get() {
-            return Ok(m.clone());
-        }
-        let dir = self
-            .spec
-            .model
-            .as_ref()
-            .ok_or_else(|| self.missing("model", method))?;
-        let opts = ModelOptions {
-            engine: self.spec.engine,
-            ..ModelOptions::default()
-        };
-        let model = Arc::new(NeuralModel::load_with(dir, &opts)?);
-        Ok(self.model.get_or_init(|| model).clone())
-    }
 }
 
 /// Time spent in, and work done by, the environment's queries (summed over threads).

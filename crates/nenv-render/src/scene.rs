@@ -16,7 +16,7 @@ use glam::Vec3;
 use nenv_core::{RadianceKind, SamplerKind};
 use std::fmt::Display;
 use std::ops::RangeInclusive;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// Largest coordinate of a transformed vertex: beyond it, `f32` positions are too coarse for
 /// rays to leave a surface cleanly.
@@ -112,14 +112,7 @@ impl Scene {
     /// folder). Every value is checked before the first file is opened.
     pub fn from_desc(desc: SceneDesc, path: &Path, ov: &SceneOverrides) -> Result<Scene> {
         let ck = Checker { desc: &desc, path };
-        let base = path.parent().unwrap_or(Path::new("")).to_path_buf();
-        let resolve = |p: &Path| {
-            if p.is_absolute() {
-                p.to_path_buf()
-            } else {
-                base.join(p)
-            }
-        };
+        let resolve = |p: &Path| resolve_path(path, p);
 
         let (camera, settings) = check_camera_and_settings(&ck, ov)?;
         let objects: Vec<(Material, [f32; 3])> = desc
@@ -160,8 +153,7 @@ impl Scene {
         };
 
         let sampler = ov.sampler.unwrap_or(e.sampler);
-        if compensation != Compensation::Off && !SamplerKind::TABULAR.contains(&sampler) {
-            let msg = format!("needs a sampler built from the map's pixels, not `{sampler}`");
+        if let Err(msg) = compensation.check(sampler) {
             return Err(ck.err("environment.compensation", msg));
         }
 
@@ -204,6 +196,39 @@ impl Scene {
         };
         let environment = build_environment(&spec)?;
         Ok(Scene::new(camera, &meshes, environment, settings))
+    }
+}
+
+/// A path given in a scene file, relative to the scene file's folder (an absolute one unchanged):
+/// the one rule for meshes, maps and models.
+pub fn resolve_path(scene: &Path, p: &Path) -> PathBuf {
+    scene.parent().unwrap_or(Path::new("")).join(p)
+}
+
+/// The files a scene reads, resolved ([`resolve_path`]): what a front end checks before the work
+/// (that no output overwrites them, that a model was trained on the map).
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct SceneFiles {
+    pub map: Option<PathBuf>,
+    pub model: Option<PathBuf>,
+    /// The objects' mesh files, in order (objects without one are skipped).
+    pub meshes: Vec<PathBuf>,
+}
+
+impl SceneFiles {
+    /// The files of `desc`, read from the scene file `scene`.
+    pub fn of(desc: &SceneDesc, scene: &Path) -> SceneFiles {
+        let e = &desc.environment;
+        SceneFiles {
+            map: e.map.as_deref().map(|p| resolve_path(scene, p)),
+            model: e.model.as_deref().map(|p| resolve_path(scene, p)),
+            meshes: desc
+                .objects
+                .iter()
+                .filter_map(|o| o.mesh.as_deref())
+                .map(|p| resolve_path(scene, p))
+                .collect(),
+        }
     }
 }
 
