@@ -111,7 +111,8 @@ impl Loaded {
     pub fn map(map: impl Into<Arc<EnvMap>>) -> Self {
         Loaded {
             map: Some(map.into()),
-            ..Loaded::default()
+            #[cfg(feature = "neural")]
+            model: None,
         }
     }
 
