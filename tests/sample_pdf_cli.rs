@@ -113,6 +113,34 @@ fn a_map_without_energy_samples_uniformly_and_says_so() {
 }
 
 #[test]
+fn a_map_used_twice_is_decoded_once_and_warned_about_once() {
+    // `--sampler sh` asks for the map twice (its grid and its projection): one decode, so one
+    // warning about the replaced pixel, and the hint to pass the flag when it is missing.
+    let dir = tempfile::tempdir().unwrap();
+    let map = dir.path().join("nan.exr");
+    let mut px = vec![[1.0f32, 0.5, 0.25]; 32];
+    px[3] = [f32::NAN, 1.0, 1.0];
+    write_exr(&map, 8, 4, &px).unwrap();
+    let out_path = dir.path().join("s.npy");
+    let args = ["sample", s(&map), "--sampler", "sh", "--n", "10"];
+    let out = nenv(&[&args[..], &["--replace-invalid", "--out", s(&out_path)]].concat());
+    ok(&out);
+    let err = String::from_utf8_lossy(&out.stderr);
+    let warnings: Vec<&str> = err.lines().filter(|l| l.starts_with("warning:")).collect();
+    assert_eq!(warnings.len(), 1, "{err}");
+    assert!(
+        warnings[0].starts_with(&format!("warning: {}: ", map.display()))
+            && warnings[0].contains("NaN"),
+        "{err}"
+    );
+    let (shape, _) = read_npy_f32(&out_path).unwrap();
+    assert_eq!(shape, [10, 4]);
+    let out = nenv(&[&args[..], &["--out", s(&dir.path().join("t.npy"))]].concat());
+    fails_with(&out, "pass --replace-invalid");
+    assert!(!dir.path().join("t.npy").exists());
+}
+
+#[test]
 fn bad_input_gives_one_line_errors() {
     let dir = tempfile::tempdir().unwrap();
     let map = asset("noon_grass_1k.hdr");
