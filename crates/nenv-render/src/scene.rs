@@ -393,6 +393,31 @@ radiance = "constant"
     }
 
     #[test]
+    fn scene_paths_start_at_the_scene_folder_by_one_rule() {
+        let scene = Path::new("scenes/a.toml");
+        const MAT: &str = "material = { type = \"diffuse\" }";
+        let text = format!(
+            "{MIN}map = \"sky/noon.exr\"\nmodel = \"/models/noon\"\n\n[[objects]]\nmesh = \"m/x.obj\"\n{MAT}\n[[objects]]\nshape = \"quad\"\n{MAT}\n"
+        )
+        .replace("sampler = \"uniform\"", "sampler = \"pc\"");
+        let d = SceneDesc::parse(&text, scene).unwrap();
+        let files = SceneFiles::of(&d, scene);
+        assert_eq!(files.map.as_deref(), Some(Path::new("scenes/sky/noon.exr")));
+        assert_eq!(files.model.as_deref(), Some(Path::new("/models/noon")));
+        assert_eq!(files.meshes, vec![PathBuf::from("scenes/m/x.obj")]);
+        // The build opens the same files: the first it opens is the mesh, named as resolved.
+        let e = Scene::from_desc(d, scene, &SceneOverrides::default())
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("scenes/m/x.obj"), "{e}");
+        assert_eq!(
+            resolve_path(Path::new("a.toml"), Path::new("b")),
+            Path::new("b")
+        );
+    }
+
+    #[test]
     fn semantic_errors_name_the_line_and_key() {
         let ov = SceneOverrides::default();
         for (text, want) in [
