@@ -6,9 +6,16 @@
 //!   or computes anything: missing folders are created (and removed again if the command fails or
 //!   is interrupted), the folder is probed for writability, and a known output size is checked
 //!   against the free space ([`Plan::need_bytes`]).
-//! - **An input is never overwritten** by an output, `--force` or not.
+//! - **An input is never overwritten** by an output, `--force` or not: not a file named as an
+//!   input, and not one implied by an input (a scene's meshes and map, the model-search folder);
+//!   an output folder that would be replaced may not hold any of them.
 //! - **An existing result is replaced only with `--force`** (the check runs up front and again,
-//!   atomically, when the files are moved into place).
+//!   atomically, when the files are moved into place), and `--force` replaces only what the
+//!   command itself writes: a regular file for a file output, and for a folder output
+//!   ([`Plan::whole_folder`]) only a folder of that command's kind ([`FolderKind`]: a model folder
+//!   with its `nenv.json` for `train`, a report folder with its `report.json` for `eval`).
+//! - **Outputs follow the umask**: files and folders are created with mode 0666 / 0777 less the
+//!   process's umask (0644 / 0755 under 022), replaced files included.
 //! - **All or nothing.** Files are written to hidden temporary siblings and moved into place
 //!   together by [`Plan::commit`]: an EXR and its PNG appear both or neither. On an error, on
 //!   SIGINT, SIGTERM or SIGHUP, the temporary files and the folders created for the outputs are
@@ -114,12 +121,145 @@ pub fn install_signal_cleanup() -> Result<()> {
         .name("signals".into())
         .spawn(move || {
             if let Some(sig) = signals.forever().next() {
+                stop_child();
                 nenv_core::io::abandon_pending();
                 signal_hook::low_level::exit(128 + sig);
             }
         })
         .context("cannot start the signal thread")?;
     Ok(())
+}
+
+/// The kind of folder a command writes whole ([`Plan::whole_folder`]): with `--force` it replaces
+/// an existing folder only if that folder is of the same kind.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FolderKind {
+    /// A trained model (`nenv train`): it holds a `nenv.json` manifest.
+    Model,
+    /// An evaluation report (`nenv eval`): it holds a `report.json`.
+    Report,
+}
+
+impl FolderKind {
+    /// The file that marks a folder of this kind.
+    pub fn marker(self) -> &'static str {
+        match self {
+            FolderKind::Model => "nenv.json",
+            FolderKind::Report => "report.json",
+        }
+    }
+
+    fn what(self) -> &'static str {
+        match self {
+            FolderKind::Model => "model folder",
+            FolderKind::Report => "report folder",
+        }
+    }
+
+    fn writer(self) -> &'static str {
+        match self {
+            FolderKind::Model => "train",
+            FolderKind::Report => "eval",
+        }
+    }
+}
+
+/// An output folder being written: the command fills [`FolderOutput::path`] (a hidden sibling of
+/// the destination, with [`FolderOutput::scratch`] beside it for working files), and
+/// [`Plan::publish`] moves it into place. Dropped unpublished, or on SIGINT/SIGTERM/SIGHUP, the
+/// hidden folder is removed with everything in it.
+pub struct FolderOutput {
+    dest: PathBuf,
+    kind: FolderKind,
+    scratch: PathBuf,
+    staged: PathBuf,
+    _interrupt: DirGuard,
+}
+
+impl FolderOutput {
+    /// Where the folder's content is written until it is published.
+    pub fn path(&self) -> &Path {
+        &self.staged
+    }
+
+    /// A working folder of the command's own (removed with the staged folder; never published).
+    pub fn scratch(&self) -> &Path {
+        &self.scratch
+    }
+}
+
+impl Drop for FolderOutput {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.scratch);
+    }
+}
+
+/// The child process a command waits on (the trainer), for the signal handler to stop first.
+struct Child {
+    pid: rustix::process::Pid,
+    exited: std::sync::Arc<(std::sync::Mutex<bool>, std::sync::Condvar)>,
+}
+
+static CHILD: std::sync::Mutex<Option<Child>> = std::sync::Mutex::new(None);
+static INTERRUPTED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// How long an interrupted command gives its child to clean up after SIGTERM, before SIGKILL.
+const CHILD_GRACE: std::time::Duration = std::time::Duration::from_secs(20);
+
+/// A running child process that an interrupt stops before this process exits (so that nothing
+/// it would write can appear after the command has ended). Drop it once the child has been
+/// waited for.
+pub struct ChildWatch {
+    exited: std::sync::Arc<(std::sync::Mutex<bool>, std::sync::Condvar)>,
+}
+
+/// Registers the child process `pid` (see [`ChildWatch`]).
+pub fn watch_child(pid: u32) -> ChildWatch {
+    let exited = std::sync::Arc::new((std::sync::Mutex::new(false), std::sync::Condvar::new()));
+    if let Some(pid) = rustix::process::Pid::from_raw(pid as i32) {
+        *CHILD.lock().unwrap_or_else(|e| e.into_inner()) = Some(Child {
+            pid,
+            exited: exited.clone(),
+        });
+    }
+    ChildWatch { exited }
+}
+
+impl Drop for ChildWatch {
+    fn drop(&mut self) {
+        CHILD.lock().unwrap_or_else(|e| e.into_inner()).take();
+        let (done, cv) = &*self.exited;
+        *done.lock().unwrap_or_else(|e| e.into_inner()) = true;
+        cv.notify_all();
+        // During an interrupt the signal thread ends the process: this thread must not go on to
+        // report the child's failure as an error of its own.
+        if INTERRUPTED.load(std::sync::atomic::Ordering::SeqCst) {
+            loop {
+                std::thread::park();
+            }
+        }
+    }
+}
+
+/// On an interrupt: asks the watched child to stop (SIGTERM), waits until it has been reaped
+/// (at most [`CHILD_GRACE`]), then kills it if it is still there.
+fn stop_child() {
+    INTERRUPTED.store(true, std::sync::atomic::Ordering::SeqCst);
+    let child = CHILD.lock().unwrap_or_else(|e| e.into_inner()).take();
+    let Some(Child { pid, exited }) = child else {
+        return;
+    };
+    use rustix::process::{kill_process, Signal};
+    let _ = kill_process(pid, Signal::TERM);
+    let (done, cv) = &*exited;
+    let guard = done.lock().unwrap_or_else(|e| e.into_inner());
+    let (guard, timeout) = cv
+        .wait_timeout_while(guard, CHILD_GRACE, |d| !*d)
+        .unwrap_or_else(|e| e.into_inner());
+    drop(guard);
+    if timeout.timed_out() {
+        let _ = kill_process(pid, Signal::KILL);
+    }
 }
 
 /// The outputs of one command: checked before the work, written together after it.
@@ -172,6 +312,13 @@ impl Plan {
                         input.display()
                     );
                 }
+                // A file inside an input folder (a model's) is part of that input.
+                if let Some(input) = self.inputs.iter().find(|i| i.is_dir() && inside(path, i)) {
+                    bail!(
+                        "{shown}: is inside {}, an input of this command; choose another output",
+                        input.display()
+                    );
+                }
                 if meta.is_dir() {
                     bail!("{shown}: is a folder; give a file name");
                 }
@@ -210,6 +357,129 @@ impl Plan {
         }
         self.ensure_folder(dir)?;
         probe_writable(dir)
+    }
+
+    /// Plans an output folder that the command writes whole (`train`'s model, `eval`'s report) and
+    /// that replaces an existing folder only with `--force` and only if that folder is a `kind`
+    /// folder holding no input of the command: a folder name, not an existing file, nothing
+    /// else at that name. Creates its missing parents (removed again on failure) and the hidden
+    /// working folder beside it.
+    pub fn whole_folder(&mut self, dir: &Path, kind: FolderKind) -> Result<FolderOutput> {
+        let shown = dir.display();
+        let what = kind.what();
+        if dir.as_os_str().is_empty() {
+            bail!("the output name is empty");
+        }
+        let name = match dir.file_name() {
+            Some(n) if !matches!(n.to_str(), Some(".") | Some("..")) => {
+                n.to_string_lossy().into_owned()
+            }
+            _ => bail!("{shown}: not a folder name for the {what}"),
+        };
+        if let Some(input) = self.same_as_input(dir) {
+            bail!(
+                "{shown}: is also an input of this command ({}); choose another output",
+                input.display()
+            );
+        }
+        self.check_replaceable_folder(dir, kind)?;
+        let parent = parent_dir(dir);
+        self.ensure_folder(&parent)?;
+        probe_writable(&parent)?;
+        let scratch = parent.join(format!(
+            ".{name}.nenv-{}-{}",
+            kind.writer(),
+            std::process::id()
+        ));
+        // Registered before it exists (see `ensure_folder`).
+        let guard = nenv_core::io::remove_on_interrupt(&scratch, DirCleanup::Tree);
+        let staged = scratch.join("new");
+        std::fs::create_dir(&scratch)
+            .and_then(|()| std::fs::create_dir(&staged))
+            .map_err(nenv_core::io::plain_os_error)
+            .with_context(|| format!("{}: cannot create a working folder", scratch.display()))?;
+        self.outputs.push(dir.to_path_buf());
+        Ok(FolderOutput {
+            dest: dir.to_path_buf(),
+            kind,
+            scratch,
+            staged,
+            _interrupt: guard,
+        })
+    }
+
+    /// Moves a finished output folder into place: the checks of [`Plan::whole_folder`] again (the
+    /// destination may have changed meanwhile), then the old folder is moved aside, the new one
+    /// renamed into place, and the old one removed. Afterwards the created folders are kept.
+    pub fn publish(&mut self, folder: FolderOutput) -> Result<()> {
+        let dest = folder.dest.clone();
+        self.check_replaceable_folder(&dest, folder.kind)
+            .map_err(|e| e.context(format!("{}: changed while the command ran", dest.display())))?;
+        let aside = folder.scratch.join("replaced");
+        nenv_core::io::publish_dir(&folder.staged, &dest, &aside, self.force).map_err(|e| {
+            if e.to_string().contains("exists already") {
+                anyhow::anyhow!(
+                    "{}: was filled while the command ran (pass --force to replace it)",
+                    dest.display()
+                )
+            } else {
+                anyhow::Error::from(e).context(format!(
+                    "{}: cannot move the {} into place",
+                    dest.display(),
+                    folder.kind.what()
+                ))
+            }
+        })?;
+        drop(folder);
+        self.committed = true;
+        Ok(())
+    }
+
+    /// The checks on an existing folder at `dir` before it is replaced by a `kind` folder.
+    fn check_replaceable_folder(&self, dir: &Path, kind: FolderKind) -> Result<()> {
+        let shown = dir.display();
+        let what = kind.what();
+        let meta = match std::fs::symlink_metadata(dir) {
+            Ok(m) => m,
+            // Missing, or a file where a folder should be (said when the folders are made).
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::NotFound | std::io::ErrorKind::NotADirectory
+                ) =>
+            {
+                return Ok(())
+            }
+            Err(e) => return Err(e).with_context(|| format!("{shown}: cannot check the output")),
+        };
+        if !meta.is_dir() {
+            bail!("{shown}: exists and is not a folder; give a new folder name for the {what}");
+        }
+        let nonempty = std::fs::read_dir(dir)
+            .with_context(|| format!("{shown}: cannot read the folder"))?
+            .next()
+            .is_some();
+        if !nonempty {
+            return Ok(());
+        }
+        if !self.force {
+            bail!("{shown}: exists and is not empty (pass --force to replace it)");
+        }
+        let marker = kind.marker();
+        if !dir.join(marker).is_file() {
+            bail!(
+                "{shown}: is not a {what} (it has no {marker}); --force replaces only a {what} \
+                 that `nenv {}` wrote: choose another output",
+                kind.writer()
+            );
+        }
+        if let Some(i) = self.inputs.iter().find(|i| inside(i, dir)) {
+            bail!(
+                "{}: is inside the {what} {shown}, which --force would replace; choose another output",
+                i.display()
+            );
+        }
+        Ok(())
     }
 
     /// Checks that the folder of `path` has room for `bytes` more (when the size is known).
@@ -300,11 +570,32 @@ impl Drop for Plan {
 }
 
 /// The folder a file is written in (`.` for a bare name).
-fn parent_dir(path: &Path) -> PathBuf {
-    match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-        _ => PathBuf::from("."),
+pub fn parent_dir(path: &Path) -> PathBuf {
+    nenv_core::io::parent_dir(path).to_path_buf()
+}
+
+/// An absolute, resolved form of `path` (of its parent when it does not exist yet).
+fn resolved(path: &Path) -> PathBuf {
+    if let Ok(p) = std::fs::canonicalize(path) {
+        return p;
     }
+    match (path.file_name(), std::fs::canonicalize(parent_dir(path))) {
+        (Some(name), Ok(parent)) => parent.join(name),
+        _ => std::path::absolute(path).unwrap_or_else(|_| path.to_path_buf()),
+    }
+}
+
+/// Whether `path` is `dir` or lies inside it (after resolving links and `..`).
+pub fn inside(path: &Path, dir: &Path) -> bool {
+    resolved(path).starts_with(resolved(dir))
+}
+
+/// `path` relative to `dir`, when it lies inside it.
+pub fn relative_to(path: &Path, dir: &Path) -> Option<PathBuf> {
+    resolved(path)
+        .strip_prefix(resolved(dir))
+        .ok()
+        .map(Path::to_path_buf)
 }
 
 /// Whether the path, as typed, ends with a `/` (a folder name).

@@ -123,7 +123,13 @@ fn run() -> &'static Run {
             out,
             stdout: String::from_utf8_lossy(&output.stdout).into_owned(),
             stderr: String::from_utf8_lossy(&output.stderr).into_owned(),
-            ok: output.status.success(),
+            // bad.hdr fails its rows: the report is written all the same and the exit status
+            // says it is incomplete (1, with one error line naming the failures).
+            ok: output.status.code() == Some(1)
+                && String::from_utf8_lossy(&output.stderr)
+                    .lines()
+                    .last()
+                    .is_some_and(|l| l.starts_with("error: ") && l.contains("rows failed")),
             _dir: dir,
         }
     })
@@ -585,6 +591,18 @@ fn an_existing_report_is_replaced_only_with_force() {
     setup(d);
     std::fs::create_dir(d.join("rep")).unwrap();
     std::fs::write(d.join("rep/stale.txt"), b"old").unwrap();
+    // A folder that is not a report is never replaced, --force or not.
+    let o = quick_eval(d, &["--out", "rep", "--force"]);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        o.status.code() == Some(1)
+            && e.contains("rep: is not a report folder (it has no report.json)"),
+        "{e}"
+    );
+    assert_eq!(std::fs::read(d.join("rep/stale.txt")).unwrap(), b"old");
+    assert!(leftovers(d).is_empty(), "{:?}", leftovers(d));
+    // An earlier report.
+    std::fs::write(d.join("rep/report.json"), b"{}").unwrap();
     // Refused before any work, nothing touched.
     let o = quick_eval(d, &["--out", "rep"]);
     let e = String::from_utf8_lossy(&o.stderr);
@@ -650,6 +668,7 @@ fn an_interrupted_eval_leaves_nothing_behind() {
     setup(d);
     std::fs::create_dir(d.join("rep")).unwrap();
     std::fs::write(d.join("rep/stale.txt"), b"old").unwrap();
+    std::fs::write(d.join("rep/report.json"), b"{}").unwrap();
     for (out, parent) in [("rep", "."), ("new/rep", "new")] {
         // A reference render long enough to be interrupted in.
         let mut child = Command::new(env!("CARGO_BIN_EXE_nenv"))

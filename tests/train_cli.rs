@@ -123,13 +123,14 @@ fn a_failing_trainer_leaves_nothing_behind() {
     // an existing folder survives a failed --force
     std::fs::create_dir(&out).unwrap();
     std::fs::write(out.join("keep.txt"), "x").unwrap();
+    std::fs::write(out.join("nenv.json"), "{}").unwrap();
     let o = train(
         out.to_str().unwrap(),
         &["--force", "--set", "flow.bins=1000"],
     );
-    one_line_error(&o);
+    assert!(one_line_error(&o).contains("too large"));
     assert_eq!(names(tmp.path()), ["m"]);
-    assert_eq!(names(&out), ["keep.txt"]);
+    assert_eq!(names(&out), ["keep.txt", "nenv.json"]);
 }
 
 #[test]
@@ -163,6 +164,18 @@ fn an_interrupt_during_training_leaves_nothing_behind() {
         std::thread::sleep(std::time::Duration::from_millis(200));
     }
     let pid = child.id().to_string();
+    // The trainer: the one child once the map is prepared.
+    let prepared = || {
+        names(tmp.path())
+            .iter()
+            .any(|n| n.starts_with(".m.nenv-train") && tmp.path().join(n).join("prepared").is_dir())
+    };
+    let mut trainers = Vec::new();
+    while trainers.len() != 1 || !prepared() {
+        assert!(t0.elapsed().as_secs() < 120, "the trainer never started");
+        std::thread::sleep(std::time::Duration::from_millis(100));
+        trainers = children_of(child.id());
+    }
     assert!(std::process::Command::new("kill")
         .args(["-INT", &pid])
         .status()
@@ -170,10 +183,64 @@ fn an_interrupt_during_training_leaves_nothing_behind() {
         .success());
     let status = child.wait().unwrap();
     assert_eq!(status.code(), Some(130));
+    // nenv has stopped the trainer before it exited: nothing can be written afterwards.
+    let trainer = format!("/proc/{}", trainers[0]);
+    assert!(
+        !std::path::Path::new(&trainer).exists(),
+        "the trainer outlived nenv"
+    );
     // the trainer (told by its parent's death) removes its own files too
     let t1 = std::time::Instant::now();
     while !names(tmp.path()).is_empty() && t1.elapsed().as_secs() < 20 {
         std::thread::sleep(std::time::Duration::from_millis(200));
     }
+    assert!(names(tmp.path()).is_empty(), "{:?}", names(tmp.path()));
+}
+
+/// The processes whose parent is `pid` (from /proc).
+fn children_of(pid: u32) -> Vec<u32> {
+    let mut v = Vec::new();
+    for e in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(stat) = std::fs::read_to_string(e.path().join("stat")) else {
+            continue;
+        };
+        // pid (comm) state ppid ...: the comm may hold spaces, so split after its ')'.
+        let Some((head, rest)) = stat.rsplit_once(')') else {
+            continue;
+        };
+        let ppid = rest
+            .split_whitespace()
+            .nth(1)
+            .and_then(|p| p.parse::<u32>().ok());
+        if ppid == Some(pid) {
+            if let Some(me) = head.split_whitespace().next().and_then(|p| p.parse().ok()) {
+                v.push(me);
+            }
+        }
+    }
+    v
+}
+
+#[test]
+fn trainer_errors_are_said_once_and_in_nenvs_words() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("m");
+    // A value outside the config's bounds: refused by the argument check, naming the field.
+    let o = train(s(&out), &["--set", "flow.hidden=-5"]);
+    assert!(one_line_error(&o).contains("flow.hidden = -5: must be in 1..="));
+    // A failure inside the trainer: one error line, not the trainer's and then nenv's.
+    let o = train(s(&out), &["--set", "flow.bins=1000"]);
+    one_line_error(&o);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(
+        err.lines().filter(|l| l.contains("error: ")).count(),
+        1,
+        "{err}"
+    );
+    // A file that is not a checkpoint: said so, without calling it the kept networks.
+    let readme = common::repo().join("README.md");
+    let o = train(s(&out), &["--resume", s(&readme)]);
+    let e = one_line_error(&o);
+    assert!(e.contains("README.md") && !e.contains("kept in"), "{e}");
     assert!(names(tmp.path()).is_empty(), "{:?}", names(tmp.path()));
 }

@@ -1,11 +1,13 @@
 //! `nenv eval MAP... --out DIR`: measures every method on every map and writes the report.
 //!
-//! The output policy (`crate::output`) applied to a folder of results: DIR is taken as given and
-//! checked before any work (an existing non-empty DIR is replaced only with `--force`; no input
-//! may lie inside a DIR that would be replaced); the report is written into a hidden sibling
-//! folder, removed on an error or on SIGINT/SIGTERM/SIGHUP, and moved into place when complete
-//! (the old DIR is moved aside first and removed once the new one is in place). The reference
-//! renders kept in the default cache (`DIR/cache`) are carried over into the new DIR.
+//! The output policy (`crate::output`, [`crate::output::Plan::whole_folder`]) applied to a folder
+//! of results: DIR is taken as given and checked before any work (an existing non-empty DIR is
+//! replaced only with `--force`, only if it is a report folder, and never if it holds an input:
+//! a map, a model, the model-search folder, the scene or a file the scene loads); the report is
+//! written into a hidden sibling folder, removed on an error or on SIGINT/SIGTERM/SIGHUP, and
+//! moved into place when complete. The reference renders kept in the default cache (`DIR/cache`)
+//! are carried over into the new DIR. Options out of range are refused before the work; a row
+//! that fails is in the report, and makes the command exit with status 1 after writing it.
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
@@ -102,8 +104,30 @@ pub fn run(args: EvalArgs) -> Result<()> {
     if !(args.speed_time_s.is_finite() && args.speed_time_s > 0.0) {
         anyhow::bail!("--speed-time-s must be positive");
     }
-    if args.spp == 0 || args.reference_spp == 0 {
-        anyhow::bail!("--spp and --reference-spp must be positive");
+    let max_spp = nenv_render::settings::MAX_SPP;
+    for (what, spp) in [("--spp", args.spp), ("--reference-spp", args.reference_spp)] {
+        if !(1..=max_spp).contains(&spp) {
+            bail!("{what} {spp}: must be in 1..={max_spp}");
+        }
+    }
+    let max_threads = nenv_render::settings::max_threads();
+    if args.threads > max_threads {
+        bail!(
+            "--threads {}: must be at most {max_threads} (0: every core)",
+            args.threads
+        );
+    }
+    if let Some(super::Resolution(w, h)) = args.render_size {
+        let min = MIN_RENDER_SIDE;
+        if w < min || h < min {
+            bail!(
+                "--render-size {w}x{h}: each side must be at least {min} (the bias measure averages \
+                 {b}x{b} blocks)",
+                b = nenv_eval::runner::BIAS_BLOCK
+            );
+        }
+        nenv_render::settings::check_size(w as u32, h as u32)
+            .map_err(|e| anyhow::anyhow!("--render-size: {e}"))?;
     }
     if let Some(&w) = args
         .scales
@@ -115,35 +139,48 @@ pub fn run(args: EvalArgs) -> Result<()> {
             nenv_core::map::MAX_WIDTH
         );
     }
-    if let Some(scene) = &args.scene {
-        if !scene.is_file() {
-            anyhow::bail!("{}: no such scene file", scene.display());
-        }
-    }
+    // The scene and the files it loads (its meshes, map and model) are inputs too: a report
+    // folder replaced with --force may not hold them.
+    let scene_files = match &args.scene {
+        Some(scene) => scene_inputs(scene)?,
+        None => Vec::new(),
+    };
     let model_search = args.model_search.clone().or_else(|| {
         let p = PathBuf::from("assets/models");
         p.is_dir().then_some(p)
     });
-    // The destination, checked before the work.
+    // The destination, checked before the work (crate::output).
     let out = args.out.clone();
-    let mut inputs: Vec<&Path> = args.maps.iter().map(PathBuf::as_path).collect();
-    inputs.extend(args.scene.as_deref());
-    inputs.extend(args.models.iter().map(PathBuf::as_path));
-    inputs.extend(args.model_search.as_deref());
-    let mut plan = check_out(&out, args.force, &inputs)?;
-    let work = WorkDir::create(&out)?;
+    let mut plan = crate::output::Plan::new(args.force);
+    for input in args
+        .maps
+        .iter()
+        .chain(&args.models)
+        .chain(&model_search)
+        .chain(&scene_files)
+    {
+        plan.input(input);
+    }
+    if let Some(c) = args
+        .cache
+        .as_ref()
+        .filter(|c| !crate::output::inside(c, &out))
+    {
+        plan.input(c);
+    }
+    let folder = plan.whole_folder(&out, crate::output::FolderKind::Report)?;
     // A cache inside DIR (the default DIR/cache) is staged with the report and seeded with the
     // reference renders already there; one elsewhere is used in place.
     let cache = match &args.cache {
-        Some(c) if !inside(c, &out) => c.clone(),
+        Some(c) if !crate::output::inside(c, &out) => c.clone(),
         Some(c) => {
-            let rel = relative_to(c, &out).unwrap_or_else(|| PathBuf::from("cache"));
-            seed_cache(c, &work.path.join(&rel))?;
-            work.path.join(rel)
+            let rel = crate::output::relative_to(c, &out).unwrap_or_else(|| PathBuf::from("cache"));
+            seed_cache(c, &folder.path().join(&rel))?;
+            folder.path().join(rel)
         }
         None => {
-            seed_cache(&out.join("cache"), &work.path.join("cache"))?;
-            work.path.join("cache")
+            seed_cache(&out.join("cache"), &folder.path().join("cache"))?;
+            folder.path().join("cache")
         }
     };
     let render = args.scene.as_ref().map(|scene| RenderPlan {
@@ -174,10 +211,9 @@ pub fn run(args: EvalArgs) -> Result<()> {
         .collect::<Vec<_>>()
         .join(" ");
     report
-        .write(&work.path, &command)
+        .write(folder.path(), &command)
         .with_context(|| format!("writing the report into {}", out.display()))?;
-    work.publish(&out, args.force)?;
-    plan.commit(Vec::new())?;
+    plan.publish(folder)?;
     for w in &report.warnings {
         crate::warn!("{w}");
     }
@@ -202,72 +238,47 @@ pub fn run(args: EvalArgs) -> Result<()> {
             );
         }
         Ok(())
-    })
+    })?;
+    if failed > 0 {
+        // The report is written (it names each failure); the exit status says it is incomplete.
+        let first = report
+            .rows
+            .iter()
+            .find_map(|r| r.error.as_deref())
+            .unwrap_or_default();
+        bail!(
+            "{failed} of {} rows failed (the report in {} names each; the first: {})",
+            report.rows.len(),
+            args.out.display(),
+            first
+        );
+    }
+    Ok(())
 }
 
-/// Checks the report folder before any work: a folder name, not an existing file, empty or
-/// replaced only with `--force`, and no input inside a folder that would be replaced. Creates its
-/// missing parents (removed again on failure) and checks that they can be written.
-fn check_out(out: &Path, force: bool, inputs: &[&Path]) -> Result<crate::output::Plan> {
-    let shown = out.display();
-    if out.as_os_str().is_empty() || out.file_name().is_none() {
-        bail!("{shown}: not a folder name for the report");
-    }
-    let existing = match std::fs::metadata(out) {
-        Ok(m) if m.is_dir() => std::fs::read_dir(out)
-            .with_context(|| format!("{shown}: cannot read the folder"))?
-            .next()
-            .is_some(),
-        Ok(_) => bail!("{shown}: exists and is not a folder"),
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => false,
-        Err(e) => return Err(e).with_context(|| format!("{shown}: cannot check the output")),
-    };
-    if existing {
-        if !force {
-            bail!("{shown}: exists and is not empty (pass --force to replace it)");
-        }
-        if let Some(i) = inputs.iter().find(|i| inside(i, out)) {
-            bail!(
-                "{}: is inside the report folder {shown}, which --force would replace; choose another output",
-                i.display()
-            );
-        }
-    }
-    let mut plan = crate::output::Plan::new(force);
-    plan.folder(&parent_of(out))?;
-    Ok(plan)
-}
+/// Smallest side of `--render-size`: the bias measure needs a few blocks of
+/// [`nenv_eval::runner::BIAS_BLOCK`] pixels.
+const MIN_RENDER_SIDE: usize = 4 * nenv_eval::runner::BIAS_BLOCK;
 
-/// The folder `path` is in (`.` for a bare name).
-fn parent_of(path: &Path) -> PathBuf {
-    match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-        _ => PathBuf::from("."),
+/// The files a scene loads: the scene file, its meshes, and its map and model (paths relative to
+/// the scene's folder, as the renderer resolves them). A scene that does not parse is refused
+/// here, before the work.
+fn scene_inputs(scene: &Path) -> Result<Vec<PathBuf>> {
+    if !scene.is_file() {
+        bail!("{}: no such scene file", scene.display());
     }
-}
-
-/// An absolute, resolved form of `path` (of its parent when it does not exist yet).
-fn resolved(path: &Path) -> PathBuf {
-    if let Ok(p) = std::fs::canonicalize(path) {
-        return p;
-    }
-    match (path.file_name(), std::fs::canonicalize(parent_of(path))) {
-        (Some(name), Ok(parent)) => parent.join(name),
-        _ => std::path::absolute(path).unwrap_or_else(|_| path.to_path_buf()),
-    }
-}
-
-/// Whether `path` is `dir` or lies inside it.
-fn inside(path: &Path, dir: &Path) -> bool {
-    resolved(path).starts_with(resolved(dir))
-}
-
-/// `path` relative to `dir`, when it lies inside it.
-fn relative_to(path: &Path, dir: &Path) -> Option<PathBuf> {
-    resolved(path)
-        .strip_prefix(resolved(dir))
-        .ok()
-        .map(Path::to_path_buf)
+    let desc = nenv_render::SceneDesc::read(scene)?;
+    let base = scene.parent().unwrap_or(Path::new(""));
+    let mut files = vec![scene.to_path_buf()];
+    files.extend(
+        desc.objects
+            .iter()
+            .filter_map(|o| o.mesh.as_ref())
+            .map(|m| base.join(m)),
+    );
+    files.extend(desc.environment.map.iter().map(|m| base.join(m)));
+    files.extend(desc.environment.model.iter().map(|m| base.join(m)));
+    Ok(files)
 }
 
 /// Fills the staged cache `to` with the files of the existing cache `from` (hard links, or copies
@@ -290,63 +301,4 @@ fn seed_cache(from: &Path, to: &Path) -> Result<()> {
         }
     }
     Ok(())
-}
-
-/// The hidden sibling folder the report is written in: removed on an error (drop) and on
-/// SIGINT/SIGTERM/SIGHUP (the output policy's handler), renamed into place when complete.
-struct WorkDir {
-    path: PathBuf,
-    _interrupt: nenv_core::io::DirGuard,
-}
-
-impl WorkDir {
-    fn create(out: &Path) -> Result<WorkDir> {
-        let name = out
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_else(|| "report".into());
-        let path = parent_of(out).join(format!(".{name}.nenv-eval-{}", std::process::id()));
-        std::fs::create_dir(&path)
-            .with_context(|| format!("{}: cannot create a working folder", path.display()))?;
-        let guard = nenv_core::io::remove_on_interrupt(&path, nenv_core::io::DirCleanup::Tree);
-        Ok(WorkDir {
-            path,
-            _interrupt: guard,
-        })
-    }
-
-    /// Moves the finished report to `out`; an existing `out` (checked up front: empty, or
-    /// `--force`) is moved aside first and removed once the new one is in place.
-    fn publish(&self, out: &Path, force: bool) -> Result<()> {
-        let shown = out.display();
-        let nonempty = std::fs::read_dir(out).is_ok_and(|mut d| d.next().is_some());
-        if nonempty && !force {
-            bail!("{shown}: was filled while the report ran (pass --force to replace it)");
-        }
-        if nonempty {
-            let mut old = self.path.clone().into_os_string();
-            old.push(".replaced");
-            let old = PathBuf::from(old);
-            std::fs::rename(out, &old)
-                .with_context(|| format!("{shown}: cannot move the old report aside"))?;
-            if let Err(e) = std::fs::rename(&self.path, out) {
-                let _ = std::fs::rename(&old, out);
-                return Err(e)
-                    .with_context(|| format!("{shown}: cannot move the report into place"));
-            }
-            std::fs::remove_dir_all(&old)
-                .with_context(|| format!("{}: cannot remove the old report", old.display()))?;
-        } else {
-            // A missing DIR, or an empty one (rename replaces an empty folder).
-            std::fs::rename(&self.path, out)
-                .with_context(|| format!("{shown}: cannot move the report into place"))?;
-        }
-        Ok(())
-    }
-}
-
-impl Drop for WorkDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.path);
-    }
 }

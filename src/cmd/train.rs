@@ -107,8 +107,10 @@ fn python(explicit: Option<&Path>, root: &Path) -> Result<PathBuf> {
 fn trainer(py: &Path, root: &Path) -> Command {
     let mut cmd = Command::new(py);
     cmd.arg("-m").arg("nenv_train");
-    // If nenv dies (a signal: its handler removes the working folder and exits), the trainer gets
-    // SIGTERM, cleans up its own temporary files and exits instead of training on as an orphan.
+    // On SIGINT/SIGTERM/SIGHUP nenv's handler stops the trainer (SIGTERM, then waits for it:
+    // `crate::output::watch_child`) before it exits, so that nothing the trainer would write
+    // appears afterwards. If nenv dies without its handler (SIGKILL), the trainer still gets
+    // SIGTERM from the kernel and exits instead of training on as an orphan.
     #[cfg(target_os = "linux")]
     {
         use std::os::unix::process::CommandExt;
@@ -184,7 +186,8 @@ fn check_arguments(py: &Path, root: &Path, args: &Args) -> Result<()> {
 }
 
 /// Runs a command with its stderr passed through as it comes (progress bars), keeping the last
-/// few kilobytes to find its error message. Returns (success, kept stderr).
+/// few kilobytes to find its error message. The trainer's own `error: ...` line is held back:
+/// this command reports the failure in its own words, once. Returns (success, kept stderr).
 fn run_forwarding_stderr(cmd: &mut Command, what: &Path) -> Result<(bool, String)> {
     let mut child = cmd
         .stdin(Stdio::null())
@@ -192,15 +195,18 @@ fn run_forwarding_stderr(cmd: &mut Command, what: &Path) -> Result<(bool, String
         .stderr(Stdio::piped())
         .spawn()
         .with_context(|| format!("{}: cannot run the trainer", what.display()))?;
+    // An interrupt stops the trainer and waits for it before this process exits.
+    let watch = crate::output::watch_child(child.id());
     let mut pipe = child.stderr.take().expect("piped stderr");
     let mut tail: Vec<u8> = Vec::new();
+    let mut filter = ErrorLineFilter::default();
     let mut buf = [0u8; 4096];
     let mut err = std::io::stderr();
     loop {
         match pipe.read(&mut buf) {
             Ok(0) => break,
             Ok(n) => {
-                let _ = err.write_all(&buf[..n]);
+                let _ = err.write_all(&filter.push(&buf[..n]));
                 let _ = err.flush();
                 tail.extend_from_slice(&buf[..n]);
                 if tail.len() > 16384 {
@@ -211,19 +217,52 @@ fn run_forwarding_stderr(cmd: &mut Command, what: &Path) -> Result<(bool, String
             Err(_) => break,
         }
     }
-    let status = child.wait().context("waiting for the trainer")?;
+    let _ = err.write_all(&filter.finish());
+    let status = child.wait().context("waiting for the trainer");
+    drop(watch);
+    let status = status?;
     Ok((
         status.success(),
         String::from_utf8_lossy(&tail).into_owned(),
     ))
 }
 
-/// A working folder that is removed when dropped (on success and on every error path).
-struct WorkDir(PathBuf);
+/// Passes a byte stream through as it comes, less its lines that start with `error: `: progress
+/// frames (ended by `\r`) go out at once, a line is held only until its end shows what it is.
+#[derive(Default)]
+struct ErrorLineFilter {
+    pending: Vec<u8>,
+}
 
-impl Drop for WorkDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
+impl ErrorLineFilter {
+    /// The bytes of `chunk` (with what was held) that can go out now.
+    fn push(&mut self, chunk: &[u8]) -> Vec<u8> {
+        self.pending.extend_from_slice(chunk);
+        let mut out = Vec::new();
+        // Complete pieces end with '\n' or '\r'; the rest waits.
+        while let Some(i) = self.pending.iter().position(|&b| b == b'\n' || b == b'\r') {
+            let piece: Vec<u8> = self.pending.drain(..=i).collect();
+            if !piece.starts_with(b"error: ") {
+                out.extend_from_slice(&piece);
+            }
+        }
+        // A partial piece that cannot be an error line any more goes out too.
+        let prefix = b"error: ";
+        let n = self.pending.len().min(prefix.len());
+        if self.pending[..n] != prefix[..n] {
+            out.append(&mut self.pending);
+        }
+        out
+    }
+
+    /// What is left at the end of the stream.
+    fn finish(&mut self) -> Vec<u8> {
+        let rest = std::mem::take(&mut self.pending);
+        if rest.starts_with(b"error: ") {
+            Vec::new()
+        } else {
+            rest
+        }
     }
 }
 
@@ -232,11 +271,7 @@ fn sibling(path: &Path, prefix: &str, suffix: &str) -> PathBuf {
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_else(|| "model".into());
-    let parent = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    parent.join(format!("{prefix}{name}{suffix}"))
+    crate::output::parent_dir(path).join(format!("{prefix}{name}{suffix}"))
 }
 
 /// `DIR.checkpoint.pt`, beside the model folder.
@@ -244,32 +279,22 @@ pub fn checkpoint_path(out: &Path) -> PathBuf {
     sibling(out, "", ".checkpoint.pt")
 }
 
-fn is_nonempty(path: &Path) -> bool {
-    match std::fs::read_dir(path) {
-        Ok(mut d) => d.next().is_some(),
-        Err(_) => path.exists(),
-    }
-}
-
 pub fn run(args: Args) -> Result<()> {
     let out = args.out.clone();
-    if out.file_name().is_none() {
-        bail!("{}: not a folder name for the model", out.display());
+    // The destination, checked before any work (crate::output): a model folder is replaced only
+    // with --force, only if it is one, and never if it holds an input.
+    let mut plan = crate::output::Plan::new(args.force);
+    plan.input(&args.map);
+    if let Some(r) = &args.resume {
+        plan.input(r);
     }
-    if is_nonempty(&out) && !args.force {
-        bail!(
-            "{}: already exists; pass --force to replace it",
-            out.display()
-        );
-    }
-    if !args.map.is_file() {
-        bail!("{}: no such file", args.map.display());
-    }
+    nenv_core::io::check_input(&args.map, "map", nenv_core::io::MAX_INPUT_BYTES)?;
+    let folder = plan.whole_folder(&out, crate::output::FolderKind::Model)?;
     let ckpt = checkpoint_path(&out);
     let resume = args.resume.clone();
     if let Some(r) = &resume {
         if !r.is_file() {
-            bail!("{}: no such checkpoint", r.display());
+            bail!("{}: no such checkpoint file", r.display());
         }
     } else if ckpt.exists() {
         bail!(
@@ -285,17 +310,8 @@ pub fn run(args: Args) -> Result<()> {
     let py = python(args.python.as_deref(), &root)?;
     check_arguments(&py, &root, &args)?;
 
-    let work = WorkDir(sibling(
-        &out,
-        ".",
-        &format!(".nenv-train-{}", std::process::id()),
-    ));
-    std::fs::create_dir_all(&work.0)
-        .with_context(|| format!("{}: cannot create a working folder", work.0.display()))?;
-    // On SIGINT/SIGTERM the output policy's handler removes it (crate::output).
-    let _interrupt = nenv_core::io::remove_on_interrupt(&work.0, nenv_core::io::DirCleanup::Tree);
-    let prepared = work.0.join("prepared");
-    let staged = work.0.join("model");
+    let prepared = folder.scratch().join("prepared");
+    let staged = folder.path().to_path_buf();
     let (w, h) = {
         let loaded = super::load_map_for_cli(&args.map, args.replace_invalid)?;
         (loaded.map.width(), loaded.map.height())
@@ -327,15 +343,15 @@ pub fn run(args: Args) -> Result<()> {
     }
     let (ok, stderr) = run_forwarding_stderr(&mut cmd, &py)?;
     let retry = |what: String| -> anyhow::Error {
-        let kept = resume.as_ref().unwrap_or(&ckpt);
-        if kept.is_file() {
+        // Only a checkpoint this run wrote is news to the user (a --resume file is theirs).
+        if resume.is_none() && ckpt.is_file() {
             anyhow::anyhow!(
                 "{what}; training had finished and the trained networks are kept in {}: retry with \
                  `nenv train {} --out {} --resume {}`",
-                kept.display(),
+                ckpt.display(),
                 args.map.display(),
                 out.display(),
-                kept.display()
+                ckpt.display()
             )
         } else {
             anyhow::anyhow!("{what}")
@@ -350,11 +366,10 @@ pub fn run(args: Args) -> Result<()> {
         std::fs::rename(&prepared, staged.join(".prepared"))
             .with_context(|| format!("{}: cannot keep the prepared data", staged.display()))?;
     }
-    publish(&staged, &out, &work.0)?;
+    plan.publish(folder)?;
     if resume.is_none() && !args.keep_checkpoint {
         let _ = std::fs::remove_file(&ckpt);
     }
-    drop(work);
     crate::output::report_written(&format!("the model {}", out.display()), || {
         crate::say!(
             "{}",
@@ -362,29 +377,6 @@ pub fn run(args: Args) -> Result<()> {
         );
         Ok(())
     })
-}
-
-/// Moves the checked folder `staged` to `out`, replacing an existing `out` (the caller has checked
-/// `--force`): the old folder is moved aside first and removed only once the new one is in place.
-fn publish(staged: &Path, out: &Path, work: &Path) -> Result<()> {
-    if let Some(parent) = out.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(parent)
-            .with_context(|| format!("{}: cannot create", parent.display()))?;
-    }
-    if out.exists() || out.symlink_metadata().is_ok() {
-        let old = work.join("replaced");
-        std::fs::rename(out, &old)
-            .with_context(|| format!("{}: cannot move the old folder aside", out.display()))?;
-        if let Err(e) = std::fs::rename(staged, out) {
-            let _ = std::fs::rename(&old, out);
-            return Err(e)
-                .with_context(|| format!("{}: cannot move the model into place", out.display()));
-        }
-    } else {
-        std::fs::rename(staged, out)
-            .with_context(|| format!("{}: cannot move the model into place", out.display()))?;
-    }
-    Ok(())
 }
 
 /// The parts a model folder's manifest lists (`flow`, `radiance`; both when the key is absent).
@@ -492,6 +484,25 @@ mod tests {
                  the trained networks are saved in X: retry with --resume X\n";
         assert_eq!(trainer_message(s).as_deref(), Some("export broke"));
         assert_eq!(trainer_message("no message\n"), None);
+    }
+
+    #[test]
+    fn the_trainers_error_line_is_held_back_and_progress_is_not() {
+        let mut f = ErrorLineFilter::default();
+        let mut out = f.push(b"flow:  10%\rflow:  20%\rerr");
+        out.extend(f.push(b"or: export broke\nwarn"));
+        out.extend(f.push(b"ing: x\n"));
+        out.extend(f.push(b"error: last"));
+        out.extend(f.finish());
+        assert_eq!(
+            String::from_utf8(out).unwrap(),
+            "flow:  10%\rflow:  20%\rwarning: x\n"
+        );
+        let mut f = ErrorLineFilter::default();
+        let mut out = f.push(b"e");
+        out.extend(f.push(b"poch 3\n"));
+        out.extend(f.finish());
+        assert_eq!(String::from_utf8(out).unwrap(), "epoch 3\n");
     }
 
     #[test]

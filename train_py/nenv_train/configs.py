@@ -190,6 +190,62 @@ def apply_override(cfg: Config, assignment: str) -> None:
     setattr(obj, key, val)
 
 
+# The range each numeric field accepts, (low, high) inclusive: what the trainer can build and run
+# in memory. A value outside is refused by ``--check`` with the field's name, before any work.
+_BIG = 1 << 30
+BOUNDS: dict[str, dict[str, tuple[float, float]]] = {
+    "flow": {
+        "couplings": (1, 64),
+        "hidden": (1, 1 << 16),
+        "blocks": (1, 64),
+        "bins": (2, 1 << 16),
+        "min_bin_width": (1e-9, 0.5),
+        "min_bin_height": (1e-9, 0.5),
+        "min_derivative": (1e-9, 1.0),
+        "fourier_features": (0, 1024),
+        "bright_texels": (0, 1 << 26),
+    },
+    "siren": {
+        "hidden": (1, 1 << 16),
+        "layers": (1, 64),
+        "omega_0": (1e-6, 1e4),
+        "bright_texels": (0, 1 << 26),
+    },
+    "train": {
+        "iterations": (1, _BIG),
+        "batch": (1, 1 << 26),
+        "lr": (1e-12, 10.0),
+        "lr_halvings": (0, 64),
+        "time_budget_s": (0.0, 1e9),
+        "cpu_budget_s": (0.0, 1e9),
+        "clip_grad_norm": (0.0, 1e12),
+        "seed": (0, (1 << 63) - 1),
+    },
+}
+CHOICES = {("flow", "encoding"): ("linear", "fourier"), ("siren", "space"): ("log", "linear")}
+
+
+def validate(cfg: Config) -> None:
+    """Every field of every section within its bounds (``BOUNDS``, ``CHOICES``); numbers finite."""
+    import math
+
+    for section in SECTIONS:
+        obj = getattr(cfg, section)
+        table = BOUNDS["train" if section.endswith("_train") else section]
+        for f in fields(obj):
+            v = getattr(obj, f.name)
+            choices = CHOICES.get((section.removesuffix("_train"), f.name))
+            if choices is not None and v not in choices:
+                raise ValueError(f"{section}.{f.name} = {v!r}: must be one of {', '.join(choices)}")
+            if f.name not in table or isinstance(v, bool):
+                continue
+            lo, hi = table[f.name]
+            if isinstance(v, float) and not math.isfinite(v):
+                raise ValueError(f"{section}.{f.name} = {v}: must be a finite number")
+            if not lo <= v <= hi:
+                raise ValueError(f"{section}.{f.name} = {v}: must be in {lo:g}..={hi:g}")
+
+
 def parse_resolution(text: str) -> tuple[int, int]:
     try:
         w, h = text.lower().split("x")
@@ -206,6 +262,7 @@ def resolve(name: str, overrides: list[str] = (), res: str | None = None) -> Con
     cfg = get_config(name)
     for s in overrides:
         apply_override(cfg, s)
+    validate(cfg)
     if res:
         cfg.resolution = parse_resolution(res)
     return cfg

@@ -37,10 +37,17 @@ class OutputExists(RuntimeError):
 
 
 def check_output(out: Path, force: bool) -> None:
-    """An existing, non-empty output is replaced only with ``force``."""
+    """An existing, non-empty output is replaced only with ``force``, and only if it is a model
+    folder (it holds a ``nenv.json``): never a plain file or a folder of anything else."""
     out = Path(out)
-    if out.exists() and not force and (not out.is_dir() or any(out.iterdir())):
-        raise OutputExists(f"{out}: already exists; pass --force to replace it")
+    if out.is_symlink() or (out.exists() and not out.is_dir()):
+        raise OutputExists(f"{out}: exists and is not a folder; give a new folder name for the model")
+    if out.exists() and any(out.iterdir()):
+        if not force:
+            raise OutputExists(f"{out}: already exists; pass --force to replace it")
+        if not (out / "nenv.json").is_file():
+            raise OutputExists(f"{out}: is not a model folder (it has no nenv.json); --force replaces only a "
+                               "model folder: choose another output")
 
 
 def _config_from_dict(d: dict) -> Config:

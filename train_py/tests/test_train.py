@@ -243,6 +243,40 @@ def test_cli_writes_a_model_folder(tmp_path):
     assert not (tmp_path / "m2").exists()
 
 
+def test_overrides_outside_their_bounds_are_refused_with_the_field_name():
+    for bad, what in (("flow.hidden=-5", "flow.hidden = -5: must be in 1..="),
+                      ("flow.couplings=1000000000", "flow.couplings = 1000000000: must be in 1..=64"),
+                      ("siren.layers=0", "siren.layers = 0: must be in 1..="),
+                      ("flow_train.lr=nan", "flow_train.lr = nan: must be a finite number"),
+                      ("siren_train.batch=0", "siren_train.batch = 0: must be in 1..="),
+                      ("flow.encoding=wavelet", "flow.encoding = 'wavelet': must be one of linear, fourier")):
+        with pytest.raises(ValueError) as e:
+            resolve("tiny", [bad])
+        assert what in str(e.value), str(e.value)
+    # every named config is within the bounds
+    for name in ("tiny", "fast", "paper", "xl"):
+        resolve(name)
+
+
+def test_force_replaces_only_a_model_folder(tmp_path):
+    maps = tmp_path / "maps"
+    maps.mkdir()
+    (maps / "a.hdr").write_bytes(b"user data")
+    notes = tmp_path / "notes.txt"
+    notes.write_text("mine")
+    for out, what in ((maps, "is not a model folder"), (notes, "is not a folder")):
+        with pytest.raises(pipeline.OutputExists) as e:
+            pipeline.check_output(out, force=True)
+        assert what in str(e.value)
+    assert (maps / "a.hdr").read_bytes() == b"user data" and notes.read_text() == "mine"
+    model = tmp_path / "model"
+    model.mkdir()
+    (model / "nenv.json").write_text("{}")
+    pipeline.check_output(model, force=True)
+    with pytest.raises(pipeline.OutputExists):
+        pipeline.check_output(model, force=False)
+
+
 def test_cli_check_validates_without_training():
     r = _cli("--check", "--config", "fast", "--set", "flow.bins=32", "--parts", "flow")
     assert r.returncode == 0, r.stderr

@@ -119,7 +119,7 @@ impl Drop for Staged {
 }
 
 /// The folder a file path is written in (`.` for a bare name).
-fn parent_dir(path: &Path) -> &Path {
+pub fn parent_dir(path: &Path) -> &Path {
     match path.parent() {
         Some(p) if !p.as_os_str().is_empty() => p,
         _ => Path::new("."),
@@ -142,6 +142,7 @@ where
         let file = tempfile::Builder::new()
             .prefix(&format!(".{name}."))
             .suffix(".tmp")
+            .permissions(output_permissions())
             .tempfile_in(parent_dir(path))
             .map_err(|e| NenvError::io(path, plain_os_error(e)))?;
         let id = p.next;
@@ -163,6 +164,44 @@ where
         .map_err(|e| NenvError::io(path, e.into_error()))?;
     file.sync_all().map_err(|e| NenvError::io(path, e))?;
     Ok(staged)
+}
+
+/// The mode outputs are created with: read and write for everyone, less the process's umask (as
+/// any program that creates a file with `open`), so `0644` under the usual umask `022`. A staged
+/// file keeps its mode through the rename, so it is set here, at creation.
+fn output_permissions() -> std::fs::Permissions {
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::Permissions::from_mode(0o666)
+}
+
+/// Moves the finished folder `staged` to `dest`, replacing an existing `dest` only if `replace`
+/// (an empty `dest` is always replaced). The old folder is moved aside to `aside` and the new one
+/// renamed into place while interrupts are held off (see [`abandon_pending`]), so an interrupt
+/// finds either the old folder or the new one at `dest`, never neither; the old folder is removed
+/// afterwards (and by an interrupt that comes before that).
+pub fn publish_dir(staged: &Path, dest: &Path, aside: &Path, replace: bool) -> Result<()> {
+    let p = pending();
+    let nonempty = std::fs::read_dir(dest).is_ok_and(|mut d| d.next().is_some());
+    if !nonempty {
+        // A missing folder, or an empty one (rename replaces an empty folder).
+        return std::fs::rename(staged, dest).map_err(|e| NenvError::io(dest, e));
+    }
+    if !replace {
+        return Err(NenvError::io(
+            dest,
+            std::io::Error::new(std::io::ErrorKind::AlreadyExists, "exists already"),
+        ));
+    }
+    std::fs::rename(dest, aside).map_err(|e| NenvError::io(dest, e))?;
+    if let Err(e) = std::fs::rename(staged, dest) {
+        let _ = std::fs::rename(aside, dest);
+        return Err(NenvError::io(dest, e));
+    }
+    drop(p);
+    let guard = remove_on_interrupt(aside, DirCleanup::Tree);
+    let removed = std::fs::remove_dir_all(aside);
+    drop(guard);
+    removed.map_err(|e| NenvError::io(aside, e))
 }
 
 /// Moves staged files into place, all or none: if one cannot be moved (or, without `replace`, a
@@ -392,6 +431,59 @@ mod tests {
         drop(s);
         assert_eq!(names(dir), ["x.bin"]);
         assert!(pending().files.is_empty());
+    }
+
+    #[test]
+    fn outputs_follow_the_umask() {
+        use std::os::unix::fs::PermissionsExt;
+        // The test process's umask (read by setting it; restored at once).
+        let umask = process_umask();
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.bin");
+        write_bytes(&path, b"1").unwrap();
+        let mode = std::fs::metadata(&path).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode, 0o666 & !umask, "umask {umask:o}");
+        // Replacing a file gives the new one the same mode, not a narrower one.
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o644)).unwrap();
+        write_bytes(&path, b"2").unwrap();
+        let mode = std::fs::metadata(&path).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode, 0o666 & !umask);
+    }
+
+    /// The process's umask, from a file created with mode 0o777 in a fresh folder.
+    fn process_umask() -> u32 {
+        use std::os::unix::fs::{OpenOptionsExt, PermissionsExt};
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("probe");
+        std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .mode(0o777)
+            .open(&p)
+            .unwrap();
+        !std::fs::metadata(&p).unwrap().permissions().mode() & 0o777
+    }
+
+    #[test]
+    fn a_published_folder_replaces_the_old_one_whole() {
+        let tmp = tempfile::tempdir().unwrap();
+        let (new, dest, aside) = (
+            tmp.path().join(".new"),
+            tmp.path().join("report"),
+            tmp.path().join(".old"),
+        );
+        std::fs::create_dir(&new).unwrap();
+        std::fs::write(new.join("a"), b"new").unwrap();
+        publish_dir(&new, &dest, &aside, false).unwrap();
+        assert_eq!(std::fs::read(dest.join("a")).unwrap(), b"new");
+        std::fs::create_dir(&new).unwrap();
+        std::fs::write(new.join("b"), b"newer").unwrap();
+        let e = publish_dir(&new, &dest, &aside, false).unwrap_err();
+        assert!(e.to_string().contains("exists already"), "{e}");
+        assert!(dest.join("a").is_file() && new.join("b").is_file());
+        publish_dir(&new, &dest, &aside, true).unwrap();
+        assert_eq!(names(tmp.path()), ["report"]);
+        assert_eq!(names(&dest), ["b"]);
     }
 
     #[test]
