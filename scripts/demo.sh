@@ -45,7 +45,7 @@ for m, label in (("pc", "pc"), ("neural/image", "neural/image"), ("neural", "neu
     print(f"{label:17} {r['render_spp_equal_time']:>17}   {r['render_relmse_equal_time']:>20.5f}   "
           f"{r['render_relmse_equal_spp']:>16.5f}   {r['render_bias_equal_spp']:>22.5f}", file=sys.stderr)
 print("(relMSE against pc at 1024 spp; the bias measure is the relMSE of 8x8-pixel block means, where\n"
-      " noise averages out and a smooth systematic error stays: see the README's Evaluation section)",
+      " noise averages out and a smooth systematic error stays: see docs/evaluation.md)",
       file=sys.stderr)
 print(row("pc")["render_spp_equal_time"], row("neural")["render_spp_equal_time"])
 PY

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Trains the `fast` recipe on maps it was not tuned on and prints the per-map table of
-# docs/training.md ("Held-out maps"): KL(F||I) against each full-resolution map, the integral, the
+# docs/training.md ("Maps the recipe was not tuned on"):
+# KL(F||I) against each full-resolution map, the integral, the
 # SIREN's PSNR, the training time. About 5 minutes of CPU per map on a 2-core machine.
 #   [PARTS=flow] bash scripts/heldout_study.sh OUT_DIR MAP [MAP ...]
 # PARTS=flow trains the flow only (the sampler's columns; a minute less per map).

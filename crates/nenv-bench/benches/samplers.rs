@@ -11,7 +11,7 @@
 //!
 //! Throughput is in elements (samples or densities) per second.
 //! `cargo bench -p nenv-bench --bench samplers`, then
-//! `python3 crates/nenv-bench/scripts/bench_table.py` for the README table.
+//! `python3 crates/nenv-bench/scripts/bench_table.py` for a Markdown table (docs/benchmarks.md).
 
 mod cpu_time;
 

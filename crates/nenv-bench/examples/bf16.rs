@@ -1,4 +1,4 @@
-//! The bfloat16 experiment of the README ("Half precision, measured and not kept"): the native
+//! The bfloat16 experiment of docs/benchmarks.md ("Half precision"): the native
 //! evaluator's dense layers with bfloat16 products (AVX-512 BF16) against its float32 kernel.
 //!
 //! ```sh

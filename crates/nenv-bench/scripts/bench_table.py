@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Turns criterion's results for the `samplers` benchmark into the README's Markdown table.
+"""Turns criterion's results for the `samplers` benchmark into Markdown (docs/benchmarks.md).
 
 Usage: python3 crates/nenv-bench/scripts/bench_table.py [target/criterion]
 Reads every `new/benchmark.json` + `new/estimates.json` under the folder; prints one row per

@@ -1,5 +1,5 @@
 """The trainer's flow metrics (KL, integral) of a model's flow on the native engine, in float32 or
-with the bfloat16 dense layers of the README's "Half precision, measured and not kept":
+with the bfloat16 dense layers of docs/benchmarks.md ("Half precision"):
 
     cargo build --release -p nenv-bench --features nenv-core/bf16-experiment --example bf16
     nenv prepare assets/envmaps/noon_grass_1k.hdr --res 1024x512 --out /tmp/noon_1k

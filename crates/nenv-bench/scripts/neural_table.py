@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Turns criterion's results for the `neural` benchmark into the README's Markdown table.
+"""Turns criterion's results for the `neural` benchmark into Markdown (docs/benchmarks.md).
 
 Usage: python3 crates/nenv-bench/scripts/neural_table.py [target/criterion]
 Reads the groups `neural/sample`, `neural/pdf` and `neural/radiance`; prints one row per

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Per-thread throughput of nenv and Mitsuba 3 (llvm_ad_rgb envmap emitter) side by side, in one
-# run, both pinned to CPU 0, on the shipped maps; prints the README's Markdown ratio table.
+# run, both pinned to CPU 0, on the shipped maps; prints the ratio table of docs/benchmarks.md.
 #
 #   bash crates/nenv-bench/scripts/vs_mitsuba.sh [PEER_DIR] [N] [ROUNDS]
 #

@@ -17,8 +17,41 @@
 //! - [`tabular`]: the exact samplers (piecewise-constant 2D, hierarchical warping).
 //! - [`stats`]: sphere quadrature of densities and the chi-square test of samplers.
 //!
-//! Conventions are fixed in `DESIGN.md` (the copy in `docs/DESIGN.md`): +Y up, `u = phi / 2pi`,
-//! `v = theta / pi`, row 0 at the top, densities reported per unit solid angle.
+//! Conventions are fixed in `docs/DESIGN.md`: +Y up, `u = phi / 2pi`, `v = theta / pi`, row 0 at
+//! the top, densities reported per unit solid angle.
+//!
+//! # Example
+//!
+//! Exact importance sampling of a map with `alias` from another renderer: load and validate the
+//! map, build the sampler and the radiance lookup once, then ask for one batch per tile and
+//! bounce (`sample_into`, `pdf_into` and `eval_into` write into buffers the caller keeps).
+//!
+//! ```
+//! use std::path::Path;
+//!
+//! use glam::Vec2;
+//! use nenv_core::io::{load_map, LoadOptions};
+//! use nenv_core::lookup::{Filter, ImageRadiance};
+//! use nenv_core::tabular::Alias2D;
+//! use nenv_core::{EnvRadiance, EnvSampler};
+//!
+//! fn main() -> nenv_core::Result<()> {
+//! #   std::env::set_current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/../..")).unwrap();
+//!     let path = Path::new("assets/envmaps/noon_grass_1k.hdr");
+//!     let map = load_map(path, &LoadOptions::default())?.map; // NaN, Inf, < 0: an error
+//!     let sampler = Alias2D::new(&map); // density proportional to luminance x sin(theta)
+//!     let radiance = ImageRadiance::new(map, Filter::Bilinear);
+//!
+//!     // Points of [0, 1]^2 in; world directions (+Y up) and densities per steradian out.
+//!     let u: Vec<Vec2> = (0..625).map(|_| Vec2::new(rand::random(), rand::random())).collect();
+//!     let s = sampler.sample(&u)?; // s.dirs, s.pdf
+//!     let rgb = radiance.eval(&s.dirs)?; // linear RGB arriving from each direction
+//!     let pdf = sampler.pdf(&s.dirs)?; // the density of any direction, e.g. for MIS
+//!     assert_eq!(pdf, s.pdf);
+//!     assert!(rgb.iter().all(|c| c.is_finite() && c.min_element() >= 0.0));
+//!     Ok(())
+//! }
+//! ```
 
 pub mod baseline;
 pub mod equirect;

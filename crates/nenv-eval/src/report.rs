@@ -799,7 +799,7 @@ pub fn bias_bar(pc_bias: f64, pc_relmse: f64, relmse: f64) -> f64 {
     BIAS_FACTOR * pc_bias * (relmse / pc_relmse).max(1.0)
 }
 
-/// The recommendation's rule in words (report.md; the README states the same).
+/// The recommendation's rule in words (report.md; docs/evaluation.md states the same).
 pub fn tolerance_rule(tolerance: f64) -> String {
     format!(
         "A method is within tolerance when, at the equal spp, (1) its relMSE is at most {:.0}% above that of `pc` (the exact method's own noise) and (2) it passes the bias test. Its bias measure is the relMSE between the {b}x{b} pixel-block means of its render and of the reference: a block mean divides an unbiased render's noise by {}, a smooth systematic error stays. `pc` is unbiased, so its bias measure is what noise alone leaves; a method passes (2) when its bias measure is at most {f} times `pc`'s, times its relMSE over `pc`'s when that ratio is above 1 (a noisier unbiased method carries more noise into its block means). A smooth approximation (SH, SG, a SIREN used as radiance) renders with less noise than `pc` and passes (1), but fails (2). The most efficient method is chosen among those that pass (2).",

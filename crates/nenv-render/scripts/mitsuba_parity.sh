@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The Mitsuba parity scene (Spot on a floor, 256x256, potsdamer_platz_1k, 7 bounces) rendered by nenv
-# and by Mitsuba 3 llvm_ad_rgb back to back, ROUNDS times, 2 threads each; prints the README's table:
+# and by Mitsuba 3 llvm_ad_rgb back to back, ROUNDS times, 2 threads each; prints the table of
+# docs/rendering.md ("Next to Mitsuba 3"):
 # best wall and CPU seconds of each renderer, their ratio, and the image means (compare.py).
 #
 #   bash crates/nenv-render/scripts/mitsuba_parity.sh [PEER_DIR] [SPP] [ROUNDS] [-- NENV_RENDER_ARGS...]

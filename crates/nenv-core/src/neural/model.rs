@@ -29,8 +29,8 @@ use std::sync::atomic::{AtomicU64, Ordering};
 #[serde(rename_all = "lowercase")]
 pub enum Engine {
     /// Per graph, the native evaluator where it implements the model and reproduces the golden
-    /// vectors, else ONNX Runtime (the native one is the faster: README "Neural next to
-    /// tabular"). With a non-CPU execution provider, ONNX Runtime.
+    /// vectors, else ONNX Runtime (the native one is the faster: docs/benchmarks.md, "Neural
+    /// next to tabular"). With a non-CPU execution provider, ONNX Runtime.
     #[default]
     Auto,
     /// ONNX Runtime (the reference).

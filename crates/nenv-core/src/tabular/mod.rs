@@ -25,7 +25,7 @@
 //! | warp | monotone in `u.y` (theta) and, inside a row, in `u.x` (phi): torn only at row boundaries; stratification in `u` carries over to the sphere | continuous inside each cell of each level, torn along the quadtree's split lines at every scale | torn everywhere: neighbouring points of the square land in unrelated pixels, so stratified points are no better than independent ones |
 //! | invert | exact bijection | exact bijection | no (not a bijection: a pixel is reached from its own slot and from the slots that alias to it) |
 //!
-//! Measured speed, and the warp quality with jittered points, are in the README ("Benchmarks").
+//! Measured speed, and the warp quality with jittered points, are in docs/benchmarks.md.
 //!
 //! Which one to pick:
 //! - Pick `pc`. For independent random points all three give the same variance (same density);

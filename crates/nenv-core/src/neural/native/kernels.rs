@@ -202,7 +202,7 @@ impl Dense {
     }
 }
 
-/// The experiment of the README's "Half precision, measured and not kept": the dense layers with
+/// The experiment of docs/benchmarks.md ("Half precision"): the dense layers with
 /// bfloat16 products (AVX-512 BF16 `vdpbf16ps`, float32 sums), weights and activations rounded to
 /// bfloat16. Off unless switched on with `set_bf16_experiment`; only in builds with the feature
 /// `bf16-experiment` (`cargo run --release -p nenv-bench --features nenv-core/bf16-experiment
