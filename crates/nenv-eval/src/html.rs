@@ -2,7 +2,10 @@
 //! file, script or font): the report's tables, and per map the renders with their FLIP error
 //! maps, the reconstructions and the densities side by side, and the plots.
 
-use crate::report::{Artifacts, Report};
+use crate::markdown::document;
+use crate::plot::file_stem;
+use crate::report::Report;
+use crate::row::Artifacts;
 use base64::Engine as _;
 use std::fmt::Write as _;
 
@@ -185,7 +188,7 @@ fn pictures(a: &Artifacts) -> String {
 
 /// The whole page.
 pub fn page(report: &Report, plots: &[(String, Vec<u8>)], command: &str) -> String {
-    let md = report.to_markdown(command);
+    let md = document(report, command);
     let mut s = String::from(
         "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>nenv evaluation</title>\n<style>\nbody{font-family:sans-serif;margin:1.5em;color:#222}\ntable{border-collapse:collapse;font-size:12px;margin:0.5em 0}\ntd,th{border:1px solid #ccc;padding:2px 6px;text-align:right}\ntd:first-child,th:first-child{text-align:left}\n.grid{display:flex;flex-wrap:wrap;gap:8px}\nfigure{margin:0;font-size:11px;text-align:center}\nfigure img{display:block;max-width:360px;image-rendering:pixelated}\n.plots img{max-width:760px}\ncode{background:#f3f3f3}\n</style></head><body>\n",
     );
@@ -209,7 +212,7 @@ pub fn page(report: &Report, plots: &[(String, Vec<u8>)], command: &str) -> Stri
     for (map, text) in sections {
         s.push_str(&markdown(&text));
         if let Some(map) = map {
-            let stem = crate::plot::file_stem(&map);
+            let stem = file_stem(&map);
             let mine: Vec<&(String, Vec<u8>)> = plots
                 .iter()
                 .filter(|(n, _)| n.starts_with(&format!("{stem}_")))

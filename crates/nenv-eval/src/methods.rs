@@ -9,9 +9,13 @@
 //!   `pc/sh:32` renders its radiance with exact sampling, `sh:32/image` samples the approximation
 //!   and looks the map up.
 //!
+//! Sizes are checked when the spec is parsed, against the limits of the baselines
+//! ([`MAX_BANDS`] bands, [`MAX_LOBES`] lobes), so that a bad one is refused before any work.
+//!
 //! The names and the building come from [`nenv_core::method`]: a new method there is a new spec
 //! here with nothing to add.
 
+use nenv_core::baseline::{MAX_BANDS, MAX_LOBES};
 use nenv_core::method::RadianceOptions;
 use nenv_core::{RadianceKind, SamplerKind};
 use serde::Serialize;
@@ -21,21 +25,12 @@ use serde::Serialize;
 pub struct MethodSpec {
     /// The spec as written by the user (normalized), e.g. `neural/image`, `sh:32`.
     pub label: String,
-    #[serde(serialize_with = "ser_name")]
     pub sampler: SamplerKind,
     #[serde(skip)]
     pub sampler_options: RadianceOptions,
-    #[serde(serialize_with = "ser_rname")]
     pub radiance: RadianceKind,
     #[serde(skip)]
     pub radiance_options: RadianceOptions,
-}
-
-fn ser_name<S: serde::Serializer>(k: &SamplerKind, s: S) -> Result<S::Ok, S::Error> {
-    s.serialize_str(k.name())
-}
-fn ser_rname<S: serde::Serializer>(k: &RadianceKind, s: S) -> Result<S::Ok, S::Error> {
-    s.serialize_str(k.name())
 }
 
 /// A name with its optional size: `sh:32` -> ("sh", Some(32)).
@@ -59,14 +54,23 @@ fn apply_size(
     size: Option<usize>,
     o: &mut RadianceOptions,
 ) -> Result<(), String> {
+    let in_range = |n: usize, max: usize, what: &str| {
+        if (1..=max).contains(&n) {
+            Ok(n)
+        } else {
+            Err(format!(
+                "method `{part}`: {what} {n} is outside the allowed range 1..={max}"
+            ))
+        }
+    };
     match (size, is_sh, is_sg) {
         (None, _, _) => Ok(()),
         (Some(n), true, _) => {
-            o.sh_bands = n;
+            o.sh_bands = in_range(n, MAX_BANDS, "band count")?;
             Ok(())
         }
         (Some(n), _, true) => {
-            o.sg_lobes = n;
+            o.sg_lobes = in_range(n, MAX_LOBES, "lobe count")?;
             Ok(())
         }
         (Some(_), _, _) => Err(format!("method `{part}` takes no size")),
@@ -136,17 +140,39 @@ impl MethodSpec {
         self.sampler == SamplerKind::Neural || self.radiance == RadianceKind::Neural
     }
 
-    /// The paper's names for the neural variants: F (flow, image radiance), C (exact sampling,
-    /// SIREN radiance), F+C.
+    /// The paper's name of the method, if it has one ([`paper_name`]).
     pub fn paper_name(&self) -> Option<&'static str> {
-        let exact = SamplerKind::TABULAR.contains(&self.sampler);
-        match (self.sampler, self.radiance) {
-            (SamplerKind::Neural, RadianceKind::Neural) => Some("NEnv (F+C)"),
-            (SamplerKind::Neural, RadianceKind::Image) => Some("NEnv (F)"),
-            (_, RadianceKind::Neural) if exact => Some("NEnv (C)"),
-            _ => None,
-        }
+        paper_name(self.sampler, self.radiance)
     }
+
+    /// Whether this is `pc` with image radiance: the exact method whose noise sets the
+    /// tolerance and whose render time sets the equal-time budget.
+    pub fn is_reference(&self) -> bool {
+        self.sampler == SamplerKind::Pc && self.radiance == RadianceKind::Image
+    }
+}
+
+/// The paper's names for the neural variants: F (flow, image radiance), C (exact sampling,
+/// SIREN radiance), F+C.
+pub fn paper_name(sampler: SamplerKind, radiance: RadianceKind) -> Option<&'static str> {
+    let exact = SamplerKind::TABULAR.contains(&sampler);
+    match (sampler, radiance) {
+        (SamplerKind::Neural, RadianceKind::Neural) => Some("NEnv (F+C)"),
+        (SamplerKind::Neural, RadianceKind::Image) => Some("NEnv (F)"),
+        (_, RadianceKind::Neural) if exact => Some("NEnv (C)"),
+        _ => None,
+    }
+}
+
+/// Whether a sampler and a radiance source are one representation (the approximation's or
+/// the model's own sampling of its own radiance: `sh:32`, `sg:512`, `neural`).
+pub fn one_representation(sampler: SamplerKind, radiance: RadianceKind) -> bool {
+    matches!(
+        (sampler, radiance),
+        (SamplerKind::Sh, RadianceKind::Sh)
+            | (SamplerKind::Sg, RadianceKind::Sg)
+            | (SamplerKind::Neural, RadianceKind::Neural)
+    )
 }
 
 /// The radiance a sampler spec implies when none is named: a representation supplies both.
@@ -230,5 +256,54 @@ mod tests {
         let d = default_methods();
         assert!(d.iter().any(|m| m.label == "pc") && d.iter().any(|m| m.label == "sg:512"));
         assert!(!d.iter().any(|m| m.label == "uniform"));
+        assert!(MethodSpec::parse("pc").unwrap().is_reference());
+        assert!(!MethodSpec::parse("pc/neural").unwrap().is_reference());
+        assert!(one_representation(SamplerKind::Sg, RadianceKind::Sg));
+        assert!(!one_representation(SamplerKind::Pc, RadianceKind::Image));
+        // Serialized by the kinds' names.
+        let j = serde_json::to_value(MethodSpec::parse("sh:8/image").unwrap()).unwrap();
+        assert_eq!(
+            (j["sampler"].as_str(), j["radiance"].as_str()),
+            (Some("sh"), Some("image"))
+        );
+    }
+
+    /// Sizes outside what the baselines accept are refused at parsing, in one line naming the
+    /// range; the limits themselves parse.
+    #[test]
+    fn sizes_are_bounded_by_the_baselines_limits() {
+        let e = MethodSpec::parse("sh:100000").unwrap_err();
+        assert_eq!(
+            e,
+            format!("method `sh:100000`: band count 100000 is outside the allowed range 1..={MAX_BANDS}")
+        );
+        let (sh_over, sg_over) = (MAX_BANDS + 1, MAX_LOBES + 1);
+        for bad in [
+            "sh:0".to_string(),
+            format!("pc/sh:{sh_over}"),
+            "sg:0".into(),
+            format!("sg:{sg_over}"),
+            "sh:8/sg:100000".into(),
+        ] {
+            let e = MethodSpec::parse(&bad).unwrap_err();
+            assert!(
+                e.contains("outside the allowed range 1..=") && !e.contains('\n'),
+                "{bad}: {e}"
+            );
+        }
+        let e = MethodSpec::parse(&format!("sg:{sg_over}")).unwrap_err();
+        assert!(
+            e.contains(&format!(
+                "lobe count {sg_over} is outside the allowed range 1..={MAX_LOBES}"
+            )),
+            "{e}"
+        );
+        let m = MethodSpec::parse(&format!("sh:{MAX_BANDS}/sg:{MAX_LOBES}")).unwrap();
+        assert_eq!(
+            (m.sampler_options.sh_bands, m.radiance_options.sg_lobes),
+            (MAX_BANDS, MAX_LOBES)
+        );
+        let m = MethodSpec::parse("sh:1").unwrap();
+        assert_eq!(m.radiance_options.sh_bands, 1);
     }
 }

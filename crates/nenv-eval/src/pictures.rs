@@ -1,8 +1,8 @@
 //! PNG pictures for the report: tone-mapped renders and reconstructions, FLIP error maps, and
 //! densities on a log scale.
 
+use crate::error::{EvalError, Result};
 use crate::metrics::Picture;
-use crate::{EvalError, Result};
 
 /// PNG bytes of 8-bit RGB pixels.
 pub fn rgb8_png(rgb: &[u8], width: usize, height: usize) -> Result<Vec<u8>> {

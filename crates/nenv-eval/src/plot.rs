@@ -6,8 +6,10 @@
 //! time per sample is the render's wall time per camera sample, or one sampler call per sample
 //! without a scene.
 
-use crate::report::{Report, Row};
-use crate::{pictures, EvalError, Result};
+use crate::error::{EvalError, Result};
+use crate::pictures;
+use crate::report::Report;
+use crate::row::Row;
 use plotters::prelude::*;
 use std::sync::Once;
 

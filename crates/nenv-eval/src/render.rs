@@ -2,8 +2,8 @@
 //! sampler and radiance swapped in, a converged reference rendered once and kept on disk, and the
 //! background mask.
 
+use crate::error::{EvalError, Result};
 use crate::metrics::Picture;
-use crate::{EvalError, Result};
 use nenv_core::{EnvRadiance, EnvSampler, RadianceKind, SamplerKind};
 use nenv_render::scene::SceneDesc;
 use nenv_render::{render, Environment, Scene, SceneOverrides};
