@@ -14,13 +14,13 @@
 //! - [`pictures`]: PNG encoding; [`render`]: scenes lit by each map, references kept on disk,
 //!   background masks; [`config`]: what the evaluation is told ([`EvalConfig`]).
 //! - [`row`]: the row model (one row per map and method, the scale study's rows, the
-//!   pictures); [`format`]: numbers in tables.
+//!   pictures); [`format`](mod@format): numbers in tables.
 //! - [`analysis`]: the bias test, the recommendation, the scale study's crossovers.
 //! - [`grids`]: a method on the pixel grids the measures compare; [`models`]: a map's trained
 //!   models.
 //! - [`report`]: the report's settings, rows and recommendations ([`Report`]).
 //! - [`markdown`], [`plot`], [`html`]: `report.md`, the PNG plots, `index.html`;
-//!   [`write`]: all of them on disk ([`Report::write`]).
+//!   [`write`](mod@write): all of them on disk ([`Report::write`]).
 //! - [`runner`]: the evaluation itself ([`runner::run`]).
 //!
 //! The analytic baselines (spherical harmonics, spherical Gaussians) are in

@@ -1,5 +1,5 @@
 //! The evaluation: for each map, every method, every measure; a failure is recorded in its row
-//! and the rest goes on. [`MapContext::evaluate`] runs one method on one map as a sequence of
+//! and the rest goes on. `MapContext::evaluate` runs one method on one map as a sequence of
 //! steps (fit, build, cost, sampler measures, radiance measures, renders), each its own
 //! function.
 
