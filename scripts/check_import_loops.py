@@ -7,8 +7,9 @@ A file uses another when it names a path into it: `use crate::a::b`, `crate::a::
 module (`mod child;`) is not a use. A path resolves to the file of its longest module prefix
 (`crate::report::Row` -> `report.rs`, `crate::EvalError` -> the crate root); a path into the
 file itself (its own inline `mod tests`, say) is no edge. Comments and string literals are
-skipped. Inherent methods are called without a path, so a method defined in one file and
-called in another is not seen: keep such calls one-way by hand.
+skipped. Not seen: inherent methods (called without a path, so a method defined in one file
+and called in another makes no edge: keep such calls one-way by hand) and the items behind a
+glob re-export (`pub use a::*`; a path through it uses the re-exporting file).
 
 Every crate of every package is walked from its roots (`src/lib.rs`, `src/main.rs`,
 `src/bin/*.rs`, `tests/*.rs`, `benches/*.rs`, `examples/*.rs`, `build.rs`) through its `mod`
