@@ -241,8 +241,12 @@ def scan(f: File):
             continue
         elif w == "use" and (k == 0 or t[k - 1][0] != "::"):
             paths: list[tuple[list[str], str]] = []
+            # `pub use`, `pub(crate) use`, `pub(super) use` (the tokens drop parentheses).
+            public = (k > 0 and t[k - 1][0] == "pub") or (
+                k > 1 and t[k - 2][0] == "pub" and t[k - 1][0] in ("crate", "super", "self")
+            )
             k = use_tree(t, k + 1, [], paths)
-            yield "use", paths, line, scope
+            yield ("pubuse" if public else "use"), paths, line, scope
             continue
         elif IDENT.fullmatch(w) and k + 1 < len(t) and t[k + 1][0] == "::" and (
             k == 0 or t[k - 1][0] != "::"
@@ -262,7 +266,9 @@ def scan(f: File):
 
 def edges(files: dict[tuple[str, ...], File]) -> dict[Path, dict[Path, int]]:
     """file -> {file whose items it uses: first line}. A path through a re-export (`crate::X`
-    where the root has `pub use a::X`) is a use of the file that defines `X`."""
+    where the root has `pub use a::X`) is a use of the file that defines `X`; the re-export
+    itself (`pub use`, `pub(crate) use`) is no use: it is the module's interface, and whoever
+    goes through it is counted against the defining file."""
     children: dict[tuple[str, ...], set[str]] = {}  # module path -> declared children
     imports: dict[Path, dict[str, tuple[str, ...] | None]] = {}  # file-level `use` names
     macros: dict[str, File] = {}
@@ -278,7 +284,7 @@ def edges(files: dict[tuple[str, ...], File]) -> dict[Path, dict[Path, int]]:
     for f in files.values():
         names: dict[str, tuple[str, ...] | None] = {}
         for kind, data, _, scope in scanned[f.path]:
-            if kind == "use" and not scope:
+            if kind in ("use", "pubuse") and not scope:
                 for path, name in data:
                     if name is not None:
                         names[name] = resolve(list(f.module), path, children.get(f.module, set()))
@@ -433,7 +439,8 @@ def check(root: Path, pkgs: list[Path] | None = None, quiet: bool = False) -> li
 
 def self_test() -> None:
     """A loop through `super::`, a use group and the crate root is found; a one-way crate, a
-    re-export at the root, an exported macro and a file's own `mod tests` are not a loop."""
+    re-export (at the root, or of a child that uses its parent), an exported macro and a file's
+    own `mod tests` are not a loop."""
     with tempfile.TemporaryDirectory() as d:
         root = Path(d)
         src = root / "src"
@@ -463,10 +470,13 @@ def self_test() -> None:
         assert len(found) == 1, found
         for name in ("src/a.rs", "src/b.rs", "src/a/inner.rs"):
             assert name in found[0], found
-        # The crate root: lib.rs uses a (pub use), a uses lib.rs (crate::E).
+        # The crate root re-exports a's item (its interface, no use) while a uses the root's E:
+        # no loop. Once the root's own code uses a's item, it is one.
         (src / "b.rs").write_text("pub struct Y;\npub fn h() {}\n")
         (src / "lib.rs").write_text("mod a;\nmod b;\npub use a::A;\npub struct E;\n")
         (src / "a.rs").write_text("mod inner;\nuse crate::E;\npub struct A;\n")
+        assert check(root, None, quiet=True) == [], check(root, None, quiet=True)
+        (src / "lib.rs").write_text("mod a;\nmod b;\npub use a::A;\npub struct E;\nfn f() -> A { a::A }\n")
         found = check(root, None, quiet=True)
         assert len(found) == 1 and "src/lib.rs" in found[0], found
 

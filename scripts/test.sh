@@ -16,6 +16,9 @@ trap 'kill $setup 2>/dev/null || true' EXIT
 export CARGO_INCREMENTAL="${CARGO_INCREMENTAL:-0}"
 cargo fmt --all --check
 phase "rustfmt"
+# No two Rust files of the workspace use each other's items (directly or through a cycle).
+python3 scripts/check_import_loops.py
+phase "import loops"
 # Lints and docs share one metadata build of the dependencies (dev profile, no code generation).
 cargo clippy --workspace --all-targets --quiet -- -D warnings
 phase "clippy"

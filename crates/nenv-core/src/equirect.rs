@@ -206,4 +206,38 @@ mod tests {
             assert!((back - u).abs() < 1e-6, "{u} {off} {back}");
         }
     }
+
+    /// The f32 conversions of [`fast`] against the f64 reference of this file.
+    #[test]
+    fn locate_agrees_with_the_f64_conversion() {
+        let mut worst = 0.0f32;
+        for i in 0..500 {
+            for j in 0..=250 {
+                let uv = Vec2::new(i as f32 / 500.0, j as f32 / 250.0);
+                let d = dir_from_uv(uv);
+                let (u, v, s) = fast::locate(d.x, d.y, d.z).unwrap();
+                let want = uv_from_dir(d);
+                // At the poles every u is the same direction.
+                let du = if j == 0 || j == 250 {
+                    0.0
+                } else {
+                    (u - want.x).abs()
+                };
+                worst = worst.max(du.min(1.0 - du)).max((v - want.y).abs());
+                let (x, y, z) = (d.x as f64, d.y as f64, d.z as f64);
+                let sin = (x * x + z * z).sqrt() / (x * x + y * y + z * z).sqrt();
+                assert!((s as f64 - sin).abs() < 3e-7, "{d}");
+                let (x, y, z) = fast::dir_from_uv(uv.x, uv.y);
+                assert!((Vec3::new(x, y, z) - d).abs().max_element() < 3e-7, "{uv}");
+            }
+        }
+        assert!(worst < 1e-7, "uv error {worst}");
+        assert!(fast::locate(0.0, 0.0, 0.0).is_none());
+        assert!(fast::locate(f32::NAN, 0.0, 1.0).is_none());
+        assert!(fast::locate(f32::INFINITY, 0.0, 1.0).is_none());
+        let (_, v, s) = fast::locate(0.0, 1e-30, 0.0).unwrap();
+        assert_eq!((v, s), (0.0, 0.0));
+        let (u, v, s) = fast::locate(3e38, 0.0, 0.0).unwrap();
+        assert_eq!((u, v, s), (0.25, 0.5, 1.0));
+    }
 }

@@ -270,7 +270,8 @@ fn sin_of_scaled(x: f32, y: f32, z: f32) -> f32 {
 
 /// Unit directions at and next to the pixel edges of a `w x h` map (offsets 0, 1e-7 and 1e-6 in
 /// uv on both sides), at the poles and across the seam, through both conversions (the f32 one of
-/// this module and the f64 [`super::dir_from_uv`]), for the tests of the unit path.
+/// this module and the DESIGN formula in f64, as `super::dir_from_uv` computes it), for the tests
+/// of the unit path.
 #[cfg(test)]
 pub(crate) fn edge_directions(w: usize, h: usize) -> Vec<glam::Vec3> {
     let offsets = [0.0f32, 1e-7, -1e-7, 1e-6, -1e-6];
@@ -285,7 +286,19 @@ pub(crate) fn edge_directions(w: usize, h: usize) -> Vec<glam::Vec3> {
             let (u, v) = ((u0 + o).clamp(0.0, 1.0), (v0 - o).clamp(0.0, 1.0));
             let (x, y, z) = dir_from_uv(u, v);
             dirs.push(glam::Vec3::new(x, y, z));
-            dirs.push(super::dir_from_uv(glam::Vec2::new(u, v)));
+            // f64, as the reference conversion (this file does not use the parent's items: the
+            // parent uses this file's).
+            let (phi, theta) = (
+                std::f64::consts::TAU * u as f64,
+                std::f64::consts::PI * v as f64,
+            );
+            let (sp, cp) = phi.sin_cos();
+            let (st, ct) = theta.sin_cos();
+            dirs.push(glam::Vec3::new(
+                (sp * st) as f32,
+                ct as f32,
+                (-cp * st) as f32,
+            ));
         }
     }
     dirs.extend([glam::Vec3::Y, -glam::Vec3::Y, glam::Vec3::Z, -glam::Vec3::Z]);
@@ -444,39 +457,5 @@ mod tests {
         assert_eq!(atan2_turns(1.0, 0.0), 0.25);
         assert_eq!(atan2_turns(-1.0, 0.0), -0.25);
         assert_eq!(atan2_turns(0.0, -1.0), 0.5);
-    }
-
-    #[test]
-    fn locate_agrees_with_the_f64_conversion() {
-        use glam::{Vec2, Vec3};
-        let mut worst = 0.0f32;
-        for i in 0..500 {
-            for j in 0..=250 {
-                let uv = Vec2::new(i as f32 / 500.0, j as f32 / 250.0);
-                let d = super::super::dir_from_uv(uv);
-                let (u, v, s) = locate(d.x, d.y, d.z).unwrap();
-                let want = super::super::uv_from_dir(d);
-                // At the poles every u is the same direction.
-                let du = if j == 0 || j == 250 {
-                    0.0
-                } else {
-                    (u - want.x).abs()
-                };
-                worst = worst.max(du.min(1.0 - du)).max((v - want.y).abs());
-                let (x, y, z) = (d.x as f64, d.y as f64, d.z as f64);
-                let sin = (x * x + z * z).sqrt() / (x * x + y * y + z * z).sqrt();
-                assert!((s as f64 - sin).abs() < 3e-7, "{d}");
-                let (x, y, z) = dir_from_uv(uv.x, uv.y);
-                assert!((Vec3::new(x, y, z) - d).abs().max_element() < 3e-7, "{uv}");
-            }
-        }
-        assert!(worst < 1e-7, "uv error {worst}");
-        assert!(locate(0.0, 0.0, 0.0).is_none());
-        assert!(locate(f32::NAN, 0.0, 1.0).is_none());
-        assert!(locate(f32::INFINITY, 0.0, 1.0).is_none());
-        let (_, v, s) = locate(0.0, 1e-30, 0.0).unwrap();
-        assert_eq!((v, s), (0.0, 0.0));
-        let (u, v, s) = locate(3e38, 0.0, 0.0).unwrap();
-        assert_eq!((u, v, s), (0.25, 0.5, 1.0));
     }
 }
