@@ -20,8 +20,8 @@ kinds! {
     #[derive(Default)]
     pub enum Engine ("engine") {
         /// Per graph, the native evaluator where it implements the model and reproduces the
-        /// golden vectors (it is the faster of the two), else ONNX Runtime. With a non-CPU
-        /// execution provider, ONNX Runtime.
+        /// golden vectors, else ONNX Runtime (the native one is the faster: docs/benchmarks.md,
+        /// "Neural next to tabular"). With a non-CPU execution provider, ONNX Runtime.
         #[default]
         Auto = "auto",
         /// ONNX Runtime (the reference).
