@@ -2,7 +2,7 @@
 //! evaluator (and bindings outside the workspace) build a method from.
 //!
 //! A [`MethodInputs`] is told where the inputs are (a map file with its [`InvalidPolicy`], or a
-//! map already in memory; a model folder with its [`Engine`](crate::neural::Engine)) and loads
+//! map already in memory; a model folder with its engine (`neural::Engine`)) and loads
 //! each only when a method asks for it through [`Inputs`], once: the map is decoded at most once
 //! however many methods use it, the model loaded at most once, and the spherical-harmonics and
 //! spherical-Gaussian fits made once per size, with the time each took
