@@ -284,10 +284,7 @@ fn model_faults_are_one_line_errors() {
         t.replacen("\"u_offset\": 0.25", "\"u_offset\": 1e30", 1),
     )
     .unwrap();
-    fails_with(
-        &nenv(&["info", s(&d)]),
-        "u_offset is 1000000000000000000000000000000, outside [0, 1)",
-    );
+    fails_with(&nenv(&["info", s(&d)]), "u_offset is 1e30, outside [0, 1)");
 
     // A truncated ONNX Runtime library is refused before it is loaded (it would crash the
     // process with SIGBUS when mapped).

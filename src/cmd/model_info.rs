@@ -113,7 +113,7 @@ pub fn run(dir: &Path, json: bool, engine: Engine) -> Result<()> {
         crate::say!("  training resolution: {w}x{h}");
     }
     crate::say!(
-        "  u_offset: {} (u_model = wrap(u_world + u_offset))",
+        "  u_offset: {:?} (u_model = wrap(u_world + u_offset))",
         m.u_offset
     );
     for (what, name) in [
@@ -141,6 +141,8 @@ pub fn run(dir: &Path, json: bool, engine: Engine) -> Result<()> {
             c.tolerance.rel,
             if c.passes() {
                 "ok".to_string()
+            } else if c.is_missing() {
+                "missing (no golden vectors in the manifest)".to_string()
             } else {
                 format!("{} outside", c.failures)
             }

@@ -1,7 +1,7 @@
 //! Golden vectors: the manifest's input/output pairs, reproduced by the loaded graphs.
 
+use super::engine::Engine;
 use super::manifest::{Manifest, Tolerance};
-use super::model::Engine;
 use crate::Result;
 
 /// How one output of one graph compares with the manifest's golden values.
@@ -9,7 +9,8 @@ use crate::Result;
 pub struct GoldenCheck {
     /// `flow_sample.uv`, `flow_sample.log_pdf_uv`, `flow_pdf.log_pdf_uv` or `radiance.rgb`.
     pub output: String,
-    /// Numbers compared.
+    /// Numbers compared; 0 when the manifest has no golden vectors for the output, which is a
+    /// failed check (a model that cannot be checked is not trusted).
     pub values: usize,
     /// Largest `|got - golden|`.
     pub max_abs_diff: f64,
@@ -53,12 +54,38 @@ impl GoldenCheck {
         c
     }
 
+    /// The check of an output the manifest has no golden vectors for: it fails.
+    fn missing(output: &str, engine: Engine, tol: Tolerance) -> Self {
+        GoldenCheck {
+            output: output.to_string(),
+            values: 0,
+            max_abs_diff: 0.0,
+            tolerance: tol,
+            failures: 0,
+            engine,
+        }
+    }
+
+    /// Whether the manifest had no golden vectors for this output.
+    pub fn is_missing(&self) -> bool {
+        self.values == 0
+    }
+
     pub fn passes(&self) -> bool {
-        self.failures == 0
+        self.failures == 0 && !self.is_missing()
     }
 
     /// One line: what failed, how many values, by how much, on which engine.
     pub fn describe(&self) -> String {
+        if self.is_missing() {
+            let graph = self.output.split('.').next().unwrap_or(&self.output);
+            return format!(
+                "golden {}: the manifest has no golden vectors for it (golden.{graph} is missing \
+                 or empty), so the graph on {} is unchecked",
+                self.output,
+                self.engine.describe()
+            );
+        }
         format!(
             "golden {} not reproduced by {} ({} of {} values outside |diff| <= {:e} + {:e} |golden| \
              + slack, largest |diff| {:.3e})",
@@ -83,8 +110,11 @@ pub(crate) fn check_flow_sample(
     engine: Engine,
     run: impl FnOnce(&[f32]) -> Result<(Vec<f32>, Vec<f32>)>,
 ) -> Result<Vec<GoldenCheck>> {
-    let Some(g) = &m.golden.flow_sample else {
-        return Ok(Vec::new());
+    let Some(g) = m.golden.flow_sample.as_ref().filter(|g| !g.z.is_empty()) else {
+        return Ok(vec![
+            GoldenCheck::missing("flow_sample.uv", engine, m.tolerance("uv")),
+            GoldenCheck::missing("flow_sample.log_pdf_uv", engine, m.tolerance("log_pdf_uv")),
+        ]);
     };
     let (uv, lp) = run(g.z.as_flattened())?;
     Ok(vec![
@@ -114,8 +144,12 @@ pub(crate) fn check_flow_pdf(
     engine: Engine,
     run: impl FnOnce(&[f32]) -> Result<(Vec<f32>, Vec<f32>)>,
 ) -> Result<Vec<GoldenCheck>> {
-    let Some(g) = &m.golden.flow_pdf else {
-        return Ok(Vec::new());
+    let Some(g) = m.golden.flow_pdf.as_ref().filter(|g| !g.uv.is_empty()) else {
+        return Ok(vec![GoldenCheck::missing(
+            "flow_pdf.log_pdf_uv",
+            engine,
+            m.tolerance("log_pdf_uv"),
+        )]);
     };
     let (lp, z) = run(g.uv.as_flattened())?;
     let mut out = vec![GoldenCheck::new(
@@ -145,8 +179,12 @@ pub(crate) fn check_radiance(
     engine: Engine,
     run: impl FnOnce(&[f32]) -> Result<Vec<f32>>,
 ) -> Result<Vec<GoldenCheck>> {
-    let Some(g) = &m.golden.radiance else {
-        return Ok(Vec::new());
+    let Some(g) = m.golden.radiance.as_ref().filter(|g| !g.uv.is_empty()) else {
+        return Ok(vec![GoldenCheck::missing(
+            "radiance.rgb",
+            engine,
+            m.tolerance("rgb"),
+        )]);
     };
     let rgb = run(g.uv.as_flattened())?;
     Ok(vec![GoldenCheck::new(

@@ -1,8 +1,16 @@
 //! `nenv.json`, the manifest beside a model's ONNX files (format in docs/FORMATS.md).
 
+use crate::io::read_input_text;
 use crate::{NenvError, Result};
 use serde::{Deserialize, Serialize};
-use std::path::Path;
+use std::path::{Component, Path};
+
+/// The largest `nenv.json` read (64 MiB: the golden vectors and the bright-texel tables of a
+/// trained model take a few MiB at most).
+pub const MAX_MANIFEST_BYTES: u64 = 64 << 20;
+
+/// The largest ONNX file of a model read (2 GiB, the most one protobuf message can hold).
+pub const MAX_GRAPH_BYTES: u64 = 2 << 30;
 
 /// The `format` string of a model manifest.
 pub const MODEL_FORMAT: &str = "nenv-model";
@@ -40,6 +48,27 @@ impl Default for ModelFiles {
             radiance: "radiance.onnx".into(),
         }
     }
+}
+
+impl ModelFiles {
+    /// `(key, name)` of the three graphs.
+    pub fn entries(&self) -> [(&'static str, &str); 3] {
+        [
+            ("flow_sample", &self.flow_sample),
+            ("flow_pdf", &self.flow_pdf),
+            ("radiance", &self.radiance),
+        ]
+    }
+}
+
+/// Whether `name` is the name of a file directly inside a folder: one normal path component, no
+/// separator of either kind, no `.` or `..`, not absolute.
+pub fn is_plain_file_name(name: &str) -> bool {
+    let mut parts = Path::new(name).components();
+    matches!(
+        (parts.next(), parts.next()),
+        (Some(Component::Normal(_)), None)
+    ) && !name.contains(['/', '\\', '\0'])
 }
 
 /// What a model folder holds: the flow (sampling and density: `flow_sample`, `flow_pdf`), the
@@ -114,7 +143,9 @@ pub struct Manifest {
     pub source: SourceInfo,
     #[serde(default)]
     pub training_resolution: Option<[u32; 2]>,
-    pub u_offset: f32,
+    /// The rotation of the model's frame as written, a fraction of a turn in `[0, 1)`; the
+    /// sampler uses it in float32 ([`Manifest::u_offset_f32`]).
+    pub u_offset: f64,
     #[serde(default)]
     pub opset: Option<u32>,
     #[serde(default)]
@@ -166,6 +197,17 @@ pub const DEFAULT_GOLDEN_TOLERANCE: Tolerance = Tolerance {
 };
 
 impl Manifest {
+    /// [`Manifest::u_offset`] in float32, the precision of the frame's arithmetic: a value just
+    /// below 1 that rounds to 1 is the whole turn, the rotation 0.
+    pub fn u_offset_f32(&self) -> f32 {
+        let u = self.u_offset as f32;
+        if u >= 1.0 {
+            0.0
+        } else {
+            u
+        }
+    }
+
     /// Whether the folder holds `part`.
     pub fn has(&self, part: Part) -> bool {
         self.parts.contains(&part)
@@ -184,7 +226,7 @@ impl Manifest {
     /// Reads and checks `path` (a `nenv.json`): format name and version, a `u_offset` in
     /// `[0, 1)`, golden vectors of matching lengths.
     pub fn read(path: &Path) -> Result<Manifest> {
-        let text = std::fs::read_to_string(path).map_err(|e| NenvError::io(path, e))?;
+        let text = read_input_text(path, "model manifest", MAX_MANIFEST_BYTES)?;
         // Check the format before the full structure, so an unrelated JSON file gets a clear cause.
         let value: serde_json::Value = serde_json::from_str(&text)
             .map_err(|e| NenvError::format(path, format!("not valid JSON: {e}")))?;
@@ -234,7 +276,7 @@ impl Manifest {
             return Err(NenvError::format(
                 path,
                 format!(
-                    "u_offset is {}, outside [0, 1) (the rotation of the model's frame, a fraction of a turn)",
+                    "u_offset is {:?}, outside [0, 1) (the rotation of the model's frame, a fraction of a turn)",
                     m.u_offset
                 ),
             ));
@@ -276,6 +318,63 @@ impl Manifest {
         if m.parts.is_empty() {
             return Err(NenvError::format(path, "`parts` is empty"));
         }
+        // A model's files are names inside its folder: a path would open another model's graph
+        // or any file of the machine.
+        for (key, name) in m.files.entries() {
+            if !is_plain_file_name(name) {
+                return Err(NenvError::format(
+                    path,
+                    format!(
+                        "files.{key} is {name:?}: a model's files are names inside its folder \
+                         (no folder, `..` or absolute path)"
+                    ),
+                ));
+            }
+        }
         Ok(m)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn file_names_are_plain_names() {
+        for ok in ["flow_pdf.onnx", "a b.onnx", "..x.onnx", "x..onnx"] {
+            assert!(is_plain_file_name(ok), "{ok}");
+        }
+        for bad in [
+            "",
+            ".",
+            "..",
+            "../m/flow_pdf.onnx",
+            "/etc/passwd",
+            "sub/x.onnx",
+            "x.onnx/",
+            "./x.onnx",
+            "a\\b.onnx",
+            "nul\0.onnx",
+        ] {
+            assert!(!is_plain_file_name(bad), "{bad:?}");
+        }
+    }
+
+    #[test]
+    fn a_rotation_that_rounds_to_a_whole_turn_is_no_rotation() {
+        let text = |u: &str| {
+            format!(r#"{{"format": "nenv-model", "format_version": 1, "u_offset": {u}}}"#)
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("nenv.json");
+        std::fs::write(&p, text("0.9999999999")).unwrap();
+        let m = Manifest::read(&p).unwrap();
+        assert_eq!(m.u_offset, 0.9999999999);
+        assert_eq!(m.u_offset_f32(), 0.0);
+        std::fs::write(&p, text("0.25")).unwrap();
+        assert_eq!(Manifest::read(&p).unwrap().u_offset_f32(), 0.25);
+        std::fs::write(&p, text("1e30")).unwrap();
+        let e = Manifest::read(&p).unwrap_err().to_string();
+        assert!(e.contains("u_offset is 1e30, outside [0, 1)"), "{e}");
     }
 }

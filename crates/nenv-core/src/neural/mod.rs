@@ -27,6 +27,7 @@
 //! (`u_model = wrap(u_world + u_offset)`, [`crate::equirect::to_model_u`]); everything outside
 //! this module sees world directions and solid-angle densities.
 
+mod engine;
 mod golden;
 pub mod manifest;
 mod model;
@@ -36,9 +37,10 @@ mod sampler;
 mod session;
 pub mod texels;
 
+pub use engine::Engine;
 pub use golden::GoldenCheck;
 pub use manifest::{Manifest, Part};
-pub use model::{nonfinite_outputs_total, Engine, LoadOptions, NeuralModel};
+pub use model::{nonfinite_outputs_total, LoadOptions, NeuralModel};
 pub use runtime::{ExecutionProvider, OrtRuntime};
 pub use sampler::{NeuralRadiance, NeuralSampler, EDGE_MARGIN};
 pub use texels::BrightTable;

@@ -2,80 +2,19 @@
 //! (native or ONNX Runtime, checked against the golden vectors), and the calls that run them in
 //! the model's frame.
 
+use super::engine::Engine;
 use super::golden::{self, GoldenCheck};
-use super::manifest::{Manifest, Part};
+use super::manifest::{Manifest, Part, MAX_GRAPH_BYTES};
 use super::native::{NativeFlow, NativeSiren, OnnxGraph, Unsupported};
 use super::runtime::{ExecutionProvider, OrtRuntime};
 use super::session::{Graph, Interface, FLOW_PDF, FLOW_SAMPLE, RADIANCE};
 use super::texels::BrightTable;
 use crate::equirect::{to_model_u, uv_from_dir};
+use crate::io::{check_input, read_input};
 use crate::{NenvError, Result};
 use glam::Vec3;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
-
-/// Which implementation evaluates a model's graphs.
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    Default,
-    PartialEq,
-    Eq,
-    serde::Serialize,
-    serde::Deserialize,
-    clap::ValueEnum,
-)]
-#[serde(rename_all = "lowercase")]
-pub enum Engine {
-    /// Per graph, the native evaluator where it implements the model and reproduces the golden
-    /// vectors, else ONNX Runtime (the native one is the faster: README "Neural next to
-    /// tabular"). With a non-CPU execution provider, ONNX Runtime.
-    #[default]
-    Auto,
-    /// ONNX Runtime (the reference).
-    Ort,
-    /// The native evaluator ([`super::native`]); a model it cannot run is an error.
-    Native,
-}
-
-impl Engine {
-    /// The command-line names.
-    pub const NAMES: [&'static str; 3] = ["auto", "ort", "native"];
-
-    pub(crate) fn describe(self) -> &'static str {
-        match self {
-            Engine::Auto => "auto",
-            Engine::Ort => "ONNX Runtime",
-            Engine::Native => "the native evaluator",
-        }
-    }
-}
-
-impl std::fmt::Display for Engine {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(match self {
-            Engine::Auto => "auto",
-            Engine::Ort => "ort",
-            Engine::Native => "native",
-        })
-    }
-}
-
-impl std::str::FromStr for Engine {
-    type Err = NenvError;
-
-    fn from_str(s: &str) -> Result<Engine> {
-        match s {
-            "auto" => Ok(Engine::Auto),
-            "ort" => Ok(Engine::Ort),
-            "native" => Ok(Engine::Native),
-            _ => Err(NenvError::InvalidArgument(format!(
-                "engine `{s}`: expected auto, ort or native"
-            ))),
-        }
-    }
-}
 
 /// Options for [`NeuralModel::load_with`].
 #[derive(Clone, Debug)]
@@ -251,7 +190,7 @@ fn build_native(
     m: &Manifest,
     which: Which,
 ) -> Result<std::result::Result<Backend, Unsupported>> {
-    let bytes = std::fs::read(path).map_err(|e| NenvError::io(path, e))?;
+    let bytes = read_input(path, "ONNX graph", MAX_GRAPH_BYTES)?;
     let g = OnnxGraph::decode(path, &bytes)?;
     Ok(match which {
         Which::FlowSample | Which::FlowPdf => match NativeFlow::from_graph(&g, &m.flow) {
@@ -285,7 +224,7 @@ impl NeuralModel {
             ));
         }
         let manifest_path = dir.join("nenv.json");
-        if !manifest_path.is_file() {
+        if !manifest_path.exists() {
             return Err(NenvError::format(
                 &manifest_path,
                 "missing: a model folder needs its manifest nenv.json",
@@ -308,12 +247,13 @@ impl NeuralModel {
                 Which::Radiance => &files.radiance,
             };
             let p = dir.join(name);
-            if name.is_empty() || !p.is_file() {
+            if !p.exists() {
                 return Err(NenvError::format(
                     &p,
                     format!("missing: listed in {}", manifest_path.display()),
                 ));
             }
+            check_input(&p, "ONNX graph", MAX_GRAPH_BYTES)?;
             Ok(Some(p))
         };
         let paths = [
@@ -430,7 +370,7 @@ impl NeuralModel {
 
     /// The rotation of the model's frame: `u_model = wrap(u_world + u_offset)`.
     pub fn u_offset(&self) -> f32 {
-        self.manifest.u_offset
+        self.manifest.u_offset_f32()
     }
 
     /// The engine running `flow_sample`, `flow_pdf` and `radiance` (`None` for a graph of a

@@ -154,7 +154,7 @@ pub fn find_library_from(
 fn library_in_venv(venv: &Path) -> Result<Option<PathBuf>> {
     let pointer = venv.join("ort-dylib-path");
     if pointer.is_file() {
-        let text = std::fs::read_to_string(&pointer).map_err(|e| NenvError::io(&pointer, e))?;
+        let text = crate::io::read_input_text(&pointer, "library pointer", 64 << 10)?;
         let line = text.lines().next().unwrap_or("").trim();
         if line.is_empty() {
             return Err(runtime_error(&pointer, "empty file"));

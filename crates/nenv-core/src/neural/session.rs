@@ -1,6 +1,8 @@
 //! One ONNX graph behind ONNX Runtime: the interface it must have, and a pool of sessions on it.
 
+use super::manifest::MAX_GRAPH_BYTES;
 use super::runtime::{ExecutionProvider, OrtRuntime};
+use crate::io::read_input;
 use crate::{NenvError, Result};
 use ort::session::builder::GraphOptimizationLevel;
 use ort::session::Session;
@@ -60,9 +62,7 @@ impl Graph {
         provider: ExecutionProvider,
         split: bool,
     ) -> Result<Graph> {
-        let bytes: Arc<[u8]> = std::fs::read(&path)
-            .map_err(|e| NenvError::io(&path, e))?
-            .into();
+        let bytes: Arc<[u8]> = read_input(&path, "ONNX graph", MAX_GRAPH_BYTES)?.into();
         let g = Graph {
             path,
             bytes,

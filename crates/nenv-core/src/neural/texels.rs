@@ -81,15 +81,15 @@ impl BrightTable {
             return if mass == 0.0 {
                 Ok(None)
             } else {
-                Err(bad(format!("mass {mass} for an empty table")))
+                Err(bad(format!("mass {mass:?} for an empty table")))
             };
         }
         if !(mass > 0.0 && mass < 1.0) {
-            return Err(bad(format!("mass {mass} is outside (0, 1)")));
+            return Err(bad(format!("mass {mass:?} is outside (0, 1)")));
         }
         let total: f64 = prob.iter().sum();
         if (total - 1.0).abs() > 1e-6 || total.is_nan() {
-            return Err(bad(format!("`prob` sums to {total}, not 1")));
+            return Err(bad(format!("`prob` sums to {total:?}, not 1")));
         }
         let mut acc = 0.0;
         let mut cdf: Vec<f64> = prob

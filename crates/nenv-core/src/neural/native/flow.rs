@@ -171,11 +171,31 @@ impl NativeFlow {
                 .collect(),
         };
         let build = || -> Result<NativeFlow> {
+            // The config's sizes against the graph before anything is allocated from them: each
+            // coupling, block, hidden unit, bin and frequency has weights in the graph.
+            let have = g.float_count();
+            for (key, v) in [
+                ("couplings", couplings),
+                ("hidden", hidden),
+                ("blocks", blocks),
+                ("bins", bins),
+                ("fourier_features", fourier),
+            ] {
+                if v > have {
+                    return Err(crate::NenvError::format(
+                        &g.path,
+                        format!(
+                            "the manifest's flow.{key} is {v}, more than the {have} weights the \
+                             graph holds"
+                        ),
+                    ));
+                }
+            }
             let root = g.prefix_of("couplings.0.cond.inp.weight")?;
-            let mut cs = Vec::with_capacity(couplings);
+            let mut cs = Vec::new();
             for i in 0..couplings {
                 let p = format!("{root}couplings.{i}.cond");
-                let mut bs = Vec::with_capacity(blocks);
+                let mut bs = Vec::new();
                 for b in 0..blocks {
                     let q = format!("{p}.blocks.{b}");
                     let mut lin0 = dense(g, &format!("{q}.lin0"), hidden, hidden)?;

@@ -159,7 +159,24 @@ impl OnnxGraph {
                 ),
             ));
         }
+        // A weight that is NaN or infinite makes every output it reaches NaN: refused at load.
+        let bad = t.data.iter().filter(|x| !x.is_finite()).count();
+        if bad > 0 {
+            return Err(NenvError::format(
+                &self.path,
+                format!(
+                    "initializer `{name}` holds {bad} of {} values that are NaN or infinite",
+                    t.data.len()
+                ),
+            ));
+        }
         Ok(t)
+    }
+
+    /// Float32 values over all the initializers: no layer count or width a model's config
+    /// states can exceed it, so sizes are checked against it before anything is allocated.
+    pub fn float_count(&self) -> usize {
+        self.weights.values().map(|t| t.data.len()).sum()
     }
 
     /// The prefix the exporter put before the parameter names (`flow.`, `inner.siren.` ...): the
@@ -260,5 +277,41 @@ mod tests {
         let e = g.weight("b", &[1, 3]).unwrap_err().to_string();
         assert!(e.contains("m.onnx") && e.contains("[3]"), "{e}");
         assert!(g.weight("c", &[1]).is_err());
+        assert_eq!(g.float_count(), 5);
+    }
+
+    #[test]
+    fn weights_that_are_not_finite_are_refused() {
+        let t = |name: &str, v: f32| TensorProto {
+            dims: vec![2],
+            data_type: FLOAT,
+            float_data: vec![1.0, v],
+            name: name.into(),
+            raw_data: vec![],
+            data_location: 0,
+        };
+        let bytes = ModelProto {
+            graph: Some(GraphProto {
+                node: vec![],
+                initializer: vec![
+                    t("nan", f32::NAN),
+                    t("inf", f32::NEG_INFINITY),
+                    t("ok", 2.0),
+                ],
+            }),
+        }
+        .encode_to_vec();
+        let g = OnnxGraph::decode(Path::new("w.onnx"), &bytes).unwrap();
+        for name in ["nan", "inf"] {
+            let e = g.weight(name, &[2]).unwrap_err().to_string();
+            assert!(
+                e.contains("w.onnx")
+                    && e.contains(&format!(
+                        "`{name}` holds 1 of 2 values that are NaN or infinite"
+                    )),
+                "{e}"
+            );
+        }
+        assert_eq!(g.weight("ok", &[2]).unwrap().data, [1.0, 2.0]);
     }
 }

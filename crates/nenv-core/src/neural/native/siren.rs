@@ -163,7 +163,20 @@ impl NativeSiren {
             None => false, // reported as a missing weight below
         };
         let build = || -> Result<NativeSiren> {
-            let mut body = Vec::with_capacity(layers);
+            // The config's sizes against the graph before anything is allocated from them.
+            let have = g.float_count();
+            for (key, v) in [("hidden", hidden), ("layers", layers)] {
+                if v > have {
+                    return Err(crate::NenvError::format(
+                        &g.path,
+                        format!(
+                            "the manifest's radiance.{key} is {v}, more than the {have} weights \
+                             the graph holds"
+                        ),
+                    ));
+                }
+            }
+            let mut body = Vec::new();
             for i in 0..layers {
                 let n_in = match i {
                     0 if periodic_input => 3,
