@@ -98,7 +98,7 @@ fn bad_inputs_fail_with_one_line() {
         ("empty.exr", "file is empty"),
         ("junk.hdr", "unsupported file format"),
         ("cut.exr", "cut.exr"),
-        ("missing.hdr", "No such file"),
+        ("missing.hdr", "no such map file"),
     ] {
         let p = d.join(name);
         fails_with(&nenv(&["info", s(&p)]), want);

@@ -188,7 +188,9 @@ fn read_dirs(path: &Path) -> Result<Vec<Vec3>> {
     let bad: Vec<usize> = dirs
         .iter()
         .enumerate()
-        .filter(|(_, d)| !d.is_finite() || d.length_squared() == 0.0)
+        // What the samplers cannot place (`equirect::fast::locate`): a direction need not be
+        // unit length, so (1e-40, 0, 0) is +X (its squared length underflows in float32).
+        .filter(|(_, d)| !d.is_finite() || **d == Vec3::ZERO)
         .map(|(i, _)| i)
         .collect();
     if let Some(first) = bad.first() {

@@ -240,12 +240,22 @@ pub fn build_sampler_with(
         SamplerKind::Sh => {
             let map = inputs.map(&who)?;
             let sh = inputs.sh(&who, options.sh_bands)?;
-            Box::new(Tabulated::new("sh", &*sh, map.width(), map.height())?)
+            Box::new(Tabulated::new(
+                "sh",
+                &sh.at_unit_scale(),
+                map.width(),
+                map.height(),
+            )?)
         }
         SamplerKind::Sg => {
             let map = inputs.map(&who)?;
             let sg = inputs.sg(&who, options.sg_lobes)?;
-            Box::new(Tabulated::new("sg", &*sg, map.width(), map.height())?)
+            Box::new(Tabulated::new(
+                "sg",
+                &sg.at_unit_scale(),
+                map.width(),
+                map.height(),
+            )?)
         }
     })
 }

@@ -14,10 +14,14 @@
 use std::io::Write;
 use std::path::Path;
 
-use crate::io::{commit, stage, Sink, Staged};
+use crate::io::{commit, read_input, stage, Sink, Staged, MAX_INPUT_BYTES};
 use crate::{NenvError, Result};
 
 const MAGIC: &[u8] = b"\x93NUMPY";
+
+/// The largest `.npy` file read (that of [`crate::io::read_input`]: 4 GiB, 268 million
+/// directions of `[N, 4]` float32; the whole array is held in memory).
+pub const MAX_NPY_BYTES: u64 = MAX_INPUT_BYTES;
 
 /// Writes `data` (C order) with the given shape as `<f4`, replacing an existing file.
 pub fn write_npy_f32(path: &Path, shape: &[usize], data: &[f32]) -> Result<()> {
@@ -160,7 +164,7 @@ enum Dtype {
 
 /// Reads a `<f4` or `<f8` C-order array as f32: `(shape, data)`.
 pub fn read_npy_f32(path: &Path) -> Result<(Vec<usize>, Vec<f32>)> {
-    let bytes = std::fs::read(path).map_err(|e| NenvError::io(path, e))?;
+    let bytes = read_input(path, ".npy array", MAX_NPY_BYTES)?;
     let (shape, dtype, data) = parse(&bytes).map_err(|r| NenvError::format(path, r))?;
     let out = match dtype {
         Dtype::F4 => data
@@ -177,7 +181,7 @@ pub fn read_npy_f32(path: &Path) -> Result<(Vec<usize>, Vec<f32>)> {
 
 /// Reads a `<f4` or `<f8` C-order array as f64: `(shape, data)`.
 pub fn read_npy_f64(path: &Path) -> Result<(Vec<usize>, Vec<f64>)> {
-    let bytes = std::fs::read(path).map_err(|e| NenvError::io(path, e))?;
+    let bytes = read_input(path, ".npy array", MAX_NPY_BYTES)?;
     let (shape, dtype, data) = parse(&bytes).map_err(|r| NenvError::format(path, r))?;
     let out = match dtype {
         Dtype::F4 => data

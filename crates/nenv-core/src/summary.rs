@@ -8,6 +8,27 @@ use glam::{Vec2, Vec3};
 use crate::equirect::{dir_from_uv, luminance, pixel_centre_uv, pixel_solid_angle};
 use crate::EnvMap;
 
+/// `integral of L_c d(omega)` over the sphere for each channel `c`, in f64 (each pixel's exact
+/// solid angle; NaN and infinite values count as they are).
+pub fn channel_energies(map: &EnvMap) -> [f64; 3] {
+    let (w, h) = (map.width(), map.height());
+    let mut e = [0.0f64; 3];
+    for r in 0..h {
+        let omega = pixel_solid_angle(r, w, h);
+        let mut row = [0.0f64; 3];
+        for c in 0..w {
+            let p = map.get(r, c);
+            for k in 0..3 {
+                row[k] += p[k] as f64;
+            }
+        }
+        for k in 0..3 {
+            e[k] += row[k] * omega;
+        }
+    }
+    e
+}
+
 /// The brightest pixel of a map (largest luminance; first one on ties).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct BrightestPixel {
@@ -98,6 +119,39 @@ mod tests {
         assert_eq!((s.min, s.max), ([1.0, 2.0, 3.0], [1.0, 2.0, 3.0]));
         assert!((s.mean[2] - 3.0).abs() < 1e-12);
         assert!(s.weight_sum > 0.0);
+    }
+
+    /// A map at the float32 limit (which loading refuses, see `io::MAX_MAP_ENERGY`) still has
+    /// finite numbers in the library: energies, weights and the tabular samplers' densities.
+    #[test]
+    fn a_map_at_the_float32_limit_has_finite_numbers() {
+        let m = EnvMap::constant(16, 8, [f32::MAX; 3]).unwrap();
+        assert!(luminance([f32::MAX; 3]).is_finite());
+        let s = MapSummary::of(&m);
+        let four_pi = 4.0 * std::f64::consts::PI;
+        assert!(
+            (s.energy / (four_pi * f32::MAX as f64) - 1.0).abs() < 1e-6,
+            "{}",
+            s.energy
+        );
+        assert!(s.weight_sum.is_finite() && s.weight_sum > 0.0);
+        assert!(s.mean.iter().all(|x| x.is_finite()));
+        for e in channel_energies(&m) {
+            assert!((e / (four_pi * f32::MAX as f64) - 1.0).abs() < 1e-9, "{e}");
+        }
+        // The same densities as the map at 1 (a constant map: near 1 / (4 pi)).
+        let dirs = crate::baseline::fibonacci_directions(64);
+        let pdf = |m: EnvMap, k| {
+            let s = crate::build_sampler(k, &crate::method::Loaded::map(m)).unwrap();
+            assert!(!s.is_fallback(), "{k}");
+            s.pdf(&dirs).unwrap()
+        };
+        for &k in &crate::SamplerKind::TABULAR {
+            let one = pdf(EnvMap::constant(16, 8, [1.0; 3]).unwrap(), k);
+            for (a, b) in pdf(m.clone(), k).iter().zip(&one) {
+                assert!((a / b - 1.0).abs() < 1e-6, "{k}: {a} {b}");
+            }
+        }
     }
 
     #[test]

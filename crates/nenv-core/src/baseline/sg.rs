@@ -53,10 +53,14 @@ impl Lobe {
     }
 }
 
-/// A fitted mixture of spherical Gaussians.
+/// A fitted mixture of spherical Gaussians: lobes fitted to the map divided by `scale` (a power of
+/// two near its largest value), so that the fit does not depend on the map's absolute scale (a
+/// map at 1e-42 or near `f32::MAX` is fitted as the same map at 1), and the mixture is that of
+/// the lobes times `scale`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SgRadiance {
     lobes: Vec<Lobe>,
+    scale: f32,
 }
 
 /// `n` nearly uniform directions (spherical Fibonacci lattice).
@@ -368,6 +372,22 @@ impl SgRadiance {
                 "spherical Gaussian lobe count {lobes} is outside 1..={MAX_LOBES}"
             )));
         }
+        // The fit runs on the map at unit scale (a division by a power of two, exact) and the
+        // result is scaled back, so it is the same fit whatever the map's absolute scale.
+        let scale = super::unit_scale_of(map);
+        let unit;
+        let map = if scale == 1.0 {
+            map
+        } else {
+            let inv = 1.0 / scale as f64;
+            let px = map
+                .pixels()
+                .iter()
+                .map(|p| p.map(|c| (c as f64 * inv) as f32))
+                .collect();
+            unit = EnvMap::new(map.width(), map.height(), px)?;
+            &unit
+        };
         let grid = Grid::of(map)?;
         let weights: Vec<f64> = grid
             .rgb
@@ -402,16 +422,42 @@ impl SgRadiance {
             let sharp = refine_sharpness(&grid, &lobes);
             lobes = fit_amplitudes(&grid, &axes, &sharp).0;
         }
-        Ok(SgRadiance { lobes })
+        Ok(SgRadiance { lobes, scale })
     }
 
     /// A mixture from given lobes.
     pub fn from_lobes(lobes: Vec<Lobe>) -> SgRadiance {
-        SgRadiance { lobes }
+        SgRadiance { lobes, scale: 1.0 }
     }
 
-    pub fn lobes(&self) -> &[Lobe] {
-        &self.lobes
+    /// The lobes with their amplitudes at the map's scale (saturated at `f32::MAX`, where a fit
+    /// to a map near that limit passes it).
+    pub fn lobes(&self) -> Vec<Lobe> {
+        let s = self.scale as f64;
+        self.lobes
+            .iter()
+            .map(|l| Lobe {
+                amplitude: l
+                    .amplitude
+                    .map(|a| (a as f64 * s).min(f32::MAX as f64) as f32),
+                ..*l
+            })
+            .collect()
+    }
+
+    /// The power of two the lobes' fitted amplitudes are multiplied by (see [`SgRadiance`]).
+    pub fn scale(&self) -> f32 {
+        self.scale
+    }
+
+    /// The same mixture divided by [`Self::scale`]: what a sampler of it tabulates, so that the
+    /// densities do not depend on the map's absolute scale (neither overflow near `f32::MAX` nor
+    /// lose digits in subnormal numbers).
+    pub fn at_unit_scale(&self) -> SgRadiance {
+        SgRadiance {
+            lobes: self.lobes.clone(),
+            scale: 1.0,
+        }
     }
 
     /// Bytes of the parameters (axis, sharpness and RGB amplitude in float32: 28 per lobe).
@@ -429,7 +475,11 @@ impl SgRadiance {
         for l in &self.lobes {
             out += Vec3::from_array(l.amplitude) * l.value(d);
         }
-        out
+        if self.scale == 1.0 {
+            out
+        } else {
+            out * self.scale
+        }
     }
 }
 

@@ -39,6 +39,9 @@ pub struct ShRadiance {
     /// RGB coefficients, ordered by `m >= 0` first: for each `m` in `0..bands`, for each `l` in
     /// `m..bands`, the cosine coefficient and (for `m > 0`) the sine coefficient. See [`Layout`].
     coeffs: Vec<[f32; 3]>,
+    /// The power of two the coefficients are multiplied by (they are stored at the map's unit
+    /// scale, see `unit_scale_of`): `coeffs * scale` is the expansion of the map.
+    scale: f32,
 }
 
 /// Where the coefficient of `(l, m)` lives in [`ShRadiance`]'s array: grouped by `|m|`, so that
@@ -230,11 +233,26 @@ impl ShRadiance {
                 }
             }
         }
+        // Stored at unit scale: a division by a power of two, exact for an ordinary map, and the
+        // coefficients of a map near f32::MAX (4 pi times its values) do not overflow.
+        let scale = super::unit_scale_of(map);
+        let inv = 1.0 / scale as f64;
         Ok(ShRadiance {
             bands,
             rec: Recurrence::new(bands),
-            coeffs: total.iter().map(|c| c.map(|x| x as f32)).collect(),
+            coeffs: total.iter().map(|c| c.map(|x| (x * inv) as f32)).collect(),
+            scale,
         })
+    }
+
+    /// The same expansion divided by its scale (a power of two near the map's largest value):
+    /// what a sampler of it tabulates, so that the densities do not depend on the map's absolute
+    /// scale.
+    pub fn at_unit_scale(&self) -> ShRadiance {
+        ShRadiance {
+            scale: 1.0,
+            ..self.clone()
+        }
     }
 
     /// The band count.
@@ -257,11 +275,12 @@ impl ShRadiance {
         let layout = Layout { bands: self.bands };
         let am = m.unsigned_abs() as usize;
         assert!(l < self.bands && am <= l, "no SH coefficient ({l}, {m})");
-        if am == 0 {
+        let c = if am == 0 {
             self.coeffs[l]
         } else {
             self.coeffs[layout.start(am) + 2 * (l - am) + usize::from(m < 0)]
-        }
+        };
+        c.map(|x| (x as f64 * self.scale as f64) as f32)
     }
 
     /// The expansion at a direction, without clamping (NaN-free; a zero or non-finite direction
@@ -332,7 +351,12 @@ impl ShRadiance {
                 }
             }
         }
-        Vec3::new(out[0] as f32, out[1] as f32, out[2] as f32)
+        let k = self.scale as f64;
+        Vec3::new(
+            (out[0] * k) as f32,
+            (out[1] * k) as f32,
+            (out[2] * k) as f32,
+        )
     }
 
     /// The raw expansion at each direction (may be negative: see the module documentation).
@@ -384,6 +408,7 @@ mod tests {
                 bands,
                 rec: Recurrence::new(bands),
                 coeffs: vec![[0.0; 3]; n],
+                scale: 1.0,
             };
             s.coeffs[i] = [1.0; 3];
             s
@@ -487,6 +512,7 @@ mod tests {
                     ]
                 })
                 .collect(),
+            scale: 1.0,
         };
         let (w, h) = (512, 256);
         let dirs: Vec<Vec3> = (0..h)

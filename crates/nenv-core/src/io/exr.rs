@@ -4,11 +4,13 @@
 //! colour channels by name, so the channel order in the file (`A,B,G,R` is the usual one), the
 //! sample type (half, float, uint), alpha, and scanline or tiled storage do not matter. A layer
 //! with only a luminance channel `Y` is read as grey. Channel names are matched on their last
-//! `.`-separated part, case-insensitively (`R`, `diffuse.R`, `r`).
+//! `.`-separated part, case-insensitively (`R`, `diffuse.R`, `r`), within one layer of channels
+//! (the part before the last `.`): the unnamed one where it has colour, else the first that has.
 //!
 //! What is not read is said, as notes the caller shows as warnings: the other layers of a
-//! multi-layer file, and the chroma channels (`RY`, `BY`) of a luminance/chroma file, which is
-//! read as grey from its `Y`.
+//! multi-layer file (other parts, or other colour layers of channels in the part read, as
+//! `A.RGB` beside `B.RGB`), and the chroma channels (`RY`, `BY`) of a luminance/chroma file,
+//! which is read as grey from its `Y`.
 //!
 //! The `exr` crate returns errors for the malformed files we have tried; as a last line of defence
 //! against a panic deep inside a decoder on hostile input, decoding runs under `catch_unwind` and a
@@ -91,11 +93,61 @@ pub(crate) fn decode_inner(bytes: &[u8]) -> Result<ExrImage, String> {
     }
     let n = width * height;
     let channels = &layer.channel_data.list;
+    // Channel names are `layer.channel` (`A.R`, `diffuse.G`) or a bare channel (`R`): a part
+    // may hold several layers of colour. The bare one is read if it has colour, else the first
+    // layer that has it (names sorted, as the file lists them), with a note naming the others.
+    let split = |c: &exr::prelude::AnyChannel<FlatSamples>| {
+        let full = c.name.to_string();
+        match full.rsplit_once('.') {
+            Some((layer, ch)) => (layer.to_string(), ch.to_string()),
+            None => (String::new(), full),
+        }
+    };
+    let has = |layer: &str, name: &str| {
+        channels.iter().any(|c| {
+            let (l, ch) = split(c);
+            l == layer && ch.eq_ignore_ascii_case(name)
+        })
+    };
+    let mut layers: Vec<String> = Vec::new();
+    for c in channels.iter() {
+        let l = split(c).0;
+        if !layers.contains(&l) {
+            layers.push(l);
+        }
+    }
+    let coloured: Vec<&String> = layers
+        .iter()
+        .filter(|l| (has(l, "R") && has(l, "G") && has(l, "B")) || has(l, "Y"))
+        .collect();
+    let chosen = if coloured.iter().any(|l| l.is_empty()) {
+        String::new()
+    } else {
+        coloured.first().map_or(String::new(), |l| l.to_string())
+    };
+    if coloured.len() > 1 {
+        let show = |l: &str| {
+            if l.is_empty() {
+                "(unnamed)".to_string()
+            } else {
+                l.to_string()
+            }
+        };
+        notes.push(format!(
+            "the file's channels hold {} layers of colour ({}); reading only {}",
+            coloured.len(),
+            coloured
+                .iter()
+                .map(|l| show(l))
+                .collect::<Vec<_>>()
+                .join(", "),
+            show(&chosen)
+        ));
+    }
     let find = |name: &str| {
         channels.iter().find(|c| {
-            let full = c.name.to_string();
-            let last = full.rsplit('.').next().unwrap_or("");
-            last.eq_ignore_ascii_case(name)
+            let (l, ch) = split(c);
+            l == chosen && ch.eq_ignore_ascii_case(name)
         })
     };
     let names = || {

@@ -80,7 +80,38 @@ pub fn load_map_from_bytes(path: &Path, bytes: &[u8], opts: &LoadOptions) -> Res
     }
     let map =
         EnvMap::new(width, height, pixels).map_err(|e| NenvError::format(path, e.to_string()))?;
+    check_energy(&map).map_err(|r| NenvError::format(path, r))?;
     Ok(LoadedMap { map, report, notes })
+}
+
+/// The largest energy of a map's channel (`integral of L_c d(omega)`) nenv accepts:
+/// `f32::MAX / 2^24`, about 2.0e31.
+///
+/// Samplers, renders and estimates compute in float32: an estimate `L / pdf` is about the map's
+/// energy (`4 pi L` for a constant map), and a pixel sums up to millions of them. A map whose
+/// energy comes near `f32::MAX` (a constant 3e38 has 3.8e39) would give infinite pixels and
+/// estimates, so it is refused rather than silently computed wrong; the 2^24 of headroom covers
+/// the sums of 16 million samples. Scaling it down is the user's choice (nenv would not know to
+/// scale the results back); no physical map comes near (a sun of 1e9 over 1e-4 sr is 1e5).
+pub const MAX_MAP_ENERGY: f64 = f32::MAX as f64 / (1u64 << 24) as f64;
+
+/// Refuses a map whose energy is above [`MAX_MAP_ENERGY`]; the reason names the channel.
+fn check_energy(map: &EnvMap) -> std::result::Result<(), String> {
+    let e = crate::summary::channel_energies(map);
+    let (k, top) = e
+        .iter()
+        .copied()
+        .enumerate()
+        .fold((0, 0.0f64), |a, (k, x)| if x > a.1 { (k, x) } else { a });
+    if top > MAX_MAP_ENERGY {
+        return Err(format!(
+            "the map's energy is too large for float32 arithmetic: the integral of channel {} \
+             over the sphere is {top:.3e}, above the {MAX_MAP_ENERGY:.3e} nenv accepts (its \
+             samples and renders would overflow to infinity); scale the map down",
+            ["R", "G", "B"][k]
+        ));
+    }
+    Ok(())
 }
 
 /// Width, height, pixels and notes on what was not read.
@@ -306,6 +337,82 @@ mod tests {
                 && w[0].contains("first, beauty"),
             "{w:?}"
         );
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn colour_layers_of_channels_in_one_part_are_named() {
+        let d = tmp_dir("chlayers");
+        let p = d.join("ab.exr");
+        let (w, h) = (4, 2);
+        let f = |v: f32| FlatSamples::F32(vec![v; w * h]);
+        let enc = Encoding::FAST_LOSSLESS;
+        let rgb = |l: &str, v: f32| -> Vec<(String, FlatSamples)> {
+            ["R", "G", "B"]
+                .iter()
+                .zip([v, v + 1.0, v + 2.0])
+                .map(|(c, x)| {
+                    let name = if l.is_empty() {
+                        c.to_string()
+                    } else {
+                        format!("{l}.{c}")
+                    };
+                    (name, f(x))
+                })
+                .collect()
+        };
+        let write = |chans: Vec<(String, FlatSamples)>| {
+            let list = chans.iter().map(|(n, s)| (n.as_str(), s.clone())).collect();
+            write_channels(&p, w, h, list, enc);
+        };
+        // Two named layers: the first, with a note naming both.
+        write([rgb("A", 1.0), rgb("B", 5.0)].concat());
+        let lm = load(&p).unwrap();
+        assert_eq!(lm.map.get(1, 1), [1.0, 2.0, 3.0]);
+        let warn = lm.warnings();
+        assert!(
+            warn.len() == 1
+                && warn[0].contains("2 layers of colour (A, B)")
+                && warn[0].contains("reading only A"),
+            "{warn:?}"
+        );
+        // Unnamed colour beside a named layer: the unnamed one, with a note.
+        write([rgb("B", 5.0), rgb("", 1.0)].concat());
+        let lm = load(&p).unwrap();
+        assert_eq!(lm.map.get(0, 3), [1.0, 2.0, 3.0]);
+        let warn = lm.warnings();
+        assert!(
+            warn.len() == 1 && warn[0].contains("reading only (unnamed)"),
+            "{warn:?}"
+        );
+        // One colour layer beside other data: read without a note.
+        let mut chans = rgb("diffuse", 7.0);
+        chans.push(("depth.Z".to_string(), f(100.0)));
+        write(chans);
+        let lm = load(&p).unwrap();
+        assert_eq!(lm.map.get(0, 0), [7.0, 8.0, 9.0]);
+        assert!(lm.warnings().is_empty(), "{:?}", lm.warnings());
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn a_map_whose_energy_overflows_float32_is_refused() {
+        let d = tmp_dir("energy");
+        let p = d.join("big.exr");
+        write_exr(&p, 8, 4, &[[3e38; 3]; 32]).unwrap();
+        let e = load(&p).unwrap_err().to_string();
+        assert!(
+            e.starts_with(&p.display().to_string())
+                && e.contains("integral of channel R over the sphere is 3.770e39"),
+            "{e}"
+        );
+        // Blue alone counts as well.
+        write_exr(&p, 8, 4, &[[0.0, 0.0, 1e31]; 32]).unwrap();
+        let e = load(&p).unwrap_err().to_string();
+        assert!(e.contains("channel B"), "{e}");
+        // Below the limit (4 pi 1e30 = 1.3e31): loaded as it is.
+        write_exr(&p, 8, 4, &[[1e30; 3]; 32]).unwrap();
+        assert_eq!(load(&p).unwrap().map.get(0, 0), [1e30; 3]);
         std::fs::remove_dir_all(&d).unwrap();
     }
 
