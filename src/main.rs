@@ -52,12 +52,28 @@ fn main() {
             output::stderr_line(format_args!("{}", e.render().to_string().trim_end()));
             std::process::exit(1);
         }
-        // --help and --version print as usual; usage errors become one line and exit code 1.
+        // Usage errors become one line and exit code 1.
         Err(e) if e.use_stderr() => {
             output::stderr_line(format_args!("{}", one_line_usage_error(&e.to_string())));
             std::process::exit(1);
         }
-        Err(e) => e.exit(),
+        // --help and --version: their text on standard output, which must take it (a closed
+        // pipe exits quietly with 141, a full disk is a one-line error and exit code 1).
+        Err(e) => {
+            let text = e.render().to_string();
+            let written = output::stdout_line(format_args!("{}", text.trim_end()))
+                .and_then(|()| output::flush_stdout());
+            match written {
+                Ok(()) => std::process::exit(0),
+                Err(e) => {
+                    if let Some(code) = output::quiet_exit_code(&e) {
+                        std::process::exit(code);
+                    }
+                    output::stderr_line(format_args!("error: {}", error_chain(&e)));
+                    std::process::exit(1);
+                }
+            }
+        }
     };
     install_panic_line();
     let result = output::install_signal_cleanup()
