@@ -90,6 +90,26 @@ impl EnvMap {
         self.pixels[row * self.width + col] = rgb;
     }
 
+    /// The power of two at or below the largest finite value of the pixels (1 for a black map):
+    /// the map divided by it has its largest value in `[1, 2)`, exactly (a division by a power
+    /// of two). The SH and SG baselines fit and store their parameters at that unit scale, so
+    /// that neither the fit nor a sampler of it depends on the map's absolute scale (1e-42,
+    /// subnormal, or near `f32::MAX`, where float32 parameters would overflow).
+    pub fn unit_scale(&self) -> f32 {
+        let max = self
+            .pixels
+            .iter()
+            .flatten()
+            .copied()
+            .filter(|x| x.is_finite())
+            .fold(0.0f32, f32::max);
+        if max > 0.0 {
+            2f64.powi((max as f64).log2().floor() as i32) as f32
+        } else {
+            1.0
+        }
+    }
+
     /// Sampling weights, row-major: `Y * sin(theta_centre)` per pixel (the design's definition),
     /// in f64. Pixels that are not finite and non-negative weigh 0 (validation reports them).
     pub fn sampling_weights(&self) -> Vec<f64> {

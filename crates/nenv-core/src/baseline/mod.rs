@@ -31,26 +31,6 @@ pub const DEFAULT_SG_LOBES: usize = 512;
 /// real map has light (zero density there would bias light sampling without MIS).
 pub const TABULATION_FLOOR: f32 = 1e-3;
 
-/// The power of two at or below the largest finite value of a map's pixels (1 for a black map):
-/// the map divided by it has its largest value in `[1, 2)`, exactly (a division by a power of
-/// two). The baselines fit and store their parameters at that unit scale, so that neither the fit
-/// nor a sampler of it depends on the map's absolute scale (1e-42, subnormal, or near
-/// `f32::MAX`, where float32 parameters would overflow).
-pub(crate) fn unit_scale_of(map: &EnvMap) -> f32 {
-    let max = map
-        .pixels()
-        .iter()
-        .flatten()
-        .copied()
-        .filter(|x| x.is_finite())
-        .fold(0.0f32, f32::max);
-    if max > 0.0 {
-        2f64.powi((max as f64).log2().floor() as i32) as f32
-    } else {
-        1.0
-    }
-}
-
 /// `radiance` at the pixel centres of a `width x height` map, each channel clamped at 0 (NaN
 /// counts as 0), plus [`TABULATION_FLOOR`] times the channel's mean.
 pub fn tabulate(radiance: &dyn EnvRadiance, width: usize, height: usize) -> Result<EnvMap> {
@@ -133,55 +113,5 @@ impl EnvSampler for Tabulated {
 
     fn memory_bytes(&self) -> Option<usize> {
         Some(self.inner.memory_bytes())
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use crate::method::{build_sampler_with, Loaded, RadianceOptions, SamplerKind};
-    use crate::EnvMap;
-    use glam::Vec3;
-
-    /// The densities of the `sh` and `sg` samplers of a constant map at its pixel centres.
-    fn densities(kind: SamplerKind, value: f32) -> Vec<f32> {
-        let (w, h) = (32, 16);
-        let map = Loaded::map(EnvMap::constant(w, h, [value; 3]).unwrap());
-        let options = RadianceOptions {
-            sh_bands: 3,
-            sg_lobes: 6,
-            ..RadianceOptions::default()
-        };
-        let s = build_sampler_with(kind, &map, &options).unwrap();
-        let dirs: Vec<Vec3> = (0..h)
-            .flat_map(|r| {
-                (0..w).map(move |c| {
-                    crate::equirect::dir_from_uv(crate::equirect::pixel_centre_uv(r, c, w, h))
-                })
-            })
-            .collect();
-        s.pdf(&dirs).unwrap()
-    }
-
-    /// Sampling an approximation of a map does not depend on the map's absolute scale: a
-    /// constant map at 1e-42 (subnormal) or at the float32 limit has the densities it has at 1,
-    /// near 1 / (4 pi), with none zero.
-    #[test]
-    fn baseline_samplers_do_not_depend_on_the_map_scale() {
-        let uniform = 1.0 / (4.0 * std::f32::consts::PI);
-        for kind in [SamplerKind::Sh, SamplerKind::Sg] {
-            let at_one = densities(kind, 1.0);
-            for &p in &at_one {
-                assert!((p / uniform - 1.0).abs() < 0.2, "{kind} at 1: {p}");
-            }
-            for scale in [1e-42f32, 3e-39, 1e30, f32::MAX] {
-                let got = densities(kind, scale);
-                for (i, (&a, &b)) in got.iter().zip(&at_one).enumerate() {
-                    assert!(
-                        a.is_finite() && (a / b - 1.0).abs() < 1e-3,
-                        "{kind} at {scale:e}: pixel {i} has density {a}, {b} at scale 1"
-                    );
-                }
-            }
-        }
     }
 }

@@ -374,7 +374,7 @@ impl SgRadiance {
         }
         // The fit runs on the map at unit scale (a division by a power of two, exact) and the
         // result is scaled back, so it is the same fit whatever the map's absolute scale.
-        let scale = super::unit_scale_of(map);
+        let scale = map.unit_scale();
         let unit;
         let map = if scale == 1.0 {
             map

@@ -40,7 +40,7 @@ pub struct ShRadiance {
     /// `m..bands`, the cosine coefficient and (for `m > 0`) the sine coefficient. See [`Layout`].
     coeffs: Vec<[f32; 3]>,
     /// The power of two the coefficients are multiplied by (they are stored at the map's unit
-    /// scale, see `unit_scale_of`): `coeffs * scale` is the expansion of the map.
+    /// scale, see `EnvMap::unit_scale`): `coeffs * scale` is the expansion of the map.
     scale: f32,
 }
 
@@ -235,7 +235,7 @@ impl ShRadiance {
         }
         // Stored at unit scale: a division by a power of two, exact for an ordinary map, and the
         // coefficients of a map near f32::MAX (4 pi times its values) do not overflow.
-        let scale = super::unit_scale_of(map);
+        let scale = map.unit_scale();
         let inv = 1.0 / scale as f64;
         Ok(ShRadiance {
             bands,
