@@ -113,6 +113,10 @@ fn a_model_without_golden_vectors_fails_its_check() {
             && text.contains("missing (no golden vectors in the manifest)"),
         "{text}"
     );
+    let r = nenv(&["info", s(&none), "--json"]);
+    fails_with(&r, "no golden vectors");
+    let json: Value = serde_json::from_slice(&r.stdout).unwrap();
+    assert_eq!(json["golden"][0]["missing"], true, "{json}");
     let empty = model_copy(tmp.path(), TINY, "empty", |v| {
         v["golden"]["flow_pdf"] = serde_json::json!({"uv": [], "log_pdf_uv": []});
     });

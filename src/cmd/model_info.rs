@@ -86,7 +86,7 @@ pub fn run(dir: &Path, json: bool, engine: Engine) -> Result<()> {
             "golden": golden.iter().map(|c| serde_json::json!({
                 "output": c.output, "values": c.values, "max_abs_diff": c.max_abs_diff,
                 "tolerance": {"abs": c.tolerance.abs, "rel": c.tolerance.rel},
-                "failures": c.failures, "engine": c.engine,
+                "failures": c.failures, "missing": c.is_missing(), "engine": c.engine,
             })).collect::<Vec<_>>(),
             "engines": {"flow_sample": engines[0], "flow_pdf": engines[1], "radiance": engines[2]},
             "onnx_runtime": lib.as_ref().map(|l| l.path.display().to_string()),
