@@ -153,6 +153,12 @@ pub fn run(args: RenderArgs) -> Result<()> {
     let load_s = t0.elapsed().as_secs_f64();
     scene.settings.progress = !args.quiet;
     let (image, stats) = render(&scene)?;
+    if let Some(bad) = image.non_finite() {
+        anyhow::bail!(
+            "{}: {bad}: the radiance overflows f32 (lower the map's values or environment.scale); nothing written",
+            args.scene.display()
+        );
+    }
     let (w, h) = (image.width as usize, image.height as usize);
     let staged = vec![
         stage_exr(&exr, w, h, &image.pixels)?,

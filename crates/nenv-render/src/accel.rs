@@ -2,7 +2,7 @@
 //! closest-hit and shadow (any-hit) queries. Surfaces are two-sided.
 
 use crate::material::Material;
-use crate::mesh::TriMesh;
+use crate::mesh::{geometric_normal, TriMesh};
 use glam::{UVec2, Vec2, Vec3, Vec3A};
 use obvhs::cwbvh::builder::build_cwbvh_from_tris;
 use obvhs::cwbvh::node::CwBvhNode;
@@ -69,23 +69,33 @@ impl Geometry {
     }
 
     /// A BVH built with `obvhs`'s `params` (see [`Geometry::new`] for the default).
+    ///
+    /// Triangles of zero area are left out (they can never be hit), and so are copies of a
+    /// triangle already in (the same three corners, in any order, in any mesh: the first is
+    /// kept). `obvhs`'s PLOC builder merges one pair per pass over primitives whose merge costs
+    /// tie, as copies' do: 20,000 copies of one triangle took 35 s and gave a tree 20,000 levels
+    /// deep, deeper than its traversal stack.
     pub fn with_params(meshes: &[TriMesh], params: BvhBuildParams) -> Geometry {
         let mut tris = Vec::new();
         let mut normals = Vec::new();
         let mut material_of = Vec::new();
         let mut materials = Vec::new();
+        let mut seen = std::collections::HashSet::new();
         for (mi, mesh) in meshes.iter().enumerate() {
             materials.push(mesh.material);
             for idx in &mesh.indices {
                 let [a, b, c] = idx.map(|i| mesh.positions[i as usize]);
+                // +0.0 makes -0.0 and 0.0 one key.
+                let mut key = [a, b, c].map(|p| p.to_array().map(|x| (x + 0.0).to_bits()));
+                key.sort_unstable();
                 let tri = Triangle {
                     v0: a.into(),
                     v1: b.into(),
                     v2: c.into(),
                 };
-                let ng: Vec3 = (b - a).cross(c - a).normalize_or_zero();
-                if ng == Vec3::ZERO {
-                    continue; // degenerate: can never be hit
+                let ng = geometric_normal(a, b, c);
+                if ng == Vec3::ZERO || !seen.insert(key) {
+                    continue; // degenerate (can never be hit), or a copy
                 }
                 let ns = match &mesh.normals {
                     Some(n) => {
@@ -141,8 +151,29 @@ impl Geometry {
         }
     }
 
+    /// The triangles the BVH was built over: the scene's, less those of zero area and copies.
     pub fn triangle_count(&self) -> usize {
         self.count
+    }
+
+    /// Levels of the 8-wide BVH (0 when empty, 1 for a root with only leaves). The traversal
+    /// keeps at most `obvhs`'s 32 node groups on its stack, so a correct BVH is shallower.
+    pub fn depth(&self) -> usize {
+        let Some(bvh) = &self.bvh else {
+            return 0;
+        };
+        let mut deepest = 0;
+        let mut stack = vec![(0usize, 1usize)];
+        while let Some((i, d)) = stack.pop() {
+            deepest = deepest.max(d);
+            let node = &bvh.nodes[i];
+            for ch in 0..8 {
+                if !node.is_child_empty(ch) && !node.is_leaf(ch) {
+                    stack.push((node.child_node_index(ch) as usize, d + 1));
+                }
+            }
+        }
+        deepest
     }
 
     pub fn material(&self, id: u32) -> &Material {
@@ -830,9 +861,42 @@ mod tests {
         }
     }
 
+    /// Copies of one triangle (in two meshes, corners in other orders) are built over once:
+    /// before, 20,000 copies took 35 s (one PLOC merge per pass) and made a tree as deep as
+    /// there were copies; the test version of `obvhs` refuses trees deeper than 32.
+    #[test]
+    fn copies_of_a_triangle_are_built_over_once() {
+        let m = Material::Diffuse { albedo: Vec3::ONE };
+        let (a, b, c) = (Vec3::ZERO, Vec3::X, Vec3::new(0.0, -0.0, 1.0));
+        let copies = |n: usize, tri: [Vec3; 3]| TriMesh {
+            positions: (0..n).flat_map(|_| tri).collect(),
+            normals: None,
+            indices: (0..n as u32)
+                .map(|i| [3 * i, 3 * i + 1, 3 * i + 2])
+                .collect(),
+            material: m,
+        };
+        let meshes = [
+            copies(2000, [a, b, c]),
+            copies(1000, [c, a, b]),
+            copies(1000, [b, a, c]),
+        ];
+        let g = Geometry::new(&meshes);
+        assert_eq!((g.triangle_count(), g.depth()), (1, 1));
+        let h = g
+            .intersect(Vec3::new(0.25, 1.0, 0.25), -Vec3::Y, 10.0)
+            .unwrap();
+        assert_eq!((h.t, h.material), (1.0, 0));
+        // Distinct triangles stay, and an ordinary mesh's tree is shallow.
+        let g = Geometry::new(&[sphere(Vec3::ZERO, 1.0, 5, m), copies(1, [a, b, c])]);
+        assert_eq!(g.triangle_count(), 8 * 4usize.pow(5) + 1);
+        assert!((2..=8).contains(&g.depth()), "{}", g.depth());
+    }
+
     #[test]
     fn empty_geometry_misses_everything() {
         let g = Geometry::new(&[]);
+        assert_eq!((g.triangle_count(), g.depth()), (0, 0));
         assert!(g.intersect(Vec3::ZERO, Vec3::X, f32::INFINITY).is_none());
         assert!(!g.occluded(Vec3::ZERO, Vec3::X, f32::INFINITY));
     }

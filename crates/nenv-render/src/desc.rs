@@ -343,24 +343,36 @@ fn walk_value(v: &toml_edit::Value, path: &str, out: &mut HashMap<String, usize>
     }
 }
 
+/// The largest scene file read (a scene is a few hundred bytes of TOML written by hand or by a
+/// script; the bound keeps `/dev/zero`-like inputs and runaway files out, see
+/// [`nenv_core::io::read_input`]).
+pub const MAX_SCENE_BYTES: u64 = 64 << 20;
+
+/// The most characters of a scene line quoted in an error, around the column at fault.
+const EXCERPT_CHARS: usize = 60;
+
 impl SceneDesc {
-    /// Reads and parses a scene file (no files it names are opened).
+    /// Reads and parses a scene file (no files it names are opened): a regular file of at most
+    /// [`MAX_SCENE_BYTES`], checked before it is read.
     pub fn read(path: &Path) -> Result<SceneDesc> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| RenderError::Core(nenv_core::NenvError::io(path, e)))?;
+        let text = nenv_core::io::read_input_text(path, "scene", MAX_SCENE_BYTES)?;
         SceneDesc::parse(&text, path)
     }
 
-    /// Parses a scene file's text; errors name `path`, the line, the column and the key.
+    /// Parses a scene file's text; errors name `path`, the line, the column and the key, and
+    /// quote at most [`EXCERPT_CHARS`] characters of the line, around the column.
     pub fn parse(text: &str, path: &Path) -> Result<SceneDesc> {
         let mut desc: SceneDesc = toml::from_str(text).map_err(|e: toml::de::Error| {
-            let msg = e.message().trim_end().replace('\n', " ");
+            let msg = crate::shorten(&e.message().trim_end().replace('\n', " "), 200);
             let reason = match e.span() {
                 Some(span) => {
-                    let before = &text[..span.start.min(text.len())];
+                    let start = floor_char_boundary(text, span.start.min(text.len()));
+                    let before = &text[..start];
                     let line = before.matches('\n').count() + 1;
-                    let col = before.len() - before.rfind('\n').map_or(0, |i| i + 1) + 1;
-                    let src = text.lines().nth(line - 1).unwrap_or("").trim();
+                    let line_start = before.rfind('\n').map_or(0, |i| i + 1);
+                    let col = before[line_start..].chars().count() + 1;
+                    let line_end = text[start..].find('\n').map_or(text.len(), |i| start + i);
+                    let src = excerpt(&text[line_start..line_end], start - line_start);
                     format!("line {line}, column {col} (`{src}`): {msg}")
                 }
                 None => msg,
@@ -370,6 +382,35 @@ impl SceneDesc {
         desc.lines = KeyLines::of(text);
         Ok(desc)
     }
+}
+
+fn floor_char_boundary(s: &str, mut i: usize) -> usize {
+    while !s.is_char_boundary(i) {
+        i -= 1;
+    }
+    i
+}
+
+/// `line` trimmed, or, when longer than [`EXCERPT_CHARS`], the characters around byte `at`
+/// with an ellipsis on each side that was cut.
+fn excerpt(line: &str, at: usize) -> String {
+    let line = line.trim_end_matches('\r');
+    if line.chars().count() <= EXCERPT_CHARS {
+        return line.trim().to_string();
+    }
+    let chars: Vec<(usize, char)> = line.char_indices().collect();
+    let at = chars.partition_point(|&(i, _)| i < at);
+    let from = at.saturating_sub(EXCERPT_CHARS / 2);
+    let to = (from + EXCERPT_CHARS).min(chars.len());
+    let from = to.saturating_sub(EXCERPT_CHARS);
+    let mut out: String = chars[from..to].iter().map(|&(_, c)| c).collect();
+    if from > 0 {
+        out.insert(0, '…');
+    }
+    if to < chars.len() {
+        out.push('…');
+    }
+    out
 }
 
 #[cfg(test)]
@@ -429,6 +470,38 @@ radiance = "constant"
             let e = SceneDesc::parse(&text, Path::new("bad.toml")).unwrap_err().to_string();
             assert!(e.starts_with(&format!("bad.toml: line {line}, ")) && e.contains(key), "{e}");
         }
+    }
+
+    /// An error on a long line quotes a short excerpt around the column, and the whole message
+    /// stays short, whatever the value (before, the whole line was quoted: 50 MB for a 50 MB
+    /// line).
+    #[test]
+    fn errors_on_long_lines_quote_an_excerpt() {
+        let long = "x".repeat(1 << 20);
+        for (text, want) in [
+            (
+                format!("{MIN}scale = \"{long}\"\n"),
+                "`scale = \"xxxxxxxxxx",
+            ),
+            (
+                format!("{MIN}scale = [{}1, \"é\"]\n", "1, ".repeat(100_000)),
+                "`scale = [1, 1, 1, 1, ",
+            ),
+            (format!("{MIN}rotation = 0 {long}\n"), "`rotation = 0 xxxx"),
+        ] {
+            let e = SceneDesc::parse(&text, Path::new("s.toml"))
+                .unwrap_err()
+                .to_string();
+            assert!(e.len() < 400, "{} bytes: {}", e.len(), &e[..400]);
+            assert!(e.starts_with("s.toml: line 8, column "), "{e}");
+            assert!(e.contains(want) && e.contains('…'), "{e}");
+        }
+        assert_eq!(excerpt("  short  ", 3), "short");
+        let line = format!("{}é{}", "a".repeat(100), "b".repeat(100));
+        assert_eq!(
+            excerpt(&line, 100),
+            format!("…{}é{}…", "a".repeat(30), "b".repeat(29))
+        );
     }
 
     #[test]

@@ -53,12 +53,25 @@ pub enum RenderError {
     Other(String),
 }
 
+/// The most characters of a reason in a [`RenderError::Scene`] (a value quoted from a scene can
+/// be megabytes long).
+pub const MAX_REASON_CHARS: usize = 400;
+
 impl RenderError {
+    /// A scene or mesh error; a reason longer than [`MAX_REASON_CHARS`] is cut, with an ellipsis.
     pub fn scene(path: impl Into<PathBuf>, reason: impl Into<String>) -> Self {
         RenderError::Scene {
             path: path.into(),
-            reason: reason.into(),
+            reason: shorten(&reason.into(), MAX_REASON_CHARS),
         }
+    }
+}
+
+/// `s` cut to its first `max` characters and an ellipsis when it is longer.
+pub(crate) fn shorten(s: &str, max: usize) -> String {
+    match s.char_indices().nth(max) {
+        Some((i, _)) => format!("{}…", &s[..i]),
+        None => s.to_string(),
     }
 }
 

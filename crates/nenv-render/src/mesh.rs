@@ -3,6 +3,9 @@
 use crate::material::Material;
 use crate::{RenderError, Result};
 use glam::{Mat4, Vec3};
+use nenv_core::io::{check_input, read_input, MAX_INPUT_BYTES};
+use std::cell::RefCell;
+use std::io::Cursor;
 use std::path::Path;
 
 /// Triangles in world space, with optional per-vertex normals, and one material.
@@ -20,20 +23,40 @@ pub struct TriMesh {
 
 impl TriMesh {
     /// Loads every model of an OBJ file (faces triangulated) into one mesh. Normals are kept when
-    /// the file gives one for every vertex. Fails, naming the file, when it cannot be read, has no
-    /// triangles, or has a non-finite vertex.
+    /// the file gives one for every vertex. Fails, naming the file, when it is not a regular file
+    /// of at most [`MAX_INPUT_BYTES`] (checked before it is read), cannot be parsed, names a
+    /// material library (`mtllib`) that is not a regular file, has no triangle of non-zero area,
+    /// or has a non-finite vertex.
+    ///
+    /// Material libraries are checked but not read: materials come from the scene file. One that
+    /// does not exist is ignored, as before.
     pub fn load_obj(path: &Path, material: Material) -> Result<TriMesh> {
-        if !path.is_file() {
+        if !path.exists() {
             return Err(RenderError::scene(path, "mesh file not found"));
         }
+        let bytes = read_input(path, "mesh", MAX_INPUT_BYTES)?;
         let opts = tobj::LoadOptions {
-            triangulate: true,
+            triangulate: false, // see `triangulate`
             single_index: true,
             ignore_points: true,
             ignore_lines: true,
         };
-        let (models, _materials) = tobj::load_obj(path, &opts)
-            .map_err(|e| RenderError::scene(path, format!("cannot read OBJ: {e}")))?;
+        let folder = path.parent().unwrap_or(Path::new(""));
+        let mtl_error = RefCell::new(None);
+        let loaded = tobj::load_obj_buf(&mut Cursor::new(&bytes), &opts, |name| {
+            let mtl = folder.join(name);
+            if mtl.exists() {
+                if let Err(e) = check_input(&mtl, "material library", MAX_INPUT_BYTES) {
+                    mtl_error.borrow_mut().get_or_insert(e);
+                }
+            }
+            Err(tobj::LoadError::OpenFileFailed) // not read: tobj goes on without materials
+        });
+        if let Some(e) = mtl_error.into_inner() {
+            return Err(RenderError::scene(path, format!("mtllib {e}")));
+        }
+        let (models, _materials) =
+            loaded.map_err(|e| RenderError::scene(path, format!("cannot read OBJ: {e}")))?;
         let mut positions = Vec::new();
         let mut normals = Vec::new();
         let mut all_have_normals = true;
@@ -52,11 +75,20 @@ impl TriMesh {
             } else {
                 all_have_normals = false;
             }
-            for t in m.indices.chunks_exact(3) {
-                if t.iter().any(|&i| i as usize >= count) {
+            // Without `face_arities`, every face is a triangle.
+            let arities: Vec<usize> = if m.face_arities.is_empty() {
+                vec![3; m.indices.len() / 3]
+            } else {
+                m.face_arities.iter().map(|&a| a as usize).collect()
+            };
+            let mut at = 0;
+            for arity in arities {
+                let face = m.indices.get(at..at + arity);
+                at += arity;
+                let Some(face) = face.filter(|f| f.iter().all(|&i| (i as usize) < count)) else {
                     return Err(RenderError::scene(path, "face index out of range"));
-                }
-                indices.push([base + t[0], base + t[1], base + t[2]]);
+                };
+                triangulate(face, |t| indices.push(t.map(|i| base + i)));
             }
         }
         let normals = (all_have_normals && !normals.is_empty()).then_some(normals);
@@ -87,12 +119,10 @@ impl TriMesh {
         }
     }
 
-    /// Checks that there is at least one triangle and that every vertex (and normal) is finite.
-    /// `origin` names the file (or scene key) in the error.
+    /// Checks that there is at least one triangle of non-zero area (see [`TriMesh::area_count`];
+    /// the others can never be hit and are dropped by the BVH) and that every vertex (and normal)
+    /// is finite. `origin` names the file (or scene key) in the error.
     pub fn validate(&self, origin: &Path) -> Result<()> {
-        if self.indices.is_empty() {
-            return Err(RenderError::scene(origin, "mesh has no triangles"));
-        }
         if let Some(i) = self.positions.iter().position(|p| !p.is_finite()) {
             return Err(RenderError::scene(
                 origin,
@@ -107,7 +137,31 @@ impl TriMesh {
                 ));
             }
         }
-        Ok(())
+        self.check_area()
+            .map_err(|msg| RenderError::scene(origin, msg))
+    }
+
+    /// `Err` with the message `mesh has no triangles of non-zero area (...)` when the mesh has
+    /// no triangle, or only degenerate ones.
+    pub fn check_area(&self) -> std::result::Result<(), String> {
+        match (self.indices.len(), self.area_count()) {
+            (0, _) => Err("mesh has no triangles of non-zero area (no faces)".into()),
+            (n, 0) => Err(format!(
+                "mesh has no triangles of non-zero area ({n} faces, all degenerate)"
+            )),
+            _ => Ok(()),
+        }
+    }
+
+    /// The number of triangles with a unit geometric normal (see [`geometric_normal`]).
+    pub fn area_count(&self) -> usize {
+        self.indices
+            .iter()
+            .filter(|t| {
+                let [a, b, c] = t.map(|i| self.positions[i as usize]);
+                geometric_normal(a, b, c) != Vec3::ZERO
+            })
+            .count()
     }
 
     /// Applies an affine transform to positions (and its inverse transpose to normals).
@@ -161,6 +215,48 @@ impl TriMesh {
         }
         self.normals = Some(ids.iter().map(|&g| sum[g].normalize_or_zero()).collect());
     }
+}
+
+/// Faces with at most this many corners are split as a fan from their first corner (as `tobj`
+/// does, and as every mesh was before); larger ones by [`triangulate`]'s halving.
+pub const FAN_MAX_CORNERS: usize = 8;
+
+/// Splits a face (its corners in order) into triangles of the same winding, given to `out`.
+///
+/// Up to [`FAN_MAX_CORNERS`], a fan. Beyond, the face is halved: the triangle of the first
+/// corner, the middle one and the last, then the same for the two arcs left, so that the
+/// triangles are local and their boxes small. A fan of a 100,000-corner polygon gives 99,998
+/// slivers through one corner whose boxes nest in each other: `obvhs`'s PLOC builder merges one
+/// pair per pass over such boxes (their merge costs tie), which took minutes and gave a tree as
+/// deep as the polygon has corners.
+pub fn triangulate(face: &[u32], mut out: impl FnMut([u32; 3])) {
+    let n = face.len();
+    if n < 3 {
+        return;
+    }
+    if n <= FAN_MAX_CORNERS {
+        for k in 1..n - 1 {
+            out([face[0], face[k], face[k + 1]]);
+        }
+        return;
+    }
+    let mut arcs = vec![(0, n - 1)];
+    while let Some((a, b)) = arcs.pop() {
+        if b - a < 2 {
+            continue;
+        }
+        let m = (a + b) / 2;
+        out([face[a], face[m], face[b]]);
+        arcs.push((m, b));
+        arcs.push((a, m));
+    }
+}
+
+/// The unit normal of triangle `abc` (counter-clockwise), or zero for a triangle of zero (or
+/// unrepresentably small) area: such a triangle can never be hit.
+#[inline]
+pub fn geometric_normal(a: Vec3, b: Vec3, c: Vec3) -> Vec3 {
+    (b - a).cross(c - a).normalize_or_zero()
 }
 
 /// `translate * rotate * scale`, rotation in degrees about X, then Y, then Z.
@@ -221,6 +317,84 @@ mod tests {
 
     fn diffuse() -> Material {
         Material::Diffuse { albedo: Vec3::ONE }
+    }
+
+    fn load(dir: &Path, text: &str) -> Result<TriMesh> {
+        let p = dir.join("m.obj");
+        std::fs::write(&p, text).unwrap();
+        TriMesh::load_obj(&p, diffuse())
+    }
+
+    /// A 2,000-corner polygon is halved into 1,998 local triangles of its winding (its area,
+    /// and a shallow tree); before, a fan of slivers whose boxes nest, which `obvhs` built into
+    /// a tree 2,000 levels deep (100,000 corners: minutes). Small faces keep the fan.
+    #[test]
+    fn large_polygons_are_halved_into_local_triangles() {
+        let tmp = tempfile::tempdir().unwrap();
+        let n = 2000;
+        let mut obj = String::new();
+        for k in 0..n {
+            let a = k as f32 / n as f32 * std::f32::consts::TAU;
+            obj += &format!("v {} 0 {}\n", a.cos(), -a.sin());
+        }
+        obj += "f";
+        for k in 1..=n {
+            obj += &format!(" {k}");
+        }
+        let m = load(tmp.path(), &(obj + "\n")).unwrap();
+        assert_eq!(m.indices.len(), n - 2);
+        let mut area = 0.0f64;
+        let mut longest = 0.0f32;
+        for t in &m.indices {
+            let [a, b, c] = t.map(|i| m.positions[i as usize]);
+            let cross = (b - a).cross(c - a);
+            assert!(cross.y > 0.0, "winding of {t:?}");
+            area += 0.5 * cross.length() as f64;
+            longest = longest.max((c - a).length());
+        }
+        let disc = 0.5 * n as f64 * (std::f64::consts::TAU / n as f64).sin();
+        assert!((area - disc).abs() < 1e-4 * disc, "{area} vs {disc}");
+        // Only the first levels' triangles are wide (a fan's are nearly all).
+        let wide = m.indices.iter().filter(|t| {
+            let [a, _, c] = t.map(|i| m.positions[i as usize]);
+            (c - a).length() > 0.1
+        });
+        assert!(wide.count() < n / 10 && longest <= 2.0);
+        let g = crate::accel::Geometry::new(&[m]);
+        assert_eq!(g.triangle_count(), n - 2);
+        assert!(g.depth() <= 10, "{}", g.depth());
+
+        let m = load(
+            tmp.path(),
+            "v 0 0 0\nv 1 0 0\nv 1 0 1\nv 0 0 1\nv -1 0 1\nf 1 2 3 4 5\nf 1 2 3\n",
+        )
+        .unwrap();
+        assert_eq!(m.indices, [[0, 1, 2], [0, 2, 3], [0, 3, 4], [0, 1, 2]]);
+    }
+
+    /// The files a mesh names are checked before anything is read; faces of zero area are
+    /// counted; a face index past the vertices is an error.
+    #[test]
+    fn obj_files_are_checked() {
+        let tmp = tempfile::tempdir().unwrap();
+        let e = |text: &str| load(tmp.path(), text).unwrap_err().to_string();
+        assert!(e("mtllib /dev/zero\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+            .ends_with("m.obj: mtllib /dev/zero: is not a regular file (a device, FIFO or socket); a material library must be a file"));
+        assert!(e("v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\nf 3 3 3\n")
+            .ends_with("m.obj: mesh has no triangles of non-zero area (2 faces, all degenerate)"));
+        assert!(
+            e("v 0 0 0\n").ends_with("m.obj: mesh has no triangles of non-zero area (no faces)")
+        );
+        let bad = e("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 4\n");
+        assert!(bad.contains("m.obj: cannot read OBJ: "), "{bad}");
+        let folder = TriMesh::load_obj(tmp.path(), diffuse())
+            .unwrap_err()
+            .to_string();
+        assert!(folder.ends_with("is a folder, not a mesh file"), "{folder}");
+        let missing = TriMesh::load_obj(&tmp.path().join("none.obj"), diffuse()).unwrap_err();
+        assert!(missing
+            .to_string()
+            .ends_with("none.obj: mesh file not found"));
     }
 
     /// On a subdivided sphere the angle-weighted normal of every vertex is close to the radial

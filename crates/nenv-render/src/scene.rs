@@ -21,6 +21,9 @@ use std::path::Path;
 /// Largest coordinate of a transformed vertex: beyond it, `f32` positions are too coarse for
 /// rays to leave a surface cleanly.
 pub const MAX_COORD: f32 = 1e7;
+/// Longest file name a scene may give (Linux's `PATH_MAX`): a longer one cannot be opened, and
+/// quoting it in the error would print megabytes.
+pub const MAX_PATH_BYTES: usize = 4096;
 /// Largest environment `scale` and `constant` radiance (radiance stays finite in `f32`).
 pub const MAX_RADIANCE_SCALE: f32 = 1e12;
 
@@ -129,6 +132,22 @@ impl Scene {
             .map(|(k, o)| check_object(&ck, k, o))
             .collect::<Result<_>>()?;
         let e = &desc.environment;
+        let named = desc.objects.iter().enumerate();
+        let named =
+            named.filter_map(|(k, o)| Some((format!("objects[{k}].mesh"), o.mesh.as_ref()?)));
+        let env_files = [("environment.map", &e.map), ("environment.model", &e.model)];
+        let env_files = env_files
+            .into_iter()
+            .filter_map(|(k, p)| Some((k.to_string(), p.as_ref()?)));
+        for (key, p) in named.chain(env_files) {
+            let len = p.as_os_str().len();
+            if len > MAX_PATH_BYTES {
+                let msg = format!(
+                    "a path of {len} bytes: longer than any the system opens ({MAX_PATH_BYTES})"
+                );
+                return Err(ck.err(&key, msg));
+            }
+        }
         if !(e.scale.is_finite() && (0.0..=MAX_RADIANCE_SCALE).contains(&e.scale)) {
             let msg = format!("{}: must be in 0..={MAX_RADIANCE_SCALE:e}", e.scale);
             return Err(ck.err("environment.scale", msg));
@@ -182,6 +201,9 @@ impl Scene {
                     format!("transformed vertices must lie within {MAX_COORD:e} of the origin");
                 return Err(ck.err(&format!("objects[{k}]"), msg));
             }
+            if let Err(msg) = mesh.check_area() {
+                return Err(ck.err(&format!("objects[{k}]"), format!("transformed, {msg}")));
+            }
             if o.smooth {
                 mesh.smooth_normals();
             } else {
@@ -213,21 +235,16 @@ fn check_camera_and_settings(
 ) -> Result<(Camera, RenderSettings)> {
     let c = &ck.desc.camera;
     let (origin, target, up) = (Vec3::from(c.origin), Vec3::from(c.target), Vec3::from(c.up));
-    if !(origin.is_finite() && target.is_finite() && up.is_finite()) {
-        return Err(ck.err("camera", "origin, target and up must be finite"));
-    }
-    let forward = target - origin;
-    if forward.length() <= 1e-12 {
-        return Err(ck.err("camera.target", "must differ from camera.origin"));
-    }
-    if forward.normalize().cross(up).length() <= 1e-6 {
-        return Err(ck.err("camera.up", "must not be parallel to the view direction"));
-    }
-    if !(c.fov > 0.0 && c.fov < 180.0) {
-        return Err(ck.err(
-            "camera.fov",
-            format!("{}: must be in (0, 180) degrees", c.fov),
-        ));
+    // Like vertices, the camera lies within MAX_COORD of the origin: beyond, f32 rays lose their
+    // precision and the view vector can overflow (see `Camera::checked`).
+    for (key, p) in [("camera.origin", origin), ("camera.target", target)] {
+        if !(p.is_finite() && p.abs().max_element() <= MAX_COORD) {
+            let msg = format!(
+                "{:?}: must lie within {MAX_COORD:e} of the origin in each coordinate",
+                p.to_array()
+            );
+            return Err(ck.err(key, msg));
+        }
     }
     let side = 1..=settings::MAX_SIDE;
     let width = ck.bounded(
@@ -246,6 +263,8 @@ fn check_camera_and_settings(
             ck.err("camera.width", msg)
         });
     }
+    let camera = Camera::checked(origin, target, up, c.fov, width, height)
+        .map_err(|e| ck.err(e.key, e.reason))?;
 
     let it = &ck.desc.integrator;
     let spp = ck.bounded("integrator.spp", it.spp, "--spp", ov.spp, 1..=MAX_SPP, "")?;
@@ -284,7 +303,6 @@ fn check_camera_and_settings(
         strategy: ov.strategy.unwrap_or(it.strategy),
         ..RenderSettings::default()
     };
-    let camera = Camera::new(origin, target, up, c.fov, width, height);
     Ok((camera, settings))
 }
 
@@ -418,6 +436,30 @@ radiance = "constant"
             (
                 format!("{MIN}\n[[objects]]\nshape = \"quad\"\nscale = 1e30\nmaterial = {{ type = \"diffuse\" }}\n"),
                 "line 9: objects[0]: transformed vertices must lie within 1e7",
+            ),
+            (
+                format!("{MIN}\n[[objects]]\nshape = \"quad\"\nscale = 1e-30\nmaterial = {{ type = \"diffuse\" }}\n"),
+                "line 9: objects[0]: transformed, mesh has no triangles of non-zero area (2 faces, all degenerate)",
+            ),
+            (
+                MIN.replace("origin = [0, 0, 3]", "origin = [1e30, 0, 0]"),
+                "line 3: camera.origin: [1e30, 0.0, 0.0]: must lie within 1e7 of the origin",
+            ),
+            (
+                MIN.replace("target = [0, 0, 0]", "target = [0, -3e38, 0]"),
+                "line 4: camera.target: [0.0, -3e38, 0.0]: must lie within 1e7",
+            ),
+            (
+                MIN.replace("[camera]", "[camera]\nup = [0, 0, 1e30]"),
+                "line 3: camera.up: must not be parallel to the view direction",
+            ),
+            (
+                MIN.replace("[camera]", "[camera]\nup = [0, 0, 0]"),
+                "line 3: camera.up: must not be zero",
+            ),
+            (
+                format!("{MIN}\n[[objects]]\nmesh = \"{}\"\nmaterial = {{ type = \"diffuse\" }}\n", "a".repeat(5000)),
+                "line 10: objects[0].mesh: a path of 5000 bytes: longer than any the system opens (4096)",
             ),
         ] {
             let e = build(&text, &ov).err().unwrap().to_string();
