@@ -695,6 +695,29 @@ mod tests {
     use super::*;
     use crate::mesh::sphere;
 
+    /// A 2,000-corner polygon face, halved into local triangles by the loader (mesh.rs), gives
+    /// a shallow tree (a fan's nested slivers gave one level per triangle).
+    #[test]
+    fn a_large_polygon_gives_a_shallow_tree() {
+        let tmp = tempfile::tempdir().unwrap();
+        let n = 2000;
+        let mut obj = String::new();
+        for k in 0..n {
+            let a = k as f32 / n as f32 * std::f32::consts::TAU;
+            obj += &format!("v {} 0 {}\n", a.cos(), -a.sin());
+        }
+        obj += "f";
+        for k in 1..=n {
+            obj += &format!(" {k}");
+        }
+        let path = tmp.path().join("disc.obj");
+        std::fs::write(&path, obj + "\n").unwrap();
+        let m = TriMesh::load_obj(&path, Material::Diffuse { albedo: Vec3::ONE }).unwrap();
+        let g = Geometry::new(&[m]);
+        assert_eq!(g.triangle_count(), n - 2);
+        assert!(g.depth() <= 10, "{}", g.depth());
+    }
+
     #[test]
     fn closest_hit_and_shadow_on_a_sphere_and_quad() {
         let m = Material::Diffuse { albedo: Vec3::ONE };

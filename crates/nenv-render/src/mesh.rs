@@ -360,9 +360,7 @@ mod tests {
             (c - a).length() > 0.1
         });
         assert!(wide.count() < n / 10 && longest <= 2.0);
-        let g = crate::accel::Geometry::new(&[m]);
-        assert_eq!(g.triangle_count(), n - 2);
-        assert!(g.depth() <= 10, "{}", g.depth());
+        // The BVH over them stays shallow: accel.rs's tests.
 
         let m = load(
             tmp.path(),
