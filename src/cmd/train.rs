@@ -382,7 +382,11 @@ pub fn run(args: Args) -> Result<()> {
 /// The parts a model folder's manifest lists (`flow`, `radiance`; both when the key is absent).
 fn manifest_parts(dir: &Path) -> Result<Vec<String>> {
     let path = dir.join("nenv.json");
-    let text = std::fs::read_to_string(&path).with_context(|| path.display().to_string())?;
+    let text = nenv_core::io::read_input_text(
+        &path,
+        "model manifest",
+        nenv_core::neural::manifest::MAX_MANIFEST_BYTES,
+    )?;
     let v: serde_json::Value =
         serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?;
     Ok(match v.get("parts").and_then(|p| p.as_array()) {
