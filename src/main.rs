@@ -4,6 +4,8 @@
 //! outputs (names, checks before the work, `--force`, clean-up on errors and signals, standard
 //! output) is the one policy of `src/output.rs`.
 
+#![deny(unsafe_op_in_unsafe_fn)]
+
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 

@@ -4,14 +4,16 @@
 //! Prints, per thread, million elements per second of `sample` (directions with densities) and
 //! `pdf` for each tabular sampler, and of the radiance lookup (bilinear and nearest), at `B`
 //! elements per call (625 = a 25x25 tile, the renderer's batch). `N` threads run at once, each
-//! on its own share; the best of 5 runs counts. Time is each thread's CPU time (less distorted by
-//! other work on the machine), with the wall-clock figure beside it. For per-thread figures on a
-//! busy machine, pin the process: `taskset -c 0 nenv bench MAP`.
+//! working through its share of the `N` elements per pass. The rule is the one meter of
+//! `nenv_core::timing` (the same as `nenv eval`'s rates): each thread's CPU time (less distorted
+//! by other work on the machine), best of 5 rounds of at least 0.06 s each after a warm-up pass,
+//! with the wall-clock figure beside it; both outputs state it. For per-thread figures on a busy
+//! machine, pin the process: `taskset -c 0 nenv bench MAP`.
 
 use anyhow::Result;
 use clap::Args;
-use nenv_bench::throughput::{measure, ThroughputConfig};
 use nenv_core::SamplerKind;
+use nenv_eval::speed::{tabular_figures, FiguresConfig};
 use std::path::PathBuf;
 use std::sync::Arc;
 
@@ -25,7 +27,7 @@ pub struct BenchArgs {
     /// Elements per call.
     #[arg(long, default_value_t = 625, value_parser = clap::value_parser!(u64).range(1..=(1 << 20)))]
     pub batch: u64,
-    /// Elements per run, over all threads.
+    /// Elements per pass, over all threads.
     #[arg(long, default_value_t = 1_000_000, value_parser = clap::value_parser!(u64).range(1..=(1 << 28)))]
     pub n: u64,
     /// Print one JSON object instead of a table.
@@ -35,26 +37,26 @@ pub struct BenchArgs {
 
 pub fn run(args: &BenchArgs) -> Result<()> {
     let map = Arc::new(super::load_map_for_cli(&args.map, false)?.map);
-    let cfg = ThroughputConfig {
+    let cfg = FiguresConfig {
         samplers: SamplerKind::TABULAR.to_vec(),
         threads: args.threads as usize,
         batch: args.batch as usize,
         n: args.n as usize,
-        ..ThroughputConfig::default()
+        ..FiguresConfig::default()
     };
+    let rule = cfg.meter.rule();
     if !args.json {
         crate::note!(
-            "measuring {} ({}x{}): {} threads, batch {}, {} elements per run, best of {}",
+            "measuring {} ({}x{}): {} threads, batch {}, {} elements per pass; {rule}",
             args.map.display(),
             map.width(),
             map.height(),
             cfg.threads,
             cfg.batch,
             cfg.n,
-            cfg.runs
         );
     }
-    let figures = measure(map.clone(), &cfg)?;
+    let figures = tabular_figures(map.clone(), &cfg)?;
     if args.json {
         let mut ops = serde_json::Map::new();
         let mut walls = serde_json::Map::new();
@@ -75,7 +77,8 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             "threads": cfg.threads,
             "batch": cfg.batch,
             "n": cfg.n,
-            "unit": "M elements per second of thread CPU time",
+            "unit": "M elements per second of thread CPU time, per thread",
+            "rule": rule,
             "figures": ops,
             "wall_clock": walls,
         });
@@ -92,6 +95,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
                 f.mega_per_wall_s_per_thread
             );
         }
+        crate::say!("\nM elements per second per thread: {rule}.");
     }
     Ok(())
 }

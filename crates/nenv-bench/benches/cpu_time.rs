@@ -1,32 +1,27 @@
 //! A criterion measurement of CPU time: the calling thread's ([`CpuTime::THREAD`],
 //! `CLOCK_THREAD_CPUTIME_ID`: only meaningful for work done on the calling thread) or the
-//! process's ([`CpuTime::PROCESS`], `CLOCK_PROCESS_CPUTIME_ID`: also counts worker threads).
+//! process's ([`CpuTime::PROCESS`], `CLOCK_PROCESS_CPUTIME_ID`: also counts worker threads),
+//! read by the one clock of `nenv_core::timing`.
 //!
 //! On a shared machine, wall-clock time of a benchmark includes the time it waited for a core;
 //! its CPU time does not. (Cache and memory-bandwidth contention still show.)
 
 use criterion::measurement::{Measurement, ValueFormatter};
 use criterion::Throughput;
+use nenv_core::timing::{cpu_time, CpuClock};
 use std::time::Duration;
 
-pub struct CpuTime(libc::clockid_t);
+pub struct CpuTime(CpuClock);
 
 // Each bench file that includes this module uses one of the two.
 #[allow(dead_code)]
 impl CpuTime {
-    pub const THREAD: CpuTime = CpuTime(libc::CLOCK_THREAD_CPUTIME_ID);
-    pub const PROCESS: CpuTime = CpuTime(libc::CLOCK_PROCESS_CPUTIME_ID);
+    pub const THREAD: CpuTime = CpuTime(CpuClock::Thread);
+    pub const PROCESS: CpuTime = CpuTime(CpuClock::Process);
 }
 
-fn now(clock: libc::clockid_t) -> Duration {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, writable timespec; the clock id is a constant Linux provides.
-    let rc = unsafe { libc::clock_gettime(clock, &mut ts) };
-    assert_eq!(rc, 0, "clock_gettime({clock}) failed");
-    Duration::new(ts.tv_sec as u64, ts.tv_nsec as u32)
+fn now(clock: CpuClock) -> Duration {
+    cpu_time(clock)
 }
 
 impl Measurement for CpuTime {

@@ -1,8 +1,9 @@
 //! Benchmarks and studies for nenv (see `benches/` and `src/bin/`).
 //!
-//! Shared helpers: the shipped maps and the inputs every benchmark uses.
+//! Shared helpers: the shipped maps and the inputs every benchmark uses. The throughput that
+//! `nenv bench` prints is measured by `nenv_eval::speed` with the meter of `nenv_core::timing`.
 
-pub mod throughput;
+#![deny(unsafe_op_in_unsafe_fn)]
 
 use glam::{Vec2, Vec3};
 use nenv_core::io::{load_map, LoadOptions};

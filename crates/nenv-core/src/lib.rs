@@ -16,9 +16,12 @@
 //! - [`sampler`]: the batched [`EnvSampler`] and [`EnvRadiance`] traits every method implements.
 //! - [`tabular`]: the exact samplers (piecewise-constant 2D, hierarchical warping).
 //! - [`stats`]: sphere quadrature of densities and the chi-square test of samplers.
+//! - [`timing`]: the one throughput meter (thread CPU time) and CPU-time clock.
 //!
 //! Conventions are fixed in `DESIGN.md` (the copy in `docs/DESIGN.md`): +Y up, `u = phi / 2pi`,
 //! `v = theta / pi`, row 0 at the top, densities reported per unit solid angle.
+
+#![deny(unsafe_op_in_unsafe_fn)]
 
 pub mod baseline;
 pub mod equirect;
@@ -35,6 +38,7 @@ pub mod sampler;
 pub mod stats;
 pub mod summary;
 pub mod tabular;
+pub mod timing;
 
 pub use error::{NenvError, Result};
 pub use map::EnvMap;

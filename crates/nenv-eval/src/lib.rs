@@ -10,10 +10,12 @@
 //! - [`runner`]: the evaluation itself ([`runner::run`]).
 //! - [`render`]: scenes lit by each map, references kept on disk, background masks.
 //! - [`report`], [`html`], [`plot`], [`pictures`]: what is written.
-//! - [`speed`]: per-thread throughput at the tile batch.
+//! - [`speed`]: per-thread throughput by the meter of `nenv_core::timing` (also `nenv bench`'s).
 //!
 //! The analytic baselines (spherical harmonics, spherical Gaussians) are in
 //! [`nenv_core::baseline`], built by the same factory as every other method.
+
+#![deny(unsafe_op_in_unsafe_fn)]
 
 pub mod html;
 pub mod methods;

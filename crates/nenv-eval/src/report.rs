@@ -385,8 +385,8 @@ impl Report {
         let mut s = String::new();
         let _ = writeln!(
             s,
-            "Reconstructions at {}x{}, tone-mapped `clamp(x, 0, 1)^(1/2.2)` before PSNR, SSIM and FLIP (the paper's protocol); `psnr_hdr` is on linear values with the map's peak. Distributions on each map's pixel grid. Rates: million per second, one thread, batch 625. LPIPS is not measured (its network weights cannot be downloaded here).",
-            st.recon_size[0], st.recon_size[1]
+            "Reconstructions at {}x{}, tone-mapped `clamp(x, 0, 1)^(1/2.2)` before PSNR, SSIM and FLIP (the paper's protocol); `psnr_hdr` is on linear values with the map's peak. Distributions on each map's pixel grid. Rates: {}. LPIPS is not measured (its network weights cannot be downloaded here).",
+            st.recon_size[0], st.recon_size[1], crate::speed::EVAL_RULE
         );
         if let Some(scene) = &st.scene {
             let size = st

@@ -37,6 +37,10 @@ pub struct Geometry {
     materials: Vec<Material>,
     /// Triangles of the scene (the BVH may list one in several leaves).
     count: usize,
+    /// The node test of [`Geometry::intersect`] and [`Geometry::occluded`]: [`Traversal::detect`]
+    /// when the geometry was built, never changed after (the only proof that this CPU runs the
+    /// AVX2 traversal, which those two call on it).
+    traversal: Traversal,
 }
 
 /// What a hit on a triangle reads besides its distance, in one cache line.
@@ -111,6 +115,7 @@ impl Geometry {
                 shade: Vec::new(),
                 materials,
                 count: 0,
+                traversal: Traversal::detect(),
             };
         }
         let bvh = build_cwbvh_from_tris(&tris, params, &mut Duration::default());
@@ -138,6 +143,7 @@ impl Geometry {
             tris: bvh_tris,
             shade,
             materials,
+            traversal: Traversal::detect(),
         }
     }
 
@@ -149,9 +155,23 @@ impl Geometry {
         &self.materials[id as usize]
     }
 
+    /// The node test [`Geometry::intersect`] and [`Geometry::occluded`] run: the fastest this CPU
+    /// has ([`Traversal::detect`], checked once when the geometry was built).
+    pub fn traversal(&self) -> Traversal {
+        self.traversal
+    }
+
     /// The closest surface along `origin + t dir`, `t in (0, tmax)`; `dir` need not be unit.
+    #[inline]
     pub fn intersect(&self, origin: Vec3, dir: Vec3, tmax: f32) -> Option<Hit> {
-        self.intersect_using(Traversal::detect(), origin, dir, tmax)
+        match self.traversal {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `self.traversal` is `Avx2` only where `Traversal::detect` found the CPU's
+            // AVX2 (and the other features `intersect_avx2` enables) at construction.
+            Traversal::Avx2 => unsafe { self.intersect_avx2(origin, dir, tmax) },
+            // SAFETY: the baseline node test needs nothing beyond the target's own features.
+            _ => unsafe { self.intersect_with::<false>(origin, dir, tmax) },
+        }
     }
 
     /// [`Geometry::intersect`] with the given node test (the same hits, bit for bit; a
@@ -172,6 +192,8 @@ impl Geometry {
         }
     }
 
+    /// [`Geometry::intersect_with`] with the AVX2 node test, compiled with AVX2 (it inlines the
+    /// traversal). Callers check the CPU first ([`Traversal`]).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
     fn intersect_avx2(&self, origin: Vec3, dir: Vec3, tmax: f32) -> Option<Hit> {
@@ -183,10 +205,10 @@ impl Geometry {
     /// `WIDE`.
     ///
     /// # Safety
-    /// With `WIDE`, the CPU must have AVX2 (call it from a function compiled with AVX2, so that
-    /// the node test is inlined with it).
+    /// With `WIDE`, the CPU must have AVX2, FMA, BMI1, BMI2, LZCNT and POPCNT (call it from a
+    /// function compiled with them, so that the node test is inlined with it).
     #[inline(always)]
-    pub(crate) unsafe fn intersect_with<const WIDE: bool>(
+    unsafe fn intersect_with<const WIDE: bool>(
         &self,
         origin: Vec3,
         dir: Vec3,
@@ -272,8 +294,15 @@ impl Geometry {
     }
 
     /// Whether anything blocks `origin + t dir` for `t in (0, tmax)`.
+    #[inline]
     pub fn occluded(&self, origin: Vec3, dir: Vec3, tmax: f32) -> bool {
-        self.occluded_using(Traversal::detect(), origin, dir, tmax)
+        match self.traversal {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as in `intersect`.
+            Traversal::Avx2 => unsafe { self.occluded_avx2(origin, dir, tmax) },
+            // SAFETY: the baseline node test needs nothing beyond the target's own features.
+            _ => unsafe { self.occluded_with::<false>(origin, dir, tmax) },
+        }
     }
 
     /// [`Geometry::occluded`] with the given node test (see [`Geometry::intersect_using`]).
@@ -287,6 +316,7 @@ impl Geometry {
         }
     }
 
+    /// [`Geometry::occluded_with`] with the AVX2 node test (as [`Geometry::intersect_avx2`]).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
     fn occluded_avx2(&self, origin: Vec3, dir: Vec3, tmax: f32) -> bool {
@@ -299,12 +329,7 @@ impl Geometry {
     /// # Safety
     /// As [`Geometry::intersect_with`].
     #[inline(always)]
-    pub(crate) unsafe fn occluded_with<const WIDE: bool>(
-        &self,
-        origin: Vec3,
-        dir: Vec3,
-        tmax: f32,
-    ) -> bool {
+    unsafe fn occluded_with<const WIDE: bool>(&self, origin: Vec3, dir: Vec3, tmax: f32) -> bool {
         let Some(bvh) = &self.bvh else {
             return false;
         };
@@ -388,7 +413,8 @@ const BOX_TMIN: f32 = 1e-4;
 /// The child hit mask of `node` for `ray`, in `obvhs`'s format (`CwBvhNode::intersect_ray`).
 ///
 /// # Safety
-/// With `WIDE`, the CPU must have AVX2.
+/// With `WIDE`, the CPU must have the features of [`node_hits_avx2`] (AVX2, FMA, BMI1, BMI2,
+/// LZCNT, POPCNT).
 #[inline(always)]
 unsafe fn node_hits<const WIDE: bool>(node: &CwBvhNode, ray: &Ray, oct_inv4: u32) -> u32 {
     #[cfg(target_arch = "x86_64")]

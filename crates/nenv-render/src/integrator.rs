@@ -23,7 +23,7 @@
 //! Every path has its own random stream, derived from `(seed, pixel, sample)`, and each tile sums
 //! its samples in a fixed order: the image does not depend on the number of threads.
 
-use crate::accel::{offset_origin, Hit, Traversal};
+use crate::accel::{offset_origin, Hit};
 use crate::env::{EnvScratch, EnvStats, LightSampling};
 use crate::film::Image;
 use crate::material::Frame;
@@ -314,32 +314,10 @@ fn add(sum: &mut [Vec3], pixel: u32, v: Vec3, counts: &mut TileCounts) {
     }
 }
 
-/// Advances the wave in `ws.paths` bounce by bounce until all have ended: compiled twice, for the
-/// target's baseline and with AVX2 (chosen at run time, see [`Traversal`]), so that the BVH
-/// traversal inlined into it runs the 8-wide node test. Both give the same image, bit for bit.
+/// Advances the wave in `ws.paths` bounce by bounce until all have ended. The BVH queries run
+/// the fastest node test of this CPU (checked once, when the geometry was built: see
+/// [`crate::accel::Traversal`]); every test gives the same image, bit for bit.
 fn trace_wave(scene: &Scene, ws: &mut Workspace) -> Result<()> {
-    match Traversal::detect() {
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: `detect` says the CPU has AVX2.
-        Traversal::Avx2 => unsafe { trace_wave_avx2(scene, ws) },
-        // SAFETY: the baseline traversal needs nothing beyond the target's own features.
-        _ => unsafe { trace_wave_with::<false>(scene, ws) },
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
-fn trace_wave_avx2(scene: &Scene, ws: &mut Workspace) -> Result<()> {
-    // SAFETY: compiled with AVX2.
-    unsafe { trace_wave_with::<true>(scene, ws) }
-}
-
-/// [`trace_wave`] with the AVX2 traversal if `WIDE`.
-///
-/// # Safety
-/// With `WIDE`, the CPU must have AVX2 (the caller is compiled with it).
-#[inline(always)]
-unsafe fn trace_wave_with<const WIDE: bool>(scene: &Scene, ws: &mut Workspace) -> Result<()> {
     let s = &scene.settings;
     let env = &scene.environment;
     let geo = &scene.geometry;
@@ -361,15 +339,13 @@ unsafe fn trace_wave_with<const WIDE: bool>(scene: &Scene, ws: &mut Workspace) -
         if !process_hits {
             // The last segment only sees the environment: any hit ends it.
             for (i, p) in ws.paths.iter().enumerate() {
-                // SAFETY: this function's contract.
-                if !unsafe { geo.occluded_with::<WIDE>(p.origin, p.dir, f32::INFINITY) } {
+                if !geo.occluded(p.origin, p.dir, f32::INFINITY) {
                     ws.escaped.push(i as u32);
                 }
             }
         }
         for (i, p) in ws.paths.iter().enumerate().filter(|_| process_hits) {
-            // SAFETY: this function's contract.
-            match unsafe { geo.intersect_with::<WIDE>(p.origin, p.dir, f32::INFINITY) } {
+            match geo.intersect(p.origin, p.dir, f32::INFINITY) {
                 None => ws.escaped.push(i as u32),
                 Some(hit) => {
                     let wo_world = -p.dir;
@@ -452,8 +428,7 @@ unsafe fn trace_wave_with<const WIDE: bool>(scene: &Scene, ws: &mut Workspace) -
             // The shadow rays in one loop of their own (the traversal alone in it).
             ws.counts.rays += ws.shadow.len() as u64;
             for r in &ws.shadow {
-                // SAFETY: this function's contract.
-                if !unsafe { geo.occluded_with::<WIDE>(r.origin, r.dir, f32::INFINITY) } {
+                if !geo.occluded(r.origin, r.dir, f32::INFINITY) {
                     ws.lights.push(r.light);
                     ws.dirs.push(r.dir);
                 }

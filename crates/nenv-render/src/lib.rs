@@ -13,6 +13,8 @@
 //!   is asked once per tile and bounce for all its samples, densities and radiance values.
 //! - [`film`]: the image and its output files.
 
+#![deny(unsafe_op_in_unsafe_fn)]
+
 pub mod accel;
 pub mod camera;
 pub mod desc;

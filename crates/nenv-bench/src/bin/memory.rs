@@ -6,6 +6,8 @@
 //! above a power of two on each side: the worst case of the hierarchical sampler's padding), and
 //! a 3x2 map. Build time is the fastest of 7 builds on one thread (wall clock).
 
+#![deny(unsafe_op_in_unsafe_fn)]
+
 use nenv_bench::{load_asset_map, BENCH_MAP};
 use nenv_core::prepare::resample_area;
 use nenv_core::tabular::{Alias2D, Hierarchical2D, PiecewiseConstant2D};

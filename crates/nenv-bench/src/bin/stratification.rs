@@ -6,6 +6,8 @@
 //!
 //! `cargo run --release -p nenv-bench --bin stratification`
 
+#![deny(unsafe_op_in_unsafe_fn)]
+
 use glam::{Vec2, Vec3};
 use nenv_bench::{load_asset_map, BENCH_MAP};
 use nenv_core::equirect::{dir_from_uv, luminance, pixel_centre_uv, pixel_solid_angle};

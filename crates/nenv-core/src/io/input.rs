@@ -94,7 +94,10 @@ mod tests {
         assert!(e.to_string().contains("more than the 99 bytes"), "{e}");
         assert_eq!(read_input(&f, "mesh", 100).unwrap().len(), 100);
         let fifo = tmp.path().join("fifo");
-        let made = std::process::Command::new("mkfifo").arg(&fifo).status().unwrap();
+        let made = std::process::Command::new("mkfifo")
+            .arg(&fifo)
+            .status()
+            .unwrap();
         assert!(made.success());
         let e = read_input(&fifo, "scene", 1 << 20).unwrap_err();
         assert!(e.to_string().contains("not a regular file"), "{e}");

@@ -25,10 +25,6 @@ pub(crate) struct Dense {
     /// `W^T`, `[n_in, n_out]` row-major: `wt[l * n_out + j] = W[j, l]`.
     wt: Vec<f32>,
     b: Vec<f32>,
-    /// Experiment (feature `bf16-experiment`): `W^T` as bfloat16 pairs along `k` (`k` padded to
-    /// even): `wp[(l / 2) * n_out + j] = bf16(W[j, l]) | bf16(W[j, l + 1]) << 16`.
-    #[cfg(feature = "bf16-experiment")]
-    wp: Vec<u32>,
 }
 
 impl Dense {
@@ -42,14 +38,7 @@ impl Dense {
                 wt[l * n_out + j] = w[j * n_in + l];
             }
         }
-        Dense {
-            #[cfg(feature = "bf16-experiment")]
-            wp: bf16::pairs_of_weights(&wt, n_in, n_out),
-            n_in,
-            n_out,
-            wt,
-            b,
-        }
+        Dense { n_in, n_out, wt, b }
     }
 
     /// Scales output channel `j` (its weights and bias) by `scale[j]` and adds `shift[j]` to its
@@ -62,10 +51,6 @@ impl Dense {
         }
         for ((b, s), t) in self.b.iter_mut().zip(scale).zip(shift) {
             *b = *b * s + t;
-        }
-        #[cfg(feature = "bf16-experiment")]
-        {
-            self.wp = bf16::pairs_of_weights(&self.wt, self.n_in, self.n_out);
         }
     }
 
@@ -98,18 +83,6 @@ impl Dense {
         }
         #[cfg(target_arch = "x86_64")]
         if simd && k > 4 && std::arch::is_x86_feature_detected!("avx512f") {
-            #[cfg(feature = "bf16-experiment")]
-            if bf16::on() {
-                let kp = k.div_ceil(2);
-                bf16::XB.with_borrow_mut(|xb| {
-                    xb.clear();
-                    xb.resize(kp * n, 0);
-                    bf16::pairs_of(x, k, n, xb);
-                    // SAFETY: as below, and the CPU has AVX-512 BF16 (checked by `bf16::on`).
-                    unsafe { avx512::dense_bf16(&self.wp, &self.b, kp, m, xb, y, n, ep) };
-                });
-                return;
-            }
             // SAFETY: the CPU has AVX-512F (checked); the lengths are checked above.
             unsafe { avx512::dense(&self.wt, &self.b, k, m, x, y, n, ep) };
             return;
@@ -202,90 +175,6 @@ impl Dense {
     }
 }
 
-/// The experiment of the README's "Half precision, measured and not kept": the dense layers with
-/// bfloat16 products (AVX-512 BF16 `vdpbf16ps`, float32 sums), weights and activations rounded to
-/// bfloat16. Off unless switched on with `set_bf16_experiment`; only in builds with the feature
-/// `bf16-experiment` (`cargo run --release -p nenv-bench --features nenv-core/bf16-experiment
-/// --example bf16 -- MODEL` measures it).
-#[cfg(feature = "bf16-experiment")]
-pub(crate) mod bf16 {
-    use multiversion::multiversion;
-    use std::sync::atomic::{AtomicBool, Ordering};
-
-    static ON: AtomicBool = AtomicBool::new(false);
-
-    thread_local! {
-        /// The activations of the layer being computed, as bfloat16 pairs.
-        pub(super) static XB: std::cell::RefCell<Vec<u32>> =
-            const { std::cell::RefCell::new(Vec::new()) };
-    }
-
-    /// Switches the bfloat16 dense layers on or off for every native model in the process;
-    /// returns whether they will run (the CPU has AVX-512F and AVX-512 BF16).
-    pub fn set_bf16_experiment(on: bool) -> bool {
-        ON.store(on, Ordering::Relaxed);
-        available()
-    }
-
-    fn available() -> bool {
-        #[cfg(target_arch = "x86_64")]
-        return std::arch::is_x86_feature_detected!("avx512f")
-            && std::arch::is_x86_feature_detected!("avx512bf16");
-        #[cfg(not(target_arch = "x86_64"))]
-        return false;
-    }
-
-    pub(super) fn on() -> bool {
-        ON.load(Ordering::Relaxed) && available()
-    }
-
-    /// float32 to bfloat16, rounded to nearest even.
-    #[inline(always)]
-    pub(super) fn bits(x: f32) -> u32 {
-        let b = x.to_bits();
-        (b.wrapping_add(0x7FFF + ((b >> 16) & 1))) >> 16
-    }
-
-    /// `W^T` (`[k, m]`) as bfloat16 pairs of rows, `[k / 2, m]` (`k` padded to even).
-    pub(super) fn pairs_of_weights(wt: &[f32], k: usize, m: usize) -> Vec<u32> {
-        let kp = k.div_ceil(2);
-        let mut wp = vec![0; kp * m];
-        for lp in 0..kp {
-            for j in 0..m {
-                let lo = bits(wt[2 * lp * m + j]);
-                let hi = if 2 * lp + 1 < k {
-                    bits(wt[(2 * lp + 1) * m + j])
-                } else {
-                    0
-                };
-                wp[lp * m + j] = lo | (hi << 16);
-            }
-        }
-        wp
-    }
-
-    /// Feature-major `x` (`[k, n]`) as bfloat16 pairs of rows, `[k / 2, n]`.
-    #[multiversion(targets(
-        "x86_64+avx512f+avx512bw+avx512vl+avx512dq+avx2+fma+bmi1+bmi2+lzcnt+popcnt",
-        "x86_64+avx2+fma+bmi1+bmi2+lzcnt+popcnt",
-    ))]
-    pub(super) fn pairs_of(x: &[f32], k: usize, n: usize, xb: &mut [u32]) {
-        for (lp, out) in xb.chunks_exact_mut(n).enumerate() {
-            let lo = &x[2 * lp * n..(2 * lp + 1) * n];
-            if 2 * lp + 1 < k {
-                let hi = &x[(2 * lp + 1) * n..(2 * lp + 2) * n];
-                for ((o, &a), &b) in out.iter_mut().zip(lo).zip(hi) {
-                    *o = bits(a) | (bits(b) << 16);
-                }
-            } else {
-                for (o, &a) in out.iter_mut().zip(lo) {
-                    *o = bits(a);
-                }
-            }
-        }
-    }
-}
-
 /// What [`Dense::forward_fused`] does with a layer's outputs.
 #[derive(Debug, Default)]
 pub(crate) struct Epilogue<'a> {
@@ -338,79 +227,27 @@ mod avx512 {
         for c0 in (0..n).step_by(NR) {
             let masks = [lanes(n - c0), lanes((n - c0).saturating_sub(16))];
             let mut j0 = 0;
+            // SAFETY (both): this function's contract; `c0 < n`, and the tiles' channels
+            // `j0..j0 + R` stay below `m`.
             while j0 + MR <= m {
-                tile::<MR>(wt, b, k, m, x, y, n, c0, j0, masks, &mut ep);
+                unsafe { tile::<MR>(wt, b, k, m, x, y, n, c0, j0, masks, &mut ep) };
                 j0 += MR;
             }
             while j0 < m {
-                tile::<1>(wt, b, k, m, x, y, n, c0, j0, masks, &mut ep);
+                unsafe { tile::<1>(wt, b, k, m, x, y, n, c0, j0, masks, &mut ep) };
                 j0 += 1;
             }
         }
-    }
-
-    #[cfg(feature = "bf16-experiment")]
-    /// [`dense`] with bfloat16 products (`vdpbf16ps`, float32 sums): `wp` and `xb` hold pairs
-    /// along `k` (`kp` pairs).
-    #[allow(clippy::too_many_arguments)]
-    #[target_feature(enable = "avx512f,avx512bf16")]
-    pub(super) unsafe fn dense_bf16(
-        wp: &[u32],
-        b: &[f32],
-        kp: usize,
-        m: usize,
-        xb: &[u32],
-        y: &mut [f32],
-        n: usize,
-        mut ep: Epilogue<'_>,
-    ) {
-        for c0 in (0..n).step_by(NR) {
-            let masks = [lanes(n - c0), lanes((n - c0).saturating_sub(16))];
-            let mut j0 = 0;
-            while j0 + MR <= m {
-                let acc = tile_bf16::<MR>(wp, kp, m, xb, n, c0, j0, masks);
-                store::<MR>(&acc, b, y, n, c0, j0, masks, &mut ep);
-                j0 += MR;
-            }
-            while j0 < m {
-                let acc = tile_bf16::<1>(wp, kp, m, xb, n, c0, j0, masks);
-                store::<1>(&acc, b, y, n, c0, j0, masks, &mut ep);
-                j0 += 1;
-            }
-        }
-    }
-
-    #[cfg(feature = "bf16-experiment")]
-    #[allow(clippy::too_many_arguments)]
-    #[inline]
-    #[target_feature(enable = "avx512f,avx512bf16")]
-    unsafe fn tile_bf16<const R: usize>(
-        wp: &[u32],
-        kp: usize,
-        m: usize,
-        xb: &[u32],
-        n: usize,
-        c0: usize,
-        j0: usize,
-        masks: [__mmask16; 2],
-    ) -> [[__m512; 2]; R] {
-        let mut acc = [[_mm512_setzero_ps(); 2]; R];
-        let (wq, xq) = (wp.as_ptr(), xb.as_ptr());
-        for lp in 0..kp {
-            let xr = xq.add(lp * n + c0) as *const i32;
-            let x0: __m512bh = std::mem::transmute(_mm512_maskz_loadu_epi32(masks[0], xr));
-            let x1: __m512bh = std::mem::transmute(_mm512_maskz_loadu_epi32(masks[1], xr.add(16)));
-            let w = wq.add(lp * m + j0);
-            for (r, a) in acc.iter_mut().enumerate() {
-                let wv: __m512bh = std::mem::transmute(_mm512_set1_epi32(*w.add(r) as i32));
-                a[0] = _mm512_dpbf16_ps(a[0], wv, x0);
-                a[1] = _mm512_dpbf16_ps(a[1], wv, x1);
-            }
-        }
-        acc
     }
 
     /// The epilogue of one tile: bias, residual, ReLU, and the next block's batch norm + ReLU.
+    /// Writes `y` (and `then`'s output) at channels `j0..j0 + R`, points `c0..c0 + 32` where
+    /// `masks` has lanes.
+    ///
+    /// # Safety
+    /// The CPU has AVX-512F; `b` (and `then`'s scale and shift) hold at least `j0 + R` values;
+    /// `y` (and `then`'s output) hold at least `(j0 + R) * n` values; the lanes of `masks` are
+    /// points below `n` (`masks` as [`dense`] makes them for `c0`).
     #[allow(clippy::too_many_arguments)]
     #[inline]
     #[target_feature(enable = "avx512f")]
@@ -427,31 +264,40 @@ mod avx512 {
         let zero = _mm512_setzero_ps();
         for (r, a) in acc.iter().enumerate() {
             let j = j0 + r;
-            let yr = y.as_mut_ptr().add(j * n + c0);
+            // Pointers by wrapping arithmetic: the lanes `masks` leaves out may lie past the
+            // end of a row (and of the buffer); masked loads and stores never touch them.
+            let yr = y.as_mut_ptr().wrapping_add(j * n + c0);
             for (h, &mask) in masks.iter().enumerate() {
-                let p = yr.add(16 * h);
+                let p = yr.wrapping_add(16 * h);
                 // (W x) + b, then h + that: the sums in the order of the separate steps.
                 let mut v = _mm512_add_ps(a[h], _mm512_set1_ps(b[j]));
                 if ep.residual {
-                    v = _mm512_add_ps(_mm512_maskz_loadu_ps(mask, p), v);
+                    // SAFETY: the lanes of `mask` are points of row `j` of `y` (the contract).
+                    v = _mm512_add_ps(unsafe { _mm512_maskz_loadu_ps(mask, p) }, v);
                 }
                 if ep.relu {
                     // max(0, v) returns v where v is NaN.
                     v = _mm512_max_ps(zero, v);
                 }
-                _mm512_mask_storeu_ps(p, mask, v);
+                // SAFETY: as the load.
+                unsafe { _mm512_mask_storeu_ps(p, mask, v) };
                 if let Some((scale, shift, out)) = &mut ep.then {
                     // Rounded after the product and after the sum, as `affine_relu`.
                     let t = _mm512_mul_ps(v, _mm512_set1_ps(scale[j]));
                     let t = _mm512_add_ps(t, _mm512_set1_ps(shift[j]));
-                    let q = out.as_mut_ptr().add(j * n + c0 + 16 * h);
-                    _mm512_mask_storeu_ps(q, mask, _mm512_max_ps(zero, t));
+                    let q = out.as_mut_ptr().wrapping_add(j * n + c0 + 16 * h);
+                    // SAFETY: the lanes of `mask` are points of row `j` of `then`'s output.
+                    unsafe { _mm512_mask_storeu_ps(q, mask, _mm512_max_ps(zero, t)) };
                 }
             }
         }
     }
 
-    /// Output channels `j0..j0 + R` at points `c0..c0 + 32` (the lanes of `masks`).
+    /// Output channels `j0..j0 + R` at points `c0..c0 + 32` (the lanes of `masks`): the
+    /// product accumulated in registers, then [`store`].
+    ///
+    /// # Safety
+    /// As [`store`], and `wt` holds `k * m` values with `j0 + R <= m`, `x` holds `k * n`.
     #[allow(clippy::too_many_arguments)]
     #[inline]
     #[target_feature(enable = "avx512f")]
@@ -471,19 +317,26 @@ mod avx512 {
         let mut acc = [[_mm512_setzero_ps(); 2]; R];
         let (wp, xp) = (wt.as_ptr(), x.as_ptr());
         for l in 0..k {
-            // SAFETY (all pointer reads): row l of X from point c0, the masked lanes inside
-            // its n points; W^T[l, j0..j0 + R] inside its k * m values.
-            let xr = xp.add(l * n + c0);
-            let x0 = _mm512_maskz_loadu_ps(masks[0], xr);
-            let x1 = _mm512_maskz_loadu_ps(masks[1], xr.add(16));
-            let w = wp.add(l * m + j0);
+            // Row l of X from point c0 (wrapping: the lanes `masks` leaves out may lie past the
+            // buffer's end, and masked loads never touch them).
+            let xr = xp.wrapping_add(l * n + c0);
+            // SAFETY: the masked lanes are points below `n` of row `l < k` (the contract).
+            let (x0, x1) = unsafe {
+                (
+                    _mm512_maskz_loadu_ps(masks[0], xr),
+                    _mm512_maskz_loadu_ps(masks[1], xr.wrapping_add(16)),
+                )
+            };
+            let w = wp.wrapping_add(l * m + j0);
             for (r, a) in acc.iter_mut().enumerate() {
-                let wv = _mm512_set1_ps(*w.add(r));
+                // SAFETY: W^T[l, j0 + r] lies inside its k * m values (`j0 + R <= m`).
+                let wv = _mm512_set1_ps(unsafe { *w.add(r) });
                 a[0] = _mm512_fmadd_ps(wv, x0, a[0]);
                 a[1] = _mm512_fmadd_ps(wv, x1, a[1]);
             }
         }
-        store(&acc, b, y, n, c0, j0, masks, ep);
+        // SAFETY: this function's contract.
+        unsafe { store(&acc, b, y, n, c0, j0, masks, ep) };
     }
 }
 

@@ -24,8 +24,6 @@ mod siren;
 mod spline;
 
 pub(crate) use flow::NativeFlow;
-#[cfg(feature = "bf16-experiment")]
-pub use kernels::bf16::set_bf16_experiment;
 pub(crate) use onnx::OnnxGraph;
 pub(crate) use siren::NativeSiren;
 
