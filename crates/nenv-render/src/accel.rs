@@ -826,6 +826,8 @@ mod tests {
             Traversal::detect(),
             "Avx2 runs where the CPU has it"
         );
+        // `intersect` and `occluded` run the test found at construction.
+        assert_eq!(g.traversal(), Traversal::detect());
     }
 
     /// `make_ray` builds what `Ray::new` builds (after the negative zeros are made positive).
