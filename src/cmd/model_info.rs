@@ -86,7 +86,7 @@ pub fn run(dir: &Path, json: bool, engine: Engine) -> Result<()> {
             "golden": golden.iter().map(|c| serde_json::json!({
                 "output": c.output, "values": c.values, "max_abs_diff": c.max_abs_diff,
                 "tolerance": {"abs": c.tolerance.abs, "rel": c.tolerance.rel},
-                "failures": c.failures, "engine": c.engine,
+                "failures": c.failures, "missing": c.is_missing(), "engine": c.engine,
             })).collect::<Vec<_>>(),
             "engines": {"flow_sample": engines[0], "flow_pdf": engines[1], "radiance": engines[2]},
             "onnx_runtime": lib.as_ref().map(|l| l.path.display().to_string()),
@@ -113,7 +113,7 @@ pub fn run(dir: &Path, json: bool, engine: Engine) -> Result<()> {
         crate::say!("  training resolution: {w}x{h}");
     }
     crate::say!(
-        "  u_offset: {} (u_model = wrap(u_world + u_offset))",
+        "  u_offset: {:?} (u_model = wrap(u_world + u_offset))",
         m.u_offset
     );
     for (what, name) in [
@@ -141,6 +141,8 @@ pub fn run(dir: &Path, json: bool, engine: Engine) -> Result<()> {
             c.tolerance.rel,
             if c.passes() {
                 "ok".to_string()
+            } else if c.is_missing() {
+                "missing (no golden vectors in the manifest)".to_string()
             } else {
                 format!("{} outside", c.failures)
             }
