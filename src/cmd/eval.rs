@@ -69,7 +69,8 @@ pub struct EvalArgs {
     /// Map widths of the scale study on the first map (e.g. 1024,2048,4096,8192); none by default.
     #[arg(long, value_name = "LIST", value_delimiter = ',')]
     scales: Vec<usize>,
-    /// Seconds spent timing each query of each method.
+    /// Thread CPU seconds spent timing each query of each method (five rounds of a fifth each;
+    /// the best round counts).
     #[arg(long, default_value_t = 0.3)]
     speed_time_s: f64,
     /// Render threads (0: every core).
