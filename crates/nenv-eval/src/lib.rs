@@ -8,7 +8,8 @@
 //! The files, each using only those listed before it (`scripts/check_import_loops.py` checks
 //! that no two files use each other):
 //! - [`error`]: what can stop a step; [`metrics`]: PSNR (tone-mapped and HDR), SSIM, FLIP,
-//!   relMSE, KL and chi-square; [`speed`]: per-thread throughput at the tile batch.
+//!   relMSE, KL and chi-square; [`speed`]: per-thread throughput by the one meter of
+//!   `nenv_core::timing` (also `nenv bench`'s table).
 //! - [`methods`]: the method specs (`pc`, `neural/image`, `sh:32`, ...), typed by
 //!   [`nenv_core::SamplerKind`] / [`nenv_core::RadianceKind`].
 //! - [`pictures`]: PNG encoding; [`render`]: scenes lit by each map, references kept on disk,
@@ -25,6 +26,8 @@
 //!
 //! The analytic baselines (spherical harmonics, spherical Gaussians) are in
 //! [`nenv_core::baseline`], built by the same factory as every other method.
+
+#![deny(unsafe_op_in_unsafe_fn)]
 
 pub mod analysis;
 pub mod config;
