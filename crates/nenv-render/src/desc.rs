@@ -349,7 +349,7 @@ fn walk_value(v: &toml_edit::Value, path: &str, out: &mut HashMap<String, usize>
 pub const MAX_SCENE_BYTES: u64 = 64 << 20;
 
 /// The most characters of a scene line quoted in an error, around the column at fault.
-const EXCERPT_CHARS: usize = 60;
+pub const EXCERPT_CHARS: usize = 60;
 
 impl SceneDesc {
     /// Reads and parses a scene file (no files it names are opened): a regular file of at most
