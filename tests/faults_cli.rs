@@ -10,41 +10,12 @@
 
 mod common;
 
-use common::{asset, fails_with, files_in, nenv, nenv_cmd, nenv_in, ok, s};
+use common::{asset, fails_with, files_in, nenv, nenv_cmd, nenv_in, ok, s, write_scene, QUAD};
 use nenv_core::io::write_exr;
 use nenv_core::npy::{read_npy_f32, write_npy_f32};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
-
-/// A tiny scene: a diffuse quad under a constant sky (no mesh files, renders in milliseconds).
-const QUAD: &str = r#"
-[camera]
-origin = [0.0, 1.0, 3.0]
-target = [0.0, 0.0, 0.0]
-width = 16
-height = 12
-
-[[objects]]
-shape = "quad"
-size = [2.0, 2.0]
-material = { type = "diffuse", albedo = [0.5, 0.5, 0.5] }
-
-[environment]
-sampler = "uniform"
-radiance = "constant"
-constant = [1.0, 1.0, 1.0]
-
-[integrator]
-spp = 2
-threads = 1
-"#;
-
-fn write_scene(dir: &Path, name: &str, text: &str) -> PathBuf {
-    let p = dir.join(name);
-    std::fs::write(&p, text).unwrap();
-    p
-}
 
 fn map() -> PathBuf {
     asset("noon_grass_1k.hdr")

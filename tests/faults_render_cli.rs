@@ -8,40 +8,11 @@
 
 mod common;
 
-use common::{fails_with, files_in, nenv, nenv_cmd, s};
+use common::{fails_with, files_in, nenv, nenv_cmd, s, write_scene, QUAD};
 use nenv_core::io::write_exr;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
-
-/// A tiny scene: a diffuse quad under a constant sky (no mesh files, renders in milliseconds).
-const QUAD: &str = r#"
-[camera]
-origin = [0.0, 1.0, 3.0]
-target = [0.0, 0.0, 0.0]
-width = 16
-height = 12
-
-[[objects]]
-shape = "quad"
-size = [2.0, 2.0]
-material = { type = "diffuse", albedo = [0.5, 0.5, 0.5] }
-
-[environment]
-sampler = "uniform"
-radiance = "constant"
-constant = [1.0, 1.0, 1.0]
-
-[integrator]
-spp = 2
-threads = 1
-"#;
-
-fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
-    let p = dir.join(name);
-    std::fs::write(&p, text).unwrap();
-    p
-}
 
 /// QUAD with its quad replaced by the mesh `obj` (a path relative to the scene).
 fn mesh_scene(obj: &str) -> String {
@@ -118,7 +89,7 @@ fn a_render_with_non_finite_pixels_fails_and_writes_nothing() {
             "radiance = \"image\"\nmap = \"bright.exr\"\nscale = 1e12",
         )
         .replace("spp = 2", "spp = 4");
-    let scene = write(tmp.path(), "hot.toml", &text);
+    let scene = write_scene(tmp.path(), "hot.toml", &text);
     let out = run_bounded(render_cmd(&scene, &tmp.path().join("o/r")), tmp.path(), 60);
     fails_with(&out, "hot.toml: ");
     fails_with(&out, " pixels are not finite (the first at column 0, row 0: [inf, inf, inf]): the radiance overflows f32");
@@ -126,7 +97,7 @@ fn a_render_with_non_finite_pixels_fails_and_writes_nothing() {
     assert_eq!(files_in(tmp.path()), ["bright.exr", "hot.toml"]);
     // The same scene at 1 spp sums nothing: every pixel is finite and both files are written.
     let text = text.replace("spp = 4", "spp = 1");
-    let scene = write(tmp.path(), "hot.toml", &text);
+    let scene = write_scene(tmp.path(), "hot.toml", &text);
     let out = run_bounded(render_cmd(&scene, &tmp.path().join("o/r")), tmp.path(), 60);
     assert!(
         out.status.success(),
@@ -165,7 +136,7 @@ fn cameras_whose_view_overflows_are_refused_with_the_cause() {
         let text = QUAD
             .replace("origin = [0.0, 1.0, 3.0]", &format!("origin = {origin}"))
             .replace("target = [0.0, 0.0, 0.0]", &format!("target = {target}"));
-        let scene = write(tmp.path(), "cam.toml", &text);
+        let scene = write_scene(tmp.path(), "cam.toml", &text);
         let out = run_bounded(render_cmd(&scene, &tmp.path().join("o/r")), tmp.path(), 60);
         let want = format!("cam.toml: line 3: {key}: {value}: must lie within 1e7 of the origin");
         let want = want.replace("line 3: camera.target", "line 4: camera.target");
@@ -195,16 +166,16 @@ fn meshes_without_a_triangle_of_area_are_one_error() {
             "mesh has no triangles of non-zero area (no faces)",
         ),
     ] {
-        let m = write(tmp.path(), "flat.obj", &obj);
-        let scene = write(tmp.path(), "flat.toml", &mesh_scene("flat.obj"));
+        let m = write_scene(tmp.path(), "flat.obj", &obj);
+        let scene = write_scene(tmp.path(), "flat.toml", &mesh_scene("flat.obj"));
         let out = run_bounded(render_cmd(&scene, &tmp.path().join("o/r")), tmp.path(), 60);
         fails_with(&out, &format!("{}: {want}", m.display()));
         assert_eq!(files_in(tmp.path()), ["flat.obj", "flat.toml"]);
     }
     // One good triangle among the degenerate ones renders.
     let obj = "v 0 0 0\nv 1 0 0\nv 0 0 1\nf 1 1 1\nf 1 2 2\nf 1 3 2\n";
-    write(tmp.path(), "flat.obj", obj);
-    let scene = write(tmp.path(), "flat.toml", &mesh_scene("flat.obj"));
+    write_scene(tmp.path(), "flat.obj", obj);
+    let scene = write_scene(tmp.path(), "flat.toml", &mesh_scene("flat.obj"));
     let out = run_bounded(render_cmd(&scene, &tmp.path().join("o/r")), tmp.path(), 60);
     assert!(
         out.status.success(),
@@ -232,8 +203,8 @@ fn meshes_and_material_libraries_must_be_regular_files() {
         (".", "/.: is a folder, not a material library file"),
     ];
     for (lib, want) in cases {
-        let m = write(tmp.path(), "m.obj", &format!("mtllib {lib}\n{tri}"));
-        let scene = write(tmp.path(), "m.toml", &mesh_scene("m.obj"));
+        let m = write_scene(tmp.path(), "m.obj", &format!("mtllib {lib}\n{tri}"));
+        let scene = write_scene(tmp.path(), "m.toml", &mesh_scene("m.obj"));
         let out = run_bounded(render_cmd(&scene, &tmp.path().join("o/r")), tmp.path(), 30);
         fails_with(&out, &format!("{}: mtllib ", m.display()));
         fails_with(&out, want);
@@ -241,10 +212,10 @@ fn meshes_and_material_libraries_must_be_regular_files() {
     }
     // A material library that is missing, or a plain file, is no error: the scene's material is
     // used either way.
-    write(tmp.path(), "real.mtl", "newmtl a\nKd 1 0 0\n");
-    let scene = write(tmp.path(), "m.toml", &mesh_scene("m.obj"));
+    write_scene(tmp.path(), "real.mtl", "newmtl a\nKd 1 0 0\n");
+    let scene = write_scene(tmp.path(), "m.toml", &mesh_scene("m.obj"));
     for lib in ["missing.mtl", "real.mtl"] {
-        write(tmp.path(), "m.obj", &format!("mtllib {lib}\n{tri}"));
+        write_scene(tmp.path(), "m.obj", &format!("mtllib {lib}\n{tri}"));
         let out = run_bounded(render_cmd(&scene, &tmp.path().join("o/r")), tmp.path(), 30);
         assert!(
             out.status.success(),
@@ -260,7 +231,7 @@ fn meshes_and_material_libraries_must_be_regular_files() {
         ("/dev/zero", "/dev/zero: is not a regular file"),
         ("fifo.mtl", "fifo.mtl: is not a regular file"),
     ] {
-        let scene = write(tmp.path(), "m.toml", &mesh_scene(mesh));
+        let scene = write_scene(tmp.path(), "m.toml", &mesh_scene(mesh));
         let out = run_bounded(render_cmd(&scene, &tmp.path().join("o/r")), tmp.path(), 30);
         fails_with(&out, want);
         assert!(!tmp.path().join("o").exists());
@@ -299,7 +270,7 @@ fn errors_on_huge_lines_are_short() {
             "big.toml: line 14, column 11 (`sampler = \"xxxxx",
         ),
     ] {
-        let scene = write(tmp.path(), "big.toml", &text);
+        let scene = write_scene(tmp.path(), "big.toml", &text);
         let out = nenv(&["render", s(&scene), "-q", "-o", s(&tmp.path().join("o/r"))]);
         fails_with(&out, want);
         assert!(out.stderr.len() < 1000, "{} bytes", out.stderr.len());

@@ -76,3 +76,33 @@ pub fn files_in(dir: &Path) -> Vec<String> {
     v.sort();
     v
 }
+
+/// A tiny scene: a diffuse quad under a constant sky (no mesh files, renders in milliseconds).
+pub const QUAD: &str = r#"
+[camera]
+origin = [0.0, 1.0, 3.0]
+target = [0.0, 0.0, 0.0]
+width = 16
+height = 12
+
+[[objects]]
+shape = "quad"
+size = [2.0, 2.0]
+material = { type = "diffuse", albedo = [0.5, 0.5, 0.5] }
+
+[environment]
+sampler = "uniform"
+radiance = "constant"
+constant = [1.0, 1.0, 1.0]
+
+[integrator]
+spp = 2
+threads = 1
+"#;
+
+/// Writes a scene (or any text) file `name` into `dir`.
+pub fn write_scene(dir: &Path, name: &str, text: &str) -> PathBuf {
+    let p = dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    p
+}

@@ -727,17 +727,8 @@ mod tests {
     fn a_large_polygon_gives_a_shallow_tree() {
         let tmp = tempfile::tempdir().unwrap();
         let n = 2000;
-        let mut obj = String::new();
-        for k in 0..n {
-            let a = k as f32 / n as f32 * std::f32::consts::TAU;
-            obj += &format!("v {} 0 {}\n", a.cos(), -a.sin());
-        }
-        obj += "f";
-        for k in 1..=n {
-            obj += &format!(" {k}");
-        }
         let path = tmp.path().join("disc.obj");
-        std::fs::write(&path, obj + "\n").unwrap();
+        std::fs::write(&path, crate::mesh::polygon_obj(n)).unwrap();
         let m = TriMesh::load_obj(&path, Material::Diffuse { albedo: Vec3::ONE }).unwrap();
         let g = Geometry::new(&[m]);
         assert_eq!(g.triangle_count(), n - 2);

@@ -311,6 +311,22 @@ pub fn sphere(centre: Vec3, radius: f32, subdivisions: u32, material: Material) 
     }
 }
 
+/// An OBJ of one face: a regular polygon of `n` corners on the unit circle of the XZ plane (for
+/// the tests of the loader's triangulation and of the BVH over it).
+#[cfg(test)]
+pub(crate) fn polygon_obj(n: usize) -> String {
+    let mut obj = String::new();
+    for k in 0..n {
+        let a = k as f32 / n as f32 * std::f32::consts::TAU;
+        obj += &format!("v {} 0 {}\n", a.cos(), -a.sin());
+    }
+    obj += "f";
+    for k in 1..=n {
+        obj += &format!(" {k}");
+    }
+    obj + "\n"
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -332,16 +348,7 @@ mod tests {
     fn large_polygons_are_halved_into_local_triangles() {
         let tmp = tempfile::tempdir().unwrap();
         let n = 2000;
-        let mut obj = String::new();
-        for k in 0..n {
-            let a = k as f32 / n as f32 * std::f32::consts::TAU;
-            obj += &format!("v {} 0 {}\n", a.cos(), -a.sin());
-        }
-        obj += "f";
-        for k in 1..=n {
-            obj += &format!(" {k}");
-        }
-        let m = load(tmp.path(), &(obj + "\n")).unwrap();
+        let m = load(tmp.path(), &polygon_obj(n)).unwrap();
         assert_eq!(m.indices.len(), n - 2);
         let mut area = 0.0f64;
         let mut longest = 0.0f32;
