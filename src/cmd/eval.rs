@@ -261,24 +261,19 @@ pub fn run(args: EvalArgs) -> Result<()> {
 /// [`nenv_eval::runner::BIAS_BLOCK`] pixels.
 const MIN_RENDER_SIDE: usize = 4 * nenv_eval::runner::BIAS_BLOCK;
 
-/// The files a scene loads: the scene file, its meshes, and its map and model (paths relative to
-/// the scene's folder, as the renderer resolves them). A scene that does not parse is refused
+/// The files a scene loads: the scene file, its meshes, and its map and model (resolved by the
+/// renderer's own rule, `SceneFiles::of`). A scene that does not parse is refused
 /// here, before the work.
 fn scene_inputs(scene: &Path) -> Result<Vec<PathBuf>> {
     if !scene.is_file() {
         bail!("{}: no such scene file", scene.display());
     }
     let desc = nenv_render::SceneDesc::read(scene)?;
-    let base = scene.parent().unwrap_or(Path::new(""));
+    let found = nenv_render::scene::SceneFiles::of(&desc, scene);
     let mut files = vec![scene.to_path_buf()];
-    files.extend(
-        desc.objects
-            .iter()
-            .filter_map(|o| o.mesh.as_ref())
-            .map(|m| base.join(m)),
-    );
-    files.extend(desc.environment.map.iter().map(|m| base.join(m)));
-    files.extend(desc.environment.model.iter().map(|m| base.join(m)));
+    files.extend(found.meshes);
+    files.extend(found.map);
+    files.extend(found.model);
     Ok(files)
 }
 
