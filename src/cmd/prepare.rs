@@ -34,6 +34,12 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> Result<()> {
+    run_loaded(args, None)
+}
+
+/// [`run`], with the map already loaded when `loaded` is given (`nenv train` loads it first for
+/// its size, and the map is then decoded, and its warnings printed, once).
+pub fn run_loaded(args: Args, loaded: Option<nenv_core::io::LoadedMap>) -> Result<()> {
     let out = &args.out;
     let mut plan = Plan::new(args.force);
     plan.input(&args.map);
@@ -43,7 +49,10 @@ pub fn run(args: Args) -> Result<()> {
     for p in [&rgb_path, &weights_path, &manifest_path] {
         plan.file(p)?;
     }
-    let loaded = super::load_map_for_cli(&args.map, args.replace_invalid)?;
+    let loaded = match loaded {
+        Some(l) => l,
+        None => super::load_map_for_cli(&args.map, args.replace_invalid)?,
+    };
     let sha = sha256_file(&args.map)?;
     let src = &loaded.map;
     let Resolution(w, h) = args.res;

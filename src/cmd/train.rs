@@ -312,17 +312,18 @@ pub fn run(args: Args) -> Result<()> {
 
     let prepared = folder.scratch().join("prepared");
     let staged = folder.path().to_path_buf();
-    let (w, h) = {
-        let loaded = super::load_map_for_cli(&args.map, args.replace_invalid)?;
-        (loaded.map.width(), loaded.map.height())
-    };
-    super::prepare::run(super::prepare::Args {
-        map: args.map.clone(),
-        res: Resolution(w, h),
-        out: prepared.clone(),
-        replace_invalid: args.replace_invalid,
-        force: false,
-    })?;
+    let loaded = super::load_map_for_cli(&args.map, args.replace_invalid)?;
+    let (w, h) = (loaded.map.width(), loaded.map.height());
+    super::prepare::run_loaded(
+        super::prepare::Args {
+            map: args.map.clone(),
+            res: Resolution(w, h),
+            out: prepared.clone(),
+            replace_invalid: args.replace_invalid,
+            force: false,
+        },
+        Some(loaded),
+    )?;
 
     let mut cmd = trainer(&py, &root);
     cmd.arg("--prepared")
