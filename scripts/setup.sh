@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # Prepares a fresh checkout: a local .venv with the Python packages and the ONNX Runtime library.
 #   scripts/setup.sh runtime   onnxruntime + numpy (enough to run trained models)
-#   scripts/setup.sh dev       + torch, onnx, pytest (training and the Python tests)
+#   scripts/setup.sh dev       + torch, onnx, pytest (training and the Python tests), Mitsuba 3 and
+#                              Dask (the Python package's plugin and batch runner), and libLLVM >= 17
+#                              for Mitsuba's LLVM variants (Debian's libllvm19, where apt-get may run)
 # Idempotent: a stamp records which requirements are installed, so a second run takes a second.
 # Prints nothing but progress; the ONNX Runtime library path is written to .venv/ort-dylib-path.
 set -euo pipefail
@@ -25,6 +27,18 @@ if [ ! -f "$stamp" ] && [ ! -f "$dev_stamp" ]; then
   echo "setup: installing $req into .venv (the first time takes a few minutes)" >&2
   .venv/bin/python -m pip install --quiet --disable-pip-version-check -r "$req"
   touch "$stamp"
+fi
+# Mitsuba's llvm_* variants need libLLVM >= 17; without it its tests fall back to scalar_rgb and
+# say so (python/nenv/mitsuba.py finds the library).
+if [ "$level" = dev ] && ! ls /usr/lib/*/libLLVM.so.1[7-9]* /usr/lib/*/libLLVM.so.[2-9][0-9]* \
+    /usr/lib/*/libLLVM-1[7-9].so /usr/lib/*/libLLVM-[2-9][0-9].so >/dev/null 2>&1; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    echo "setup: installing libllvm19 (Mitsuba's LLVM backend)" >&2
+    { apt-get install -y -q libllvm19 || { apt-get update -q && apt-get install -y -q libllvm19; }; } \
+      >/dev/null 2>&1 || echo "setup: could not install libllvm19; Mitsuba tests use scalar_rgb" >&2
+  else
+    echo "setup: no libLLVM >= 17 (install libllvm19); Mitsuba tests use scalar_rgb" >&2
+  fi
 fi
 lib=$(.venv/bin/python - <<'PY'
 import glob, os, onnxruntime

@@ -2,15 +2,14 @@
 //!
 //! Each subcommand lives in its own module under `src/cmd/`; what every command does with its
 //! outputs (names, checks before the work, `--force`, clean-up on errors and signals, standard
-//! output) is the one policy of `src/output.rs`.
+//! output) is the one policy of `src/output.rs`. Both are in the package's library (`src/lib.rs`),
+//! which the Python bindings call too.
 
 #![deny(unsafe_op_in_unsafe_fn)]
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
-
-mod cmd;
-mod output;
+use nenv::{cmd, output};
 
 #[derive(Parser)]
 #[command(

@@ -2,6 +2,7 @@
 //!
 //! - [`baseline`]: spherical harmonics and spherical Gaussians (the compact baselines), and the
 //!   exact sampler of a tabulated approximation.
+//! - [`compensation`]: MIS compensation, the map `max(Y - c, 0)` light samples may come from.
 //! - [`equirect`]: the one equirectangular parameterization shared by Rust, Python and the models.
 //! - [`map`]: HDR maps in memory (loading, validation and preparation live beside it).
 //! - [`io`]: loading (`.hdr`, `.exr`) with validation, and writing EXR / PNG pictures.
@@ -61,6 +62,7 @@
 #![deny(unsafe_op_in_unsafe_fn)]
 
 pub mod baseline;
+pub mod compensation;
 pub mod equirect;
 pub mod error;
 pub mod inputs;

@@ -6,28 +6,21 @@
 //! directions are turned back into the map's frame before `pdf` and radiance lookups. A rotation
 //! keeps solid angle, so densities need no Jacobian.
 //!
-//! MIS compensation (Karlik et al. 2019, "MIS Compensation: Optimizing Sampling Techniques in
-//! Multiple Importance Sampling"): when light samples are combined with BSDF samples, the light
-//! strategy need not cover directions the BSDF strategy already handles well. Sampling the
-//! environment from `max(Y - c, 0)` (`Y` the luminance, `c` its mean over the sphere or a chosen
-//! level) moves samples from the dim, broad part of the sky, which BSDF sampling finds anyway,
-//! to the bright part. The combination stays unbiased because every direction where the
-//! compensated density is zero is still reached by BSDF sampling, with MIS weight 1; light-only
-//! rendering therefore always uses the full distribution. Where `max(Y - c, 0)` is zero
-//! everywhere (a uniform sky, or `c` above the brightest pixel) the full distribution is used.
+//! MIS compensation of the light samples is [`nenv_core::compensation`]'s (re-exported here).
 //!
 //! [`build_environment`] is the one place that turns a scene's `[environment]` table into an
 //! [`Environment`]; maps and neural models are loaded there only when the choice needs them.
 
 use crate::{RenderError, Result};
 use glam::{Quat, Vec2, Vec3};
+pub use nenv_core::compensation::{compensated_map, mean_luminance, Compensation};
 use nenv_core::io::InvalidPolicy;
 use nenv_core::lookup::Filter;
 use nenv_core::method::RadianceOptions;
 use nenv_core::neural::Engine;
 use nenv_core::{
-    build_radiance, build_sampler_with, EnvMap, EnvRadiance, EnvSampler, InputNames, Inputs,
-    Loaded, MethodInputs, RadianceKind, SamplerKind, Samples,
+    build_radiance, build_sampler_with, EnvRadiance, EnvSampler, InputNames, Inputs, Loaded,
+    MethodInputs, RadianceKind, SamplerKind, Samples,
 };
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -53,87 +46,12 @@ pub struct EnvSpec {
     pub compensation: Compensation,
 }
 
-/// The level `c` subtracted from the map's luminance for the light samples that MIS combines
-/// with BSDF samples (see the module documentation).
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub enum Compensation {
-    /// The full distribution.
-    #[default]
-    Off,
-    /// `c` = the map's mean luminance over the sphere.
-    Mean,
-    /// `c` = this luminance, in the map's units (before the environment's `scale`).
-    Level(f32),
-}
-
-impl Compensation {
-    /// The one rule of where compensation applies: a sampler built from the map's pixels (the
-    /// compensated distribution is built the same way from `max(Y - c, 0)`). `Err` holds the
-    /// cause, for the `environment.compensation` key.
-    pub fn check(self, sampler: SamplerKind) -> std::result::Result<(), String> {
-        if self != Compensation::Off && !SamplerKind::TABULAR.contains(&sampler) {
-            return Err(format!(
-                "needs a sampler built from the map's pixels, not `{sampler}`"
-            ));
-        }
-        Ok(())
-    }
-}
-
 /// Which distribution light samples come from: the full one, or the compensated one where the
 /// environment has it and the light samples are combined with BSDF samples.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum LightSampling {
     Full,
     Compensated,
-}
-
-/// The map's mean luminance over the sphere (pixels weighted by their solid angle; non-finite
-/// and negative pixels count 0, as in the samplers' weights).
-pub fn mean_luminance(map: &EnvMap) -> f64 {
-    let (w, h) = (map.width(), map.height());
-    let (mut sum, mut area) = (0.0f64, 0.0f64);
-    for r in 0..h {
-        let a = nenv_core::equirect::pixel_solid_angle(r, w, h);
-        for c in 0..w {
-            let y = nenv_core::equirect::luminance(map.get(r, c)) as f64;
-            if y.is_finite() && y > 0.0 {
-                sum += y * a;
-            }
-            area += a;
-        }
-    }
-    if area > 0.0 {
-        sum / area
-    } else {
-        0.0
-    }
-}
-
-/// The map `max(Y - c, 0)` in grey (the samplers weigh pixels by luminance), or `None` where it
-/// is zero everywhere (up to a relative `1e-5` of `c`).
-pub fn compensated_map(map: &EnvMap, c: f64) -> Option<EnvMap> {
-    let mut any = false;
-    let pixels: Vec<[f32; 3]> = map
-        .pixels()
-        .iter()
-        .map(|&p| {
-            let y = nenv_core::equirect::luminance(p) as f64;
-            // Differences within rounding of `c` count as zero, so that a uniform sky is seen as
-            // one (its mean, summed in f64, is not exactly its f32 pixel value).
-            let v = if y.is_finite() && y - c > 1e-5 * c {
-                (y - c) as f32
-            } else {
-                0.0
-            };
-            any |= v > 0.0;
-            [v; 3]
-        })
-        .collect();
-    if !any {
-        return None;
-    }
-    EnvMap::new(map.width(), map.height(), pixels).ok()
 }
 
 /// Builds the environment a scene asks for, through [`nenv_core::method`]'s factory and one
