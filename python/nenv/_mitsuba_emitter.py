@@ -1,0 +1,470 @@
+"""The `nenv_envmap` emitter: nenv's exact samplers as Dr.Jit array code inside Mitsuba 3.
+
+Everything here is written against the variant that is active when the class is built
+(``mi.Float`` etc. are looked up then), so the same code runs in ``scalar_rgb`` (Python floats,
+one call per sample) and in the JIT variants (``llvm_ad_rgb``, ``cuda_ad_rgb``), where the
+methods run once while Mitsuba traces its kernel and their array operations (gathers from the
+uploaded tables, binary searches, the texture lookup) become part of that kernel.
+
+Conventions are nenv's (``docs/DESIGN.md``), which are Mitsuba's for directions: +Y up,
+``u = phi / 2pi``, ``v = theta / pi``, ``d = (sin phi sin theta, cos theta, -cos phi sin theta)``
+in the emitter's frame, ``to_world`` rotating it into the scene. Texels differ from Mitsuba's
+``envmap`` in one respect: pixel ``(i, j)`` of a ``W x H`` map is centred at
+``((j + 0.5) / W, (i + 0.5) / H)`` (Mitsuba puts rows at ``v = i / (H - 1)``).
+"""
+
+import math
+import warnings
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+#: Radius of the bounding sphere used until the scene's is known (see ``set_scene``): a
+#: shadow ray towards the map then ends ``2e12`` units away, past the geometry of any scene
+#: smaller than that, and float32 keeps the direction of such a ray to about 1e-7 rad.
+FALLBACK_RADIUS = 1e12
+
+#: The samplers with tables that the plugin evaluates in Dr.Jit.
+SAMPLERS = ("pc", "alias")
+#: Radiance reconstruction between pixels.
+FILTERS = ("bilinear", "nearest")
+
+SIN_THETA_MIN = 1e-6
+#: Mitsuba's ``math::RayEpsilon<float>`` (1500 ulp of 1), its margin around the scene's sphere.
+RAY_EPSILON = float(np.finfo(np.float32).epsneg) * 1500.0
+INV_TWO_PI = 1.0 / (2.0 * math.pi)
+INV_PI = 1.0 / math.pi
+#: How far inside its pixel a sample that rounding moved out is put back (see ``sample``).
+EDGE_PULL = 1e-3
+#: The largest float32 below 1: sample coordinates are clamped to it (nenv accepts u = 1 too;
+#: Mitsuba's samplers never produce it).
+ONE_MINUS_EPS = float(np.nextafter(np.float32(1.0), np.float32(0.0)))
+
+
+class PluginError(ValueError):
+    """A parameter of ``nenv_envmap`` is wrong, or the map could not be used."""
+
+
+def parse_compensation(value):
+    """The plugin's ``compensation`` parameter as the bindings' argument.
+
+    ``True`` / ``"on"`` / ``"mean"`` -> ``"mean"`` (the map's mean luminance over the sphere),
+    ``False`` / ``"off"`` -> ``"off"``, a number -> that luminance level.
+    """
+    if isinstance(value, bool):
+        return "mean" if value else "off"
+    if isinstance(value, (int, float)):
+        level = float(value)
+        if not (math.isfinite(level) and level >= 0.0):
+            raise PluginError(
+                f"nenv_envmap: compensation level must be a finite number >= 0, not {value!r}"
+            )
+        return level
+    text = str(value).strip().lower()
+    if text in ("on", "true", "mean"):
+        return "mean"
+    if text in ("off", "false", "none"):
+        return "off"
+    try:
+        return parse_compensation(float(text))
+    except ValueError:
+        raise PluginError(
+            "nenv_envmap: compensation must be true/false, \"mean\", \"off\" or a luminance "
+            f"level, not {value!r}"
+        ) from None
+
+
+def _resolve(filename):
+    """``filename`` through Mitsuba's file resolver (a scene file's folder is on its path)."""
+    path = mi.file_resolver().resolve(str(filename))
+    return str(path)
+
+
+def _load_map(path):
+    """The map through nenv's loader (its validation and messages)."""
+    import nenv
+
+    try:
+        return nenv.EnvMap.load(path)
+    except Exception as e:  # the bindings' exceptions carry the CLI's one-line message
+        raise PluginError(f"nenv_envmap: {e}") from e
+
+
+def _pixels(envmap, path):
+    """float32 [H, W, 3] linear RGB pixels, row 0 at the zenith."""
+    get = getattr(envmap, "pixels", None)
+    if get is not None:
+        px = np.asarray(get(), dtype=np.float32)
+    else:
+        # Bindings without pixel access: Mitsuba's own reader of the same file (rows in the
+        # same order; non-finite and negative values are not light and read as 0).
+        bmp = mi.Bitmap(path).convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.Float32, False)
+        px = np.array(bmp, dtype=np.float32)
+        px = np.where(np.isfinite(px) & (px > 0), px, 0).astype(np.float32)
+    if px.ndim != 3 or px.shape[2] != 3:
+        raise PluginError(f"nenv_envmap: {path}: expected RGB pixels, got shape {px.shape}")
+    return np.ascontiguousarray(px)
+
+
+def _tables(envmap, kind, compensation):
+    import nenv
+
+    try:
+        sampler = nenv.Sampler(envmap, kind, compensation=compensation)
+        tables = sampler.tables()
+    except Exception as e:
+        raise PluginError(f"nenv_envmap: {e}") from e
+    return sampler, tables
+
+
+def uv_of(d):
+    """``(u, v)`` of a direction (need not be unit length): ``u`` in ``[0, 1)``, ``v`` in
+    ``[0, 1]``; ``atan2`` for ``v`` too (accurate at the poles, where ``acos`` is not)."""
+    u = dr.atan2(d.x, -d.z) * INV_TWO_PI
+    u = u - dr.floor(u)
+    u = dr.select(u >= 1.0, 0.0, u)
+    r = dr.sqrt(dr.fma(d.x, d.x, d.z * d.z))
+    return u, dr.atan2(r, d.y) * INV_PI
+
+
+def make_class():
+    """The emitter class for the active variant (``mi.Emitter`` is that variant's)."""
+    variant = mi.variant()
+    if variant is None:
+        raise RuntimeError("nenv.mitsuba: set a Mitsuba variant first (mi.set_variant(...))")
+    if not mi.is_rgb or mi.is_polarized:
+        raise RuntimeError(
+            f"nenv.mitsuba: the nenv_envmap emitter supports the RGB variants (scalar_rgb, "
+            f"llvm_ad_rgb, cuda_ad_rgb), not {variant}"
+        )
+    jit = dr.is_jit_v(mi.Float)
+    Float, Float64, UInt32 = mi.Float, mi.Float64, mi.UInt32
+    if jit:
+        def upload_f32(a):
+            return Float(np.ascontiguousarray(a, dtype=np.float32).ravel())
+
+        def upload_f64(a):
+            return Float64(np.ascontiguousarray(a, dtype=np.float64).ravel())
+
+        def upload_u32(a):
+            return UInt32(np.ascontiguousarray(a, dtype=np.uint32).ravel())
+
+        def gather(dtype, table, index, active=True):
+            return dr.gather(dtype, table, index, active)
+    else:
+        def upload_f32(a):
+            return dr.scalar.ArrayXf(np.ascontiguousarray(a, dtype=np.float32).ravel())
+
+        def upload_f64(a):
+            return dr.scalar.ArrayXf64(np.ascontiguousarray(a, dtype=np.float64).ravel())
+
+        def upload_u32(a):
+            return dr.scalar.ArrayXu(np.ascontiguousarray(a, dtype=np.uint32).ravel())
+
+        def gather(dtype, table, index, active=True):
+            return dtype(table[int(index)]) if active else dtype(0)
+
+    ScalarBBox = getattr(mi, "ScalarBoundingBox3f", mi.BoundingBox3f)
+
+    class Distribution:
+        """One sampling distribution (nenv's tables), uploaded once."""
+
+        def __init__(self, tables):
+            self.kind = tables["kind"]
+            self.width = int(tables["width"])
+            self.height = int(tables["height"])
+            self.fallback = bool(tables.get("fallback", False))
+            if self.fallback:
+                return
+            w, h = self.width, self.height
+            density = np.asarray(tables["density"], dtype=np.float32)
+            if density.shape != (h, w):
+                raise PluginError(f"nenv_envmap: density table of shape {density.shape}")
+            self.sin_theta_min = float(tables.get("sin_theta_min", SIN_THETA_MIN))
+            self.density = upload_f32(density)
+            if self.kind == "pc":
+                self.marginal = upload_f64(tables["marginal_cdf"])
+                self.conditional = upload_f64(tables["conditional_cdf"])
+            elif self.kind == "alias":
+                self.row_q = upload_f32(tables["row_q"])
+                self.row_alias = upload_u32(tables["row_alias"])
+                self.col_q = upload_f32(tables["col_q"])
+                self.col_alias = upload_u32(tables["col_alias"])
+            else:
+                raise PluginError(f"nenv_envmap: no Dr.Jit code for sampler `{self.kind}`")
+            if jit:
+                dr.eval(*[v for v in vars(self).values() if dr.is_array_v(v)])
+
+        # -- the warps: a point of the unit square -> (row, col, offsets inside the pixel) --
+        def _search(self, cdf, offset, n, x):
+            """The largest ``k < n`` with ``cdf[offset + k] <= x`` (``x`` in ``[0, 1)``)."""
+            k = dr.binary_search(1, n, lambda i: gather(Float64, cdf, offset + UInt32(i)) <= x)
+            k = UInt32(k) - 1
+            a = gather(Float64, cdf, offset + k)
+            b = gather(Float64, cdf, offset + k + 1)
+            t = dr.clip((x - a) / (b - a), 0.0, 1.0)
+            return k, t
+
+        def _slot(self, q_tab, a_tab, offset, n, x):
+            """One alias table of ``n`` slots at ``offset`` sampled at ``x``."""
+            s = x * n
+            i = UInt32(dr.clip(dr.floor(s), 0, n - 1))
+            f = s - Float64(i)
+            q = Float64(gather(Float, q_tab, offset + i))
+            own = (f < q) | (q >= 1.0)
+            # (max: no division by zero in the lane that select drops; scalar floats raise)
+            t = dr.select(own, f / dr.maximum(q, 1e-30), (f - q) / dr.maximum(1.0 - q, 1e-30))
+            cell = dr.select(own, i, gather(UInt32, a_tab, offset + i))
+            return cell, dr.clip(t, 0.0, 1.0)
+
+        def sample(self, sample):
+            """Local direction and solid-angle density of the point ``sample``."""
+            if self.fallback:
+                return mi.warp.square_to_uniform_sphere(sample), Float(1.0 / (4.0 * math.pi))
+            w, h = self.width, self.height
+            x = Float64(dr.clip(sample.x, 0.0, ONE_MINUS_EPS))
+            y = Float64(dr.clip(sample.y, 0.0, ONE_MINUS_EPS))
+            if self.kind == "pc":
+                row, ty = self._search(self.marginal, UInt32(0), h, y)
+                col, tx = self._search(self.conditional, row * (w + 1), w, x)
+            else:
+                row, ty = self._slot(self.row_q, self.row_alias, UInt32(0), h, y)
+                col, tx = self._slot(self.col_q, self.col_alias, row * w, w, x)
+            d = self._direction(row, col, tx, ty)
+            # Where float32 rounding put the direction into a neighbouring pixel (within about
+            # 1e-7 in uv of an edge), pull the point 1e-3 of a pixel inside its own: then
+            # `pdf_direction(ds.d) == ds.pdf` holds for every sample, and no sample lands in a
+            # pixel of zero density.
+            r2, c2 = self._locate(d)
+            moved = (r2 != row) | (c2 != col)
+            inner = (EDGE_PULL, 1.0 - EDGE_PULL)
+            d2 = self._direction(row, col, dr.clip(tx, *inner), dr.clip(ty, *inner))
+            d = dr.select(moved, d2, d)
+            dens = gather(Float, self.density, row * w + col)
+            r = dr.sqrt(dr.fma(d.x, d.x, d.z * d.z))
+            return d, dens / dr.maximum(r / dr.norm(d), self.sin_theta_min)
+
+        def _direction(self, row, col, tx, ty):
+            u = Float((Float64(col) + tx) * (1.0 / self.width))
+            v = Float((Float64(row) + ty) * (1.0 / self.height))
+            sin_t, cos_t = dr.sincos(v * dr.pi)
+            sin_p, cos_p = dr.sincos(u * (2.0 * dr.pi))
+            return mi.Vector3f(sin_p * sin_t, cos_t, -cos_p * sin_t)
+
+        def _locate(self, d):
+            """The pixel (row, col) of local direction ``d``, the rule of ``pdf``."""
+            u, v = uv_of(d)
+            col = UInt32(dr.clip(u * self.width, 0, self.width - 1))
+            row = UInt32(dr.clip(v * self.height, 0, self.height - 1))
+            return row, col
+
+        def pdf(self, d):
+            """Solid-angle density at local direction ``d`` (need not be unit length)."""
+            length = dr.norm(d)
+            ok = (length > 0) & dr.isfinite(length)
+            if self.fallback:
+                return dr.select(ok, 1.0 / (4.0 * math.pi), 0.0)
+            row, col = self._locate(d)
+            r = dr.sqrt(dr.fma(d.x, d.x, d.z * d.z))
+            sin_t = r / dr.select(ok, length, 1.0)
+            dens = gather(Float, self.density, row * self.width + col, ok)
+            return dr.select(ok, dens / dr.maximum(sin_t, self.sin_theta_min), 0.0)
+
+    class NenvEnvmap(mi.Emitter):
+        """Environment map emitter sampled with nenv's exact tables (see ``nenv.mitsuba``)."""
+
+        def __init__(self, props):
+            mi.Emitter.__init__(self, props)
+            if "filename" not in props:
+                raise PluginError("nenv_envmap: the parameter `filename` is required")
+            self.filename = _resolve(props.get("filename"))
+            self.kind = str(props.get("sampler", "pc"))
+            if self.kind not in SAMPLERS:
+                raise PluginError(
+                    f"nenv_envmap: sampler must be one of {', '.join(SAMPLERS)}, "
+                    f"not `{self.kind}`"
+                )
+            self.filter = str(props.get("filter", "bilinear"))
+            if self.filter not in FILTERS:
+                raise PluginError(
+                    f"nenv_envmap: filter must be one of {', '.join(FILTERS)}, "
+                    f"not `{self.filter}`"
+                )
+            self.compensation = parse_compensation(props.get("compensation", True))
+            scale = float(props.get("scale", 1.0))
+            if not math.isfinite(scale):
+                raise PluginError(f"nenv_envmap: scale must be finite, not {scale}")
+
+            self.envmap = _load_map(self.filename)
+            self.sampler, tables = _tables(self.envmap, self.kind, self.compensation)
+            self.compensation_level = getattr(self.sampler, "compensation_level", None)
+            self.dist = Distribution(tables)
+            # The full distribution, for the strategies that MIS does not combine with BSDF
+            # sampling (sample_ray): built when first needed.
+            self._full = self.dist if self.compensation == "off" else None
+
+            px = _pixels(self.envmap, self.filename)
+            h, w, _ = px.shape
+            self.res = (w, h)
+            # One halo column on each side (copies of the opposite edge) makes the texture's
+            # clamped lookup periodic in u, as nenv's bilinear lookup is.
+            halo = np.concatenate([px[:, -1:], px, px[:, :1]], axis=1)
+            mode = dr.FilterMode.Linear if self.filter == "bilinear" else dr.FilterMode.Nearest
+            self.texture = mi.Texture2f(
+                mi.TensorXf(halo), use_accel=True, migrate=jit,
+                filter_mode=mode, wrap_mode=dr.WrapMode.Clamp,
+            )
+
+            self.scale = Float(scale)
+            self.to_world = self.world_transform()
+            self.to_local = self.to_world.inverse()
+            self.attached = False
+            self.bsphere_center = mi.Point3f(0.0)
+            self.bsphere_radius = Float(FALLBACK_RADIUS)
+            self._make_opaque()
+            self.m_flags = mi.EmitterFlags.Infinite | mi.EmitterFlags.SpatiallyVarying
+
+        def _make_opaque(self):
+            if jit:
+                dr.make_opaque(self.scale, self.bsphere_center, self.bsphere_radius)
+
+        # -- the scene's bounding sphere --
+        def set_scene(self, scene):
+            """Takes the scene's bounding sphere, by the rule of Mitsuba's ``envmap``.
+
+            Mitsuba calls ``set_scene`` of C++ emitters when it builds a scene, but not of
+            Python ones; ``nenv.mitsuba.attach(scene)`` (and ``nenv.mitsuba.load_file`` /
+            ``load_dict`` / ``load_string``) call this method.
+            """
+            bbox = scene.bbox()
+            eps = RAY_EPSILON
+            if bbox.valid():
+                s = bbox.bounding_sphere()
+                center = [float(c) for c in s.center]
+                radius = max(eps, float(s.radius) * (1.0 + eps))
+            else:
+                center, radius = [0.0, 0.0, 0.0], eps
+            self.bsphere_center = mi.Point3f(*center)
+            self.bsphere_radius = Float(radius)
+            self.attached = True
+            self._make_opaque()
+
+        # -- radiance --
+        def _radiance(self, d, active=True):
+            """Radiance (with ``scale``) towards local direction ``d``."""
+            w = self.res[0]
+            length = dr.norm(d)
+            ok = (length > 0) & dr.isfinite(length) & active
+            u, v = uv_of(d)
+            # Texel j of the map is column j + 1 of the halo texture.
+            uh = (u * w + 1.0) * (1.0 / (w + 2))
+            rgb = self.texture.eval(mi.Point2f(uh, v), active=ok)
+            return dr.select(ok, mi.Color3f(rgb[0], rgb[1], rgb[2]) * self.scale, 0.0)
+
+        def _radiance_uv(self, uv, active=True):
+            w = self.res[0]
+            u = uv.x - dr.floor(uv.x)
+            uh = (u * w + 1.0) * (1.0 / (w + 2))
+            rgb = self.texture.eval(mi.Point2f(uh, dr.clip(uv.y, 0.0, 1.0)), active=active)
+            return dr.select(active, mi.Color3f(rgb[0], rgb[1], rgb[2]) * self.scale, 0.0)
+
+        def eval(self, si, active=True):
+            return self._radiance(self.to_local @ (-si.wi), active)
+
+        def eval_direction(self, it, ds, active=True):
+            return self._radiance(self.to_local @ ds.d, active)
+
+        # -- sampling --
+        def sample_direction(self, it, sample, active=True):
+            d_local, pdf = self.dist.sample(sample)
+            d = self.to_world @ d_local
+            # Past the scene's bounding sphere, also from points outside it (a sensor).
+            radius = dr.maximum(self.bsphere_radius, dr.norm(it.p - self.bsphere_center))
+            dist = 2.0 * radius
+            ok = active & (pdf > 0)
+            ds = mi.DirectionSample3f()
+            ds.p = it.p + d * dist
+            ds.n = -d
+            ds.uv = mi.Point2f(*uv_of(d_local))
+            ds.time = it.time
+            ds.pdf = dr.select(ok, pdf, 0.0)
+            ds.delta = mi.Bool(False)
+            ds.d = d
+            ds.dist = dist
+            if jit:
+                ds.emitter = mi.EmitterPtr(self)
+            else:
+                ds.emitter = self
+            weight = self._radiance(d_local, ok) / dr.select(ok, pdf, 1.0)
+            return ds, dr.select(ok, weight, 0.0)
+
+        def pdf_direction(self, it, ds, active=True):
+            return dr.select(active, self.dist.pdf(self.to_local @ ds.d), 0.0)
+
+        def _full_distribution(self):
+            if self._full is None:
+                _, tables = _tables(self.envmap, self.kind, "off")
+                self._full = Distribution(tables)
+            return self._full
+
+        def sample_ray(self, time, sample1, sample2, sample3, active=True):
+            # Light tracing has no BSDF strategy to combine with: the full distribution.
+            if not self.attached:
+                warnings.warn(
+                    "nenv_envmap: sample_ray before the scene's bounding sphere is known: "
+                    "load the scene with nenv.mitsuba.load_file/load_dict/load_string or call "
+                    "nenv.mitsuba.attach(scene)",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
+            d_local, pdf = self._full_distribution().sample(sample3)
+            d = self.to_world @ d_local  # towards the map
+            ok = active & (pdf > 0)
+            offset = mi.warp.square_to_uniform_disk_concentric(sample2)
+            perp = mi.Frame3f(d).to_world(mi.Vector3f(offset.x, offset.y, 0.0))
+            r = self.bsphere_radius
+            origin = self.bsphere_center + (perp + d) * r
+            ray = mi.Ray3f(origin, -d, time, mi.Color0f())
+            weight = self._radiance(d_local, ok) * (dr.pi * r * r / dr.select(ok, pdf, 1.0))
+            return ray, dr.select(ok, weight, 0.0)
+
+        def sample_wavelengths(self, si, sample, active=True):
+            return mi.Color0f(), self._radiance_uv(si.uv, active)
+
+        def pdf_wavelengths(self, wavelengths, active=True):
+            if jit:
+                return dr.zeros(mi.Spectrum)
+            raise NotImplementedError("nenv_envmap: pdf_wavelengths (RGB variants)")
+
+        def sample_position(self, time, sample, active=True):
+            if jit:
+                # May be traced by Mitsuba's virtual-call recording without being used (as
+                # in Mitsuba's envmap).
+                return dr.zeros(mi.PositionSample3f), dr.nan
+            raise NotImplementedError("nenv_envmap: sample_position")
+
+        def pdf_position(self, ps, active=True):
+            if jit:
+                return Float(0.0)
+            raise NotImplementedError("nenv_envmap: pdf_position")
+
+        def bbox(self):
+            # Infinitely far: no region of space.
+            return ScalarBBox()
+
+        def traverse(self, callback):
+            callback.put("scale", self.scale, mi.ParamFlags.NonDifferentiable)
+
+        def parameters_changed(self, keys):
+            self._make_opaque()
+
+        def to_string(self):
+            return (
+                f"NenvEnvmap[filename=\"{self.filename}\", res={self.res[0]}x{self.res[1]}, "
+                f"sampler={self.kind}, compensation={self.compensation}, "
+                f"filter={self.filter}, attached={self.attached}]"
+            )
+
+    NenvEnvmap.Distribution = Distribution
+    return NenvEnvmap

@@ -1,0 +1,130 @@
+"""nenv's two comparison scenes as Mitsuba 3 scene dictionaries, with either emitter.
+
+- ``parity``: the parity scene of Mitsuba's peer set-up (Spot scaled x1.6 standing on y = 0,
+  a 40 x 40 floor, the camera of ``envmap_peer.py``, ``path`` with ``max_depth`` 8, i.e. up
+  to 7 surface interactions, ``rr_depth`` 5), lit by ``potsdamer_platz_1k.hdr``.
+- ``default``: nenv's default scene (``assets/scenes/default.toml``: two Spots, one rough
+  copper, one diffuse, on a 10 x 10 floor, ``noon_grass_1k.hdr`` at scale 0.5, 16 surface
+  interactions = Mitsuba ``max_depth`` 17). nenv's conductor is GGX with Schlick's Fresnel
+  from ``f0``; Mitsuba's ``roughconductor`` takes an index of refraction, so ``f0`` becomes
+  ``eta = (1 + sqrt(f0)) / (1 - sqrt(f0))``, ``k = 0`` (the same reflectance at normal
+  incidence, a slightly different curve towards grazing): the scene is nenv's in geometry,
+  light and camera, and both emitters render the same Mitsuba scene.
+
+``emitter(kind, filename, ...)`` gives ``{"type": "envmap", ...}`` (Mitsuba's, ``kind =
+"envmap"``) or ``{"type": "nenv_envmap", ...}``.
+"""
+
+import math
+import os
+
+import mitsuba as mi
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+REPO = os.path.dirname(os.path.dirname(HERE))
+ASSETS = os.path.join(REPO, "assets")
+SPOT = os.path.join(ASSETS, "meshes", "spot.obj")
+PARITY_MAP = os.path.join(ASSETS, "envmaps", "potsdamer_platz_1k.hdr")
+DEFAULT_MAP = os.path.join(ASSETS, "envmaps", "noon_grass_1k.hdr")
+
+
+def emitter(kind, filename, scale=1.0, **params):
+    """An emitter dictionary: ``kind`` is ``"envmap"`` (Mitsuba's) or ``"nenv_envmap"``;
+    ``params`` go to the emitter (``sampler``, ``compensation``, ...)."""
+    d = {"type": kind, "filename": str(filename), "scale": float(scale)}
+    d.update(params)
+    return d
+
+
+def _mesh_ymin(path):
+    ymin = math.inf
+    with open(path) as f:
+        for line in f:
+            if line.startswith("v "):
+                ymin = min(ymin, float(line.split()[2]))
+    return ymin
+
+
+def _diffuse(albedo):
+    return {"type": "diffuse", "reflectance": {"type": "rgb", "value": list(albedo)}}
+
+
+def _film(width, height):
+    return {
+        "type": "hdrfilm", "width": width, "height": height, "rfilter": {"type": "box"},
+        "pixel_format": "rgb", "component_format": "float32",
+    }
+
+
+def parity(em, spp=64, width=256, height=256, max_depth=8):
+    """The parity scene with emitter dictionary ``em``."""
+    T = mi.ScalarTransform4f
+    s, f = 1.6, 20.0
+    spot_to_world = T().scale(s) @ T().translate([0.0, -_mesh_ymin(SPOT), 0.0])
+    return {
+        "type": "scene",
+        "integrator": {"type": "path", "max_depth": max_depth, "rr_depth": 5},
+        "sensor": {
+            "type": "perspective", "fov": 40.0, "fov_axis": "x",
+            "to_world": T().look_at(origin=[0.0, 2.2, 6.5], target=[0.0, 0.8, 0.0],
+                                    up=[0.0, 1.0, 0.0]),
+            "film": _film(width, height),
+            "sampler": {"type": "independent", "sample_count": spp},
+        },
+        "emitter": em,
+        "spot": {"type": "obj", "filename": SPOT, "to_world": spot_to_world,
+                 "bsdf": _diffuse([0.8, 0.8, 0.8])},
+        "floor": {"type": "rectangle",
+                  "to_world": T([[f, 0, 0, 0], [0, 0, f, 0], [0, -f, 0, 0], [0, 0, 0, 1]]),
+                  "bsdf": _diffuse([0.5, 0.5, 0.5])},
+    }
+
+
+def _conductor(f0, alpha):
+    eta = [(1 + math.sqrt(c)) / (1 - math.sqrt(c)) for c in f0]
+    return {
+        "type": "roughconductor", "distribution": "ggx", "alpha": alpha,
+        "eta": {"type": "rgb", "value": eta}, "k": {"type": "rgb", "value": [0.0, 0.0, 0.0]},
+    }
+
+
+def default(em, spp=64, width=480, height=300, max_depth=17):
+    """nenv's default scene with emitter dictionary ``em`` (give it ``scale=0.5`` as
+    ``default.toml`` does: ``emitter(kind, DEFAULT_MAP, scale=0.5)``)."""
+    T = mi.ScalarTransform4f
+    h = 5.0  # the 10 x 10 quad
+    return {
+        "type": "scene",
+        "integrator": {"type": "path", "max_depth": max_depth, "rr_depth": 3},
+        "sensor": {
+            "type": "perspective", "fov": 40.0, "fov_axis": "x",
+            "to_world": T().look_at(origin=[0.0, 1.6, 6.4], target=[0.0, 0.65, 0.0],
+                                    up=[0.0, 1.0, 0.0]),
+            "film": _film(width, height),
+            "sampler": {"type": "independent", "sample_count": spp},
+        },
+        "emitter": em,
+        "copper": {"type": "obj", "filename": SPOT,
+                   "to_world": T().translate([-0.75, 0.73, 0.0]) @ T().rotate([0, 1, 0], 215.0),
+                   "bsdf": _conductor([0.95, 0.64, 0.54], 0.12)},
+        "cow": {"type": "obj", "filename": SPOT,
+                "to_world": T().translate([0.8, 0.73, -0.3]) @ T().rotate([0, 1, 0], 150.0),
+                "bsdf": _diffuse([0.75, 0.75, 0.72])},
+        "floor": {"type": "rectangle",
+                  "to_world": T([[h, 0, 0, 0], [0, 0, h, 0], [0, -h, 0, 0], [0, 0, 0, 1]]),
+                  "bsdf": _diffuse([0.45, 0.45, 0.45])},
+    }
+
+
+SCENES = {
+    "parity": (parity, PARITY_MAP, 1.0),
+    "default": (default, DEFAULT_MAP, 0.5),
+}
+
+
+def build(name, kind, spp=64, **params):
+    """Scene ``name`` (``parity`` | ``default``) with emitter ``kind`` (``envmap`` |
+    ``nenv_envmap``) and its map and scale; ``params``: width, height, or emitter ones."""
+    fn, path, scale = SCENES[name]
+    size = {k: params.pop(k) for k in ("width", "height", "max_depth") if k in params}
+    return fn(emitter(kind, path, scale=scale, **params), spp=spp, **size)

@@ -1,0 +1,391 @@
+"""The Mitsuba 3 plugin ``nenv_envmap`` (``nenv.mitsuba``).
+
+Runs in ``llvm_ad_rgb`` where Dr.Jit finds a libLLVM it can use, in ``scalar_rgb`` otherwise
+(the reason is printed); a few tests run ``scalar_rgb`` as well, to show that the code is the
+same in both. ``cuda_ad_rgb`` is not tested (no GPU here); the code has no variant-specific
+path besides scalar-vs-JIT gathers.
+"""
+
+import math
+import os
+import sys
+import warnings
+
+import numpy as np
+import pytest
+
+mi = pytest.importorskip("mitsuba", reason="Mitsuba 3 is a test dependency of the plugin")
+import drjit as dr
+import nenv
+import nenv.mitsuba as nm
+from nenv._mitsuba_chi2 import emitter_chi2
+
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+ENVMAPS = os.path.join(REPO, "assets", "envmaps")
+sys.path.insert(0, os.path.join(REPO, "python", "scenes"))
+import mitsuba_scenes as ms
+
+
+def _jit_variant():
+    if dr.has_backend(dr.JitBackend.LLVM):
+        return "llvm_ad_rgb"
+    print("nenv.mitsuba tests: Dr.Jit found no usable libLLVM (>= 17); using scalar_rgb")
+    return "scalar_rgb"
+
+
+VARIANT = _jit_variant()
+JIT = VARIANT != "scalar_rgb"
+
+
+def use(variant=VARIANT):
+    mi.set_variant(variant)
+    nm.register()
+
+
+def _downsample(src, dst, width, height):
+    mi.set_variant("scalar_rgb")
+    a = np.array(mi.Bitmap(src).convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.Float32,
+                                        False), dtype=np.float64)
+    h, w = a.shape[:2]
+    b = a.reshape(height, h // height, width, w // width, 3).mean(axis=(1, 3))
+    mi.Bitmap(b.astype(np.float32)).write(dst)
+    return dst
+
+
+W, H = 64, 32
+
+
+@pytest.fixture(scope="module")
+def maps(tmp_path_factory):
+    """Tiny (64 x 32) versions of the shipped maps: a sun (noon_grass: the sun pixel is
+    about 2000 times the mean) and a studio (studio_small_09: soft boxes on black)."""
+    d = tmp_path_factory.mktemp("maps")
+    out = {
+        "sun": _downsample(os.path.join(ENVMAPS, "noon_grass_1k.hdr"), str(d / "sun.exr"), W, H),
+        "studio": _downsample(os.path.join(ENVMAPS, "studio_small_09_1k.exr"),
+                              str(d / "studio.exr"), W, H),
+    }
+    black = np.zeros((8, 16, 3), np.float32)
+    mi.Bitmap(black).write(str(d / "black.exr"))
+    out["black"] = str(d / "black.exr")
+    use()
+    return out
+
+
+def emitter(path, **params):
+    return mi.load_dict({"type": "nenv_envmap", "filename": path, **params})
+
+
+def sample(em, u):
+    it = dr.zeros(mi.Interaction3f)
+    ds, w = em.sample_direction(it, mi.Point2f(u[:, 0], u[:, 1]))
+    return ds, w
+
+
+def pdf(em, d):
+    it = dr.zeros(mi.Interaction3f)
+    ds = dr.zeros(mi.DirectionSample3f, len(d))
+    ds.d = mi.Vector3f(d[:, 0], d[:, 1], d[:, 2])
+    return np.array(em.pdf_direction(it, ds))
+
+
+def vec(x):
+    return np.array(x).T if JIT else np.array(x)[None, :]
+
+
+@pytest.mark.parametrize("name", ["sun", "studio"])
+@pytest.mark.parametrize("kind", ["pc", "alias"])
+@pytest.mark.parametrize("comp", [True, False])
+def test_chi2(maps, name, kind, comp):
+    """Mitsuba's chi-square harness on the map's pixels, 2 x 2 cells each (see
+    nenv._mitsuba_chi2 for why the cells follow the pixels): what sample_direction draws is
+    what pdf_direction says, the compensated density when compensation is on."""
+    use()
+    if not JIT:
+        pytest.fail("the chi-square tests need a JIT variant (2M samples)")
+    em = emitter(maps[name], sampler=kind, compensation=comp)
+    test = emitter_chi2(em, W, H, sample_count=1_000_000, seed=7)
+    ok = test.run(0.01, test_count=8, quiet=True)
+    assert ok, test.messages
+    assert abs(test.pdf_sum[0] - 1.0) < 1e-4, test.messages
+
+
+def test_chi2_rejects_a_wrong_density(maps):
+    """The harness has the power to see the difference between the compensated density and
+    the full one (a plugin that sampled one and reported the other)."""
+    use()
+    full = emitter(maps["studio"], compensation=False)
+    comp = emitter(maps["studio"], compensation=True)
+    test = emitter_chi2(full, W, H, sample_count=1_000_000)
+    test.pdf_func = emitter_chi2(comp, W, H).pdf_func
+    assert not test.run(0.01, quiet=True)
+
+
+@pytest.mark.parametrize("kind", ["pc", "alias"])
+@pytest.mark.parametrize("comp", ["mean", "off"])
+def test_same_numbers_as_the_bindings(maps, kind, comp):
+    """sample_direction / pdf_direction give nenv's directions and densities for the same
+    points (the Rust samplers, through the bindings), up to float32 trigonometry."""
+    use()
+    em = emitter(maps["sun"], sampler=kind, compensation=comp == "mean")
+    s = nenv.Sampler(nenv.EnvMap.load(maps["sun"]), kind, compensation=comp)
+    rng = np.random.default_rng(3)
+    u = rng.random((20000, 2), dtype=np.float32)
+    want_d, want_p = s.sample(u)
+    if JIT:
+        ds, _ = sample(em, u)
+        d, p = vec(ds.d), np.array(ds.pdf)
+    else:
+        got = [sample(em, u[i]) for i in range(200)]
+        d = np.array([list(g[0].d) for g in got])
+        p = np.array([g[0].pdf for g in got])
+        want_d, want_p = want_d[:200], want_p[:200]
+    assert np.abs(d - want_d).max() < 2e-5
+    # Points within float rounding of a pixel edge may be placed differently (both rules keep
+    # them in the chosen pixel): at most a handful.
+    close = np.abs(p / want_p - 1) < 1e-4
+    assert close.mean() > 0.999, (close.mean(), p[~close][:5], want_p[~close][:5])
+    dirs = rng.normal(size=(20000, 3)).astype(np.float32)
+    got_p = pdf(em, dirs) if JIT else np.array([pdf(em, dirs[i:i + 1])[0] for i in range(200)])
+    ref_p = s.pdf(dirs)[: len(got_p)]
+    assert np.mean(np.abs(got_p - ref_p) <= 1e-4 * np.abs(ref_p)) > 0.999
+
+
+@pytest.mark.parametrize("kind", ["pc", "alias"])
+def test_sample_and_pdf_agree(maps, kind):
+    """ds.pdf is pdf_direction(ds.d) for every sample (also within rounding of pixel edges),
+    and weight = radiance / pdf."""
+    use()
+    em = emitter(maps["studio"], sampler=kind)
+    u = np.random.default_rng(5).random((200000, 2), dtype=np.float32)
+    ds, w = sample(em, u)
+    p = np.array(ds.pdf)
+    assert np.all(p > 0)
+    np.testing.assert_array_equal(pdf(em, vec(ds.d)), p)
+    si = dr.zeros(mi.SurfaceInteraction3f)
+    si.wi = -ds.d
+    np.testing.assert_allclose(vec(w) * p[:, None], vec(em.eval(si)), rtol=1e-5, atol=1e-7)
+
+
+def test_density_is_constant_on_pixels(maps):
+    """pdf_direction * sin(theta) is the pixel's density table entry anywhere inside it (what
+    the chi-square test's exact cell integrals rest on)."""
+    use()
+    em = emitter(maps["sun"], compensation=False)
+    table = nenv.Sampler(nenv.EnvMap.load(maps["sun"]), "pc").tables()["density"]
+    rng = np.random.default_rng(9)
+    n = 50000
+    row, col = rng.integers(0, H, n), rng.integers(0, W, n)
+    t = rng.uniform(1e-3, 1 - 1e-3, (n, 2))
+    u, v = (col + t[:, 0]) / W, (row + t[:, 1]) / H
+    th, ph = np.pi * v, 2 * np.pi * u
+    d = np.stack([np.sin(ph) * np.sin(th), np.cos(th), -np.cos(ph) * np.sin(th)], 1)
+    got = pdf(em, d.astype(np.float32)) * np.sin(th)
+    np.testing.assert_allclose(got, table[row, col], rtol=2e-5)
+
+
+def test_eval_is_nenvs_bilinear_lookup(maps):
+    """eval: bilinear between texel centres ((j + 0.5) / W, (i + 0.5) / H), wrapping in u,
+    clamped in v, times scale; nearest: the pixel's value."""
+    use()
+    px = np.array(nenv.EnvMap.load(maps["studio"]).pixels(), dtype=np.float64)
+    rng = np.random.default_rng(11)
+    n = 20000
+    uv = rng.random((n, 2))
+    uv[:100, 1] = rng.random(100) * 0.5 / H  # above the first row's centres
+    uv[100:200, 0] = rng.random(100) * 0.5 / W  # across the seam
+    th, ph = np.pi * uv[:, 1], 2 * np.pi * uv[:, 0]
+    d = np.stack([np.sin(ph) * np.sin(th), np.cos(th), -np.cos(ph) * np.sin(th)], 1)
+    x = uv[:, 0] * W - 0.5
+    y = np.clip(uv[:, 1] * H - 0.5, 0, H - 1)
+    x0, y0 = np.floor(x), np.floor(y)
+    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+    c0, c1 = x0.astype(int) % W, (x0.astype(int) + 1) % W
+    r0, r1 = y0.astype(int), np.minimum(y0.astype(int) + 1, H - 1)
+    want = ((px[r0, c0] * (1 - fx) + px[r0, c1] * fx) * (1 - fy)
+            + (px[r1, c0] * (1 - fx) + px[r1, c1] * fx) * fy)
+    for filt, ref in (("bilinear", want), ("nearest", px[(uv[:, 1] * H).astype(int),
+                                                         (uv[:, 0] * W).astype(int)])):
+        em = emitter(maps["studio"], scale=2.5, filter=filt)
+        si = dr.zeros(mi.SurfaceInteraction3f, n)
+        si.wi = mi.Vector3f(*(-d.astype(np.float32)).T)
+        got = vec(em.eval(si))
+        assert np.mean(np.abs(got - 2.5 * ref) <= 1e-4 * (1 + 2.5 * ref)) > 0.998, filt
+
+
+def test_to_world_rotates_everything(maps):
+    """With to_world = R, sampled directions are R times the unrotated ones, and pdf and eval
+    follow (the same as Mitsuba's envmap's to_world)."""
+    use()
+    T = mi.ScalarTransform4f
+    rot = T().rotate(mi.ScalarVector3f(1, 2, 3) / math.sqrt(14), 70.0)
+    a = emitter(maps["sun"])
+    b = emitter(maps["sun"], to_world=rot)
+    u = np.random.default_rng(1).random((5000, 2), dtype=np.float32)
+    da, _ = sample(a, u)
+    db, _ = sample(b, u)
+    R = np.array(rot.matrix)[:3, :3]
+    np.testing.assert_allclose(vec(db.d), vec(da.d) @ R.T, atol=2e-6)
+    np.testing.assert_allclose(np.array(db.pdf), np.array(da.pdf), rtol=1e-6)
+    # The rotation's rounding (about 1e-7 rad) is a relative error of 1e-7 / sin(theta) in the
+    # density: up to 1e-4 near the zenith, where this map's sun is.
+    assert np.mean(np.abs(pdf(b, vec(db.d)) / np.array(db.pdf) - 1) < 1e-3) > 0.999
+
+
+def test_black_map_samples_the_sphere_uniformly(maps):
+    use()
+    em = emitter(maps["black"])
+    u = np.random.default_rng(2).random((1000, 2), dtype=np.float32)
+    ds, w = sample(em, u)
+    np.testing.assert_allclose(np.array(ds.pdf), 1 / (4 * math.pi), rtol=1e-6)
+    assert np.all(vec(w) == 0)
+    np.testing.assert_allclose(np.linalg.norm(vec(ds.d), axis=1), 1, atol=1e-6)
+
+
+def test_scalar_variant_gives_the_same_samples(maps):
+    """The same code in scalar_rgb (one Python call per sample) and the JIT variant."""
+    u = np.random.default_rng(4).random((64, 2), dtype=np.float32)
+    out = {}
+    for variant in ("scalar_rgb", VARIANT):
+        use(variant)
+        for kind in ("pc", "alias"):
+            em = emitter(maps["sun"], sampler=kind)
+            it = dr.zeros(mi.Interaction3f)
+            if variant == "scalar_rgb":
+                res = [em.sample_direction(it, mi.Point2f(*map(float, x))) for x in u]
+                out[variant, kind] = (np.array([list(r[0].d) for r in res]),
+                                      np.array([r[0].pdf for r in res]))
+            else:
+                ds, _ = sample(em, u)
+                out[variant, kind] = (vec(ds.d), np.array(ds.pdf))
+    use()
+    for kind in ("pc", "alias"):
+        (da, pa), (db, pb) = out["scalar_rgb", kind], out[VARIANT, kind]
+        np.testing.assert_allclose(da, db, atol=1e-6)
+        np.testing.assert_allclose(pa, pb, rtol=1e-5)
+
+
+def test_scene_bounding_sphere(maps):
+    """attach (and nenv.mitsuba.load_dict) give the emitter the scene's bounding sphere by
+    Mitsuba's rule; before that, a far sphere that shadow rays still cross the scene under."""
+    use()
+    d = ms.parity({"type": "nenv_envmap", "filename": maps["sun"]}, spp=1, width=8, height=8)
+    raw = mi.load_dict(d)
+    em = raw.environment()
+    assert isinstance(em, nm.emitter_class()) and not em.attached
+    it = dr.zeros(mi.Interaction3f)
+    ds, _ = em.sample_direction(it, mi.Point2f(0.3, 0.6))
+    assert np.allclose(np.array(ds.dist), 2 * nm.FALLBACK_RADIUS)
+    scene = nm.attach(raw)
+    sphere = scene.bbox().bounding_sphere()
+    assert em.attached
+    assert math.isclose(float(dr.ravel(em.bsphere_radius)[0]),
+                        float(sphere.radius) * (1 + float(mi.math.RayEpsilon)), rel_tol=1e-6)
+    ds, _ = em.sample_direction(it, mi.Point2f(0.3, 0.6))
+    assert np.allclose(np.array(ds.dist), 2 * float(dr.ravel(em.bsphere_radius)[0]))
+    # ds.p lies outside the scene's sphere, seen from a point inside it.
+    assert float(np.linalg.norm(vec(ds.p)[0] - np.array(sphere.center))) > float(sphere.radius)
+
+
+def _mean(scene, spp, seed):
+    return np.array(mi.render(scene, spp=spp, seed=seed), dtype=np.float64).reshape(-1, 3).mean(0)
+
+
+def test_parity_render_small(maps):
+    """The parity scene (64 x 64, 64 spp) with nenv_envmap (pc and alias, compensation on and
+    off) and with Mitsuba's envmap: the image means agree within 1.5% (texel placement moves
+    the converged mean by about 0.2%, the rest is noise: 64 spp of 4096 pixels), with and
+    without attach."""
+    use()
+    path = os.path.join(ENVMAPS, "potsdamer_platz_1k.hdr")
+    size = {"width": 64, "height": 64}
+    ref = _mean(mi.load_dict(ms.parity(ms.emitter("envmap", path), spp=64, **size)), 256, 1)
+    for params in ({"sampler": "pc"}, {"sampler": "alias"},
+                   {"sampler": "pc", "compensation": False}):
+        d = ms.parity(ms.emitter("nenv_envmap", path, **params), spp=64, **size)
+        got = _mean(nm.load_dict(d), 64, 2)
+        assert np.all(np.abs(got / ref - 1) < 0.015), (params, got, ref)
+    # Not attached: the fallback sphere renders the same image.
+    got = _mean(mi.load_dict(ms.parity(ms.emitter("nenv_envmap", path), spp=64, **size)), 64, 3)
+    assert np.all(np.abs(got / ref - 1) < 0.015), (got, ref)
+
+
+def test_traverse_scale(maps):
+    use()
+    em = emitter(maps["studio"], scale=1.0)
+    si = dr.zeros(mi.SurfaceInteraction3f)
+    si.wi = mi.Vector3f(0.3, -0.8, 0.52)
+    a = vec(em.eval(si))
+    params = mi.traverse(em)
+    assert "scale" in params
+    params["scale"] = 3.0
+    params.update()
+    np.testing.assert_allclose(vec(em.eval(si)), 3 * a, rtol=1e-6)
+
+
+def test_sample_ray_needs_and_uses_the_sphere(maps):
+    """sample_ray (light tracing): rays start on the disk of the scene's sphere towards the
+    scene; the flux weight integrates the map over the disk (its mean over many rays is
+    pi r^2 times the integral of the radiance, the same for both distributions)."""
+    use()
+    d = ms.parity({"type": "nenv_envmap", "filename": maps["studio"]}, spp=1, width=8, height=8)
+    raw = mi.load_dict(d)
+    em = raw.environment()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        em.sample_ray(0.0, mi.Float(0.5), mi.Point2f(0.5, 0.5), mi.Point2f(0.5, 0.5))
+    assert any("bounding sphere" in str(w.message) for w in caught)
+    nm.attach(raw)
+    n = 200000
+    rng = np.random.default_rng(8)
+    s2, s3 = rng.random((n, 2), dtype=np.float32), rng.random((n, 2), dtype=np.float32)
+    ray, w = em.sample_ray(mi.Float(0.0), mi.Float(0.5), mi.Point2f(*s2.T), mi.Point2f(*s3.T))
+    r = float(dr.ravel(em.bsphere_radius)[0])
+    c = np.array(dr.ravel(em.bsphere_center))
+    o = vec(ray.o)
+    assert np.allclose(np.linalg.norm(o - c, axis=1) >= r * 0.999, True)
+    # Towards the sphere: the ray passes within r of its centre.
+    dd = vec(ray.d)
+    closest = np.linalg.norm(np.cross(c - o, dd), axis=1)
+    assert np.all(closest <= r * 1.0001)
+    px = np.array(nenv.EnvMap.load(maps["studio"]).pixels(), dtype=np.float64)
+    rows = (np.arange(H) + 0.5) / H * np.pi
+    omega = (2 * np.pi / W) * (np.cos(np.arange(H) / H * np.pi) - np.cos(np.arange(1, H + 1)
+                                                                          / H * np.pi))
+    integral = (px * omega[:, None, None]).sum(axis=(0, 1))
+    assert rows.shape == (H,)
+    got = vec(w).mean(0) / (math.pi * r * r)
+    np.testing.assert_allclose(got, integral, rtol=0.03)
+
+
+@pytest.mark.parametrize("params,message", [
+    ({}, "`filename` is required"),
+    ({"filename": "MAP", "sampler": "hier"}, "sampler must be one of pc, alias"),
+    ({"filename": "MAP", "filter": "cubic"}, "filter must be one of"),
+    ({"filename": "MAP", "compensation": "sometimes"}, "compensation must be"),
+    ({"filename": "MAP", "compensation": -1.0}, "compensation level"),
+])
+def test_bad_parameters_raise(maps, params, message):
+    use()
+    d = {"type": "nenv_envmap", **params}
+    if d.get("filename") == "MAP":
+        d["filename"] = maps["sun"]
+    with pytest.raises(Exception, match=message):
+        mi.load_dict(d)
+
+
+def test_bad_map_raises_with_nenvs_message(tmp_path):
+    use()
+    bad = tmp_path / "broken.hdr"
+    bad.write_bytes(b"#?RADIANCE\nthis is not a picture\n")
+    with pytest.raises(Exception, match="broken.hdr"):
+        mi.load_dict({"type": "nenv_envmap", "filename": str(bad)})
+    with pytest.raises(Exception, match="missing.exr"):
+        mi.load_dict({"type": "nenv_envmap", "filename": str(tmp_path / "missing.exr")})
+
+
+def test_register_needs_an_rgb_variant():
+    mi.set_variant("scalar_spectral")
+    with pytest.raises(RuntimeError, match="RGB variants"):
+        nm.register()
+    use()
