@@ -14,6 +14,7 @@ in the emitter's frame, ``to_world`` rotating it into the scene. Texels differ f
 """
 
 import math
+import os
 import warnings
 
 import drjit as dr
@@ -105,6 +106,40 @@ def _pixels(envmap, path):
     if px.ndim != 3 or px.shape[2] != 3:
         raise PluginError(f"nenv_envmap: {path}: expected RGB pixels, got shape {px.shape}")
     return np.ascontiguousarray(px)
+
+
+def box_filtered(px):
+    """Each pixel's mean of nenv's bilinear reconstruction over the pixel (float64): 9/16 of
+    the pixel, 3/32 of each edge neighbour, 1/64 of each corner neighbour (the hat function's
+    integrals), wrapping in u and repeating the first and last rows (the lookup is constant
+    in v beyond their centres)."""
+    a = np.asarray(px, dtype=np.float64)
+    up = np.concatenate([a[:1], a[:-1]], axis=0)
+    down = np.concatenate([a[1:], a[-1:]], axis=0)
+    rows = 0.75 * a + 0.125 * (up + down)
+    return 0.75 * rows + 0.125 * (np.roll(rows, 1, axis=1) + np.roll(rows, -1, axis=1))
+
+
+def _sampling_map(envmap, px, filt):
+    """The map whose pixels the samplers' tables are built from: the pixels themselves for
+    ``nearest`` (the radiance is constant per pixel), and each pixel's mean of the bilinear
+    reconstruction for ``bilinear``, so that the density follows the radiance that ``eval``
+    returns: with the raw pixels, the dim neighbours of a sun pixel would carry up to half of
+    the sun's radiance (interpolated) at their own small density."""
+    if filt == "nearest":
+        return envmap
+    import nenv
+
+    filtered = np.ascontiguousarray(box_filtered(px), dtype=np.float32)
+    from_pixels = getattr(nenv.EnvMap, "from_pixels", None)
+    if from_pixels is not None:
+        return from_pixels(filtered)
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="nenv_envmap_") as d:
+        path = os.path.join(d, "filtered.exr")
+        mi.Bitmap(filtered).write(path)
+        return _load_map(path)
 
 
 def _tables(envmap, kind, compensation):
@@ -297,14 +332,15 @@ def make_class():
                 raise PluginError(f"nenv_envmap: scale must be finite, not {scale}")
 
             self.envmap = _load_map(self.filename)
-            self.sampler, tables = _tables(self.envmap, self.kind, self.compensation)
+            px = _pixels(self.envmap, self.filename)
+            self.sampling_map = _sampling_map(self.envmap, px, self.filter)
+            self.sampler, tables = _tables(self.sampling_map, self.kind, self.compensation)
             self.compensation_level = getattr(self.sampler, "compensation_level", None)
             self.dist = Distribution(tables)
             # The full distribution, for the strategies that MIS does not combine with BSDF
             # sampling (sample_ray): built when first needed.
             self._full = self.dist if self.compensation == "off" else None
 
-            px = _pixels(self.envmap, self.filename)
             h, w, _ = px.shape
             self.res = (w, h)
             # One halo column on each side (copies of the opposite edge) makes the texture's
@@ -404,7 +440,7 @@ def make_class():
 
         def _full_distribution(self):
             if self._full is None:
-                _, tables = _tables(self.envmap, self.kind, "off")
+                _, tables = _tables(self.sampling_map, self.kind, "off")
                 self._full = Distribution(tables)
             return self._full
 

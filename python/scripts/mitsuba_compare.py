@@ -11,7 +11,9 @@ Emitters compared (``--configs`` picks a subset by name):
   compensation);
 - ``envmap+comp``: Mitsuba's with its own ``mis_compensation = true``;
 - ``nenv-pc``, ``nenv-alias``: ``nenv_envmap`` with compensation on (its default);
-- ``nenv-pc-off``: ``nenv_envmap`` without compensation.
+- ``nenv-pc-off``: ``nenv_envmap`` without compensation;
+- ``nenv-pc-uvmean``: ``nenv_envmap`` compensated at Mitsuba's level (the mean luminance of
+  the pixels, unweighted, where nenv's ``mean`` is over the sphere).
 
 Method. Every scene of every emitter is loaded once and rendered (``path`` integrator) once to
 compile its kernels. Time: ``--reps`` renders of ``--base-spp`` samples per pixel per emitter,
@@ -45,7 +47,21 @@ CONFIGS = {
     "nenv-pc": ("nenv_envmap", {"sampler": "pc", "compensation": True}),
     "nenv-alias": ("nenv_envmap", {"sampler": "alias", "compensation": True}),
     "nenv-pc-off": ("nenv_envmap", {"sampler": "pc", "compensation": False}),
+    # nenv's sampler at the level Mitsuba's mis_compensation subtracts (the mean luminance
+    # over the pixel grid, not over the sphere): tells the level apart from the sampler.
+    "nenv-pc-uvmean": ("nenv_envmap", {"sampler": "pc", "compensation": "UVMEAN"}),
 }
+
+
+def uv_mean_luminance(path):
+    """The mean luminance of the map's pixels, unweighted (Mitsuba's compensation level)."""
+    import mitsuba as mi
+    import numpy as np
+
+    a = np.array(mi.Bitmap(path).convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.Float32,
+                                         False), dtype=np.float64)
+    y = a @ np.array([0.212671, 0.715160, 0.072169])
+    return float(np.mean(np.where(np.isfinite(y) & (y > 0), y, 0.0)))
 
 
 def machine():
@@ -124,8 +140,11 @@ def main():
             size = {"width": max(8, int(w * args.scale_size)),
                     "height": max(8, int(h * args.scale_size))}
         scenes = {}
+        level = uv_mean_luminance(ms.SCENES[sname][1])
         for name in names:
             kind, params = CONFIGS[name]
+            if params.get("compensation") == "UVMEAN":
+                params = dict(params, compensation=level)
             scenes[name] = nenv.mitsuba.load_dict(
                 ms.build(sname, kind, spp=args.base_spp, **size, **params))
             render(scenes[name], args.base_spp, 0)  # compile
@@ -169,7 +188,7 @@ def main():
             rows[name].update({"relmse": e, "relmse_reps": errs[name],
                                "relmse_ratio_vs_envmap": base / e})
         out["scenes"][sname] = {
-            "rows": rows,
+            "rows": rows, "uv_mean_luminance": level,
             "references_relmse_to_each_other": relmse(refs["nenv_envmap"], refs["envmap"]),
             "reference_means": {k: v.reshape(-1, 3).mean(0).tolist() for k, v in refs.items()},
         }

@@ -11,14 +11,14 @@ import os
 import sys
 import warnings
 
-import numpy as np
-import pytest
-
-mi = pytest.importorskip("mitsuba", reason="Mitsuba 3 is a test dependency of the plugin")
 import drjit as dr
+import mitsuba as mi
 import nenv
 import nenv.mitsuba as nm
+import numpy as np
+import pytest
 from nenv._mitsuba_chi2 import emitter_chi2
+from nenv._mitsuba_emitter import box_filtered
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 ENVMAPS = os.path.join(REPO, "assets", "envmaps")
@@ -123,12 +123,21 @@ def test_chi2_rejects_a_wrong_density(maps):
 
 @pytest.mark.parametrize("kind", ["pc", "alias"])
 @pytest.mark.parametrize("comp", ["mean", "off"])
-def test_same_numbers_as_the_bindings(maps, kind, comp):
+@pytest.mark.parametrize("filt", ["nearest", "bilinear"])
+def test_same_numbers_as_the_bindings(maps, kind, comp, filt):
     """sample_direction / pdf_direction give nenv's directions and densities for the same
-    points (the Rust samplers, through the bindings), up to float32 trigonometry."""
+    points (the Rust samplers, through the bindings), up to float32 trigonometry: over the
+    map itself with the nearest filter, over each pixel's mean of the bilinear lookup with
+    the bilinear one."""
     use()
-    em = emitter(maps["sun"], sampler=kind, compensation=comp == "mean")
-    s = nenv.Sampler(nenv.EnvMap.load(maps["sun"]), kind, compensation=comp)
+    em = emitter(maps["sun"], sampler=kind, compensation=comp == "mean", filter=filt)
+    m = nenv.EnvMap.load(maps["sun"])
+    if filt == "bilinear":
+        m = em.sampling_map
+        px = np.array(m.pixels(), dtype=np.float64)
+        want = box_filtered(np.array(nenv.EnvMap.load(maps["sun"]).pixels(), dtype=np.float64))
+        np.testing.assert_allclose(px, want, rtol=1e-6, atol=1e-30)
+    s = nenv.Sampler(m, kind, compensation=comp)
     rng = np.random.default_rng(3)
     u = rng.random((20000, 2), dtype=np.float32)
     want_d, want_p = s.sample(u)
@@ -172,7 +181,7 @@ def test_density_is_constant_on_pixels(maps):
     the chi-square test's exact cell integrals rest on)."""
     use()
     em = emitter(maps["sun"], compensation=False)
-    table = nenv.Sampler(nenv.EnvMap.load(maps["sun"]), "pc").tables()["density"]
+    table = em.sampler.tables()["density"]
     rng = np.random.default_rng(9)
     n = 50000
     row, col = rng.integers(0, H, n), rng.integers(0, W, n)
@@ -211,6 +220,28 @@ def test_eval_is_nenvs_bilinear_lookup(maps):
         si.wi = mi.Vector3f(*(-d.astype(np.float32)).T)
         got = vec(em.eval(si))
         assert np.mean(np.abs(got - 2.5 * ref) <= 1e-4 * (1 + 2.5 * ref)) > 0.998, filt
+
+
+def test_sampling_map_is_the_pixel_mean_of_the_lookup(maps):
+    """The bilinear filter's sampling map holds, for each pixel, the mean of eval over it
+    (a 16 x 16 midpoint rule: exact for the lookup, bilinear between texel centres)."""
+    use()
+    em = emitter(maps["studio"])
+    k = 16
+    rng = np.random.default_rng(12)
+    rows = np.concatenate([[0, H - 1], rng.integers(0, H, 30)])
+    cols = np.concatenate([[0, W - 1], rng.integers(0, W, 30)])
+    t = (np.arange(k) + 0.5) / k
+    tu, tv = np.meshgrid(t, t)
+    u = ((cols[:, None] + tu.ravel()[None]) / W).ravel()
+    v = ((rows[:, None] + tv.ravel()[None]) / H).ravel()
+    th, ph = np.pi * v, 2 * np.pi * u
+    d = np.stack([np.sin(ph) * np.sin(th), np.cos(th), -np.cos(ph) * np.sin(th)], 1)
+    si = dr.zeros(mi.SurfaceInteraction3f, len(u))
+    si.wi = mi.Vector3f(*(-d.astype(np.float32)).T)
+    got = vec(em.eval(si)).reshape(len(rows), k * k, 3).mean(1)
+    want = np.array(em.sampling_map.pixels(), dtype=np.float64)[rows, cols]
+    np.testing.assert_allclose(got, want, rtol=2e-4, atol=1e-6)
 
 
 def test_to_world_rotates_everything(maps):
