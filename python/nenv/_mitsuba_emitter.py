@@ -127,29 +127,39 @@ def _sampling_map(envmap, px, filt):
     returns: with the raw pixels, the dim neighbours of a sun pixel would carry up to half of
     the sun's radiance (interpolated) at their own small density."""
     if filt == "nearest":
-        return envmap
+        return envmap, None
     import nenv
 
     filtered = np.ascontiguousarray(box_filtered(px), dtype=np.float32)
     from_pixels = getattr(nenv.EnvMap, "from_pixels", None)
     if from_pixels is not None:
-        return from_pixels(filtered)
+        return from_pixels(filtered), None
+    # Through a file (lossless float32 EXR) while the bindings build maps from files only.
     import tempfile
 
     with tempfile.TemporaryDirectory(prefix="nenv_envmap_") as d:
         path = os.path.join(d, "filtered.exr")
         mi.Bitmap(filtered).write(path)
-        return _load_map(path)
+        return _load_map(path), path
 
 
-def _tables(envmap, kind, compensation):
+def _tables(envmap, kind, compensation, filename, temp=None):
+    """nenv's sampler and its tables; warnings and errors about the temporary sampling map
+    ``temp`` name the user's ``filename`` instead."""
     import nenv
 
-    try:
-        sampler = nenv.Sampler(envmap, kind, compensation=compensation)
-        tables = sampler.tables()
-    except Exception as e:
-        raise PluginError(f"nenv_envmap: {e}") from e
+    def rename(text):
+        return text.replace(temp, filename) if temp else text
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            sampler = nenv.Sampler(envmap, kind, compensation=compensation)
+            tables = sampler.tables()
+        except Exception as e:
+            raise PluginError(f"nenv_envmap: {rename(str(e))}") from e
+    for w in caught:
+        warnings.warn(rename(str(w.message)), w.category, stacklevel=3)
     return sampler, tables
 
 
@@ -333,8 +343,9 @@ def make_class():
 
             self.envmap = _load_map(self.filename)
             px = _pixels(self.envmap, self.filename)
-            self.sampling_map = _sampling_map(self.envmap, px, self.filter)
-            self.sampler, tables = _tables(self.sampling_map, self.kind, self.compensation)
+            self.sampling_map, self._temp = _sampling_map(self.envmap, px, self.filter)
+            self.sampler, tables = _tables(self.sampling_map, self.kind, self.compensation,
+                                           self.filename, self._temp)
             self.compensation_level = getattr(self.sampler, "compensation_level", None)
             self.dist = Distribution(tables)
             # The full distribution, for the strategies that MIS does not combine with BSDF
@@ -440,7 +451,8 @@ def make_class():
 
         def _full_distribution(self):
             if self._full is None:
-                _, tables = _tables(self.sampling_map, self.kind, "off")
+                _, tables = _tables(self.sampling_map, self.kind, "off", self.filename,
+                                   self._temp)
                 self._full = Distribution(tables)
             return self._full
 

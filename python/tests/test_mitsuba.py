@@ -265,7 +265,8 @@ def test_to_world_rotates_everything(maps):
 
 def test_black_map_samples_the_sphere_uniformly(maps):
     use()
-    em = emitter(maps["black"])
+    with pytest.warns(nenv.NenvWarning, match=r"black\.exr: the map has no energy"):
+        em = emitter(maps["black"])
     u = np.random.default_rng(2).random((1000, 2), dtype=np.float32)
     ds, w = sample(em, u)
     np.testing.assert_allclose(np.array(ds.pdf), 1 / (4 * math.pi), rtol=1e-6)
