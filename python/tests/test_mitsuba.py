@@ -421,3 +421,20 @@ def test_register_needs_an_rgb_variant():
     with pytest.raises(RuntimeError, match="RGB variants"):
         nm.register()
     use()
+
+
+def test_scene_file(tmp_path):
+    """python/scenes/parity.xml: the map is found relative to the scene file, its parameters
+    reach the emitter, load_file attaches it, and it renders what the dictionary scene does."""
+    use()
+    path = os.path.join(REPO, "python", "scenes", "parity.xml")
+    scene = nm.load_file(path, sampler="alias", compensation="false", spp=16, res=32)
+    em = scene.environment()
+    assert isinstance(em, nm.emitter_class()) and em.attached
+    assert (em.kind, em.compensation) == ("alias", "off")
+    assert em.filename.endswith(os.path.join("assets", "envmaps", "potsdamer_platz_1k.hdr"))
+    ref = ms.parity(ms.emitter("nenv_envmap", em.filename, sampler="alias", compensation=False),
+                    spp=16, width=32, height=32)
+    a = _mean(scene, 64, 5)
+    b = _mean(nm.load_dict(ref), 64, 6)
+    assert np.all(np.isfinite(a)) and np.all(np.abs(a / b - 1) < 0.03), (a, b)
