@@ -30,7 +30,7 @@ phase "building the tests"
 wait $setup || { echo "test.sh: scripts/setup.sh dev failed" >&2; exit 1; }
 phase "Python set-up"
 trap - EXIT
-.venv/bin/ruff check --quiet train_py
+.venv/bin/ruff check --quiet train_py python
 export ORT_DYLIB_PATH="$(cat .venv/ort-dylib-path)"
 cargo test --workspace
 phase "Rust tests"
@@ -38,3 +38,9 @@ if [ -n "$(ls train_py/tests/test_*.py 2>/dev/null)" ]; then
   .venv/bin/python -m pytest -q train_py/tests
   phase "Python tests"
 fi
+# The Python package (crates/nenv-py + python/nenv), built with the test profile the Rust tests
+# just built the tree with, then its tests (they compare it with target/debug/nenv).
+bash scripts/build_python.sh
+phase "Python package build"
+.venv/bin/python -m pytest -q python/tests
+phase "Python package tests"

@@ -14,14 +14,14 @@
 use super::{Placed, Warp, LANES};
 use crate::equirect::fast;
 
-/// One slot of an alias table.
+/// One slot of an alias table (see the module documentation).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 #[repr(C)]
-struct Slot {
+pub struct Slot {
     /// Probability of keeping the slot's own cell, in `[0, 1]`.
-    q: f32,
+    pub q: f32,
     /// The cell chosen otherwise.
-    alias: u32,
+    pub alias: u32,
 }
 
 /// Alias tables over rows (by row sums) and over the columns of each row.
@@ -93,6 +93,18 @@ fn sample_slot(table: &[Slot], offset: usize, n: usize, x: f64) -> (u32, f64) {
     let t = if own { f / q } else { (f - q) / (1.0 - q) };
     let cell = if own { i as u32 } else { slot.alias };
     (cell, t.clamp(0.0, 1.0))
+}
+
+impl AliasWarp {
+    /// The table over rows (`H` slots; a row's weight is the sum of its pixels' weights).
+    pub fn rows(&self) -> &[Slot] {
+        &self.rows
+    }
+
+    /// The tables over the columns of each row: `H` tables of `W` slots, row after row.
+    pub fn cols(&self) -> &[Slot] {
+        &self.cols
+    }
 }
 
 impl Warp for AliasWarp {

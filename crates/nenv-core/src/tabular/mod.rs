@@ -95,7 +95,7 @@ mod dist1d;
 mod hierarchical;
 mod piecewise;
 
-pub use alias::AliasWarp;
+pub use alias::{AliasWarp, Slot as AliasSlot};
 pub use dist1d::PiecewiseConstant1D;
 pub use hierarchical::HierWarp;
 pub use piecewise::PcWarp;
@@ -210,6 +210,15 @@ impl<W: Warp> Tabular<W> {
     /// The warp (`None` for the uniform fallback).
     pub fn warp(&self) -> Option<&W> {
         self.inner.as_ref().map(|(_, w)| w)
+    }
+
+    /// The density table every tabular sampler shares (`None` for the uniform fallback): per
+    /// pixel, row-major, `pdf_uv / (2 pi^2)` in f32, so that `pdf_omega(d)` is the entry of the
+    /// pixel holding `d` (`row = trunc(v H)`, `col = trunc(u W)`, clamped into the map) over
+    /// `max(sin(theta), SIN_THETA_MIN)` (see the module documentation). Renderers that port the
+    /// sampler to their own kernels (the Python bindings hand it to Mitsuba 3) read it here.
+    pub fn density(&self) -> Option<&[f32]> {
+        self.inner.as_ref().map(|(t, _)| t.density.as_slice())
     }
 }
 

@@ -1,0 +1,51 @@
+//! nenv's errors as Python exceptions, and its warnings as Python warnings.
+//!
+//! The classes live in `python/nenv/_errors.py` (a Python hierarchy can inherit from both
+//! `NenvError` and the built-in class a user expects: `ValueError`, `OSError`,
+//! `NotImplementedError`); each carries the one-line message the command line prints.
+
+use nenv_core::NenvError;
+use pyo3::prelude::*;
+use pyo3::types::PyType;
+use std::ffi::CString;
+
+/// The class `name` of `nenv._errors`.
+fn class<'py>(py: Python<'py>, name: &str) -> PyResult<Bound<'py, PyType>> {
+    Ok(py
+        .import("nenv._errors")?
+        .getattr(name)?
+        .cast_into::<PyType>()?)
+}
+
+/// An exception of class `name` (of `nenv._errors`) with `message`.
+pub fn raise(py: Python<'_>, name: &str, message: impl Into<String>) -> PyErr {
+    match class(py, name) {
+        Ok(t) => PyErr::from_type(t, message.into()),
+        Err(e) => e,
+    }
+}
+
+/// An `ArgumentError` (a `ValueError`): a wrong argument, shape or kind name.
+pub fn argument(py: Python<'_>, message: impl Into<String>) -> PyErr {
+    raise(py, "ArgumentError", message)
+}
+
+/// The exception of a library error, with the message the command line prints for it.
+pub fn core(py: Python<'_>, e: NenvError) -> PyErr {
+    let name = match &e {
+        NenvError::Io { .. } => "FileError",
+        NenvError::Format { .. } | NenvError::InvalidPixels { .. } => "FormatError",
+        NenvError::InvalidArgument(_) => "ArgumentError",
+        NenvError::Unsupported { .. } => "UnsupportedError",
+        NenvError::NotFound(_) => "SetupError",
+        NenvError::Model(_) => "ModelError",
+    };
+    raise(py, name, e.to_string())
+}
+
+/// Issues `message` as a `nenv.NenvWarning` (what the command line prints as `warning: ...`).
+pub fn warn(py: Python<'_>, message: &str) -> PyResult<()> {
+    let category = class(py, "NenvWarning")?;
+    let text = CString::new(message.replace('\0', " ")).unwrap_or_default();
+    PyErr::warn(py, category.as_any(), &text, 2)
+}
