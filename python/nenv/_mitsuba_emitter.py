@@ -227,6 +227,8 @@ def make_class():
             if density.shape != (h, w):
                 raise PluginError(f"nenv_envmap: density table of shape {density.shape}")
             self.sin_theta_min = float(tables.get("sin_theta_min", SIN_THETA_MIN))
+            # At least 4e-6 in uv (16 times the rounding) on large maps.
+            self.pull = tuple(min(0.25, max(EDGE_PULL, 4e-6 * n)) for n in (w, h))
             self.density = upload_f32(density)
             if self.kind == "pc":
                 self.marginal = upload_f64(tables["marginal_cdf"])
@@ -278,13 +280,14 @@ def make_class():
                 col, tx = self._slot(self.col_q, self.col_alias, row * w, w, x)
             d = self._direction(row, col, tx, ty)
             # Where float32 rounding put the direction into a neighbouring pixel (within about
-            # 1e-7 in uv of an edge), pull the point 1e-3 of a pixel inside its own: then
+            # 2.5e-7 in uv of an edge), pull the point 1e-3 of a pixel (at least 4e-6 in uv)
+            # inside its own: then
             # `pdf_direction(ds.d) == ds.pdf` holds for every sample, and no sample lands in a
             # pixel of zero density.
             r2, c2 = self._locate(d)
             moved = (r2 != row) | (c2 != col)
-            inner = (EDGE_PULL, 1.0 - EDGE_PULL)
-            d2 = self._direction(row, col, dr.clip(tx, *inner), dr.clip(ty, *inner))
+            px, py = self.pull
+            d2 = self._direction(row, col, dr.clip(tx, px, 1.0 - px), dr.clip(ty, py, 1.0 - py))
             d = dr.select(moved, d2, d)
             dens = gather(Float, self.density, row * w + col)
             r = dr.sqrt(dr.fma(d.x, d.x, d.z * d.z))

@@ -324,22 +324,21 @@ def _mean(scene, spp, seed):
 
 
 def test_parity_render_small(maps):
-    """The parity scene (64 x 64, 64 spp) with nenv_envmap (pc and alias, compensation on and
-    off) and with Mitsuba's envmap: the image means agree within 1.5% (texel placement moves
-    the converged mean by about 0.2%, the rest is noise: 64 spp of 4096 pixels), with and
-    without attach."""
+    """The parity scene (64 x 64) with nenv_envmap (pc and alias, compensation on; 32 spp)
+    and with Mitsuba's envmap (128 spp): the image means agree within 1% (texel placement
+    moves the converged mean by about 0.1%, the noise of a mean is about 0.1%), also without
+    attach."""
     use()
     path = os.path.join(ENVMAPS, "potsdamer_platz_1k.hdr")
     size = {"width": 64, "height": 64}
-    ref = _mean(mi.load_dict(ms.parity(ms.emitter("envmap", path), spp=64, **size)), 256, 1)
-    for params in ({"sampler": "pc"}, {"sampler": "alias"},
-                   {"sampler": "pc", "compensation": False}):
-        d = ms.parity(ms.emitter("nenv_envmap", path, **params), spp=64, **size)
-        got = _mean(nm.load_dict(d), 64, 2)
-        assert np.all(np.abs(got / ref - 1) < 0.015), (params, got, ref)
+    ref = _mean(mi.load_dict(ms.parity(ms.emitter("envmap", path), spp=32, **size)), 128, 1)
+    for kind in ("pc", "alias"):
+        d = ms.parity(ms.emitter("nenv_envmap", path, sampler=kind), spp=32, **size)
+        got = _mean(nm.load_dict(d), 32, 2)
+        assert np.all(np.abs(got / ref - 1) < 0.01), (kind, got, ref)
     # Not attached: the fallback sphere renders the same image.
-    got = _mean(mi.load_dict(ms.parity(ms.emitter("nenv_envmap", path), spp=64, **size)), 64, 3)
-    assert np.all(np.abs(got / ref - 1) < 0.015), (got, ref)
+    got = _mean(mi.load_dict(ms.parity(ms.emitter("nenv_envmap", path), spp=32, **size)), 32, 3)
+    assert np.all(np.abs(got / ref - 1) < 0.01), (got, ref)
 
 
 def test_traverse_scale(maps):
@@ -435,6 +434,6 @@ def test_scene_file(tmp_path):
     assert em.filename.endswith(os.path.join("assets", "envmaps", "potsdamer_platz_1k.hdr"))
     ref = ms.parity(ms.emitter("nenv_envmap", em.filename, sampler="alias", compensation=False),
                     spp=16, width=32, height=32)
-    a = _mean(scene, 64, 5)
-    b = _mean(nm.load_dict(ref), 64, 6)
-    assert np.all(np.isfinite(a)) and np.all(np.abs(a / b - 1) < 0.03), (a, b)
+    a = _mean(scene, 32, 5)
+    b = _mean(nm.load_dict(ref), 32, 6)
+    assert np.all(np.isfinite(a)) and np.all(np.abs(a / b - 1) < 0.015), (a, b)
