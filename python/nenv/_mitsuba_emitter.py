@@ -327,7 +327,7 @@ def make_class():
             if "filename" not in props:
                 raise PluginError("nenv_envmap: the parameter `filename` is required")
             self.filename = _resolve(props.get("filename"))
-            self.kind = str(props.get("sampler", "pc"))
+            self.kind = str(props.get("sampler", "alias"))
             if self.kind not in SAMPLERS:
                 raise PluginError(
                     f"nenv_envmap: sampler must be one of {', '.join(SAMPLERS)}, "

@@ -13,7 +13,7 @@ In a scene, ``nenv_envmap`` takes the place of ``envmap``::
 
     <emitter type="nenv_envmap">
         <string name="filename" value="sky.exr"/>
-        <string name="sampler" value="alias"/>       <!-- pc (default) | alias -->
+        <string name="sampler" value="alias"/>       <!-- alias (default) | pc -->
         <boolean name="compensation" value="true"/>  <!-- default; or a luminance level -->
         <float name="scale" value="1"/>
         <transform name="to_world"> ... </transform>
@@ -23,10 +23,12 @@ Parameters:
 
 - ``filename``: the map (.hdr / .exr), read by nenv's loader (its validation and messages);
   resolved like Mitsuba's own file parameters (relative to the scene file).
-- ``sampler``: ``pc`` (piecewise-constant, marginal then conditional CDF, two binary searches)
-  or ``alias`` (alias tables over rows then columns, O(1)); both sample each pixel with
-  probability proportional to ``luminance * sin(theta)`` and uniformly inside it, so their
-  density is the same (constant per pixel in ``(u, v)``).
+- ``sampler``: ``alias`` (the default: alias tables over rows then columns, O(1), the
+  cheaper of the two and the one with the lower equal-time error in docs/mitsuba.md) or ``pc``
+  (marginal then conditional CDF, two binary searches; its warp keeps the stratification of
+  stratified sample points, so prefer it with Mitsuba's ``stratified`` / ``multijitter`` /
+  ``ldsampler``); both sample each pixel with probability proportional to
+  ``luminance * sin(theta)`` and uniformly inside it, so their density is the same.
 - ``compensation``: MIS compensation (Karlik et al. 2019), on by default as in pbrt-v4:
   directions are sampled from ``max(Y - c, 0)`` with ``c`` the map's mean luminance over the
   sphere (``true`` / ``"mean"``), a given level (a number), or not at all (``false``). It

@@ -6,7 +6,7 @@
 <scene version="3.0.0">
     <default name="spp" value="64"/>
     <default name="res" value="256"/>
-    <default name="sampler" value="pc"/>
+    <default name="sampler" value="alias"/>
     <default name="compensation" value="true"/>
 
     <integrator type="path">
