@@ -30,8 +30,15 @@ if [ ! -f "$stamp" ] && [ ! -f "$dev_stamp" ]; then
 fi
 # Mitsuba's llvm_* variants need libLLVM >= 17; without it its tests fall back to scalar_rgb and
 # say so (python/nenv/mitsuba.py finds the library).
-if [ "$level" = dev ] && ! ls /usr/lib/*/libLLVM.so.1[7-9]* /usr/lib/*/libLLVM.so.[2-9][0-9]* \
-    /usr/lib/*/libLLVM-1[7-9].so /usr/lib/*/libLLVM-[2-9][0-9].so >/dev/null 2>&1; then
+has_llvm() {
+  local f
+  for f in /usr/lib/*/libLLVM.so.1[7-9]* /usr/lib/*/libLLVM.so.[2-9][0-9]* /usr/lib/*/libLLVM-1[7-9].so \
+    /usr/lib/*/libLLVM-[2-9][0-9].so; do
+    [ -e "$f" ] && return 0
+  done
+  return 1
+}
+if [ "$level" = dev ] && ! has_llvm; then
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
     echo "setup: installing libllvm19 (Mitsuba's LLVM backend)" >&2
     { apt-get install -y -q libllvm19 || { apt-get update -q && apt-get install -y -q libllvm19; }; } \

@@ -36,13 +36,22 @@ use crate::neural::{Engine, LoadOptions as ModelOptions, Manifest, NeuralModel};
 pub enum InputWarning {
     /// What the map's loader noticed: pixels replaced under [`InvalidPolicy::ReplaceWithZero`],
     /// EXR layers or chroma channels it did not read.
-    Map { path: PathBuf, message: String },
+    Map {
+        /// The map file.
+        path: PathBuf,
+        /// What the loader said.
+        message: String,
+    },
     /// The model's manifest names another source file than the map (by SHA-256): the model still
     /// samples and evaluates its own density and radiance, which need not follow this map.
     ModelOfAnotherMap {
+        /// The map file.
         map: PathBuf,
+        /// The model folder.
         model: PathBuf,
+        /// SHA-256 of the map file (hex).
         map_sha256: String,
+        /// SHA-256 of the source map the manifest names (hex).
         model_sha256: String,
     },
 }

@@ -60,6 +60,7 @@
 //! ```
 
 #![deny(unsafe_op_in_unsafe_fn)]
+#![warn(missing_docs)]
 
 pub mod baseline;
 pub mod compensation;

@@ -64,10 +64,12 @@ impl ImageRadiance {
         }
     }
 
+    /// The map looked up.
     pub fn map(&self) -> &EnvMap {
         &self.map
     }
 
+    /// The reconstruction between pixel centres.
     pub fn filter(&self) -> Filter {
         self.filter
     }

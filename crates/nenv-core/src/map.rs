@@ -8,6 +8,7 @@ use crate::{NenvError, Result};
 
 /// Largest accepted map, per side (8192 x 4096 and anything smaller).
 pub const MAX_WIDTH: usize = 8192;
+/// Largest height accepted (rows).
 pub const MAX_HEIGHT: usize = 8192;
 
 /// A linear-RGB equirectangular image.
@@ -60,31 +61,38 @@ impl EnvMap {
         Self::new(width, height, pixels)
     }
 
+    /// Columns (along u, the azimuth).
     pub fn width(&self) -> usize {
         self.width
     }
 
+    /// Rows (along v, the polar angle; row 0 at +Y).
     pub fn height(&self) -> usize {
         self.height
     }
 
+    /// The pixels, row-major, linear RGB.
     pub fn pixels(&self) -> &[[f32; 3]] {
         &self.pixels
     }
 
+    /// The pixels, row-major, to change in place.
     pub fn pixels_mut(&mut self) -> &mut [[f32; 3]] {
         &mut self.pixels
     }
 
+    /// The pixels, row-major, taken out of the map.
     pub fn into_pixels(self) -> Vec<[f32; 3]> {
         self.pixels
     }
 
+    /// The pixel at `(row, col)`; panics outside the map.
     #[inline]
     pub fn get(&self, row: usize, col: usize) -> [f32; 3] {
         self.pixels[row * self.width + col]
     }
 
+    /// Sets the pixel at `(row, col)`; panics outside the map.
     #[inline]
     pub fn set(&mut self, row: usize, col: usize, rgb: [f32; 3]) {
         self.pixels[row * self.width + col] = rgb;

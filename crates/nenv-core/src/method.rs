@@ -101,7 +101,9 @@ pub trait Inputs {
 /// Inputs that are already loaded; a missing one is an error naming the method that needs it.
 #[derive(Clone, Debug, Default)]
 pub struct Loaded {
+    /// The environment map, if loaded.
     pub map: Option<Arc<EnvMap>>,
+    /// The trained model, if loaded.
     #[cfg(feature = "neural")]
     pub model: Option<Arc<NeuralModel>>,
 }

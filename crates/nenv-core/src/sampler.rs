@@ -25,7 +25,9 @@ use glam::{Vec2, Vec3};
 /// A batch of sampled directions and their solid-angle densities.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Samples {
+    /// Unit world directions.
     pub dirs: Vec<Vec3>,
+    /// Densities per unit solid angle, one per direction.
     pub pdf: Vec<f32>,
 }
 

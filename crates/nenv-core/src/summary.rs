@@ -32,9 +32,13 @@ pub fn channel_energies(map: &EnvMap) -> [f64; 3] {
 /// The brightest pixel of a map (largest luminance; first one on ties).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct BrightestPixel {
+    /// Its row (0 at the top).
     pub row: usize,
+    /// Its column.
     pub col: usize,
+    /// Its linear RGB.
     pub rgb: [f32; 3],
+    /// Its Rec. 709 luminance.
     pub luminance: f32,
     /// Centre of the pixel.
     pub uv: Vec2,
@@ -45,20 +49,26 @@ pub struct BrightestPixel {
 /// Per-channel range and mean, the energy, and the brightest pixel of a map.
 #[derive(Clone, Debug, PartialEq)]
 pub struct MapSummary {
+    /// Columns.
     pub width: usize,
+    /// Rows.
     pub height: usize,
+    /// Smallest value of each channel.
     pub min: [f32; 3],
+    /// Largest value of each channel.
     pub max: [f32; 3],
     /// Mean over pixels (not weighted by solid angle).
     pub mean: [f64; 3],
     /// `integral of Y d(omega)` over the sphere, with each pixel's exact solid angle.
     pub energy: f64,
+    /// The pixel of largest luminance.
     pub brightest: BrightestPixel,
     /// Sum of the sampling weights `Y * sin(theta)`: zero means the samplers fall back to uniform.
     pub weight_sum: f64,
 }
 
 impl MapSummary {
+    /// The summary of `map`.
     pub fn of(map: &EnvMap) -> Self {
         let (w, h) = (map.width(), map.height());
         let mut min = [f32::INFINITY; 3];

@@ -41,8 +41,11 @@ const PAR_MIN: usize = 2048;
 /// One lobe: `amplitude * exp(sharpness * (axis . w - 1))`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Lobe {
+    /// Unit direction of the lobe's peak.
     pub axis: Vec3,
+    /// Sharpness `lambda` of `exp(lambda (cos - 1))` (larger is narrower).
     pub sharpness: f32,
+    /// Linear RGB at the peak.
     pub amplitude: [f32; 3],
 }
 

@@ -32,13 +32,16 @@ use crate::{EnvMap, NenvError, Result};
 /// Options for [`load_map`].
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct LoadOptions {
+    /// What to do with NaN, infinite and negative pixels.
     pub invalid: InvalidPolicy,
 }
 
 /// A loaded, validated map with the report of what validation found (and replaced).
 #[derive(Clone, Debug)]
 pub struct LoadedMap {
+    /// The map, validated.
     pub map: EnvMap,
+    /// What validation found (and replaced, under [`InvalidPolicy::ReplaceWithZero`]).
     pub report: ValidationReport,
     /// What the decoder did not read (other layers, chroma channels), one line each.
     pub notes: Vec<String>,

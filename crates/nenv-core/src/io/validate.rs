@@ -21,21 +21,28 @@ pub enum InvalidPolicy {
 /// The first bad value found, scanning rows top to bottom, columns left to right, then R, G, B.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct BadValue {
+    /// Row of the pixel (0 at the top).
     pub row: usize,
+    /// Column of the pixel.
     pub col: usize,
     /// 0, 1, 2 for R, G, B.
     pub channel: usize,
+    /// The value found.
     pub value: f32,
 }
 
 /// Counts of bad values (per channel value, not per pixel) in a map.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct ValidationReport {
+    /// NaN channel values.
     pub nan: usize,
+    /// `+inf` channel values.
     pub pos_inf: usize,
+    /// `-inf` channel values.
     pub neg_inf: usize,
     /// Finite values below zero (`-0.0` is fine).
     pub negative: usize,
+    /// The first bad value in row-major order, if any.
     pub first: Option<BadValue>,
     /// Whether the bad values were replaced by 0.
     pub replaced: bool,
@@ -82,6 +89,7 @@ impl ValidationReport {
         self.nan + self.pos_inf + self.neg_inf + self.negative
     }
 
+    /// True when no value was NaN, infinite or negative.
     pub fn is_clean(&self) -> bool {
         self.total() == 0
     }

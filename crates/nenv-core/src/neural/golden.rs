@@ -14,6 +14,7 @@ pub struct GoldenCheck {
     pub values: usize,
     /// Largest `|got - golden|`.
     pub max_abs_diff: f64,
+    /// The tolerance the value was checked with.
     pub tolerance: Tolerance,
     /// Numbers outside the tolerance (or not finite).
     pub failures: usize,
@@ -71,6 +72,7 @@ impl GoldenCheck {
         self.values == 0
     }
 
+    /// True when every checked value was within its tolerance.
     pub fn passes(&self) -> bool {
         self.failures == 0 && !self.is_missing()
     }

@@ -20,12 +20,16 @@ pub const MODEL_FORMAT_VERSION: u32 = 1;
 /// The source map a model was trained on.
 #[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
 pub struct SourceInfo {
+    /// The source map's path as the trainer saw it.
     #[serde(default)]
     pub path: String,
+    /// SHA-256 of the source map file (hex).
     #[serde(default)]
     pub sha256: String,
+    /// Width of the source map in pixels.
     #[serde(default)]
     pub width: u32,
+    /// Height of the source map in pixels.
     #[serde(default)]
     pub height: u32,
 }
@@ -35,8 +39,11 @@ pub struct SourceInfo {
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 #[serde(default)]
 pub struct ModelFiles {
+    /// File name of the sampling graph (`z -> uv, log_pdf_uv`).
     pub flow_sample: String,
+    /// File name of the density graph (`uv -> log_pdf_uv`, and `z` where exported).
     pub flow_pdf: String,
+    /// File name of the radiance graph (`uv -> rgb`).
     pub radiance: String,
 }
 
@@ -76,7 +83,9 @@ pub fn is_plain_file_name(name: &str) -> bool {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Part {
+    /// The flow: sampling and density.
     Flow,
+    /// The radiance network.
     Radiance,
 }
 
@@ -88,11 +97,16 @@ fn both_parts() -> Vec<Part> {
 /// the tolerance of each value (docs/FORMATS.md); absent, it counts as 0.
 #[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
 pub struct GoldenSample {
+    /// Inputs: points of the unit square.
     pub z: Vec<[f32; 2]>,
+    /// Expected `uv` (model frame).
     pub uv: Vec<[f32; 2]>,
+    /// Per-value widening of the `uv` tolerance.
     #[serde(default)]
     pub uv_slack: Option<Vec<[f32; 2]>>,
+    /// Expected `log_pdf_uv`.
     pub log_pdf_uv: Vec<f32>,
+    /// Per-value widening of the `log_pdf_uv` tolerance.
     #[serde(default)]
     pub log_pdf_uv_slack: Option<Vec<f32>>,
 }
@@ -100,12 +114,17 @@ pub struct GoldenSample {
 /// Golden vectors of `flow_pdf.onnx` (`z`, the flow's inverse, where the graph gives it).
 #[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
 pub struct GoldenPdf {
+    /// Inputs: points of the model's uv square.
     pub uv: Vec<[f32; 2]>,
+    /// Expected `log_pdf_uv`.
     pub log_pdf_uv: Vec<f32>,
+    /// Per-value widening of the `log_pdf_uv` tolerance.
     #[serde(default)]
     pub log_pdf_uv_slack: Option<Vec<f32>>,
+    /// Expected inverse `z`, where the graph gives it.
     #[serde(default)]
     pub z: Option<Vec<[f32; 2]>>,
+    /// Per-value widening of the `z` tolerance.
     #[serde(default)]
     pub z_slack: Option<Vec<[f32; 2]>>,
 }
@@ -113,8 +132,11 @@ pub struct GoldenPdf {
 /// Golden vectors of `radiance.onnx`.
 #[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
 pub struct GoldenRadiance {
+    /// Inputs: points of the model's uv square.
     pub uv: Vec<[f32; 2]>,
+    /// Expected linear RGB.
     pub rgb: Vec<[f32; 3]>,
+    /// Per-value widening of the `rgb` tolerance.
     #[serde(default)]
     pub rgb_slack: Option<Vec<[f32; 3]>>,
 }
@@ -122,10 +144,13 @@ pub struct GoldenRadiance {
 /// Input/output pairs computed by the exporter, to be reproduced by every runtime.
 #[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
 pub struct Golden {
+    /// Vectors of `flow_sample.onnx`.
     #[serde(default)]
     pub flow_sample: Option<GoldenSample>,
+    /// Vectors of `flow_pdf.onnx`.
     #[serde(default)]
     pub flow_pdf: Option<GoldenPdf>,
+    /// Vectors of `radiance.onnx`.
     #[serde(default)]
     pub radiance: Option<GoldenRadiance>,
 }
@@ -134,30 +159,41 @@ pub struct Golden {
 /// only people (and `nenv info`) read them.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct Manifest {
+    /// Always `nenv-model`.
     pub format: String,
+    /// Version of the folder format (docs/FORMATS.md).
     pub format_version: u32,
     /// What the folder holds (absent: both parts).
     #[serde(default = "both_parts")]
     pub parts: Vec<Part>,
+    /// The map the model was trained on.
     #[serde(default)]
     pub source: SourceInfo,
+    /// `[width, height]` of the training data.
     #[serde(default)]
     pub training_resolution: Option<[u32; 2]>,
     /// The rotation of the model's frame as written, a fraction of a turn in `[0, 1)`; the
     /// sampler uses it in float32 ([`Manifest::u_offset_f32`]).
     pub u_offset: f64,
+    /// ONNX opset of the graphs.
     #[serde(default)]
     pub opset: Option<u32>,
+    /// The graph files, inside the folder.
     #[serde(default)]
     pub files: ModelFiles,
+    /// The flow's configuration (couplings, bins, widths).
     #[serde(default)]
     pub flow: serde_json::Value,
+    /// The radiance network's configuration.
     #[serde(default)]
     pub radiance: serde_json::Value,
+    /// How the model was trained (recipe, iterations, seconds).
     #[serde(default)]
     pub training: serde_json::Value,
+    /// Metrics the trainer measured (KL, PSNR).
     #[serde(default)]
     pub metrics: serde_json::Value,
+    /// Golden input/output vectors every runtime must reproduce.
     #[serde(default)]
     pub golden: Golden,
     /// Per output (`uv`, `log_pdf_uv`, `rgb`): how far a runtime may be from the golden values,
@@ -171,13 +207,16 @@ pub struct Manifest {
 /// `|got - want| <= abs + rel * |want|`.
 #[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq)]
 pub struct Tolerance {
+    /// Absolute part.
     #[serde(default)]
     pub abs: f64,
+    /// Relative part (times `|want|`).
     #[serde(default)]
     pub rel: f64,
 }
 
 impl Tolerance {
+    /// True when `got` is within the tolerance of `want`.
     pub fn accepts(&self, got: f32, want: f32) -> bool {
         self.accepts_with_slack(got, want, 0.0)
     }

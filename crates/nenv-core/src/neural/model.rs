@@ -21,6 +21,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 pub struct LoadOptions {
     /// The ONNX Runtime library; `None` follows the search order of [`super::runtime`].
     pub library: Option<PathBuf>,
+    /// Hardware that runs ONNX Runtime's sessions.
     pub provider: ExecutionProvider,
     /// Which engine runs the graphs (default [`Engine::Auto`]).
     pub engine: Engine,
@@ -354,6 +355,7 @@ impl NeuralModel {
         Ok((b, checks))
     }
 
+    /// The model folder.
     pub fn dir(&self) -> &Path {
         &self.dir
     }
@@ -364,6 +366,7 @@ impl NeuralModel {
         self.bright.as_ref()
     }
 
+    /// The parsed `nenv.json`.
     pub fn manifest(&self) -> &Manifest {
         &self.manifest
     }

@@ -59,6 +59,7 @@ pub struct RuntimeLibrary {
     pub path: PathBuf,
     /// `(major, minor, patch)` read from the file name, where it has one.
     pub version_from_name: Option<(u32, u32, u32)>,
+    /// How the path was found.
     pub source: LibrarySource,
 }
 
@@ -70,7 +71,10 @@ pub enum ExecutionProvider {
     Cpu,
     /// The CUDA provider on this device. Needs the `cuda` cargo feature and an ONNX Runtime build
     /// with CUDA (the `onnxruntime-gpu` wheel); otherwise loading a model fails with an error.
-    Cuda { device_id: i32 },
+    Cuda {
+        /// CUDA device ordinal.
+        device_id: i32,
+    },
 }
 
 impl std::str::FromStr for ExecutionProvider {

@@ -75,6 +75,7 @@ pub struct NeuralSampler {
 }
 
 impl NeuralSampler {
+    /// The sampler of a loaded model's flow.
     pub fn new(model: Arc<NeuralModel>) -> Self {
         NeuralSampler { model }
     }
@@ -84,6 +85,7 @@ impl NeuralSampler {
         Ok(Self::new(Arc::new(NeuralModel::load(dir)?)))
     }
 
+    /// The model.
     pub fn model(&self) -> &Arc<NeuralModel> {
         &self.model
     }
@@ -228,14 +230,17 @@ pub struct NeuralRadiance {
 }
 
 impl NeuralRadiance {
+    /// The radiance of a loaded model's SIREN.
     pub fn new(model: Arc<NeuralModel>) -> Self {
         NeuralRadiance { model }
     }
 
+    /// Loads the model folder `dir` (checked against its golden vectors) for its radiance.
     pub fn load(dir: impl AsRef<Path>) -> Result<Self> {
         Ok(Self::new(Arc::new(NeuralModel::load(dir)?)))
     }
 
+    /// The model.
     pub fn model(&self) -> &Arc<NeuralModel> {
         &self.model
     }

@@ -35,6 +35,7 @@ pub struct CheckConfig {
     /// Family significance level of the chi-square tests, and the number of tests in the family
     /// (Sidak correction, [`super::sidak_level`]).
     pub alpha: f64,
+    /// How many tests were run.
     pub tests: usize,
     /// Random points checked for validity, sample == pdf and inversion (edge points are added).
     pub points: usize,
@@ -83,6 +84,7 @@ pub struct CheckReport {
 }
 
 impl CheckReport {
+    /// True when every test passed.
     pub fn passed(&self) -> bool {
         self.failures.is_empty()
     }

@@ -34,6 +34,7 @@ impl PiecewiseConstant1D {
         self.cdf.len() - 1
     }
 
+    /// True for a distribution of no cells.
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }

@@ -119,9 +119,13 @@ pub const LANES: usize = 64;
 /// Where a warp put each point of a chunk: the pixel and the offset inside it, in `[0, 1]^2`.
 #[derive(Clone, Debug)]
 pub struct Placed {
+    /// Row of each point's pixel.
     pub row: [u32; LANES],
+    /// Column of each point's pixel.
     pub col: [u32; LANES],
+    /// Offset inside the pixel along u, in `[0, 1]`.
     pub tx: [f64; LANES],
+    /// Offset inside the pixel along v, in `[0, 1]`.
     pub ty: [f64; LANES],
 }
 
@@ -171,6 +175,7 @@ pub struct Tabular<W: Warp> {
 }
 
 impl<W: Warp> Tabular<W> {
+    /// The sampler of `map`'s pixels (uniform on the sphere for a map without energy).
     pub fn new(map: &EnvMap) -> Self {
         let (width, height) = (map.width(), map.height());
         let weights = map.sampling_weights();
@@ -199,10 +204,12 @@ impl<W: Warp> Tabular<W> {
             .map_or(0, |(t, w)| t.memory_bytes() + w.memory_bytes())
     }
 
+    /// Columns of the map the tables were built from.
     pub fn width(&self) -> usize {
         self.width
     }
 
+    /// Rows of the map the tables were built from.
     pub fn height(&self) -> usize {
         self.height
     }
