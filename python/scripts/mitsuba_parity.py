@@ -25,7 +25,7 @@ def main():
     ap.add_argument("--spp", type=int, default=1024)
     ap.add_argument("--size", type=int, default=256, help="film width = height")
     ap.add_argument("--variant", default="llvm_ad_rgb")
-    ap.add_argument("--sampler", default="pc", choices=["pc", "alias"])
+    ap.add_argument("--sampler", default="alias", choices=["alias", "pc"])
     ap.add_argument("--compensation", default="true")
     ap.add_argument("--tolerance", type=float, default=0.005)
     ap.add_argument("--seed", type=int, default=1)

@@ -27,9 +27,18 @@ import mitsuba_scenes as ms
 
 
 def _jit_variant():
-    if dr.has_backend(dr.JitBackend.LLVM):
+    """llvm_ad_rgb where its kernels run: probed in a child process, because an unsuitable
+    libLLVM (< 17) aborts the process on the first kernel with a min or max."""
+    import subprocess
+
+    probe = ("import drjit as dr, mitsuba as mi; mi.set_variant('llvm_ad_rgb'); "
+             "x = dr.minimum(mi.Float([1, 2]), 1.5); dr.eval(x); print(x)")
+    r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                       check=False, timeout=120)
+    if r.returncode == 0:
         return "llvm_ad_rgb"
-    print("nenv.mitsuba tests: Dr.Jit found no usable libLLVM (>= 17); using scalar_rgb")
+    print("nenv.mitsuba tests: llvm_ad_rgb does not run here (Dr.Jit needs libLLVM >= 17, "
+          "e.g. Debian's libllvm19): using scalar_rgb; the chi-square tests need a JIT variant")
     return "scalar_rgb"
 
 
@@ -102,7 +111,7 @@ def test_chi2(maps, name, kind, comp):
     what pdf_direction says, the compensated density when compensation is on."""
     use()
     if not JIT:
-        pytest.fail("the chi-square tests need a JIT variant (2M samples)")
+        pytest.fail("the chi-square tests need llvm_ad_rgb (libLLVM >= 17: libllvm19)")
     em = emitter(maps[name], sampler=kind, compensation=comp)
     test = emitter_chi2(em, W, H, sample_count=1_000_000, seed=7)
     ok = test.run(0.01, test_count=8, quiet=True)
