@@ -446,3 +446,17 @@ def test_scene_file(tmp_path):
     a = _mean(scene, 32, 5)
     b = _mean(nm.load_dict(ref), 32, 6)
     assert np.all(np.isfinite(a)) and np.all(np.abs(a / b - 1) < 0.015), (a, b)
+
+
+def test_light_tracing_renders_what_path_tracing_does():
+    """The ptracer integrator (sample_ray: rays from the map's disk towards the scene, the
+    full distribution) and the path integrator agree on the parity scene's mean (the
+    emitter hidden; 48 x 48; Mitsuba's envmap differs between the two by about 0.7% too)."""
+    use()
+    path = os.path.join(ENVMAPS, "potsdamer_platz_1k.hdr")
+    d = ms.parity(ms.emitter("nenv_envmap", path), spp=64, width=48, height=48)
+    d["integrator"] = {"type": "ptracer", "max_depth": 8, "hide_emitters": True}
+    light = _mean(nm.load_dict(d), 256, 1)
+    d["integrator"] = {"type": "path", "max_depth": 8, "hide_emitters": True}
+    camera = _mean(nm.load_dict(d), 256, 2)
+    assert np.all(np.abs(light / camera - 1) < 0.02), (light, camera)
