@@ -11,6 +11,12 @@
 # that load from other work on the machine hits both alike. MAPS (a space-separated list) chooses
 # the maps; the default is the shipped .hdr maps, because Mitsuba's llvm variant hangs loading the
 # shipped EXR (every try so far; a hung run is dropped after 5 minutes).
+#
+# BASELINE=PATH (optional) is another nenv binary (say, one built from an older commit): it runs in
+# the same alternation, pinned the same way, and a last column gives nenv's speed-up over it
+# (CPU time on both sides, so it holds whatever the load). Before the table the script prints the
+# CPU model, its vector width (AVX-512 or AVX2, from /proc/cpuinfo) and the load (`uptime`) at the
+# start and at the end: a reader needs all three to know which regime a figure comes from.
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 root="$(cd "$here/../../.." && pwd)"
@@ -22,17 +28,41 @@ cd "$root"
 cargo build --release --quiet --bin nenv
 out="$(mktemp -d)"
 trap 'rm -rf "$out"' EXIT
+baseline="${BASELINE:-}"
+if [ -n "$baseline" ]; then baseline="$(cd "$(dirname "$baseline")" && pwd)/$(basename "$baseline")"; fi
+machine() {
+  local model flags width
+  # The family and model numbers tell the generation where the name does not (a VM's "AMD EPYC").
+  model="$(grep -m1 '^model name' /proc/cpuinfo | cut -d: -f2- | sed 's/^ *//') (family $(grep -m1 '^cpu family' /proc/cpuinfo | cut -d: -f2 | tr -d ' '), model $(grep -m1 '^model[[:space:]]*:' /proc/cpuinfo | cut -d: -f2 | tr -d ' '))"
+  flags="$(grep -m1 '^flags' /proc/cpuinfo)"
+  case " $flags " in
+    *" avx512f "*) width="AVX-512 (16 f32 lanes)" ;;
+    *" avx2 "*) width="AVX2 (8 f32 lanes)" ;;
+    *) width="SSE only (4 f32 lanes)" ;;
+  esac
+  echo "CPU: $model, $(nproc) CPUs online, vector width $width"
+}
+load_start="$(uptime | sed 's/.*load average/load average/')"
 for map in ${MAPS:-assets/envmaps/*.hdr}; do
   name="$(basename "$map")"
+  case "$map" in /*) mpath="$map" ;; *) mpath="$root/$map" ;; esac
   for r in $(seq "$rounds"); do
     taskset -c 0 target/release/nenv bench "$map" --threads 1 --batch 625 --n "$n" --json \
       > "$out/$name.nenv.$r.json"
+    if [ -n "$baseline" ]; then
+      taskset -c 0 "$baseline" bench "$map" --threads 1 --batch 625 --n "$n" --json \
+        > "$out/$name.baseline.$r.json"
+    fi
     # A Mitsuba run that hangs (seen once in drjit's thread pool) is dropped after 5 minutes.
     HOME="${XDG_CACHE_HOME:-$HOME/.cache}/mitsuba-peer-home" timeout 300 taskset -c 0 \
-      "$venv/bin/python" "$here/mitsuba_throughput.py" "$peer" "$root/$map" "$n" \
+      "$venv/bin/python" "$here/mitsuba_throughput.py" "$peer" "$mpath" "$n" \
       > "$out/$name.mitsuba.$r.json" || rm -f "$out/$name.mitsuba.$r.json"
   done
 done
+machine
+echo "load at the start: $load_start; at the end: $(uptime | sed 's/.*load average/load average/')"
+echo "nenv at batch 625 and Mitsuba 3 llvm_ad_rgb, one thread each, both pinned to CPU 0, CPU time, best of $rounds alternating rounds (each the best of 5 runs), $n elements a run"
+echo
 python3 - "$out" <<'PY'
 import glob, json, os, sys
 out = sys.argv[1]
@@ -43,8 +73,14 @@ rows = [("sample (direction + pdf)", "sample", "pc", "sample"),
         ("radiance, bilinear", "radiance", "bilinear", "eval"),
         ("radiance, nearest", "radiance", "nearest", "eval")]
 names = sorted({os.path.basename(f).split(".nenv.")[0] for f in glob.glob(os.path.join(out, "*.nenv.*.json"))})
-print("| map | operation | nenv method | nenv (M/s per thread) | Mitsuba 3 llvm (M/s per thread) | nenv / Mitsuba |")
-print("|---|---|---|---:|---:|---:|")
+base = bool(glob.glob(os.path.join(out, "*.baseline.*.json")))
+head = "| map | operation | nenv method | nenv (M/s per thread) | Mitsuba 3 llvm (M/s per thread) | nenv / Mitsuba |"
+rule = "|---|---|---|---:|---:|---:|"
+if base:
+    head += " baseline nenv (M/s per thread) | nenv / baseline |"
+    rule += "---:|---:|"
+print(head)
+print(rule)
 for name in names:
     ours = [json.load(open(f))["figures"] for f in glob.glob(os.path.join(out, name + ".nenv.*.json"))]
     theirs = [json.loads(open(f).read().strip().splitlines()[-1])["cpu"]
@@ -54,5 +90,10 @@ for name in names:
     for label, op, method, mop in rows:
         a = max(o[op][method] for o in ours)
         b = max(t[mop] for t in theirs)
-        print(f"| {name} | {label} | {method} | {a:.1f} | {b:.1f} | {a / b:.2f}x |")
+        row = f"| {name} | {label} | {method} | {a:.1f} | {b:.1f} | {a / b:.2f}x |"
+        if base:
+            olds = [json.load(open(f))["figures"] for f in glob.glob(os.path.join(out, name + ".baseline.*.json"))]
+            c = max(o[op][method] for o in olds)
+            row += f" {c:.1f} | {a / c:.2f}x |"
+        print(row)
 PY

@@ -21,9 +21,18 @@
 //! [`crate::equirect::fast`]; AVX-512, AVX2 or baseline chosen at run time), so `nearest` finds
 //! exactly the pixel whose density the tabular samplers report for the same direction.
 //!
+//! Speed: a lookup of a map larger than the caches waits on memory, so the lookup keeps its own
+//! copy of the pixels as 16-byte RGBA texels with the first column repeated after the last (each
+//! texel one vector load, the two texels of a row adjacent; `W + 1` texels a row, 16 bytes each:
+//! 8.4 MB for a 1024 x 512 map, reported by `memory_bytes` with the map's own 6.3 MB), and a batch
+//! runs software pipelined: the texel indices of 64 directions are computed (vectorized) while the
+//! previous 64 are blended, and each blend prefetches the texels of its counterpart in the next
+//! chunk. The arithmetic is the per-channel float32 blend in the same order, so the radiance is
+//! the same, bit for bit, as a lookup in the map's float32 RGB pixels.
+//!
 //! A zero-length or non-finite direction has no radiance (black).
 
-use glam::{Vec2, Vec3};
+use glam::{Vec2, Vec3, Vec4};
 use multiversion::multiversion;
 use rayon::prelude::*;
 
@@ -50,17 +59,128 @@ kinds! {
 pub struct ImageRadiance {
     map: Arc<EnvMap>,
     filter: Filter,
+    texels: Texels,
 }
 
 /// Batches at least this long are evaluated in parallel.
 const PAR_MIN: usize = 4096;
 
+/// The map's pixels laid out for lookups: float32 RGBA texels (alpha 0, unused), 16-byte
+/// aligned, in rows of `W + 1` whose last texel repeats the row's first. A texel is one aligned
+/// 16-byte load instead of three scalar loads or gathers, and the two texels of a row that
+/// bilinear interpolation blends are always adjacent (32 bytes, in one 64-byte cache line three
+/// times in four), so the seam needs no wrap. The values are the map's, unchanged: results are
+/// those of the float32 RGB pixels, bit for bit.
+#[derive(Clone, Debug)]
+struct Texels {
+    data: Vec<Vec4>,
+    /// Texels per row, `W + 1`.
+    stride: u32,
+    width: u32,
+    height: u32,
+}
+
+impl Texels {
+    fn new(map: &EnvMap) -> Self {
+        let (w, h) = (map.width(), map.height());
+        let stride = w + 1;
+        let mut data = vec![Vec4::ZERO; stride * h];
+        data.par_chunks_mut(stride)
+            .zip(map.pixels().par_chunks(w))
+            .for_each(|(row, px)| {
+                for (t, p) in row.iter_mut().zip(px.iter().chain(&px[..1])) {
+                    *t = Vec4::new(p[0], p[1], p[2], 0.0);
+                }
+            });
+        // The map's size is at most 8192 x 8192, so every index fits a u32.
+        Texels {
+            data,
+            stride: stride as u32,
+            width: w as u32,
+            height: h as u32,
+        }
+    }
+
+    fn bytes(&self) -> usize {
+        std::mem::size_of_val(self.data.as_slice())
+    }
+
+    /// The texel at index `i` (as [`Texels::at`] or [`Texels::corners`] compute it), RGB.
+    #[inline(always)]
+    fn rgb(&self, i: u32) -> Vec3 {
+        self.data[i as usize].truncate()
+    }
+
+    /// The index of the pixel containing `(u, v)`, `u` in `[0, 1)`: the same rule as the tabular
+    /// samplers' density lookup.
+    #[inline(always)]
+    fn nearest(&self, u: f32, v: f32) -> u32 {
+        let (w, h) = (self.width as i32, self.height as i32);
+        let col = fast::trunc_i32(u * w as f32, 0, w - 1);
+        let row = fast::trunc_i32(v.clamp(0.0, 1.0) * h as f32, 0, h - 1);
+        row as u32 * self.stride + col as u32
+    }
+
+    /// Where bilinear interpolation at `(u, v)`, `u` in `[0, 1)`, reads: the indices of the
+    /// left texel of the upper and of the lower row (the right one follows each), and the
+    /// weights `fx`, `fy` of the right texels and the lower row. Wraps in `u`, clamps in `v`.
+    #[inline(always)]
+    fn corners(&self, u: f32, v: f32) -> (u32, u32, f32, f32) {
+        let (w, h) = (self.width as i32, self.height as i32);
+        let x = u * w as f32 - 0.5;
+        let y = v.clamp(0.0, 1.0) * h as f32 - 0.5;
+        let (x0, y0) = (x.floor(), y.floor());
+        let (fx, fy) = (x - x0, y - y0);
+        // x0 in [-1, w - 1], y0 in [-1, h - 1]. Column -1 is column w - 1 (its right neighbour,
+        // column 0, is then texel 0 of the row); column w - 1's right neighbour is texel w, the
+        // copy of column 0.
+        let c0 = fast::trunc_i32(x0, -1, w - 1);
+        let c0 = if c0 < 0 { c0 + w } else { c0.min(w - 1) };
+        let r = fast::trunc_i32(y0, -1, h - 1);
+        // max/min, not clamp: clamp's check of its bounds would keep the loop from vectorizing.
+        let (r0, r1) = (r.max(0).min(h - 1), (r + 1).max(0).min(h - 1));
+        let s = self.stride;
+        (r0 as u32 * s + c0 as u32, r1 as u32 * s + c0 as u32, fx, fy)
+    }
+
+    /// Asks for the cache line of texel `i` ahead of its load (a hint: no effect on results).
+    #[inline(always)]
+    fn prefetch(&self, i: u32) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+            let p = self.data.as_ptr().wrapping_add(i as usize).cast::<i8>();
+            // SAFETY: a prefetch only hints the cache and never faults, whatever the address
+            // (here one inside the texels); SSE, which it needs, is part of every x86-64 CPU.
+            unsafe { _mm_prefetch::<_MM_HINT_T0>(p) };
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = i;
+    }
+
+    /// The bilinear blend of the texels at `i0`, `i0 + 1` (upper row) and `i1`, `i1 + 1` (lower
+    /// row) with the weights of [`Texels::corners`]: the operations of a per-channel float32
+    /// blend in the same order, so the same bits, four channels at once.
+    #[inline(always)]
+    fn blend(&self, i0: u32, i1: u32, fx: f32, fy: f32) -> Vec3 {
+        // One bounds check a row: the slice of two covers both texels.
+        let (i0, i1) = (i0 as usize, i1 as usize);
+        let (upper, lower) = (&self.data[i0..i0 + 2], &self.data[i1..i1 + 2]);
+        let top = upper[0] * (1.0 - fx) + upper[1] * fx;
+        let bottom = lower[0] * (1.0 - fx) + lower[1] * fx;
+        (top * (1.0 - fy) + bottom * fy).truncate()
+    }
+}
+
 impl ImageRadiance {
     /// A lookup in `map` (owned, or shared with a sampler built from the same map).
     pub fn new(map: impl Into<Arc<EnvMap>>, filter: Filter) -> Self {
+        let map = map.into();
+        let texels = Texels::new(&map);
         ImageRadiance {
-            map: map.into(),
+            map,
             filter,
+            texels,
         }
     }
 
@@ -82,86 +202,109 @@ impl ImageRadiance {
         }
         let u = uv.x - uv.x.floor();
         let u = if u >= 1.0 { 0.0 } else { u };
+        let t = &self.texels;
         match self.filter {
-            Filter::Nearest => self.nearest(u, uv.y),
-            Filter::Bilinear => self.bilinear(u, uv.y),
-        }
-    }
-
-    /// The pixel at `(r, c)` (both in range).
-    #[inline(always)]
-    fn texel(&self, r: u32, c: u32) -> Vec3 {
-        let px = self.map.pixels();
-        let i = (r * self.map.width() as u32 + c) as usize;
-        debug_assert!(i < px.len());
-        // SAFETY: callers pass r < height and c < width, so i < width * height = px.len().
-        Vec3::from_array(unsafe { *px.get_unchecked(i) })
-    }
-
-    /// The pixel containing `(u, v)`, `u` in `[0, 1)`: the same rule as the tabular samplers'
-    /// density lookup.
-    #[inline(always)]
-    fn nearest(&self, u: f32, v: f32) -> Vec3 {
-        let (w, h) = (self.map.width() as i32, self.map.height() as i32);
-        let col = fast::trunc_i32(u * w as f32, 0, w - 1);
-        let row = fast::trunc_i32(v.clamp(0.0, 1.0) * h as f32, 0, h - 1);
-        self.texel(row as u32, col as u32)
-    }
-
-    /// Bilinear interpolation between pixel centres at `(u, v)`, `u` in `[0, 1)`: wraps in `u`,
-    /// clamps in `v`.
-    #[inline(always)]
-    fn bilinear(&self, u: f32, v: f32) -> Vec3 {
-        let (w, h) = (self.map.width() as i32, self.map.height() as i32);
-        let x = u * w as f32 - 0.5;
-        let y = v.clamp(0.0, 1.0) * h as f32 - 0.5;
-        let (x0, y0) = (x.floor(), y.floor());
-        let (fx, fy) = (x - x0, y - y0);
-        // x0 in [-1, w - 1], y0 in [-1, h - 1].
-        let c0 = fast::trunc_i32(x0, -1, w - 1);
-        let c0 = if c0 < 0 { c0 + w } else { c0.min(w - 1) };
-        let c1 = if c0 + 1 >= w { 0 } else { c0 + 1 };
-        let r = fast::trunc_i32(y0, -1, h - 1);
-        // max/min, not clamp: clamp's check of its bounds would keep the loop from vectorizing.
-        let (r0, r1) = (r.max(0).min(h - 1), (r + 1).max(0).min(h - 1));
-        let (c0, c1, r0, r1) = (c0 as u32, c1 as u32, r0 as u32, r1 as u32);
-        let top = self.texel(r0, c0) * (1.0 - fx) + self.texel(r0, c1) * fx;
-        let bottom = self.texel(r1, c0) * (1.0 - fx) + self.texel(r1, c1) * fx;
-        top * (1.0 - fy) + bottom * fy
-    }
-
-    /// Radiance of a chunk of directions, every one of them unit length with `UNIT`.
-    #[inline(always)]
-    fn lookup_lanes<const BILINEAR: bool, const UNIT: bool>(
-        &self,
-        dirs: &[Vec3],
-        out: &mut [Vec3],
-    ) {
-        // Two passes over the chunk: the coordinates (arithmetic only), then the texel loads,
-        // which then have little between them, so that more of their cache misses overlap.
-        const N: usize = fast::UNIT_CHUNK;
-        let mut u = [0.0f32; N];
-        let mut v = [0.0f32; N];
-        let mut ok = [false; N];
-        for (dirs, out) in dirs.chunks(N).zip(out.chunks_mut(N)) {
-            for (i, d) in dirs.iter().enumerate() {
-                (u[i], v[i], _, ok[i]) = fast::locate_in::<UNIT>(d.x, d.y, d.z);
-            }
-            for (i, o) in out.iter_mut().enumerate() {
-                let rgb = if BILINEAR {
-                    self.bilinear(u[i], v[i])
-                } else {
-                    self.nearest(u[i], v[i])
-                };
-                *o = if ok[i] { rgb } else { Vec3::ZERO };
+            Filter::Nearest => t.rgb(t.nearest(u, uv.y)),
+            Filter::Bilinear => {
+                let (i0, i1, fx, fy) = t.corners(u, uv.y);
+                t.blend(i0, i1, fx, fy)
             }
         }
     }
 
     fn eval_chunk(&self, dirs: &[Vec3], out: &mut [Vec3]) {
         match self.filter {
-            Filter::Nearest => lookup_batch::<false>(self, dirs, out),
-            Filter::Bilinear => lookup_batch::<true>(self, dirs, out),
+            Filter::Nearest => lookup_batch::<false>(&self.texels, dirs, out),
+            Filter::Bilinear => lookup_batch::<true>(&self.texels, dirs, out),
+        }
+    }
+}
+
+/// Directions per chunk of the batch kernel.
+const N: usize = fast::UNIT_CHUNK;
+
+/// Where the lookups of one chunk of directions read: texel indices and weights (see
+/// [`Texels::corners`]; only `i0` for `nearest`), and whether each direction is usable.
+struct Plan {
+    i0: [u32; N],
+    i1: [u32; N],
+    fx: [f32; N],
+    fy: [f32; N],
+    ok: [bool; N],
+}
+
+impl Default for Plan {
+    fn default() -> Self {
+        Plan {
+            i0: [0; N],
+            i1: [0; N],
+            fx: [0.0; N],
+            fy: [0.0; N],
+            ok: [false; N],
+        }
+    }
+}
+
+impl Plan {
+    /// The plan of a chunk of at most `N` directions (arithmetic only: loops the compiler
+    /// vectorizes). A chunk of unit directions (the usual case) takes the unit path whole, with
+    /// the same results as the per-lane choice (see [`fast::locate_in`]).
+    #[inline(always)]
+    fn fill<const BILINEAR: bool>(&mut self, t: &Texels, dirs: &[Vec3]) {
+        if fast::all_unit(dirs) {
+            self.locate::<BILINEAR, true>(t, dirs);
+        } else {
+            self.locate::<BILINEAR, false>(t, dirs);
+        }
+    }
+
+    /// Prefetches the texels that lookup `k` of the plan reads.
+    #[inline(always)]
+    fn prefetch<const BILINEAR: bool>(&self, t: &Texels, k: usize) {
+        t.prefetch(self.i0[k]);
+        if BILINEAR {
+            t.prefetch(self.i0[k] + 1);
+            t.prefetch(self.i1[k]);
+            t.prefetch(self.i1[k] + 1);
+        }
+    }
+
+    /// The indices and weights of a chunk of directions, every one of them unit length with
+    /// `UNIT`.
+    #[inline(always)]
+    fn locate<const BILINEAR: bool, const UNIT: bool>(&mut self, t: &Texels, dirs: &[Vec3]) {
+        for (k, d) in dirs.iter().enumerate() {
+            let (u, v, _, usable) = fast::locate_in::<UNIT>(d.x, d.y, d.z);
+            self.ok[k] = usable;
+            if BILINEAR {
+                (self.i0[k], self.i1[k], self.fx[k], self.fy[k]) = t.corners(u, v);
+            } else {
+                self.i0[k] = t.nearest(u, v);
+            }
+        }
+    }
+
+    /// The radiance of the planned chunk into `out` (as long as the chunk), prefetching the
+    /// texels of the first `ahead_len` lookups of the plan `ahead` along the way (one lookup's
+    /// for each, so that the prefetches go out at the pace of the loads).
+    #[inline(always)]
+    fn blend<const BILINEAR: bool>(
+        &self,
+        t: &Texels,
+        out: &mut [Vec3],
+        ahead: &Plan,
+        ahead_len: usize,
+    ) {
+        for (k, o) in out.iter_mut().enumerate() {
+            if k < ahead_len {
+                ahead.prefetch::<BILINEAR>(t, k);
+            }
+            let rgb = if BILINEAR {
+                t.blend(self.i0[k], self.i1[k], self.fx[k], self.fy[k])
+            } else {
+                t.rgb(self.i0[k])
+            };
+            *o = if self.ok[k] { rgb } else { Vec3::ZERO };
         }
     }
 }
@@ -170,23 +313,28 @@ impl ImageRadiance {
     "x86_64+avx512f+avx512bw+avx512vl+avx512dq+avx2+fma+bmi1+bmi2+lzcnt+popcnt",
     "x86_64+avx2+fma+bmi1+bmi2+lzcnt+popcnt",
 ))]
-fn lookup_batch<const BILINEAR: bool>(l: &ImageRadiance, dirs: &[Vec3], out: &mut [Vec3]) {
-    // Chunks of unit directions (the usual case) take the unit path whole, with the same results
-    // as the per-lane choice (see `fast::locate_in`).
-    let (chunks, rest) = dirs.as_chunks::<{ fast::UNIT_CHUNK }>();
-    let (out_chunks, out_rest) = out.as_chunks_mut::<{ fast::UNIT_CHUNK }>();
-    for (d, o) in chunks.iter().zip(out_chunks.iter_mut()) {
-        if fast::all_unit(d) {
-            l.lookup_lanes::<BILINEAR, true>(d, o);
-        } else {
-            l.lookup_lanes::<BILINEAR, false>(d, o);
+fn lookup_batch<const BILINEAR: bool>(t: &Texels, dirs: &[Vec3], out: &mut [Vec3]) {
+    // Software pipelined: chunk k is planned before chunk k - 1 is blended, and the blend of
+    // chunk k - 1 prefetches the texels of chunk k, so that each load finds its cache line
+    // arrived or on the way (a chunk of lookups later).
+    let (chunks, rest) = dirs.as_chunks::<N>();
+    let (out_chunks, out_rest) = out.as_chunks_mut::<N>();
+    let (mut a, mut b) = (Plan::default(), Plan::default());
+    let (mut plan, mut ready) = (&mut a, &mut b);
+    for (k, d) in chunks.iter().enumerate() {
+        plan.fill::<BILINEAR>(t, d);
+        match k.checked_sub(1) {
+            Some(k) => ready.blend::<BILINEAR>(t, &mut out_chunks[k], plan, N),
+            None => (0..N).for_each(|j| plan.prefetch::<BILINEAR>(t, j)),
         }
+        std::mem::swap(&mut plan, &mut ready);
     }
-    if fast::all_unit(rest) {
-        l.lookup_lanes::<BILINEAR, true>(rest, out_rest);
-    } else {
-        l.lookup_lanes::<BILINEAR, false>(rest, out_rest);
+    plan.fill::<BILINEAR>(t, rest);
+    match out_chunks.last_mut() {
+        Some(last) => ready.blend::<BILINEAR>(t, last, plan, rest.len()),
+        None => (0..rest.len()).for_each(|j| plan.prefetch::<BILINEAR>(t, j)),
     }
+    plan.blend::<BILINEAR>(t, out_rest, ready, 0);
 }
 
 impl EnvRadiance for ImageRadiance {
@@ -202,9 +350,10 @@ impl EnvRadiance for ImageRadiance {
         Ok(())
     }
 
-    /// The map's pixels (float32 RGB).
+    /// The lookup's texels (float32 RGBA, one extra column) and the map they were made from
+    /// (float32 RGB), which the lookup keeps for [`ImageRadiance::map`].
     fn memory_bytes(&self) -> Option<usize> {
-        Some(std::mem::size_of_val(self.map.pixels()))
+        Some(self.texels.bytes() + std::mem::size_of_val(self.map.pixels()))
     }
 }
 
@@ -234,10 +383,17 @@ mod tests {
             let want: Vec<Vec3> = dirs
                 .iter()
                 .map(|d| {
+                    let mut p = Plan::default();
                     let mut o = [Vec3::NAN];
                     match filter {
-                        Filter::Nearest => l.lookup_lanes::<false, false>(&[*d], &mut o),
-                        Filter::Bilinear => l.lookup_lanes::<true, false>(&[*d], &mut o),
+                        Filter::Nearest => {
+                            p.locate::<false, false>(&l.texels, &[*d]);
+                            p.blend::<false>(&l.texels, &mut o, &p, 0);
+                        }
+                        Filter::Bilinear => {
+                            p.locate::<true, false>(&l.texels, &[*d]);
+                            p.blend::<true>(&l.texels, &mut o, &p, 0);
+                        }
                     }
                     o[0]
                 })
@@ -253,6 +409,88 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// The radiance of one direction computed from the map's float32 RGB pixels directly, per
+    /// channel, with the wrap at the seam as an index rule: the lookup before the texel layout,
+    /// which the layout must reproduce bit for bit.
+    fn reference(m: &EnvMap, filter: Filter, d: Vec3) -> Vec3 {
+        let (u, v, _, ok) = fast::locate_lanes(d.x, d.y, d.z);
+        if !ok {
+            return Vec3::ZERO;
+        }
+        let (w, h) = (m.width() as i32, m.height() as i32);
+        let px = |r: i32, c: i32| Vec3::from_array(m.get(r as usize, c as usize));
+        match filter {
+            Filter::Nearest => px(
+                fast::trunc_i32(v.clamp(0.0, 1.0) * h as f32, 0, h - 1),
+                fast::trunc_i32(u * w as f32, 0, w - 1),
+            ),
+            Filter::Bilinear => {
+                let x = u * w as f32 - 0.5;
+                let y = v.clamp(0.0, 1.0) * h as f32 - 0.5;
+                let (fx, fy) = (x - x.floor(), y - y.floor());
+                let c0 = (x.floor() as i32).rem_euclid(w);
+                let c1 = (c0 + 1) % w;
+                let r = y.floor() as i32;
+                let (r0, r1) = (r.clamp(0, h - 1), (r + 1).clamp(0, h - 1));
+                let top = px(r0, c0) * (1.0 - fx) + px(r0, c1) * fx;
+                let bottom = px(r1, c0) * (1.0 - fx) + px(r1, c1) * fx;
+                top * (1.0 - fy) + bottom * fy
+            }
+        }
+    }
+
+    #[test]
+    fn the_texel_layout_gives_the_rgb_lookup_bit_for_bit() {
+        // Every size class of the layout (one column, one row, odd sizes), directions at pixel
+        // edges, poles and the seam, uniform ones and unusable ones, in batches whose lengths
+        // reach every branch of the pipeline (no full chunk, one, several, with and without a
+        // remainder).
+        use crate::equirect::fast::{edge_directions, mixed_directions};
+        for (w, h) in [(1, 1), (1, 5), (6, 1), (2, 2), (37, 19), (64, 32)] {
+            let m = EnvMap::from_fn(w, h, |r, c| {
+                let k = (r * w + c) as f32;
+                [k * 0.37 + 0.1, (k * 1.7).sin().abs() * 1e4, 1.0 / (k + 1.0)]
+            })
+            .unwrap();
+            let mut dirs = mixed_directions(&edge_directions(w, h));
+            dirs.extend(
+                crate::stats::uniform_points(300, 7)
+                    .iter()
+                    .map(|p| dir_from_uv(*p)),
+            );
+            for filter in [Filter::Nearest, Filter::Bilinear] {
+                let l = ImageRadiance::new(m.clone(), filter);
+                let want: Vec<[u32; 3]> = dirs
+                    .iter()
+                    .map(|d| reference(&m, filter, *d).to_array().map(f32::to_bits))
+                    .collect();
+                for len in [0, 1, 5, 63, 64, 65, 128, 129, 200, dirs.len()] {
+                    for start in [0, 3] {
+                        let Some(batch) = dirs.get(start..start + len) else {
+                            continue;
+                        };
+                        let got = l.eval(batch).unwrap();
+                        for (i, g) in got.iter().enumerate() {
+                            assert_eq!(
+                                g.to_array().map(f32::to_bits),
+                                want[start + i],
+                                "{filter} {w}x{h}: direction {:?}",
+                                batch[i]
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn memory_counts_the_texels_and_the_map() {
+        let m = EnvMap::from_fn(37, 19, |_, _| [1.0, 2.0, 3.0]).unwrap();
+        let l = ImageRadiance::new(m, Filter::Bilinear);
+        assert_eq!(l.memory_bytes(), Some(38 * 19 * 16 + 37 * 19 * 12));
     }
 
     #[test]

@@ -9,7 +9,9 @@
 # PEER_DIR is the Mitsuba harness (default ../shared/peers/mitsuba next to the repo; run its
 # install.sh once). SPP defaults to 1024, ROUNDS to 2. Mitsuba's time excludes its kernel compilation
 # (a 1 spp render runs first); nenv's is the render itself (its printed wall time; CPU time by
-# /usr/bin/time, which also counts the scene set-up, a fraction of a second).
+# /usr/bin/time, which also counts the scene set-up, a fraction of a second). Before the table it
+# prints the CPU model, its vector width (AVX-512 or AVX2, from /proc/cpuinfo: Mitsuba's JIT runs
+# 16 or 8 lanes accordingly) and the load (`uptime`) at the start and at the end.
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 root="$(cd "$here/../../.." && pwd)"
@@ -23,6 +25,19 @@ cd "$root"
 cargo build --release --quiet --bin nenv
 work="$(mktemp -d)"
 trap 'rm -rf "$work"' EXIT
+machine() {
+  local model flags width
+  # The family and model numbers tell the generation where the name does not (a VM's "AMD EPYC").
+  model="$(grep -m1 '^model name' /proc/cpuinfo | cut -d: -f2- | sed 's/^ *//') (family $(grep -m1 '^cpu family' /proc/cpuinfo | cut -d: -f2 | tr -d ' '), model $(grep -m1 '^model[[:space:]]*:' /proc/cpuinfo | cut -d: -f2 | tr -d ' '))"
+  flags="$(grep -m1 '^flags' /proc/cpuinfo)"
+  case " $flags " in
+    *" avx512f "*) width="AVX-512 (16 f32 lanes)" ;;
+    *" avx2 "*) width="AVX2 (8 f32 lanes)" ;;
+    *) width="SSE only (4 f32 lanes)" ;;
+  esac
+  echo "CPU: $model, $(nproc) CPUs online, vector width $width"
+}
+load_start="$(uptime | sed 's/.*load average/load average/')"
 map="$(cd "$peer/../../data/envmaps" && pwd)/potsdamer_platz_1k.hdr"
 # The parity mesh, as the harness's parity/make_mesh.py writes it (Spot x1.6 standing on y = 0),
 # and the parity scene with its paths made absolute.
@@ -49,6 +64,9 @@ for r in $(seq "$rounds"); do
   echo "round $r: mitsuba $(cat "$work/mitsuba.$r.json"); nenv $(grep -o 'render [0-9.]* s wall' "$work/nenv.$r.txt") cpu $(cat "$work/nenv.$r.cpu")" >&2
 done
 "$venv/bin/python" "$peer/compare.py" "$work/nenv.exr" "$work/mitsuba.exr" > "$work/compare.json"
+machine
+echo "load at the start: $load_start; at the end: $(uptime | sed 's/.*load average/load average/')"
+echo
 python3 - "$work" "$rounds" "$spp" <<'PY'
 import json, re, sys
 work, rounds, spp = sys.argv[1], int(sys.argv[2]), sys.argv[3]
