@@ -55,7 +55,10 @@ fn main() {
         }
         // Usage errors become one line and exit code 1.
         Err(e) if e.use_stderr() => {
-            output::stderr_line(format_args!("{}", one_line_usage_error(&e.to_string())));
+            output::stderr_line(format_args!(
+                "{}",
+                output::one_line_usage_error(&e.to_string())
+            ));
             std::process::exit(1);
         }
         // --help and --version: their text on standard output, which must take it (a closed
@@ -70,7 +73,7 @@ fn main() {
                     if let Some(code) = output::quiet_exit_code(&e) {
                         std::process::exit(code);
                     }
-                    output::stderr_line(format_args!("error: {}", error_chain(&e)));
+                    output::stderr_line(format_args!("error: {}", output::error_chain(&e)));
                     std::process::exit(1);
                 }
             }
@@ -93,32 +96,9 @@ fn main() {
         if let Some(code) = output::quiet_exit_code(&e) {
             std::process::exit(code);
         }
-        output::stderr_line(format_args!("error: {}", error_chain(&e)));
+        output::stderr_line(format_args!("error: {}", output::error_chain(&e)));
         std::process::exit(1);
     }
-}
-
-/// The error and its causes on one line, skipping a cause whose text the message already holds
-/// (library errors about files print their OS cause themselves).
-fn error_chain(e: &anyhow::Error) -> String {
-    let mut msg = e.to_string();
-    for cause in e.chain().skip(1) {
-        let c = cause.to_string();
-        if !msg.contains(&c) {
-            msg = format!("{msg}: {c}");
-        }
-    }
-    msg.replace('\n', " ")
-}
-
-/// Clap's multi-line usage error as one line (without the usage and help hints).
-fn one_line_usage_error(text: &str) -> String {
-    text.lines()
-        .map(str::trim)
-        .take_while(|l| !l.starts_with("Usage:") && !l.starts_with("For more information"))
-        .filter(|l| !l.is_empty())
-        .collect::<Vec<_>>()
-        .join(" ")
 }
 
 fn run(cli: Cli) -> Result<()> {

@@ -89,6 +89,29 @@ pub fn stderr_line(args: fmt::Arguments) {
     let _ = err.write_fmt(args).and_then(|()| err.write_all(b"\n"));
 }
 
+/// The error and its causes on one line, skipping a cause whose text the message already holds
+/// (library errors about files print their OS cause themselves).
+pub fn error_chain(e: &anyhow::Error) -> String {
+    let mut msg = e.to_string();
+    for cause in e.chain().skip(1) {
+        let c = cause.to_string();
+        if !msg.contains(&c) {
+            msg = format!("{msg}: {c}");
+        }
+    }
+    msg.replace('\n', " ")
+}
+
+/// Clap's multi-line usage error as one line (without the usage and help hints).
+pub fn one_line_usage_error(text: &str) -> String {
+    text.lines()
+        .map(str::trim)
+        .take_while(|l| !l.starts_with("Usage:") && !l.starts_with("For more information"))
+        .filter(|l| !l.is_empty())
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
 /// The exit status for an error: `None` for an ordinary one-line error, `Some(code)` for a closed
 /// standard output (quiet).
 pub fn quiet_exit_code(e: &anyhow::Error) -> Option<i32> {

@@ -11,6 +11,7 @@ Directions are world directions with +Y up (``u = phi / 2pi``, ``v = theta / pi`
 per unit solid angle. The numbers are those of the ``nenv`` command line, bit for bit.
 """
 
+from ._commands import EvalReport, evaluate, train
 from ._errors import (
     ArgumentError,
     FileError,
@@ -34,6 +35,7 @@ from ._nenv import (
 __all__ = [
     "ArgumentError",
     "EnvMap",
+    "EvalReport",
     "FileError",
     "FormatError",
     "ModelError",
@@ -44,7 +46,9 @@ __all__ = [
     "SetupError",
     "UnsupportedError",
     "__version__",
+    "evaluate",
     "get_threads",
     "sample_points",
     "set_threads",
+    "train",
 ]

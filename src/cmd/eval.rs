@@ -85,6 +85,29 @@ pub struct EvalArgs {
 }
 
 pub fn run(args: EvalArgs) -> Result<()> {
+    let out = args.out.clone();
+    let report = run_report(args)?;
+    let failed = report.rows.iter().filter(|r| r.error.is_some()).count();
+    if failed > 0 {
+        // The report is written (it names each failure); the exit status says it is incomplete.
+        let first = report
+            .rows
+            .iter()
+            .find_map(|r| r.error.as_deref())
+            .unwrap_or_default();
+        bail!(
+            "{failed} of {} rows failed (the report in {} names each; the first: {})",
+            report.rows.len(),
+            out.display(),
+            first
+        );
+    }
+    Ok(())
+}
+
+/// [`run`] up to the written report, which it returns (the Python bindings hand its rows over);
+/// rows that failed are in it and are not an error here.
+pub fn run_report(args: EvalArgs) -> Result<nenv_eval::Report> {
     let methods = match &args.methods {
         Some(list) => MethodSpec::parse_list(list).map_err(anyhow::Error::msg)?,
         None => nenv_eval::methods::default_methods(),
@@ -240,21 +263,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         }
         Ok(())
     })?;
-    if failed > 0 {
-        // The report is written (it names each failure); the exit status says it is incomplete.
-        let first = report
-            .rows
-            .iter()
-            .find_map(|r| r.error.as_deref())
-            .unwrap_or_default();
-        bail!(
-            "{failed} of {} rows failed (the report in {} names each; the first: {})",
-            report.rows.len(),
-            args.out.display(),
-            first
-        );
-    }
-    Ok(())
+    Ok(report)
 }
 
 /// Smallest side of `--render-size`: the bias measure needs a few blocks of

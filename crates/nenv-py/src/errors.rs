@@ -34,6 +34,8 @@ pub fn argument(py: Python<'_>, message: impl Into<String>) -> PyErr {
 pub fn core(py: Python<'_>, e: NenvError) -> PyErr {
     let name = match &e {
         NenvError::Io { .. } => "FileError",
+        // A file that is not there (the loaders say so in their own words).
+        NenvError::Format { path, .. } if !path.exists() => "FileError",
         NenvError::Format { .. } | NenvError::InvalidPixels { .. } => "FormatError",
         NenvError::InvalidArgument(_) => "ArgumentError",
         NenvError::Unsupported { .. } => "UnsupportedError",
@@ -41,6 +43,21 @@ pub fn core(py: Python<'_>, e: NenvError) -> PyErr {
         NenvError::Model(_) => "ModelError",
     };
     raise(py, name, e.to_string())
+}
+
+/// A command's error: the class of the library error it holds (if any) and the one line `nenv`
+/// prints after `error: `.
+pub fn command(py: Python<'_>, e: &anyhow::Error) -> PyErr {
+    let name = match e.chain().find_map(|c| c.downcast_ref::<NenvError>()) {
+        Some(NenvError::Io { .. }) => "FileError",
+        Some(NenvError::Format { .. } | NenvError::InvalidPixels { .. }) => "FormatError",
+        Some(NenvError::InvalidArgument(_)) => "ArgumentError",
+        Some(NenvError::Unsupported { .. }) => "UnsupportedError",
+        Some(NenvError::NotFound(_)) => "SetupError",
+        Some(NenvError::Model(_)) => "ModelError",
+        None => "NenvError",
+    };
+    raise(py, name, nenv::output::error_chain(e))
 }
 
 /// Issues `message` as a `nenv.NenvWarning` (what the command line prints as `warning: ...`).

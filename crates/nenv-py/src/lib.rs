@@ -10,6 +10,7 @@
 #![deny(unsafe_op_in_unsafe_fn)]
 
 mod arrays;
+mod commands;
 mod errors;
 mod map;
 mod sampler;
@@ -55,6 +56,8 @@ fn _nenv(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(set_threads, m)?)?;
     m.add_function(wrap_pyfunction!(get_threads, m)?)?;
     m.add_function(wrap_pyfunction!(sample_points, m)?)?;
+    m.add_function(wrap_pyfunction!(commands::_train, m)?)?;
+    m.add_function(wrap_pyfunction!(commands::_evaluate, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }
