@@ -39,8 +39,9 @@ if [ -n "$(ls train_py/tests/test_*.py 2>/dev/null)" ]; then
   phase "Python tests"
 fi
 # The Python package (crates/nenv-py + python/nenv), built with the test profile the Rust tests
-# just built the tree with, then its tests (they compare it with target/debug/nenv).
+# just built the tree with, then its tests (they compare it with the nenv binary the Rust tests
+# ran, target/debug/nenv).
 bash scripts/build_python.sh
 phase "Python package build"
-.venv/bin/python -m pytest -q python/tests
+NENV_BIN="$root/target/debug/nenv" .venv/bin/python -m pytest -q python/tests
 phase "Python package tests"
