@@ -21,19 +21,22 @@ import time
 from pathlib import Path
 
 import nenv
+import numpy as np
 
 N = 1 << 20
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def python_round(s, u, dirs, threads, op):
-    """(CPU rate per thread, wall rate) of one call, M/s."""
+def python_round(s, u, dirs, threads, op, out):
+    """(CPU rate per thread, wall rate per thread) of one call, M/s. `out`: the output arrays to
+    reuse (None: new arrays each call)."""
     t_wall, t_cpu = time.perf_counter(), time.process_time()
     if op == "sample":
-        s.sample(u)
+        s.sample(u, out=out[0] if out else None)
     else:
-        s.pdf(dirs)
+        s.pdf(dirs, out=out[1] if out else None)
     wall, cpu = time.perf_counter() - t_wall, time.process_time() - t_cpu
+    # Process CPU time is summed over the threads: N / cpu is the rate per thread.
     return N / cpu / 1e6, N / wall / 1e6 / threads
 
 
@@ -76,16 +79,23 @@ def main():
             s = nenv.Sampler(m, kind)
             dirs, _ = s.sample(u)
             for op in ("sample", "pdf"):
-                python_round(s, u, dirs, threads, op)  # warm-up
+                python_round(s, u, dirs, threads, op, None)  # warm-up
         for _ in range(a.rounds):
             for kind in ("pc", "alias"):
                 s = nenv.Sampler(m, kind)
                 dirs, _ = s.sample(u)
+                bufs = (
+                    (np.ones((N, 3), np.float32), np.ones(N, np.float32)),
+                    np.ones(N, np.float32),
+                )
                 for op in ("sample", "pdf"):
-                    cpu, wall = python_round(s, u, dirs, threads, op)
                     k = (threads, kind, op)
-                    b = best.setdefault(k, {"py": (0, 0), "rs": (0, 0)})
-                    b["py"] = (max(b["py"][0], cpu / threads), max(b["py"][1], wall))
+                    b = best.setdefault(
+                        k, {"py": (0, 0), "py_out": (0, 0), "rs": (0, 0)}
+                    )
+                    for side, out in (("py", None), ("py_out", bufs)):
+                        cpu, wall = python_round(s, u, dirs, threads, op, out)
+                        b[side] = (max(b[side][0], cpu), max(b[side][1], wall))
             r = rust_round(a.nenv, a.map, threads)
             for kind in ("pc", "alias"):
                 for op in ("sample", "pdf"):
@@ -105,15 +115,15 @@ def main():
     )
     print()
     print(
-        "| threads | sampler | op | Python M/s (CPU, per thread) | Rust M/s | ratio | "
-        "Python wall M/s per thread | Rust wall |"
+        "| threads | sampler | op | Python M/s | Python, out= M/s | Rust M/s | ratio | ratio, out= "
+        "| wall M/s: Python, out=, Rust |"
     )
-    print("|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|")
     for (threads, kind, op), b in sorted(best.items()):
-        (pc_, pw), (rc_, rw) = b["py"], b["rs"]
+        (pc_, pw), (oc, ow), (rc_, rw) = b["py"], b["py_out"], b["rs"]
         print(
-            f"| {threads} | {kind} | {op} | {pc_:.2f} | {rc_:.2f} | {pc_ / rc_:.2f} | "
-            f"{pw:.2f} | {rw:.2f} |"
+            f"| {threads} | {kind} | {op} | {pc_:.2f} | {oc:.2f} | {rc_:.2f} | {pc_ / rc_:.2f} | "
+            f"{oc / rc_:.2f} | {pw:.2f}, {ow:.2f}, {rw:.2f} |"
         )
 
 

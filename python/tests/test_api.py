@@ -244,3 +244,26 @@ def test_a_map_without_energy_samples_uniformly_and_says_so(black_map):
     assert t["fallback"] and "density" not in t
     _, pdf = s.sample(nenv.sample_points(10))
     assert np.allclose(pdf, 1 / (4 * math.pi))
+
+
+def test_results_can_be_written_into_the_callers_arrays(small_map):
+    s = nenv.Sampler(nenv.EnvMap.load(small_map), "pc")
+    u = nenv.sample_points(400, 3)
+    d, p = s.sample(u)
+    dirs, pdf = np.empty((400, 3), np.float32), np.empty(400, np.float32)
+    got = s.sample(u, out=(dirs, pdf))
+    assert got[0] is dirs and got[1] is pdf
+    assert np.array_equal(dirs, d) and np.array_equal(pdf, p)
+    q = np.empty(400, np.float32)
+    assert s.pdf(d, out=q) is q and np.array_equal(q, p)
+    for bad in (
+        np.empty(399, np.float32),
+        np.empty(400, np.float64),
+        np.empty((400, 2))[:, 0],
+    ):
+        with pytest.raises(nenv.ArgumentError, match=r"out: expected .* shape \[400\]"):
+            s.pdf(d, out=bad)
+    ro = np.empty(400, np.float32)
+    ro.flags.writeable = False
+    with pytest.raises(nenv.ArgumentError, match="read-only"):
+        s.pdf(d, out=ro)

@@ -78,3 +78,59 @@ pub fn new_rows(py: Python<'_>, n: usize, cols: usize) -> Bound<'_, PyArray2<f32
 pub fn new_vec(py: Python<'_>, n: usize) -> Bound<'_, PyArray1<f32>> {
     PyArray1::zeros(py, [n], false)
 }
+
+/// An output array given by the caller: float32, C-contiguous, writeable, of `shape`.
+fn checked_out<'py, D: numpy::ndarray::Dimension>(
+    obj: &Bound<'py, PyAny>,
+    shape: &[usize],
+    name: &str,
+) -> PyResult<Bound<'py, numpy::PyArray<f32, D>>> {
+    let py = obj.py();
+    let want = |got: String| {
+        errors::argument(
+            py,
+            format!(
+                "{name}: expected a C-contiguous, writeable float32 array of shape {shape:?}, got {got}"
+            ),
+        )
+    };
+    let a = obj.cast::<numpy::PyArray<f32, D>>().map_err(|_| {
+        want(
+            obj.repr()
+                .map_or("another object".into(), |r| r.to_string()),
+        )
+    })?;
+    let writeable: bool = a.getattr("flags")?.getattr("writeable")?.extract()?;
+    if a.shape() != shape || !a.is_c_contiguous() || !writeable {
+        return Err(want(format!(
+            "shape {:?}{}{}",
+            a.shape(),
+            if a.is_c_contiguous() {
+                ""
+            } else {
+                ", not C-contiguous"
+            },
+            if writeable { "" } else { ", read-only" }
+        )));
+    }
+    Ok(a.clone())
+}
+
+/// The caller's `[n, cols]` output array (see [`checked_out`]).
+pub fn out_rows<'py>(
+    obj: &Bound<'py, PyAny>,
+    n: usize,
+    cols: usize,
+    name: &str,
+) -> PyResult<Bound<'py, PyArray2<f32>>> {
+    checked_out(obj, &[n, cols], name)
+}
+
+/// The caller's `[n]` output array (see [`checked_out`]).
+pub fn out_vec<'py>(
+    obj: &Bound<'py, PyAny>,
+    n: usize,
+    name: &str,
+) -> PyResult<Bound<'py, PyArray1<f32>>> {
+    checked_out(obj, &[n], name)
+}

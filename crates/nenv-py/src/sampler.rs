@@ -1,7 +1,9 @@
 //! `nenv.Sampler` and `nenv.Radiance`: the methods of the method layer
 //! (`nenv_core::build_sampler_with`, `nenv_core::build_radiance`) over NumPy batches.
 
-use crate::arrays::{as_vec2, as_vec3, as_vec3_mut, new_rows, new_vec, rows_f32};
+use crate::arrays::{
+    as_vec2, as_vec3, as_vec3_mut, new_rows, new_vec, out_rows, out_vec, rows_f32,
+};
 use crate::errors;
 use crate::map::PyEnvMap;
 use crate::threads;
@@ -324,12 +326,22 @@ impl PySampler {
 
     /// Warps points `u` (float32 `[N, 2]` in `[0, 1]^2`; outside it clamped, NaN as 0) to
     /// directions: returns `(dirs, pdf)`, float32 `[N, 3]` (unit, +Y up) and `[N]` (per unit
-    /// solid angle, exactly `pdf(dirs)`).
-    fn sample<'py>(&self, py: Python<'py>, u: &Bound<'py, PyAny>) -> PyResult<Sampled<'py>> {
+    /// solid angle, exactly `pdf(dirs)`). `out=(dirs, pdf)`: arrays to write into instead
+    /// (C-contiguous, writeable float32 of those shapes), returned; a caller that keeps them
+    /// allocates nothing per batch.
+    #[pyo3(signature = (u, *, out = None))]
+    fn sample<'py>(
+        &self,
+        py: Python<'py>,
+        u: &Bound<'py, PyAny>,
+        out: Option<(Bound<'py, PyAny>, Bound<'py, PyAny>)>,
+    ) -> PyResult<Sampled<'py>> {
         let u = rows_f32(u, 2, "u")?;
         let n = u.shape_n();
-        let dirs = new_rows(py, n, 3);
-        let pdf = new_vec(py, n);
+        let (dirs, pdf) = match out {
+            Some((d, p)) => (out_rows(&d, n, 3, "out[0]")?, out_vec(&p, n, "out[1]")?),
+            None => (new_rows(py, n, 3), new_vec(py, n)),
+        };
         {
             let mut d = dirs.try_readwrite()?;
             let mut p = pdf.try_readwrite()?;
@@ -358,15 +370,21 @@ impl PySampler {
     }
 
     /// The solid-angle density of directions `dirs` (float32 `[N, 3]`, any length; zero or
-    /// non-finite rows have density 0): float32 `[N]`.
+    /// non-finite rows have density 0): float32 `[N]`. `out=`: a C-contiguous, writeable float32
+    /// `[N]` array to write into instead (returned).
+    #[pyo3(signature = (dirs, *, out = None))]
     fn pdf<'py>(
         &self,
         py: Python<'py>,
         dirs: &Bound<'py, PyAny>,
+        out: Option<Bound<'py, PyAny>>,
     ) -> PyResult<Bound<'py, PyArray1<f32>>> {
         let dirs = rows_f32(dirs, 3, "dirs")?;
         let n = dirs.shape_n();
-        let pdf = new_vec(py, n);
+        let pdf = match out {
+            Some(p) => out_vec(&p, n, "out")?,
+            None => new_vec(py, n),
+        };
         {
             let mut p = pdf.try_readwrite()?;
             let (ds, ps) = (as_vec3(dirs.as_slice()?), p.as_slice_mut()?);
