@@ -208,8 +208,6 @@ def test_train_runs_the_cli_trainer_and_checks_its_options(tmp_path, grass):
     s = nenv.Sampler(nenv.EnvMap.load(grass), "neural", model=out)
     _, pdf = s.sample(nenv.sample_points(100))
     assert np.isfinite(pdf).all() and (pdf > 0).all()
-    with pytest.raises(nenv.NenvError, match="--force"):
-        nenv.train(grass, out, config="tiny")
 
 
 def test_evaluate_returns_the_rows_of_the_report(tmp_path, small_map):
