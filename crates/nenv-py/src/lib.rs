@@ -3,9 +3,9 @@
 //! Every class wraps the method layer the command line uses (`nenv_core::MethodInputs`,
 //! `nenv_core::build_sampler_with`, `nenv_core::build_radiance`), so Python gets the numbers of
 //! `nenv sample`, `nenv pdf` and the Rust API bit for bit. Batches are NumPy arrays: float32
-//! input of the right layout is read in place ([`arrays`]), the interpreter's lock is released
-//! during the work and the batch is spread over rayon's threads ([`threads`]); errors are the
-//! exceptions of `nenv._errors` with the command line's one-line messages ([`errors`]).
+//! input of the right layout is read in place (`arrays`), the interpreter's lock is released
+//! during the work and the batch is spread over rayon's threads (`threads`); errors are the
+//! exceptions of `nenv._errors` with the command line's one-line messages (`errors`).
 
 #![deny(unsafe_op_in_unsafe_fn)]
 
