@@ -133,9 +133,9 @@ impl NativeFlow {
             )));
         }
         let mins = Mins {
-            width: config_f64(cfg, "min_bin_width")?,
-            height: config_f64(cfg, "min_bin_height")?,
-            derivative: config_f64(cfg, "min_derivative")?,
+            width: config_f64(cfg, "min_bin_width")? as f32,
+            height: config_f64(cfg, "min_bin_height")? as f32,
+            derivative: config_f64(cfg, "min_derivative")? as f32,
         };
         let with_bn = cfg
             .get("batch_norm")

@@ -391,9 +391,7 @@ pub(crate) fn sin_scaled(x: &mut [f32], omega: f32) {
     }
 }
 
-// 1.5 * 2^52 (2^23): adding and subtracting it rounds a float64 (float32) of magnitude below
-// 2^51 (2^22) to an integer.
-const ROUND: f64 = 6_755_399_441_055_744.0;
+// 1.5 * 2^23: adding and subtracting it rounds a float32 of magnitude below 2^22 to an integer.
 const ROUND_F32: f32 = 12_582_912.0;
 // pi / 2 in three float32 parts (Cephes' split of pi / 4, doubled): the first two have few
 // significant bits, so `q * PIO2_1` and `q * PIO2_2` are exact for the quadrants that occur.
@@ -477,101 +475,84 @@ pub(crate) fn sincos_rows(x: &[f32], w: f32, sin: &mut [f32], cos: &mut [f32]) {
     }
 }
 
-const LOG2E: f64 = std::f64::consts::LOG2_E;
-const LN2_HI: f64 = 0.693_147_180_369_123_8;
-const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+const LN2_HI_F32: f32 = 0.693_359_4;
+const LN2_LO_F32: f32 = -2.121_944_4e-4;
 
-/// `1 / k!` for `k = 0..=13`: the Taylor series of `exp` on `|r| <= ln(2) / 2`, where the first
-/// omitted term is below 5e-18.
-const EXP_TAYLOR: [f64; 14] = [
-    1.0,
-    1.0,
-    1.0 / 2.0,
-    1.0 / 6.0,
-    1.0 / 24.0,
-    1.0 / 120.0,
-    1.0 / 720.0,
-    1.0 / 5040.0,
-    1.0 / 40_320.0,
-    1.0 / 362_880.0,
-    1.0 / 3_628_800.0,
-    1.0 / 39_916_800.0,
-    1.0 / 479_001_600.0,
-    1.0 / 6_227_020_800.0,
+/// Cephes' `expf` polynomial: `exp(r) = 1 + r + r^2 P(r)` on `|r| <= ln(2) / 2`.
+const EXP_P: [f32; 6] = [
+    1.987_569_1e-4,
+    1.398_199_9e-3,
+    8.333_452e-3,
+    4.166_579_6e-2,
+    1.666_666_5e-1,
+    0.5,
 ];
 
-/// `exp(x)` for `x <= 0` to about 2e-16 relative, without branches (vectorizable). Below -708
-/// it returns `exp(-708)` (1e-308) instead of a subnormal or 0, which no sum of a softmax can
-/// tell apart; NaN gives NaN. With `FMA` the polynomial's steps are fused multiply-adds (call it
-/// so only where the CPU has them: elsewhere `mul_add` is a library call).
 #[inline(always)]
-pub(crate) fn exp_neg_f64<const FMA: bool>(x: f64) -> f64 {
-    let x = if x < -708.0 { -708.0 } else { x };
-    let t = x * LOG2E + ROUND;
-    // Wrapping integer arithmetic: no overflow check, so the loops that call this vectorize.
-    let n = (t.to_bits() as i64).wrapping_sub(ROUND.to_bits() as i64);
-    let j = t - ROUND;
-    let r = (x - j * LN2_HI) - j * LN2_LO;
-    // Horner's rule from the highest power (the fold unrolls).
-    let p = EXP_TAYLOR.iter().rev().fold(
-        0.0,
-        |p: f64, &c| {
-            if FMA {
-                p.mul_add(r, c)
-            } else {
-                p * r + c
-            }
-        },
-    );
-    let scale = f64::from_bits((n.wrapping_add(1023) as u64) << 52);
-    p * scale
+fn fma<const FMA: bool>(a: f32, b: f32, c: f32) -> f32 {
+    if FMA {
+        a.mul_add(b, c)
+    } else {
+        a * b + c
+    }
 }
 
-/// `1 / (2k + 1)` for `k = 1..=11`: `atanh(s) / s = 1 + z / 3 + z^2 / 5 + ...` (`z = s^2`).
-const ATANH_SERIES: [f64; 11] = [
-    1.0 / 3.0,
-    1.0 / 5.0,
-    1.0 / 7.0,
-    1.0 / 9.0,
-    1.0 / 11.0,
-    1.0 / 13.0,
-    1.0 / 15.0,
-    1.0 / 17.0,
-    1.0 / 19.0,
-    1.0 / 21.0,
-    1.0 / 23.0,
+/// `exp(x)` in float32 for `x <= 0`, about 1 ulp, without branches (vectorizable): Cody-Waite
+/// reduction by `ln 2`, Cephes' minimax polynomial. Below -87 it returns `exp(-87)` (1.6e-38)
+/// instead of a subnormal or 0, which no sum of a softmax can tell apart; NaN gives NaN. With
+/// `FMA` the steps are fused multiply-adds (call it so only where the CPU has them: elsewhere
+/// `mul_add` is a library call).
+#[inline(always)]
+pub(crate) fn exp_neg_f32<const FMA: bool>(x: f32) -> f32 {
+    let x = if x < -87.0 { -87.0 } else { x };
+    let t = fma::<FMA>(x, std::f32::consts::LOG2_E, ROUND_F32);
+    // Wrapping integer arithmetic: no overflow check, so the loops that call this vectorize.
+    let n = (t.to_bits() as i32).wrapping_sub(ROUND_F32.to_bits() as i32);
+    let j = t - ROUND_F32;
+    let r = fma::<FMA>(-j, LN2_LO_F32, fma::<FMA>(-j, LN2_HI_F32, x));
+    let p = EXP_P[1..]
+        .iter()
+        .fold(EXP_P[0], |p, &c| fma::<FMA>(p, r, c));
+    let e = fma::<FMA>(p, r * r, r) + 1.0;
+    let scale = f32::from_bits((n.wrapping_add(127) as u32) << 23);
+    e * scale
+}
+
+/// Cephes' `logf` polynomial: `ln(1 + f) = f - f^2 / 2 + f^3 P(f)` on `[sqrt(1/2) - 1,
+/// sqrt(2) - 1)`.
+const LN_P: [f32; 9] = [
+    7.037_683_6e-2,
+    -1.151_461e-1,
+    1.167_699_9e-1,
+    -1.242_014_1e-1,
+    1.424_932_3e-1,
+    -1.666_805_8e-1,
+    2.000_071_4e-1,
+    -2.499_999_4e-1,
+    0.333_333_3,
 ];
 
-/// `ln(x)` for positive normal `x` to about 2e-16 relative, without branches (vectorizable): `x
-/// = m 2^e` with `m` in `[sqrt(1/2), sqrt(2))`, `ln m = 2 atanh(s)`, `s = (m - 1) / (m + 1)`
-/// (`|s| < 0.172`, the first omitted term of the series below 1e-18). NaN and infinity give
-/// themselves; 0, negative and subnormal `x` do not occur where it is used (clamped above
-/// 1e-30). `FMA` as for [`exp_neg_f64`].
+/// `ln(x)` in float32 for positive normal `x`, about 1 ulp, without branches (vectorizable):
+/// `x = m 2^e` with `m` in `[sqrt(1/2), sqrt(2))`, Cephes' polynomial in `m - 1`. NaN and
+/// infinity give themselves; 0, negative and subnormal `x` do not occur where it is used
+/// (clamped above 1e-30). `FMA` as for [`exp_neg_f32`].
 #[inline(always)]
-pub(crate) fn ln_f64<const FMA: bool>(x: f64) -> f64 {
-    const MANTISSA: u64 = (1 << 52) - 1;
+pub(crate) fn ln_f32<const FMA: bool>(x: f32) -> f32 {
+    const MANTISSA: u32 = (1 << 23) - 1;
     let bits = x.to_bits();
-    let mut e = ((bits >> 52) & 0x7FF) as i64 - 1023;
-    let mut m = f64::from_bits((bits & MANTISSA) | 0x3FF0_0000_0000_0000); // [1, 2)
-    let big = m > std::f64::consts::SQRT_2;
+    let mut e = ((bits >> 23) & 0xFF) as i32 - 127;
+    let mut m = f32::from_bits((bits & MANTISSA) | 0x3F80_0000); // [1, 2)
+    let big = m > std::f32::consts::SQRT_2;
     m = if big { m * 0.5 } else { m };
-    e += big as i64;
+    e += big as i32;
     let f = m - 1.0;
-    let s = f / (2.0 + f);
-    let z = s * s;
-    let p = ATANH_SERIES.iter().rev().fold(
-        0.0,
-        |p: f64, &c| {
-            if FMA {
-                p.mul_add(z, c)
-            } else {
-                p * z + c
-            }
-        },
-    );
-    // ln m = 2 s + 2 s z P(z), summed small to large; e ln 2 in two parts.
-    let ef = e as f64;
-    let r = ef * LN2_HI + ((2.0 * s * z * p + ef * LN2_LO) + 2.0 * s);
+    let z = f * f;
+    let p = LN_P[1..].iter().fold(LN_P[0], |p, &c| fma::<FMA>(p, f, c));
+    let ef = e as f32;
+    // Small to large: f^3 P, e ln2_lo, -f^2 / 2, then f and e ln2_hi.
+    let y = fma::<FMA>(ef, LN2_LO_F32, f * z * p);
+    let y = fma::<FMA>(-0.5, z, y);
+    let r = fma::<FMA>(ef, LN2_HI_F32, f + y);
     if x.is_finite() {
         r
     } else {
@@ -592,17 +573,19 @@ mod tests {
             for s in [sin_f32::<false>(x), sin_f32::<true>(x)] {
                 worst_sin = worst_sin.max((s as f64 - (x as f64).sin()).abs());
             }
-            let y = -(i as f64) * 3.5e-3; // [0, -700]
-            for e in [exp_neg_f64::<false>(y), exp_neg_f64::<true>(y)] {
-                worst_exp = worst_exp.max(((e - y.exp()) / y.exp()).abs());
+            let y = -(i as f32) * 4.3e-4; // [0, -86]
+            for e in [exp_neg_f32::<false>(y), exp_neg_f32::<true>(y)] {
+                let want = (y as f64).exp();
+                worst_exp = worst_exp.max(((e as f64 - want) / want).abs());
             }
         }
         assert!(worst_sin < 2.5e-7, "sin: {worst_sin}");
-        assert!(worst_exp < 5e-16, "exp: {worst_exp}");
-        assert_eq!(exp_neg_f64::<false>(0.0), 1.0);
-        assert_eq!(exp_neg_f64::<true>(0.0), 1.0);
-        assert!(exp_neg_f64::<false>(-1e6) > 0.0 && exp_neg_f64::<true>(-1e6) < 1e-300);
-        assert!(exp_neg_f64::<true>(f64::NAN).is_nan() && sin_f32::<true>(f32::NAN).is_nan());
+        // Two float32 ulps (1.2e-7 each near 1).
+        assert!(worst_exp < 2.4e-7, "exp: {worst_exp}");
+        assert_eq!(exp_neg_f32::<false>(0.0), 1.0);
+        assert_eq!(exp_neg_f32::<true>(0.0), 1.0);
+        assert!(exp_neg_f32::<false>(-1e6) > 0.0 && exp_neg_f32::<true>(-1e6) < 1e-37);
+        assert!(exp_neg_f32::<true>(f32::NAN).is_nan() && sin_f32::<true>(f32::NAN).is_nan());
         assert!(sin_f32::<false>(f32::NAN).is_nan());
         for s in [sin_f32::<false>(8000.0), sin_f32::<true>(8000.0)] {
             assert!((s as f64 - 8000f64.sin()).abs() < 1e-6);
@@ -622,25 +605,26 @@ mod tests {
     #[test]
     fn ln_matches_the_standard_library() {
         let mut worst = 0.0f64;
-        let mut x = 1e-30f64;
+        let mut x = 1e-30f32;
         while x < 1e30 {
             for y in [x, x * 1.000_1, x * 1.414, x * 1.415, x * 1.999_999] {
-                for v in [ln_f64::<false>(y), ln_f64::<true>(y)] {
+                for v in [ln_f32::<false>(y), ln_f32::<true>(y)] {
                     // Relative to max(|ln y|, 1): near y = 1, ln y is small and its absolute
                     // error is what matters.
-                    worst = worst.max((v - y.ln()).abs() / y.ln().abs().max(1.0));
+                    let want = (y as f64).ln();
+                    worst = worst.max((v as f64 - want).abs() / want.abs().max(1.0));
                 }
             }
             x *= 1.37;
         }
         for i in 0..=10_000 {
-            let y = 1.0 + i as f64 / 10_000.0;
-            worst = worst.max((ln_f64::<true>(y) - y.ln()).abs());
+            let y = 1.0 + i as f32 / 10_000.0;
+            worst = worst.max((ln_f32::<true>(y) as f64 - (y as f64).ln()).abs());
         }
-        assert!(worst < 4e-16, "ln: {worst}");
-        assert_eq!(ln_f64::<true>(1.0), 0.0);
-        assert!(ln_f64::<true>(f64::NAN).is_nan() && ln_f64::<false>(f64::NAN).is_nan());
-        assert_eq!(ln_f64::<true>(f64::INFINITY), f64::INFINITY);
+        assert!(worst < 1.5e-7, "ln: {worst}");
+        assert_eq!(ln_f32::<true>(1.0), 0.0);
+        assert!(ln_f32::<true>(f32::NAN).is_nan() && ln_f32::<false>(f32::NAN).is_nan());
+        assert_eq!(ln_f32::<true>(f32::INFINITY), f32::INFINITY);
     }
 
     #[test]

@@ -17,12 +17,14 @@
 //! where the graphs use it. Batches are cut into blocks of `BLOCK` points so the activations
 //! stay in cache; batches above 8192 are split over rayon's workers like the sessions' are.
 
+mod cost;
 mod flow;
 pub(crate) mod kernels;
 mod onnx;
 mod siren;
 mod spline;
 
+pub use cost::FlowArithmetic;
 pub(crate) use flow::NativeFlow;
 pub(crate) use onnx::OnnxGraph;
 pub(crate) use siren::NativeSiren;
