@@ -1,14 +1,14 @@
 //! The arithmetic under the native evaluator: dense layers as one matrix product per batch
 //! (a hand-written AVX-512 kernel that also applies what follows the layer, see
 //! [`Dense::forward_fused`]; elsewhere `matrixmultiply`, which picks its AVX2/FMA kernels at run
-//! time), and branch-free `exp` (float64), `sin` and `sincos` (float32) that the compiler
+//! time), and branch-free `exp`, `ln`, `sin` and `sincos` (float32) that the compiler
 //! vectorizes over a batch.
 //!
 //! The batch loops are compiled three times (the `multiversion` crate, as the tabular kernels):
 //! for the baseline target, with AVX2 and FMA, and with AVX-512, the one the CPU has chosen at
 //! run time. The elementwise loops give the same numbers on all three (Rust never contracts
-//! `a * b + c` into a fused multiply-add on its own); the matrix products and the `exp` of the
-//! spline use fused multiply-adds where the CPU has them (one rounding per step, not two).
+//! `a * b + c` into a fused multiply-add on its own); the matrix products and the `exp` and `ln`
+//! of the spline use fused multiply-adds where the CPU has them (one rounding per step, not two).
 
 use multiversion::{multiversion, target::selected_target};
 

@@ -13,8 +13,9 @@
 //! Why it is faster: ONNX Runtime runs the exported flow as about 400 small nodes (casts, slices,
 //! gathers, the spline written as tensor ops in float64), each with its own dispatch and
 //! allocation; here each conditioner layer is one matrix product over the whole batch
-//! (`kernels::Dense`) and the spline is one fused loop per point (`spline`), in float64
-//! where the graphs use it. Batches are cut into blocks of `BLOCK` points so the activations
+//! (`kernels::Dense`) and the spline is one fused loop per group of points (`spline`:
+//! float32 softmaxes with two-part knots, the point's own bin in float64 as in the graphs).
+//! [`FlowArithmetic`] counts the flow's multiply-adds per point from the manifest. Batches are cut into blocks of `BLOCK` points so the activations
 //! stay in cache; batches above 8192 are split over rayon's workers like the sessions' are.
 
 mod cost;
