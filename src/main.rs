@@ -35,14 +35,17 @@ enum Command {
     Sample(cmd::sample::SampleArgs),
     /// Solid-angle density of a sampler at given directions or as an equirect picture.
     Pdf(cmd::pdf::PdfArgs),
-    /// Train a NEnv model (flow + SIREN) for one map and export it as ONNX.
-    Train(cmd::train::Args),
+    /// Train a NEnv model (flow + SIREN) for one map and export it as ONNX; or for each map of a
+    /// list (folders, globs, manifests) into a library folder.
+    Train(cmd::batch::TrainListArgs),
     /// Render a scene file (meshes lit by an environment map) to EXR and PNG.
     Render(cmd::render::RenderArgs),
     /// Measure every method on maps (and a scene): report.json, report.md, index.html, plots.
-    Eval(cmd::eval::EvalArgs),
+    Eval(cmd::batch::EvalListArgs),
     /// Measure sample, pdf and radiance throughput on a map (M/s per thread).
     Bench(cmd::bench::BenchArgs),
+    /// Train or evaluate a list of maps on a Dask cluster (a local one by default).
+    Batch(cmd::batch::BatchArgs),
 }
 
 fn main() {
@@ -128,10 +131,11 @@ fn run(cli: Cli) -> Result<()> {
         Command::Prepare(args) => cmd::prepare::run(args),
         Command::Sample(args) => cmd::sample::run(&args),
         Command::Pdf(args) => cmd::pdf::run(&args),
-        Command::Train(args) => cmd::train::run(args),
+        Command::Train(args) => cmd::batch::run_train(args),
         Command::Render(args) => cmd::render::run(args),
-        Command::Eval(args) => cmd::eval::run(args),
+        Command::Eval(args) => cmd::batch::run_eval(args),
         Command::Bench(args) => cmd::bench::run(&args),
+        Command::Batch(args) => cmd::batch::run_batch(args),
     }
 }
 

@@ -15,73 +15,73 @@ use nenv_eval::render::RenderPlan;
 use nenv_eval::{EvalConfig, MethodSpec};
 use std::path::{Path, PathBuf};
 
-#[derive(Args)]
+#[derive(Args, Clone, Debug)]
 pub struct EvalArgs {
     /// Environment maps (.hdr, .exr). A map that fails to load is reported, the others still run.
     #[arg(required = true)]
-    maps: Vec<PathBuf>,
+    pub maps: Vec<PathBuf>,
     /// Output folder: report.json, report.md, index.html, plots/ (and cache/). An existing
     /// non-empty folder is replaced only with --force.
     #[arg(long, short)]
-    out: PathBuf,
+    pub out: PathBuf,
     /// Replace an existing report folder.
     #[arg(long)]
-    force: bool,
+    pub force: bool,
     /// Scene to render each map in (its environment.map is replaced by the map); without it, no
     /// render errors are measured.
     #[arg(long)]
-    scene: Option<PathBuf>,
+    pub scene: Option<PathBuf>,
     /// Comma-separated methods, `SAMPLER[/RADIANCE]` with sizes for the baselines (`sh:32`,
     /// `sg:512`); e.g. `pc,hier,neural,neural/image,pc/neural,sh:8,sg:32`
     /// [default: pc, hier and every exact sampler; neural, neural/image, pc/neural when a model
     /// is found; sh:8, sh:16, sh:32; sg:32, sg:128, sg:512].
     #[arg(long, value_name = "LIST")]
-    methods: Option<String>,
+    pub methods: Option<String>,
     /// A trained model folder (repeatable), evaluated on every map (with a warning for a map it
     /// was not trained on).
     #[arg(long = "model", value_name = "DIR")]
-    models: Vec<PathBuf>,
+    pub models: Vec<PathBuf>,
     /// Folder searched for models trained on each map (by SHA-256) [default: assets/models when
     /// it exists].
     #[arg(long, value_name = "DIR")]
-    model_search: Option<PathBuf>,
+    pub model_search: Option<PathBuf>,
     /// Wall time of each equal-time render [default: the time pc takes at --spp].
     #[arg(long, value_name = "S")]
-    budget_s: Option<f64>,
+    pub budget_s: Option<f64>,
     /// Samples per pixel of the equal-spp renders.
     #[arg(long, default_value_t = 64)]
-    spp: u32,
+    pub spp: u32,
     /// Samples per pixel of the pc reference render (rendered once, kept in --cache).
     #[arg(long, default_value_t = 1024)]
-    reference_spp: u32,
+    pub reference_spp: u32,
     /// Render size WxH [default: the scene's].
     #[arg(long, value_name = "WxH")]
-    render_size: Option<super::Resolution>,
+    pub render_size: Option<super::Resolution>,
     /// Reconstruction size WxH (the paper: 512x256).
     #[arg(long, value_name = "WxH", default_value = "512x256")]
-    recon_size: super::Resolution,
+    pub recon_size: super::Resolution,
     /// Count the background in render errors (the paper masks it).
     #[arg(long)]
-    no_mask: bool,
+    pub no_mask: bool,
     /// Within tolerance: relMSE at equal spp at most (1 + T) times that of pc.
     #[arg(long, default_value_t = 0.25)]
-    tolerance: f64,
+    pub tolerance: f64,
     /// Map widths of the scale study on the first map (e.g. 1024,2048,4096,8192); none by default.
     #[arg(long, value_name = "LIST", value_delimiter = ',')]
-    scales: Vec<usize>,
+    pub scales: Vec<usize>,
     /// Thread CPU seconds spent timing each query of each method (five rounds of a fifth each;
     /// the best round counts).
     #[arg(long, default_value_t = 0.3)]
-    speed_time_s: f64,
+    pub speed_time_s: f64,
     /// Render threads (0: every core).
     #[arg(long, default_value_t = 0)]
-    threads: usize,
+    pub threads: usize,
     /// Where reference renders are kept [default: DIR/cache].
     #[arg(long, value_name = "DIR")]
-    cache: Option<PathBuf>,
+    pub cache: Option<PathBuf>,
     /// No progress bar.
     #[arg(long, short)]
-    quiet: bool,
+    pub quiet: bool,
 }
 
 pub fn run(args: EvalArgs) -> Result<()> {

@@ -30,7 +30,7 @@ use nenv_core::neural::NeuralModel;
 
 use super::Resolution;
 
-#[derive(clap::Args)]
+#[derive(clap::Args, Clone, Debug)]
 pub struct Args {
     /// An environment map (.hdr or .exr).
     pub map: PathBuf,
@@ -79,14 +79,14 @@ pub struct Args {
 
 /// The checkout that holds the trainer, found by the project's one rule
 /// (`nenv_core::project`: the current directory, the executable's folder, and their ancestors).
-fn project_root() -> Result<PathBuf> {
+pub fn project_root() -> Result<PathBuf> {
     Ok(nenv_core::project::find(
         "train_py/nenv_train",
         "run nenv inside the nenv checkout, or a binary built there (the trainer is its train_py folder)",
     )?)
 }
 
-fn python(explicit: Option<&Path>, root: &Path) -> Result<PathBuf> {
+pub fn python(explicit: Option<&Path>, root: &Path) -> Result<PathBuf> {
     if let Some(p) = explicit {
         return Ok(p.to_path_buf());
     }

@@ -4,7 +4,7 @@
 use crate::format::bytes;
 use crate::row::{Row, ScaleRow};
 use nenv_core::SamplerKind;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::cmp::Ordering;
 use std::collections::BTreeMap;
 
@@ -26,7 +26,7 @@ pub fn bias_bar(pc_bias: f64, pc_relmse: f64, relmse: f64) -> f64 {
 }
 
 /// The recommendation for one map and scene.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Recommendation {
     pub map: String,
     pub scene: String,

@@ -19,6 +19,7 @@
 //! - [`analysis`]: the bias test, the recommendation, the scale study's crossovers.
 //! - [`grids`]: a method on the pixel grids the measures compare; [`models`]: a map's trained
 //!   models.
+//! - [`dataset`]: each method's measures over a dataset of maps (mean, std, median, extremes).
 //! - [`report`]: the report's settings, rows and recommendations ([`Report`]).
 //! - [`markdown`], [`plot`], [`html`]: `report.md`, the PNG plots, `index.html`;
 //!   [`write`](mod@write): all of them on disk ([`Report::write`]).
@@ -31,6 +32,7 @@
 
 pub mod analysis;
 pub mod config;
+pub mod dataset;
 pub mod error;
 pub mod format;
 pub mod grids;

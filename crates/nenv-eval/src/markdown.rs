@@ -26,6 +26,9 @@ pub fn document(rep: &Report, command: &str) -> String {
         let _ = writeln!(s, "\n## Mean and standard deviation over the maps\n");
         s.push_str(&summary_table(rep));
     }
+    if let Some(d) = &rep.dataset {
+        s.push_str(&crate::dataset::markdown(d));
+    }
     let _ = writeln!(s, "\n## Paper-style tables\n");
     s.push_str(&paper_tables(rep));
     if !rep.scale.is_empty() {

@@ -5,11 +5,11 @@
 use crate::analysis::{recommend, Recommendation};
 use crate::config::EvalConfig;
 use crate::row::{Artifacts, Row, ScaleRow, StepTime};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
 /// The settings a report was made with (in report.json).
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Settings {
     pub maps: Vec<String>,
     pub methods: Vec<String>,
@@ -26,7 +26,7 @@ pub struct Settings {
 }
 
 /// Everything `nenv eval` measured.
-#[derive(Debug, Serialize)]
+#[derive(Debug, Serialize, Deserialize)]
 pub struct Report {
     pub settings: Settings,
     pub rows: Vec<Row>,
@@ -43,6 +43,10 @@ pub struct Report {
     pub steps: Vec<StepTime>,
     #[serde(skip)]
     pub artifacts: Vec<Artifacts>,
+    /// Over a dataset of maps (the report `nenv eval --each` merges from per-map reports): each
+    /// method's measures with mean, standard deviation, median and extremes over the maps.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dataset: Option<crate::dataset::Dataset>,
 }
 
 /// A short description of the machine (CPU model and core count).
@@ -88,6 +92,7 @@ impl Report {
             wall_s: 0.0,
             steps: Vec::new(),
             artifacts: Vec::new(),
+            dataset: None,
         }
     }
 
@@ -103,6 +108,44 @@ impl Report {
     /// The report as pretty JSON (report.json).
     pub fn to_json(&self) -> String {
         serde_json::to_string_pretty(self).unwrap_or_else(|e| format!("{{\"error\": \"{e}\"}}"))
+    }
+
+    /// One report of a dataset from the reports of its maps (`nenv eval --each`): their rows,
+    /// recommendations, warnings and steps together, the settings of the first with every map
+    /// listed, the scale study of the first that has one, the wall times summed, and
+    /// [`Report::dataset`] computed over all the rows, with `failures` (maps that have no report:
+    /// map and error) listed there.
+    pub fn merge(reports: Vec<Report>, failures: Vec<(String, String)>) -> Option<Report> {
+        let mut it = reports.into_iter();
+        let mut out = it.next()?;
+        for r in it {
+            out.settings.maps.extend(r.settings.maps);
+            for m in r.settings.methods {
+                if !out.settings.methods.contains(&m) {
+                    out.settings.methods.push(m);
+                }
+            }
+            out.rows.extend(r.rows);
+            if out.scale.is_empty() && !r.scale.is_empty() {
+                out.scale = r.scale;
+                out.scale_map = r.scale_map;
+            }
+            out.recommendations.extend(r.recommendations);
+            out.warnings.extend(r.warnings);
+            out.pc_relmse.extend(r.pc_relmse);
+            out.budget_s.extend(r.budget_s);
+            out.wall_s += r.wall_s;
+            out.steps.extend(r.steps);
+        }
+        out.artifacts.clear();
+        let mut d = crate::dataset::Dataset::of(&out.rows);
+        d.failures.extend(
+            failures
+                .into_iter()
+                .map(|(map, error)| crate::dataset::MapFailure { map, error }),
+        );
+        out.dataset = Some(d);
+        Some(out)
     }
 
     /// The maps of the rows, in order of first appearance.

@@ -4,20 +4,21 @@
 
 use crate::methods::MethodSpec;
 use nenv_core::{RadianceKind, SamplerKind};
-use serde::{Serialize, Serializer};
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 /// One (map, method) row. Every measure is optional: `None` where it does not apply (no scene,
 /// image radiance has no reconstruction error) or where the method failed (`error` says why).
 /// Rates are millions per second on one thread at the tile batch (625).
-#[derive(Clone, Debug, Default, Serialize)]
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+#[serde(default)]
 pub struct Row {
     pub map: String,
     pub method: String,
     /// The sampler's name; `None` (written `""`) in the row of a map that failed to load.
-    #[serde(serialize_with = "name_or_empty")]
+    #[serde(serialize_with = "name_or_empty", deserialize_with = "kind_or_empty")]
     pub sampler: Option<SamplerKind>,
     /// The radiance source's name; `None` (written `""`) as for `sampler`.
-    #[serde(serialize_with = "name_or_empty")]
+    #[serde(serialize_with = "name_or_empty", deserialize_with = "kind_or_empty")]
     pub radiance: Option<RadianceKind>,
     pub model: Option<String>,
     /// Sampler and radiance together.
@@ -67,6 +68,20 @@ fn name_or_empty<K: Serialize, S: Serializer>(k: &Option<K>, s: S) -> Result<S::
     }
 }
 
+/// A kind read back by its name, `None` for `""` (a report.json read again: `nenv eval --each`'s
+/// dataset report).
+fn kind_or_empty<'de, K, D>(d: D) -> Result<Option<K>, D::Error>
+where
+    K: serde::de::DeserializeOwned,
+    D: Deserializer<'de>,
+{
+    let name = String::deserialize(d)?;
+    if name.is_empty() {
+        return Ok(None);
+    }
+    K::deserialize(serde::de::value::StringDeserializer::<D::Error>::new(name)).map(Some)
+}
+
 impl Row {
     pub fn new(map: &str, label: &str, spec: &MethodSpec, model: Option<String>) -> Row {
         Row {
@@ -96,7 +111,8 @@ impl Row {
 }
 
 /// One row of the scale study.
-#[derive(Clone, Debug, Default, Serialize)]
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+#[serde(default)]
 pub struct ScaleRow {
     pub width: usize,
     pub height: usize,
@@ -152,7 +168,7 @@ pub struct Artifacts {
 }
 
 /// One step of the evaluation and its wall time (the progress bar's messages, timed).
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct StepTime {
     pub step: String,
     pub seconds: f64,

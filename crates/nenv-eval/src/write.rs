@@ -6,6 +6,17 @@ use crate::{html, markdown, plot};
 use std::path::{Path, PathBuf};
 
 impl Report {
+    /// Reads a `report.json` that [`Report::write`] wrote (the pictures are not read back).
+    pub fn read(path: &Path) -> Result<Report> {
+        let text = nenv_core::io::read_input_text(path, "report", 1 << 30)?;
+        serde_json::from_str(&text).map_err(|e| {
+            EvalError::Core(nenv_core::NenvError::format(
+                path,
+                format!("not a report.json of this nenv: {e}"),
+            ))
+        })
+    }
+
     /// Writes `report.json`, `report.md`, `index.html` and `plots/*.png` into `dir`. Returns the
     /// paths written.
     pub fn write(&self, dir: &Path, command: &str) -> Result<Vec<PathBuf>> {
