@@ -249,3 +249,65 @@ fn nenv_batch_runs_the_list_on_a_local_dask_cluster() {
     assert_eq!(err.matches("skipped").count(), 3, "{err}");
     assert!(!err.contains("Dask scheduler"), "{err}");
 }
+
+#[test]
+fn an_evaluation_keys_its_folder_by_the_models_it_finds_too() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = maps(tmp.path());
+    let lib = tmp.path().join("lib");
+    let models = tmp.path().join("models");
+    std::fs::create_dir(&models).unwrap();
+    let specs = [s(&d)];
+    let search = ["--model-search", s(&models)];
+    ok(&eval_each(&specs, &lib, &search)
+        .arg("--index")
+        .arg("0")
+        .output()
+        .unwrap());
+    let listed = |extra: &[&str]| -> Vec<serde_json::Value> {
+        let out = ok(&eval_each(&specs, &lib, extra)
+            .arg("--list")
+            .output()
+            .unwrap());
+        out.lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect()
+    };
+    let before = listed(&search);
+    assert_eq!(before[0]["done"], true);
+    // A model of m0 appears in the search folder: m0's evaluation is not done any more (another
+    // folder), the other maps keep theirs.
+    let sha = before[0]["name"]
+        .as_str()
+        .unwrap()
+        .split('-')
+        .nth(1)
+        .unwrap()
+        .to_string();
+    let full = sha256sum(&d.join("m0.hdr"));
+    assert!(full.starts_with(&sha));
+    let m = models.join("m0-model");
+    std::fs::create_dir(&m).unwrap();
+    std::fs::write(
+        m.join("nenv.json"),
+        format!("{{\"source\": {{\"sha256\": \"{full}\"}}}}"),
+    )
+    .unwrap();
+    let after = listed(&search);
+    assert_eq!(after[0]["done"], false);
+    assert_ne!(after[0]["name"], before[0]["name"]);
+    assert_eq!(after[1]["name"], before[1]["name"]);
+}
+
+/// The SHA-256 of a file, by `sha256sum` (the test does not link nenv's own).
+fn sha256sum(p: &Path) -> String {
+    let o = std::process::Command::new("sha256sum")
+        .arg(p)
+        .output()
+        .unwrap();
+    String::from_utf8_lossy(&o.stdout)
+        .split_whitespace()
+        .next()
+        .unwrap()
+        .to_string()
+}

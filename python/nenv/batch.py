@@ -30,6 +30,7 @@ import argparse
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -252,6 +253,9 @@ def main(argv: Iterable[str] | None = None) -> int:
         "--nenv", help="the nenv binary (default: $NENV_BIN, PATH, the checkout's)"
     )
     a = ap.parse_args(argv)
+    # SIGTERM (nenv batch interrupted) ends the run through its clean-up: the local cluster is
+    # closed, and each map's nenv run stops with its worker, leaving no half-written folder.
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     if a.workers is not None and a.workers < 1:
         print("error: --workers must be at least 1", file=sys.stderr)
         return 1

@@ -348,6 +348,28 @@ fn index_to_run(explicit: Option<usize>) -> Result<Option<(usize, &'static str)>
     Ok(None)
 }
 
+/// The model folders under `root` trained on the map of SHA-256 `sha` (their manifest's
+/// `source.sha256`: the rule `nenv eval` finds them by), sorted.
+fn models_of(root: &Path, sha: &str) -> Vec<String> {
+    let Ok(rd) = std::fs::read_dir(root) else {
+        return Vec::new();
+    };
+    let mut v: Vec<String> = rd
+        .flatten()
+        .map(|e| e.path())
+        .filter(|d| {
+            std::fs::read_to_string(d.join("nenv.json"))
+                .ok()
+                .and_then(|t| serde_json::from_str::<Value>(&t).ok())
+                .and_then(|m| m["source"]["sha256"].as_str().map(str::to_ascii_lowercase))
+                .is_some_and(|s| s == sha)
+        })
+        .map(|d| d.display().to_string())
+        .collect();
+    v.sort();
+    v
+}
+
 fn sha256_hex(bytes: &[u8]) -> String {
     use sha2::{Digest, Sha256};
     Sha256::digest(bytes)
@@ -403,6 +425,22 @@ impl Job<'_> {
         )
     }
 
+    /// The key of one map's folder: the recipe's, and for an evaluation the trained models it
+    /// will find for the map (a model trained later is a new evaluation, not a done one).
+    fn map_key(&self, sha: &str) -> String {
+        let Some(e) = self.eval else {
+            return self.key();
+        };
+        let mut models: Vec<String> = e.models.iter().map(|m| m.display().to_string()).collect();
+        if let Some(root) = &e.model_search {
+            models.extend(models_of(root, sha));
+        }
+        if models.is_empty() {
+            return self.key();
+        }
+        sha256_hex(format!("{}\nmodels {models:?}", self.key()).as_bytes())
+    }
+
     fn entry(&self, index: usize, map: &Path) -> Entry {
         let sha = nenv_core::io::sha256_file(map).map_err(|e| e.to_string());
         Entry {
@@ -416,7 +454,7 @@ impl Job<'_> {
         e.sha
             .as_ref()
             .ok()
-            .map(|sha| folder_name(&e.map, sha, &self.key()))
+            .map(|sha| folder_name(&e.map, sha, &self.map_key(sha)))
     }
 
     fn rows_dir(&self) -> PathBuf {
@@ -562,7 +600,7 @@ fn run_one(job: &Job, e: &Entry) -> Result<Value> {
             return Ok(json!({"index": e.index, "map": shown, "status": "failed", "error": err}));
         }
     };
-    let name = folder_name(&e.map, &sha, &job.key());
+    let name = folder_name(&e.map, &sha, &job.map_key(&sha));
     let dir = job.lib.join(&name);
     let row_path = job.rows_dir().join(format!("{name}.json"));
     if job.done(&name) {
