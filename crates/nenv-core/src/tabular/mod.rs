@@ -95,7 +95,7 @@ mod dist1d;
 mod hierarchical;
 mod piecewise;
 
-pub use alias::AliasWarp;
+pub use alias::{AliasWarp, Slot as AliasSlot};
 pub use dist1d::PiecewiseConstant1D;
 pub use hierarchical::HierWarp;
 pub use piecewise::PcWarp;
@@ -119,9 +119,13 @@ pub const LANES: usize = 64;
 /// Where a warp put each point of a chunk: the pixel and the offset inside it, in `[0, 1]^2`.
 #[derive(Clone, Debug)]
 pub struct Placed {
+    /// Row of each point's pixel.
     pub row: [u32; LANES],
+    /// Column of each point's pixel.
     pub col: [u32; LANES],
+    /// Offset inside the pixel along u, in `[0, 1]`.
     pub tx: [f64; LANES],
+    /// Offset inside the pixel along v, in `[0, 1]`.
     pub ty: [f64; LANES],
 }
 
@@ -171,6 +175,7 @@ pub struct Tabular<W: Warp> {
 }
 
 impl<W: Warp> Tabular<W> {
+    /// The sampler of `map`'s pixels (uniform on the sphere for a map without energy).
     pub fn new(map: &EnvMap) -> Self {
         let (width, height) = (map.width(), map.height());
         let weights = map.sampling_weights();
@@ -199,10 +204,12 @@ impl<W: Warp> Tabular<W> {
             .map_or(0, |(t, w)| t.memory_bytes() + w.memory_bytes())
     }
 
+    /// Columns of the map the tables were built from.
     pub fn width(&self) -> usize {
         self.width
     }
 
+    /// Rows of the map the tables were built from.
     pub fn height(&self) -> usize {
         self.height
     }
@@ -210,6 +217,15 @@ impl<W: Warp> Tabular<W> {
     /// The warp (`None` for the uniform fallback).
     pub fn warp(&self) -> Option<&W> {
         self.inner.as_ref().map(|(_, w)| w)
+    }
+
+    /// The density table every tabular sampler shares (`None` for the uniform fallback): per
+    /// pixel, row-major, `pdf_uv / (2 pi^2)` in f32, so that `pdf_omega(d)` is the entry of the
+    /// pixel holding `d` (`row = trunc(v H)`, `col = trunc(u W)`, clamped into the map) over
+    /// `max(sin(theta), SIN_THETA_MIN)` (see the module documentation). Renderers that port the
+    /// sampler to their own kernels (the Python bindings hand it to Mitsuba 3) read it here.
+    pub fn density(&self) -> Option<&[f32]> {
+        self.inner.as_ref().map(|(t, _)| t.density.as_slice())
     }
 }
 
