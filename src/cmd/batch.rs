@@ -630,16 +630,7 @@ fn run_one(job: &Job, e: &Entry) -> Result<Value> {
     let wall = t0.elapsed().as_secs_f64();
     let (cpu1, rss) = usage();
     let done = job.done(&name);
-    let error = result.err().map(|err| {
-        let mut msg = err.to_string();
-        for cause in err.chain().skip(1) {
-            let c = cause.to_string();
-            if !msg.contains(&c) {
-                msg = format!("{msg}: {c}");
-            }
-        }
-        msg.replace('\n', " ")
-    });
+    let error = result.err().map(|err| crate::output::error_chain(&err));
     // A folder published meanwhile by another run of the same map (a retried task) is done.
     let status = if error.is_none() || (done && job.kind == Kind::Train) {
         "done"
