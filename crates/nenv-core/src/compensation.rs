@@ -31,7 +31,7 @@ impl Compensation {
     /// compensated distribution is built the same way from `max(Y - c, 0)`). `Err` holds the
     /// cause, for the `environment.compensation` key.
     pub fn check(self, sampler: SamplerKind) -> std::result::Result<(), String> {
-        if self != Compensation::Off && !SamplerKind::TABULAR.contains(&sampler) {
+        if self != Compensation::Off && !SamplerKind::FROM_PIXELS.contains(&sampler) {
             return Err(format!(
                 "needs a sampler built from the map's pixels, not `{sampler}`"
             ));

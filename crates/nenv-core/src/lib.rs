@@ -8,6 +8,8 @@
 //! - [`io`]: loading (`.hdr`, `.exr`) with validation, and writing EXR / PNG pictures.
 //! - [`npy`]: NumPy `.npy` files, the exchange format with the Python trainer.
 //! - [`prepare`]: area resampling and the rotation that puts the brightest column at u = 1/2.
+//! - [`product`]: exact product sampling of the map with a shading point's BSDF proxy (cosine,
+//!   GGX lobe): a coarse patch level bounded per shading point, then `pc` inside the patch.
 //! - [`project`]: where the checkout's `.venv` and `train_py` are found at run time (one rule).
 //! - [`lookup`]: [`lookup::ImageRadiance`], radiance looked up in the image (bilinear, nearest).
 //! - [`method`]: the names of every sampler and radiance source ([`SamplerKind`],
@@ -75,6 +77,7 @@ pub mod method;
 pub mod neural;
 pub mod npy;
 pub mod prepare;
+pub mod product;
 pub mod project;
 pub mod sampler;
 pub mod stats;

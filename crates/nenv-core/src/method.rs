@@ -19,6 +19,7 @@ use crate::baseline::{SgRadiance, ShRadiance, Tabulated, DEFAULT_SG_LOBES, DEFAU
 use crate::lookup::{Filter, ImageRadiance};
 #[cfg(feature = "neural")]
 use crate::neural::{NeuralModel, NeuralRadiance, NeuralSampler};
+use crate::product::ProductSampler;
 use crate::tabular::{Alias2D, Hierarchical2D, PiecewiseConstant2D};
 use crate::{ConstantRadiance, EnvMap, EnvRadiance, EnvSampler, NenvError, Result, UniformSphere};
 use glam::Vec3;
@@ -37,6 +38,10 @@ kinds! {
         Hier = "hier" | "hierarchical",
         /// Alias tables (Walker / Vose) over rows, then columns: O(1) per sample.
         Alias = "alias",
+        /// The map times each shading point's BSDF proxy (cosine, GGX lobe), exact: a coarse level
+        /// of patches bounded per shading point, then `pc` inside the patch
+        /// ([`crate::product`]). Without a shading point it samples the map alone.
+        Product = "product",
         /// The trained flow of a model folder, through ONNX Runtime.
         Neural = "neural",
         /// Uniform on the sphere (ignores the map).
@@ -73,6 +78,15 @@ kinds! {
 impl SamplerKind {
     /// The exact samplers built from the map's pixels (the ground truth of every comparison).
     pub const TABULAR: [SamplerKind; 3] = [SamplerKind::Pc, SamplerKind::Hier, SamplerKind::Alias];
+
+    /// The samplers built from the map's pixels, whose distribution MIS compensation can replace
+    /// by that of `max(Y - c, 0)`: the tabular ones and the product sampler.
+    pub const FROM_PIXELS: [SamplerKind; 4] = [
+        SamplerKind::Pc,
+        SamplerKind::Hier,
+        SamplerKind::Alias,
+        SamplerKind::Product,
+    ];
 }
 
 /// What a method is built from, asked for only when the method needs it. `method` names the
@@ -183,6 +197,7 @@ pub fn build_sampler_with(
         SamplerKind::Pc => Box::new(PiecewiseConstant2D::new(&*inputs.map(&who)?)),
         SamplerKind::Hier => Box::new(Hierarchical2D::new(&*inputs.map(&who)?)),
         SamplerKind::Alias => Box::new(Alias2D::new(&*inputs.map(&who)?)),
+        SamplerKind::Product => Box::new(ProductSampler::new(&*inputs.map(&who)?)),
         #[cfg(feature = "neural")]
         SamplerKind::Neural => Box::new(NeuralSampler::new(inputs.model(&who)?)),
         #[cfg(not(feature = "neural"))]

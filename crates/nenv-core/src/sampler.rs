@@ -113,6 +113,13 @@ pub trait EnvSampler: Send + Sync {
     fn memory_bytes(&self) -> Option<usize> {
         None
     }
+
+    /// The product sampler behind this sampler, where it is one: a renderer then samples the
+    /// product of the map with each shading point's BSDF proxy ([`crate::product`]) instead of
+    /// the map alone.
+    fn product(&self) -> Option<&crate::product::ProductSampler> {
+        None
+    }
 }
 
 /// Radiance of the environment along directions.

@@ -18,6 +18,7 @@ use nenv_core::io::InvalidPolicy;
 use nenv_core::lookup::Filter;
 use nenv_core::method::RadianceOptions;
 use nenv_core::neural::Engine;
+use nenv_core::product::{ProductFrame, ProductSampler, Proxy};
 use nenv_core::{
     build_radiance, build_sampler_with, EnvRadiance, EnvSampler, InputNames, Inputs, Loaded,
     MethodInputs, RadianceKind, SamplerKind, Samples,
@@ -229,6 +230,89 @@ impl Environment {
         match (which, &self.compensated) {
             (LightSampling::Compensated, Some(s)) => s.as_ref(),
             _ => self.sampler.as_ref(),
+        }
+    }
+
+    /// The product sampler behind the distribution `which`, where the scene asked for one
+    /// (`sampler = "product"`): light samples then come from [`Self::product_sample_into`].
+    pub fn product(&self, which: LightSampling) -> Option<&ProductSampler> {
+        self.light_sampler(which).product()
+    }
+
+    /// Product sampling at a batch of shading points, one sample each: for shading point `i` of
+    /// world proxy `proxies[i]`, the world direction of `u[i]` (into `dirs`), its density (into
+    /// `pdf`) and the frame's normalization (into `norms`, for [`Self::product_pdf_into`]).
+    /// `frame` is the caller's buffer. Without a product sampler behind `which`, an error.
+    #[allow(clippy::too_many_arguments)]
+    pub fn product_sample_into(
+        &self,
+        which: LightSampling,
+        proxies: &[Proxy],
+        u: &[Vec2],
+        dirs: &mut [Vec3],
+        pdf: &mut [f32],
+        norms: &mut [f32],
+        frame: &mut ProductFrame,
+    ) -> Result<()> {
+        let start = Instant::now();
+        let sampler = self.product_or_err(which)?;
+        nenv_core::sampler::check_batch(
+            "product",
+            u.len(),
+            &[proxies.len(), dirs.len(), pdf.len(), norms.len()],
+        )?;
+        for (i, proxy) in proxies.iter().enumerate() {
+            let proxy = self.proxy_in_map(*proxy);
+            frame.set(sampler, &proxy);
+            let (d, p) = frame.sample(sampler, u[i]);
+            dirs[i] = if self.rotated { self.to_world * d } else { d };
+            pdf[i] = p;
+            norms[i] = frame.norm();
+        }
+        self.sample_t.add(u.len(), start);
+        Ok(())
+    }
+
+    /// The product density at world directions `dirs[i]` for the shading points of world proxy
+    /// `proxies[i]` and normalization `norms[i]` (what [`Self::product_sample_into`] gave), into
+    /// `pdf`.
+    pub fn product_pdf_into(
+        &self,
+        which: LightSampling,
+        proxies: &[Proxy],
+        norms: &[f32],
+        dirs: &[Vec3],
+        pdf: &mut [f32],
+    ) -> Result<()> {
+        let start = Instant::now();
+        let sampler = self.product_or_err(which)?;
+        nenv_core::sampler::check_batch(
+            "product",
+            dirs.len(),
+            &[proxies.len(), norms.len(), pdf.len()],
+        )?;
+        for (i, &d) in dirs.iter().enumerate() {
+            let d = if self.rotated { self.to_map * d } else { d };
+            pdf[i] = sampler.pdf_with(&self.proxy_in_map(proxies[i]), norms[i], d);
+        }
+        self.pdf_t.add(dirs.len(), start);
+        Ok(())
+    }
+
+    fn product_or_err(&self, which: LightSampling) -> Result<&ProductSampler> {
+        self.product(which).ok_or_else(|| {
+            RenderError::Other(format!(
+                "sampler `{}` is not a product sampler",
+                self.sampler_name()
+            ))
+        })
+    }
+
+    fn proxy_in_map(&self, proxy: Proxy) -> Proxy {
+        if self.rotated {
+            proxy.rotated(self.to_map)
+        } else {
+            proxy
         }
     }
 

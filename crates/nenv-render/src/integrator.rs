@@ -26,12 +26,13 @@
 use crate::accel::{offset_origin, Hit};
 use crate::env::{EnvScratch, EnvStats, LightSampling};
 use crate::film::Image;
-use crate::material::Frame;
+use crate::material::{Frame, Material};
 use crate::scene::Scene;
 use crate::settings::Strategy;
 use crate::{RenderError, Result};
 use glam::{Vec2, Vec3};
 use indicatif::{ProgressBar, ProgressStyle};
+use nenv_core::product::{ProductFrame, Proxy};
 use rand::Rng;
 use rand_pcg::Pcg32;
 use rayon::prelude::*;
@@ -182,6 +183,9 @@ struct PathState {
     pixel: u32,
     /// Solid-angle density of the BSDF sample that made `dir` (0 for camera rays).
     bsdf_pdf: f32,
+    /// With product sampling: the proxy of the shading point that made `dir` and its frame's
+    /// normalization (the light density of `dir`, for its MIS weight if it escapes).
+    light: Option<(Proxy, f32)>,
 }
 
 /// A path that hit a surface this bounce.
@@ -221,6 +225,13 @@ struct Workspace {
     /// Light samples: directions and densities.
     ls_dirs: Vec<Vec3>,
     ls_pdf: Vec<f32>,
+    /// With product sampling: each interaction's proxy and its frame's normalization, the
+    /// proxies and normalizations of escaped rays, and the frame buffer.
+    proxies: Vec<Proxy>,
+    norms: Vec<f32>,
+    esc_proxies: Vec<Proxy>,
+    esc_norms: Vec<f32>,
+    frame: ProductFrame,
     lights: Vec<LightPath>,
     shadow: Vec<ShadowRay>,
     /// Directions of the radiance query (escaped rays, then unoccluded light samples) and of the
@@ -297,6 +308,7 @@ fn render_tile(scene: &Scene, tile: Tile, ws: &mut Workspace) -> Result<Vec<Vec3
                 throughput: Vec3::ONE,
                 pixel: p,
                 bsdf_pdf: 0.0,
+                light: None,
             });
         }
         trace_wave(scene, ws)?;
@@ -329,6 +341,7 @@ fn trace_wave(scene: &Scene, ws: &mut Workspace) -> Result<()> {
     } else {
         LightSampling::Full
     };
+    let product = env.product(which).is_some();
     let mut bounce = 0u32;
     while !ws.paths.is_empty() {
         // 1. Closest hits; escaped rays see the environment.
@@ -374,7 +387,11 @@ fn trace_wave(scene: &Scene, ws: &mut Workspace) -> Result<()> {
         ws.esc_w.clear();
         if bounce > 0 && s.strategy == Strategy::Mis && !ws.dirs.is_empty() {
             fit(&mut ws.pdf, ws.dirs.len());
-            env.pdf_into(which, &ws.dirs, &mut ws.pdf, &mut ws.env)?;
+            if product {
+                escaped_product_pdf(env, which, ws)?;
+            } else {
+                env.pdf_into(which, &ws.dirs, &mut ws.pdf, &mut ws.env)?;
+            }
             let paths = &ws.paths;
             ws.esc_w.extend(
                 ws.escaped
@@ -395,7 +412,25 @@ fn trace_wave(scene: &Scene, ws: &mut Workspace) -> Result<()> {
             ws.u.extend(ws.hits.iter().map(|h| uv(&mut paths[h.path as usize].rng)));
             fit(&mut ws.ls_dirs, ws.u.len());
             fit(&mut ws.ls_pdf, ws.u.len());
-            env.sample_into(which, &ws.u, &mut ws.ls_dirs, &mut ws.ls_pdf)?;
+            if product {
+                ws.proxies.clear();
+                ws.proxies.extend(ws.hits.iter().map(|h| {
+                    let wo = -paths[h.path as usize].dir;
+                    proxy_of(geo.material(h.hit.material), h.frame.n, wo)
+                }));
+                fit(&mut ws.norms, ws.u.len());
+                env.product_sample_into(
+                    which,
+                    &ws.proxies,
+                    &ws.u,
+                    &mut ws.ls_dirs,
+                    &mut ws.ls_pdf,
+                    &mut ws.norms,
+                    &mut ws.frame,
+                )?;
+            } else {
+                env.sample_into(which, &ws.u, &mut ws.ls_dirs, &mut ws.ls_pdf)?;
+            }
             for (h, (&d, &pl)) in ws.hits.iter().zip(ws.ls_dirs.iter().zip(&ws.ls_pdf)) {
                 if !(pl > 0.0 && pl.is_finite() && d.is_finite()) {
                     continue;
@@ -454,7 +489,7 @@ fn trace_wave(scene: &Scene, ws: &mut Workspace) -> Result<()> {
         // 4. Continue every interaction by sampling its BSDF.
         let depth = bounce + 1;
         ws.next.clear();
-        for h in &ws.hits {
+        for (k, h) in ws.hits.iter().enumerate() {
             let p = &mut ws.paths[h.path as usize];
             let u = uv(&mut p.rng);
             let mat = geo.material(h.hit.material);
@@ -483,10 +518,42 @@ fn trace_wave(scene: &Scene, ws: &mut Workspace) -> Result<()> {
                 throughput,
                 pixel: p.pixel,
                 bsdf_pdf: bs.pdf,
+                light: (product && nee).then(|| (ws.proxies[k], ws.norms[k])),
             });
         }
         std::mem::swap(&mut ws.paths, &mut ws.next);
         bounce += 1;
     }
     Ok(())
+}
+
+/// The BSDF proxy of a material at a shading point of normal `n`, seen from `wo` (world, unit).
+pub fn proxy_of(mat: &Material, n: Vec3, wo: Vec3) -> Proxy {
+    match *mat {
+        Material::Diffuse { .. } => Proxy::Cosine { normal: n },
+        Material::Conductor { alpha, .. } => Proxy::conductor(n, wo, alpha),
+    }
+}
+
+/// The product density of the escaped rays (`ws.dirs`) for the shading points that sent them,
+/// into `ws.pdf`.
+fn escaped_product_pdf(
+    env: &crate::Environment,
+    which: LightSampling,
+    ws: &mut Workspace,
+) -> Result<()> {
+    ws.esc_proxies.clear();
+    ws.esc_norms.clear();
+    for &i in &ws.escaped {
+        // Every ray past the camera was sent by a shading point with a light sample.
+        let (proxy, norm) = ws.paths[i as usize].light.unwrap_or((
+            Proxy::Cosine {
+                normal: ws.paths[i as usize].dir,
+            },
+            0.0,
+        ));
+        ws.esc_proxies.push(proxy);
+        ws.esc_norms.push(norm);
+    }
+    env.product_pdf_into(which, &ws.esc_proxies, &ws.esc_norms, &ws.dirs, &mut ws.pdf)
 }

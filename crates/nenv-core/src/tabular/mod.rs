@@ -91,7 +91,7 @@
 //!   `is_fallback()` says so.
 
 mod alias;
-mod dist1d;
+pub(crate) mod dist1d;
 mod hierarchical;
 mod piecewise;
 
@@ -394,7 +394,7 @@ const NUDGE: [f64; 8] = [0.0, 1e-7, 1e-6, 1e-5, 1e-4, 1e-3, 1e-2, 0.5];
 
 impl PixelTable {
     /// The table of a map with the given weights; `total` must be their (positive) sum.
-    fn new(width: usize, height: usize, weights: &[f64], total: f64) -> Self {
+    pub(crate) fn new(width: usize, height: usize, weights: &[f64], total: f64) -> Self {
         assert!(width * height == weights.len() && weights.len() <= i32::MAX as usize);
         let scale = (width * height) as f64 / total;
         let density = weights
@@ -415,14 +415,14 @@ impl PixelTable {
         }
     }
 
-    fn memory_bytes(&self) -> usize {
+    pub(crate) fn memory_bytes(&self) -> usize {
         self.density.capacity() * std::mem::size_of::<f32>()
     }
 
     /// The pixel index of a direction and its density (0 and index 0 for an unusable direction).
     /// `pdf` and the boundary rule of `sample` both use this one function.
     #[inline(always)]
-    fn lookup(&self, x: f32, y: f32, z: f32) -> (u32, f32) {
+    pub(crate) fn lookup(&self, x: f32, y: f32, z: f32) -> (u32, f32) {
         self.lookup_in::<false>(x, y, z)
     }
 
@@ -516,7 +516,7 @@ impl PixelTable {
     /// locates it and, where it rounded into another pixel, moved towards the centre just enough
     /// to stay inside (see the module documentation).
     #[cold]
-    fn place_checked(&self, row: u32, col: u32, tx: f64, ty: f64) -> (Vec3, f32) {
+    pub(crate) fn place_checked(&self, row: u32, col: u32, tx: f64, ty: f64) -> (Vec3, f32) {
         let own = row * self.width as u32 + col;
         let mut last = (Vec3::Y, 0.0);
         for m in NUDGE {
@@ -568,7 +568,7 @@ impl PixelTable {
 }
 
 /// Sum of the weights if they make a usable distribution (positive and finite).
-fn usable_total(weights: &[f64]) -> Option<f64> {
+pub(crate) fn usable_total(weights: &[f64]) -> Option<f64> {
     let total: f64 = weights.iter().sum();
     (total.is_finite() && total > 0.0).then_some(total)
 }
