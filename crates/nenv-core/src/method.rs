@@ -38,9 +38,8 @@ kinds! {
         Hier = "hier" | "hierarchical",
         /// Alias tables (Walker / Vose) over rows, then columns: O(1) per sample.
         Alias = "alias",
-        /// The map times each shading point's BSDF proxy (cosine, GGX lobe), exact: a coarse level
-        /// of patches bounded per shading point, then `pc` inside the patch
-        /// ([`crate::product`]). Without a shading point it samples the map alone.
+        /// The map times each shading point's BSDF proxy (cosine, GGX lobe), exact (the map
+        /// alone where there is no shading point).
         Product = "product",
         /// The trained flow of a model folder, through ONNX Runtime.
         Neural = "neural",

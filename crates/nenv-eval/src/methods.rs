@@ -9,6 +9,10 @@
 //!   `pc/sh:32` renders its radiance with exact sampling, `sh:32/image` samples the approximation
 //!   and looks the map up.
 //!
+//! - `product`: the map times each shading point's BSDF proxy ([`nenv_core::product`]);
+//! - a `+comp` suffix (`pc+comp`, `alias+comp`, `product+comp`): MIS compensation, light samples
+//!   from `max(Y - mean, 0)` ([`nenv_core::compensation`]), for the samplers built from pixels.
+//!
 //! Sizes are checked when the spec is parsed, against the limits of the baselines
 //! ([`MAX_BANDS`] bands, [`MAX_LOBES`] lobes), so that a bad one is refused before any work.
 //!
@@ -16,6 +20,7 @@
 //! here with nothing to add.
 
 use nenv_core::baseline::{MAX_BANDS, MAX_LOBES};
+use nenv_core::compensation::Compensation;
 use nenv_core::method::RadianceOptions;
 use nenv_core::{RadianceKind, SamplerKind};
 use serde::Serialize;
@@ -31,7 +36,13 @@ pub struct MethodSpec {
     pub radiance: RadianceKind,
     #[serde(skip)]
     pub radiance_options: RadianceOptions,
+    /// MIS compensation of the light samples (`+comp`: the map's mean).
+    #[serde(skip)]
+    pub compensation: Compensation,
 }
+
+/// The suffix of a spec that turns MIS compensation on.
+pub const COMPENSATED_SUFFIX: &str = "+comp";
 
 /// A name with its optional size: `sh:32` -> ("sh", Some(32)).
 fn split_size(part: &str) -> Result<(&str, Option<usize>), String> {
@@ -84,6 +95,11 @@ impl MethodSpec {
         if text.is_empty() {
             return Err("empty method".into());
         }
+        let full = text;
+        let (text, compensation) = match text.strip_suffix(COMPENSATED_SUFFIX) {
+            Some(rest) => (rest.trim(), Compensation::Mean),
+            None => (text, Compensation::Off),
+        };
         let (s_part, r_part) = match text.split_once('/') {
             Some((a, b)) => (a.trim(), Some(b.trim())),
             None => (text, None),
@@ -118,12 +134,16 @@ impl MethodSpec {
             }
             None => (default_radiance(sampler), sampler_options),
         };
+        compensation
+            .check(sampler)
+            .map_err(|e| format!("method `{full}`: compensation {e}"))?;
         Ok(MethodSpec {
-            label: text.to_string(),
+            label: full.to_string(),
             sampler,
             sampler_options,
             radiance,
             radiance_options,
+            compensation,
         })
     }
 
@@ -148,7 +168,9 @@ impl MethodSpec {
     /// Whether this is `pc` with image radiance: the exact method whose noise sets the
     /// tolerance and whose render time sets the equal-time budget.
     pub fn is_reference(&self) -> bool {
-        self.sampler == SamplerKind::Pc && self.radiance == RadianceKind::Image
+        self.sampler == SamplerKind::Pc
+            && self.radiance == RadianceKind::Image
+            && self.compensation == Compensation::Off
     }
 }
 

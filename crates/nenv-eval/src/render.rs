@@ -102,18 +102,24 @@ impl MapScene {
         m
     }
 
-    /// Renders with `sampler` and `radiance` at `spp`, with `seed` added to the scene's.
+    /// Renders with `sampler` (and `compensated` for the light samples MIS combines, where
+    /// given) and `radiance` at `spp`, with `seed` added to the scene's.
     pub fn render(
         &mut self,
         sampler: Box<dyn EnvSampler>,
+        compensated: Option<Box<dyn EnvSampler>>,
         radiance: Box<dyn EnvRadiance>,
         spp: u32,
         seed_offset: u64,
         progress: bool,
     ) -> Result<Rendered> {
-        self.scene.environment = Environment::new(sampler, radiance)
+        let mut env = Environment::new(sampler, radiance)
             .with_scale(self.scale)
             .with_rotation_deg(self.rotation);
+        if let Some(c) = compensated {
+            env = env.with_compensated(c);
+        }
+        self.scene.environment = env;
         self.scene.settings.spp = spp.max(1);
         self.scene.settings.seed = self.seed.wrapping_add(seed_offset);
         self.scene.settings.progress = progress;

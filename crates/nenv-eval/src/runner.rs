@@ -84,6 +84,8 @@ type CacheKey<K> = (K, usize, usize, String);
 /// A method's sampler and radiance source, built, with the sampler's build time.
 struct Built {
     sampler: Box<dyn EnvSampler>,
+    /// With MIS compensation: the sampler of `max(Y - mean, 0)` (`None` where that is zero).
+    compensated: Option<Box<dyn EnvSampler>>,
     radiance: Box<dyn EnvRadiance>,
     sampler_build_s: f64,
 }
@@ -241,10 +243,12 @@ impl MapContext<'_> {
         step(self.bar, format!("{}: {label}: building", self.name));
         let t = Instant::now();
         let sampler = build_sampler_with(spec.sampler, inputs, &spec.sampler_options)?;
+        let compensated = build_compensated(spec, inputs)?;
         let sampler_build_s = t.elapsed().as_secs_f64();
         let radiance = build_radiance(spec.radiance, inputs, &spec.radiance_options)?;
         Ok(Built {
             sampler,
+            compensated,
             radiance,
             sampler_build_s,
         })
@@ -277,6 +281,9 @@ impl MapContext<'_> {
             build += fit_s.unwrap_or(0.0);
         }
         let mut memory = built.sampler.memory_bytes().map(|b| b as u64);
+        if let (Some(m), Some(c)) = (memory, &built.compensated) {
+            memory = c.memory_bytes().map(|b| m + b as u64);
+        }
         let rmem = built.radiance.memory_bytes().map(|b| b as u64);
         if let Some(m) = model {
             if spec.sampler == SamplerKind::Neural {
@@ -451,9 +458,14 @@ impl Renders<'_, '_> {
             ctx.bar,
             format!("{}: {}: render {} spp", ctx.name, self.label, self.spp),
         );
-        let eq = self
-            .scene
-            .render(built.sampler, built.radiance, self.spp, 0, false)?;
+        let eq = self.scene.render(
+            built.sampler,
+            built.compensated,
+            built.radiance,
+            self.spp,
+            0,
+            false,
+        )?;
         let (reference, mask) = (self.reference, self.mask());
         let rel = metrics::relmse(&eq.picture, reference, mask)?;
         row.render_relmse_equal_spp = Some(rel);
@@ -508,8 +520,11 @@ impl Renders<'_, '_> {
                 ),
             );
             let sampler = build_sampler_with(spec.sampler, inputs, &spec.sampler_options)?;
+            let compensated = build_compensated(spec, inputs)?;
             let radiance = build_radiance(spec.radiance, inputs, &spec.radiance_options)?;
-            let r = self.scene.render(sampler, radiance, spp_t, 0, false)?;
+            let r = self
+                .scene
+                .render(sampler, compensated, radiance, spp_t, 0, false)?;
             (
                 metrics::relmse(&r.picture, self.reference, self.mask())?,
                 r.wall_s,
@@ -520,6 +535,31 @@ impl Renders<'_, '_> {
         row.render_s_equal_time = Some(wall_t);
         row.efficiency = Some(1.0 / (rel_t * wall_t).max(1e-300));
         Ok(())
+    }
+}
+
+/// The compensated sampler of a spec with MIS compensation: the spec's sampler built from
+/// `max(Y - c, 0)`, `c` the map's mean luminance; `None` without compensation or where that map
+/// is zero everywhere (the full distribution is used then, as in the renderer).
+fn build_compensated(
+    spec: &MethodSpec,
+    inputs: &dyn Inputs,
+) -> Result<Option<Box<dyn EnvSampler>>> {
+    use nenv_core::compensation::{compensated_map, mean_luminance, Compensation};
+    let c = match spec.compensation {
+        Compensation::Off => return Ok(None),
+        Compensation::Mean => None,
+        Compensation::Level(c) => Some(c as f64),
+    };
+    let map = inputs.map("compensation")?;
+    let c = c.unwrap_or_else(|| mean_luminance(&map));
+    match compensated_map(&map, c) {
+        None => Ok(None),
+        Some(m) => Ok(Some(build_sampler_with(
+            spec.sampler,
+            &nenv_core::Loaded::map(m),
+            &spec.sampler_options,
+        )?)),
     }
 }
 
@@ -775,7 +815,7 @@ fn scene_and_reference(
                 &inputs,
                 &nenv_core::method::RadianceOptions::default(),
             )?;
-            let out = scene.render(s, r, plan.reference_spp, REFERENCE_SEED_OFFSET, false)?;
+            let out = scene.render(s, None, r, plan.reference_spp, REFERENCE_SEED_OFFSET, false)?;
             write_reference(&file, &out.picture)?;
             out.picture
         }

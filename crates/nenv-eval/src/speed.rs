@@ -46,8 +46,13 @@ fn rate(meter: &Meter, batch: usize, call: &(dyn Fn() -> Result<()> + Sync)) -> 
 }
 
 /// `(sample, pdf)` in M/s at the tile batch, over `min_time_s` seconds of thread CPU time for
-/// each (see [`EVAL_RULE`]).
+/// each (see [`EVAL_RULE`]). A product sampler is timed as a renderer uses it: `sample` is one
+/// shading point (its frame for a new normal, then one sample), `pdf` one escaped ray's density
+/// from its proxy and normalization.
 pub fn sampler_rates(sampler: &dyn EnvSampler, min_time_s: f64) -> Result<(f64, f64)> {
+    if let Some(p) = sampler.product() {
+        return product_rates(p, min_time_s);
+    }
     let meter = Meter::with_total_s(min_time_s);
     let u = points(TILE_BATCH);
     let d = directions(TILE_BATCH);
@@ -60,6 +65,44 @@ pub fn sampler_rates(sampler: &dyn EnvSampler, min_time_s: f64) -> Result<(f64, 
     let p = rate(&meter, TILE_BATCH, &|| {
         let (_, pdf) = &mut *buffers.lock().expect("not poisoned");
         sampler.pdf_into(&d, pdf)
+    })?;
+    Ok((s, p))
+}
+
+/// [`sampler_rates`] of a product sampler: cosine proxies of uniform normals (each direction of
+/// the batch is a shading point's normal).
+fn product_rates(
+    sampler: &nenv_core::product::ProductSampler,
+    min_time_s: f64,
+) -> Result<(f64, f64)> {
+    use nenv_core::product::Proxy;
+    let meter = Meter::with_total_s(min_time_s);
+    let u = points(TILE_BATCH);
+    let d = directions(TILE_BATCH);
+    let proxies: Vec<Proxy> = d.iter().map(|&n| Proxy::Cosine { normal: n }).collect();
+    let state = std::sync::Mutex::new((
+        sampler.new_frame(),
+        vec![Vec3::ZERO; TILE_BATCH],
+        vec![0.0f32; TILE_BATCH],
+    ));
+    let s = rate(&meter, TILE_BATCH, &|| {
+        let (frame, dirs, norms) = &mut *state.lock().expect("not poisoned");
+        for (i, p) in proxies.iter().enumerate() {
+            frame.set(sampler, p);
+            dirs[i] = frame.sample(sampler, u[i]).0;
+            norms[i] = frame.norm();
+        }
+        Ok(())
+    })?;
+    let (_, dirs, norms) = &*state.lock().expect("not poisoned");
+    let (dirs, norms) = (dirs.clone(), norms.clone());
+    let out = std::sync::Mutex::new(vec![0.0f32; TILE_BATCH]);
+    let p = rate(&meter, TILE_BATCH, &|| {
+        let out = &mut *out.lock().expect("not poisoned");
+        for i in 0..TILE_BATCH {
+            out[i] = sampler.pdf_with(&proxies[i], norms[i], dirs[i]);
+        }
+        Ok(())
     })?;
     Ok((s, p))
 }

@@ -256,18 +256,14 @@ impl Environment {
     ) -> Result<()> {
         let start = Instant::now();
         let sampler = self.product_or_err(which)?;
-        nenv_core::sampler::check_batch(
-            "product",
-            u.len(),
-            &[proxies.len(), dirs.len(), pdf.len(), norms.len()],
-        )?;
-        for (i, proxy) in proxies.iter().enumerate() {
-            let proxy = self.proxy_in_map(*proxy);
-            frame.set(sampler, &proxy);
-            let (d, p) = frame.sample(sampler, u[i]);
-            dirs[i] = if self.rotated { self.to_world * d } else { d };
-            pdf[i] = p;
-            norms[i] = frame.norm();
+        if self.rotated {
+            let local: Vec<Proxy> = proxies.iter().map(|&p| self.proxy_in_map(p)).collect();
+            sampler.sample_batch(frame, &local, u, dirs, pdf, norms)?;
+            for d in dirs.iter_mut() {
+                *d = self.to_world * *d;
+            }
+        } else {
+            sampler.sample_batch(frame, proxies, u, dirs, pdf, norms)?;
         }
         self.sample_t.add(u.len(), start);
         Ok(())
@@ -286,14 +282,12 @@ impl Environment {
     ) -> Result<()> {
         let start = Instant::now();
         let sampler = self.product_or_err(which)?;
-        nenv_core::sampler::check_batch(
-            "product",
-            dirs.len(),
-            &[proxies.len(), norms.len(), pdf.len()],
-        )?;
-        for (i, &d) in dirs.iter().enumerate() {
-            let d = if self.rotated { self.to_map * d } else { d };
-            pdf[i] = sampler.pdf_with(&self.proxy_in_map(proxies[i]), norms[i], d);
+        if self.rotated {
+            let local: Vec<Proxy> = proxies.iter().map(|&p| self.proxy_in_map(p)).collect();
+            let dirs: Vec<Vec3> = dirs.iter().map(|&d| self.to_map * d).collect();
+            sampler.pdf_batch(&local, norms, &dirs, pdf)?;
+        } else {
+            sampler.pdf_batch(proxies, norms, dirs, pdf)?;
         }
         self.pdf_t.add(dirs.len(), start);
         Ok(())

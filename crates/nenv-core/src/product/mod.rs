@@ -52,7 +52,7 @@
 //! bound is raised by [`BOUND_MARGIN`] against f32 rounding.
 
 use crate::sampler::{check_batch, sanitize, usable_dir};
-use crate::tabular::dist1d::{push_cdf, sample_cdf};
+use crate::tabular::dist1d::{push_cdf, sample_cdf, search};
 use crate::tabular::{usable_total, PixelTable};
 use crate::{EnvMap, EnvSampler, Result, UniformSphere};
 use glam::{Quat, Vec2, Vec3};
@@ -138,7 +138,7 @@ impl Proxy {
 
 /// The GGX distribution at the half-vector cosine `cos^2 = (1 + x) / 2` (`x` the cosine from the
 /// lobe's axis), increasing in `x` for `alpha < 1`.
-#[inline]
+#[inline(always)]
 fn ggx_lobe(x: f32, alpha: f32) -> f32 {
     let c2 = (0.5 * (1.0 + x)).clamp(0.0, 1.0);
     let a2 = alpha * alpha;
@@ -170,7 +170,7 @@ impl Span {
 }
 
 /// The largest `h(phi) = a_x sin(phi) - a_z cos(phi)` over a column's span.
-#[inline]
+#[inline(always)]
 fn column_max(ax: f32, az: f32, col: &Span) -> f32 {
     let g0 = ax * col.c0 + az * col.s0;
     let g1 = ax * col.c1 + az * col.s1;
@@ -182,14 +182,17 @@ fn column_max(ax: f32, az: f32, col: &Span) -> f32 {
 }
 
 /// The largest `a_y cos(theta) + h sin(theta)` over a row's span, `h` the column's largest.
-#[inline]
+#[inline(always)]
 fn row_max(ay: f32, h: f32, row: &Span) -> f32 {
     let d0 = -ay * row.s0 + h * row.c0;
     let d1 = -ay * row.s1 + h * row.c1;
+    // Both candidates, then a select (no branch: the loop over patches vectorizes).
+    let crest = (ay * ay + h * h).sqrt();
+    let ends = (ay * row.c0 + h * row.s0).max(ay * row.c1 + h * row.s1);
     if row.wide || (d0 >= 0.0 && d1 <= 0.0) {
-        (ay * ay + h * h).sqrt()
+        crest
     } else {
-        (ay * row.c0 + h * row.s0).max(ay * row.c1 + h * row.s1)
+        ends
     }
 }
 
@@ -228,6 +231,7 @@ struct Inner {
     row_span: Vec<Span>,
     /// The share of the map's weight in each patch (row-major over patches).
     share: Vec<f64>,
+    share_f32: Vec<f32>,
     patches: Vec<Patch>,
     /// The frame of `B = 1` (the map alone).
     plain: ProductFrame,
@@ -277,6 +281,7 @@ impl ProductSampler {
     pub fn memory_bytes(&self) -> usize {
         self.inner.as_ref().map_or(0, |i| {
             let f64s = i.share.len()
+                + i.share_f32.len() / 2
                 + i.patches
                     .iter()
                     .map(|p| p.marginal.len() + p.conditional.len())
@@ -310,7 +315,7 @@ impl ProductSampler {
     }
 
     /// The bound of `proxy` over patch `p`.
-    #[inline]
+    #[inline(always)]
     fn bound(inner: &Inner, proxy: &Proxy, p: usize) -> f32 {
         let (pr, pc) = (p / inner.cols, p % inner.cols);
         let (col, row) = (&inner.col_span[pc], &inner.row_span[pr]);
@@ -335,6 +340,50 @@ impl ProductSampler {
     /// ([`ProductFrame::norm`]): the same value as that frame's [`ProductFrame::pdf`], without
     /// the frame (one patch's bound).
     pub fn pdf_with(&self, proxy: &Proxy, norm: f32, d: Vec3) -> f32 {
+        pdf_with_kernel(self, proxy, norm, d)
+    }
+
+    /// Product sampling at a batch of shading points, one sample each: for proxy `proxies[i]`,
+    /// the frame ([`ProductFrame::set`]), then the direction of `u[i]` (into `dirs`), its
+    /// density (into `pdf`) and the frame's normalization (into `norms`). `frame` is the
+    /// caller's buffer.
+    pub fn sample_batch(
+        &self,
+        frame: &mut ProductFrame,
+        proxies: &[Proxy],
+        u: &[Vec2],
+        dirs: &mut [Vec3],
+        pdf: &mut [f32],
+        norms: &mut [f32],
+    ) -> Result<()> {
+        check_batch(
+            "product",
+            u.len(),
+            &[proxies.len(), dirs.len(), pdf.len(), norms.len()],
+        )?;
+        sample_batch_kernel(self, frame, proxies, u, dirs, pdf, norms);
+        Ok(())
+    }
+
+    /// [`Self::pdf_with`] of a batch, into `pdf`.
+    pub fn pdf_batch(
+        &self,
+        proxies: &[Proxy],
+        norms: &[f32],
+        dirs: &[Vec3],
+        pdf: &mut [f32],
+    ) -> Result<()> {
+        check_batch(
+            "product",
+            dirs.len(),
+            &[proxies.len(), norms.len(), pdf.len()],
+        )?;
+        pdf_batch_kernel(self, proxies, norms, dirs, pdf);
+        Ok(())
+    }
+
+    #[inline(always)]
+    fn pdf_with_inline(&self, proxy: &Proxy, norm: f32, d: Vec3) -> f32 {
         let Some(inner) = &self.inner else {
             return UniformSphere.pdf(&[d]).map_or(0.0, |p| p[0]);
         };
@@ -421,17 +470,21 @@ impl Inner {
             row_patch,
             col_span,
             row_span,
+            share_f32: share.iter().map(|&x| x as f32).collect(),
             share,
             patches,
             plain: ProductFrame::default(),
         };
-        let mut plain = ProductFrame::default();
-        plain.fill(&inner, |_| 1.0);
+        let mut plain = ProductFrame {
+            bound: vec![1.0; inner.share.len()],
+            ..ProductFrame::default()
+        };
+        plain.finish(&inner);
         inner.plain = plain;
         inner
     }
 
-    #[inline]
+    #[inline(always)]
     fn patch_of(&self, idx: u32, width: usize) -> usize {
         let (row, col) = (idx as usize / width, idx as usize % width);
         self.row_patch[row] as usize * self.cols + self.col_patch[col] as usize
@@ -442,39 +495,114 @@ impl Inner {
 #[derive(Clone, Debug, Default)]
 pub struct ProductFrame {
     bound: Vec<f32>,
+    /// Prefix sums of `pi_p B_p` (not normalized), `patches + 1` values from 0 to `total`.
     cdf: Vec<f64>,
+    total: f64,
+    /// The last patch of positive probability.
     last: u32,
     /// `sum_q pi_q B_q`, or 0 where it is zero (the map alone is used then).
     norm: f32,
+    /// The largest `h(phi)` of each patch column, for the normal and for the lobe.
+    col_n: Vec<f32>,
+    col_l: Vec<f32>,
 }
 
 impl ProductFrame {
-    /// Computes the bounds of `proxy` over every patch of `sampler` and their CDF.
+    /// Computes the bounds of `proxy` over every patch of `sampler` and their CDF. The bounds
+    /// are those of [`ProductSampler::bound`], bit for bit: the column maxima once per column,
+    /// then one row maximum per patch.
     pub fn set(&mut self, sampler: &ProductSampler, proxy: &Proxy) {
-        if let Some(inner) = &sampler.inner {
-            self.fill(inner, |p| ProductSampler::bound(inner, proxy, p));
+        set_kernel(self, sampler, proxy);
+    }
+
+    #[inline(always)]
+    fn set_inline(&mut self, sampler: &ProductSampler, proxy: &Proxy) {
+        let Some(inner) = &sampler.inner else {
+            return;
+        };
+        let (cols, n) = (inner.cols, inner.share.len());
+        self.bound.resize(n, 0.0);
+        self.col_n.resize(cols, 0.0);
+        self.col_l.resize(cols, 0.0);
+        let colmax = |a: Vec3, out: &mut [f32]| {
+            for (o, span) in out.iter_mut().zip(&inner.col_span) {
+                *o = column_max(a.x, a.z, span);
+            }
+        };
+        match *proxy {
+            Proxy::Cosine { normal } => {
+                colmax(normal, &mut self.col_n);
+                for (b, row) in self.bound.chunks_exact_mut(cols).zip(&inner.row_span) {
+                    for (b, &h) in b.iter_mut().zip(&self.col_n) {
+                        *b = (row_max(normal.y, h, row) + BOUND_MARGIN).max(0.0);
+                    }
+                }
+            }
+            Proxy::Glossy {
+                normal,
+                lobe,
+                alpha,
+            } => {
+                colmax(normal, &mut self.col_n);
+                colmax(lobe, &mut self.col_l);
+                for (b, row) in self.bound.chunks_exact_mut(cols).zip(&inner.row_span) {
+                    for ((b, &hn), &hl) in b.iter_mut().zip(&self.col_n).zip(&self.col_l) {
+                        let up = row_max(normal.y, hn, row) + BOUND_MARGIN;
+                        let l = ggx_lobe(row_max(lobe.y, hl, row) + BOUND_MARGIN, alpha);
+                        *b = if up > 0.0 { l } else { 0.0 };
+                    }
+                }
+            }
+        }
+        self.finish(inner);
+    }
+
+    /// The CDF of `pi_p B_p`; the map alone where it is zero.
+    #[inline(always)]
+    fn finish(&mut self, inner: &Inner) {
+        let acc = self.prefix(inner);
+        if acc.is_finite() && acc > 0.0 {
+            self.norm = acc as f32;
+        } else {
+            // Nothing of the map above the surface (or bounds that overflowed): the map alone.
+            self.bound.iter_mut().for_each(|b| *b = 1.0);
+            self.prefix(inner);
+            self.norm = 0.0;
         }
     }
 
-    fn fill(&mut self, inner: &Inner, bound: impl Fn(usize) -> f32) {
-        let n = inner.share.len();
-        self.bound.clear();
-        self.bound.extend((0..n).map(&bound));
-        let weights = inner.share.iter().zip(&self.bound);
-        let sum: f64 = weights.clone().map(|(&s, &b)| s * b as f64).sum();
+    /// Fills the prefix sums of `pi_p B_p`, `total` and `last`; returns the total.
+    #[inline(always)]
+    fn prefix(&mut self, inner: &Inner) -> f64 {
         self.cdf.clear();
-        if sum.is_finite() && sum > 0.0 {
-            let w: Vec<f64> = weights.map(|(&s, &b)| s * b as f64).collect();
-            let (_, last) = push_cdf(&w, &mut self.cdf);
-            self.last = last;
-            self.norm = sum as f32;
-        } else {
-            // Nothing of the map above the surface: the map alone.
-            let (_, last) = push_cdf(&inner.share, &mut self.cdf);
-            self.last = last;
-            self.bound.iter_mut().for_each(|b| *b = 1.0);
-            self.norm = 0.0;
+        self.cdf.push(0.0);
+        let mut acc = 0.0f64;
+        let mut last = 0;
+        for (k, (&s, &b)) in inner.share_f32.iter().zip(&self.bound).enumerate() {
+            let w = (s * b) as f64;
+            acc += w;
+            if w > 0.0 {
+                last = k;
+            }
+            self.cdf.push(acc);
         }
+        self.total = acc;
+        self.last = last as u32;
+        acc
+    }
+
+    /// The patch of `x` in `[0, 1]` and the offset inside it (never a patch of zero probability;
+    /// `x = 1` gives the far end of the last one).
+    #[inline(always)]
+    fn pick(&self, x: f64) -> (usize, f64) {
+        let target = x * self.total;
+        if x >= 1.0 || target >= self.total {
+            return (self.last as usize, 1.0);
+        }
+        let n = self.cdf.len() - 1;
+        let k = search(&self.cdf, 0, n, target);
+        let (a, b) = (self.cdf[k], self.cdf[k + 1]);
+        (k, ((target - a) / (b - a)).clamp(0.0, 1.0))
     }
 
     /// `sum_q pi_q B_q` (0: the map alone is sampled), for [`ProductSampler::pdf_with`].
@@ -484,16 +612,22 @@ impl ProductFrame {
 
     /// Heap memory of the frame.
     pub fn memory_bytes(&self) -> usize {
-        4 * self.bound.capacity() + 8 * self.cdf.capacity()
+        4 * (self.bound.capacity() + self.col_n.capacity() + self.col_l.capacity())
+            + 8 * self.cdf.capacity()
     }
 
     /// A direction for the point `u` of the unit square, and its density.
     pub fn sample(&self, sampler: &ProductSampler, u: Vec2) -> (Vec3, f32) {
+        sample_kernel(self, sampler, u)
+    }
+
+    #[inline(always)]
+    fn sample_inline(&self, sampler: &ProductSampler, u: Vec2) -> (Vec3, f32) {
         let Some(inner) = &sampler.inner else {
             return uniform_one(u);
         };
         let u = sanitize(u);
-        let (p, t) = sample_cdf(&self.cdf, self.last, u.x as f64);
+        let (p, t) = self.pick(u.x as f64);
         let patch = &inner.patches[p];
         let (pr, pc) = (p / inner.cols, p % inner.cols);
         let pw = (inner.col_start[pc + 1] - inner.col_start[pc]) as usize;
@@ -502,7 +636,7 @@ impl ProductFrame {
         let (sc, tx) = sample_cdf(row_cdf, patch.last[sr], t);
         let row = inner.row_start[pr] + sr as u32;
         let col = inner.col_start[pc] + sc as u32;
-        let (d, pc_pdf) = inner.table.place_checked(row, col, tx, ty);
+        let (d, pc_pdf) = inner.table.place_checked_inline(row, col, tx, ty);
         (d, self.scale(pc_pdf, p))
     }
 
@@ -532,6 +666,68 @@ impl ProductFrame {
             return 0.0;
         }
         self.scale(pc, inner.patch_of(idx, sampler.width))
+    }
+}
+
+/// The targets the kernels are compiled for, best first (chosen at run time), as in
+/// [`crate::tabular`]: the trigonometry of [`crate::equirect::fast`] needs FMA to be quick.
+macro_rules! kernel {
+    ($item:item) => {
+        #[multiversion::multiversion(targets(
+            "x86_64+avx512f+avx512bw+avx512vl+avx512dq+avx2+fma+bmi1+bmi2+lzcnt+popcnt",
+            "x86_64+avx2+fma+bmi1+bmi2+lzcnt+popcnt",
+        ))]
+        $item
+    };
+}
+
+kernel! {
+    fn set_kernel(frame: &mut ProductFrame, sampler: &ProductSampler, proxy: &Proxy) {
+        frame.set_inline(sampler, proxy);
+    }
+}
+
+kernel! {
+    fn sample_kernel(frame: &ProductFrame, sampler: &ProductSampler, u: Vec2) -> (Vec3, f32) {
+        frame.sample_inline(sampler, u)
+    }
+}
+
+kernel! {
+    fn pdf_with_kernel(sampler: &ProductSampler, proxy: &Proxy, norm: f32, d: Vec3) -> f32 {
+        sampler.pdf_with_inline(proxy, norm, d)
+    }
+}
+
+kernel! {
+    fn sample_batch_kernel(
+        sampler: &ProductSampler,
+        frame: &mut ProductFrame,
+        proxies: &[Proxy],
+        u: &[Vec2],
+        dirs: &mut [Vec3],
+        pdf: &mut [f32],
+        norms: &mut [f32],
+    ) {
+        for i in 0..u.len() {
+            frame.set_inline(sampler, &proxies[i]);
+            (dirs[i], pdf[i]) = frame.sample_inline(sampler, u[i]);
+            norms[i] = frame.norm;
+        }
+    }
+}
+
+kernel! {
+    fn pdf_batch_kernel(
+        sampler: &ProductSampler,
+        proxies: &[Proxy],
+        norms: &[f32],
+        dirs: &[Vec3],
+        pdf: &mut [f32],
+    ) {
+        for i in 0..dirs.len() {
+            pdf[i] = sampler.pdf_with_inline(&proxies[i], norms[i], dirs[i]);
+        }
     }
 }
 

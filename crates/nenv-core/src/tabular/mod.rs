@@ -517,6 +517,13 @@ impl PixelTable {
     /// to stay inside (see the module documentation).
     #[cold]
     pub(crate) fn place_checked(&self, row: u32, col: u32, tx: f64, ty: f64) -> (Vec3, f32) {
+        self.place_checked_inline(row, col, tx, ty)
+    }
+
+    /// [`Self::place_checked`], inlined into the caller (the product sampler places every point
+    /// this way, inside its own vectorized kernels).
+    #[inline(always)]
+    pub(crate) fn place_checked_inline(&self, row: u32, col: u32, tx: f64, ty: f64) -> (Vec3, f32) {
         let own = row * self.width as u32 + col;
         let mut last = (Vec3::Y, 0.0);
         for m in NUDGE {
