@@ -290,6 +290,32 @@ mod tests {
         );
     }
 
+    /// `+comp` turns MIS compensation on for the samplers built from pixels, and only for them;
+    /// a compensated `pc` is not the reference.
+    #[test]
+    fn the_compensated_suffix() {
+        for (spec, sampler) in [
+            ("pc+comp", SamplerKind::Pc),
+            ("alias+comp", SamplerKind::Alias),
+            (" product+comp ", SamplerKind::Product),
+        ] {
+            let m = MethodSpec::parse(spec).unwrap();
+            assert_eq!(m.sampler, sampler);
+            assert_eq!(m.compensation, Compensation::Mean);
+            assert_eq!(m.label, spec.trim());
+        }
+        assert!(!MethodSpec::parse("pc+comp").unwrap().is_reference());
+        assert_eq!(
+            MethodSpec::parse("product").unwrap().compensation,
+            Compensation::Off
+        );
+        let e = MethodSpec::parse("sh:8+comp").unwrap_err();
+        assert!(
+            e.contains("sh:8+comp") && e.contains("built from the map's pixels"),
+            "{e}"
+        );
+    }
+
     /// Sizes outside what the baselines accept are refused at parsing, in one line naming the
     /// range; the limits themselves parse.
     #[test]

@@ -87,22 +87,17 @@ fn product_rates(
     ));
     let s = rate(&meter, TILE_BATCH, &|| {
         let (frame, dirs, norms) = &mut *state.lock().expect("not poisoned");
-        for (i, p) in proxies.iter().enumerate() {
-            frame.set(sampler, p);
-            dirs[i] = frame.sample(sampler, u[i]).0;
-            norms[i] = frame.norm();
-        }
-        Ok(())
+        let mut pdf = [0.0f32; TILE_BATCH];
+        sampler.sample_batch(frame, &proxies, &u, dirs, &mut pdf, norms)
     })?;
-    let (_, dirs, norms) = &*state.lock().expect("not poisoned");
-    let (dirs, norms) = (dirs.clone(), norms.clone());
+    let (dirs, norms) = {
+        let g = state.lock().expect("not poisoned");
+        (g.1.clone(), g.2.clone())
+    };
     let out = std::sync::Mutex::new(vec![0.0f32; TILE_BATCH]);
     let p = rate(&meter, TILE_BATCH, &|| {
         let out = &mut *out.lock().expect("not poisoned");
-        for i in 0..TILE_BATCH {
-            out[i] = sampler.pdf_with(&proxies[i], norms[i], dirs[i]);
-        }
-        Ok(())
+        sampler.pdf_batch(&proxies, &norms, &dirs, out)
     })?;
     Ok((s, p))
 }

@@ -27,13 +27,15 @@
 //! map = "../envmaps/noon_grass_1k.hdr"  # needed by pc, hier and image
 //! model = "../models/noon_grass_1k-tiny" # needed by neural (sampler or radiance)
 //! engine = "auto"               # neural models: auto | ort | native (default auto)
-//! sampler = "pc"                # pc | hier | neural | uniform (default pc)
+//! sampler = "pc"                # pc | hier | alias | product | neural | uniform | sh | sg
+//!                               # (default pc; product: map x BSDF proxy per shading point)
 //! radiance = "image"            # image | neural | constant (default image)
 //! constant = [1.0, 1.0, 1.0]    # the radiance when radiance = "constant"
 //! scale = 1.0
 //! rotation = 0.0                # degrees about +Y
 //! filter = "bilinear"           # image lookup: bilinear | nearest
-//! compensation = "off"          # MIS compensation: off | mean | a luminance level (see env)
+//! compensation = "off"          # MIS compensation: off | mean | a luminance level (see env;
+//!                               # pc, hier, alias and product)
 //!
 //! [integrator]
 //! spp = 16

@@ -52,7 +52,7 @@
 //! bound is raised by [`BOUND_MARGIN`] against f32 rounding.
 
 use crate::sampler::{check_batch, sanitize, usable_dir};
-use crate::tabular::dist1d::{push_cdf, sample_cdf, search};
+use crate::tabular::dist1d::{finish, push_cdf};
 use crate::tabular::{usable_total, PixelTable};
 use crate::{EnvMap, EnvSampler, Result, UniformSphere};
 use glam::{Quat, Vec2, Vec3};
@@ -90,7 +90,7 @@ impl Proxy {
     /// The proxy of a conductor seen from `wo` (unit, pointing away from the surface): a lobe
     /// around the mirror direction, or the cosine where `alpha` is too large for a lobe.
     pub fn conductor(normal: Vec3, wo: Vec3, alpha: f32) -> Proxy {
-        if !(alpha < MAX_LOBE_ALPHA) {
+        if alpha.is_nan() || alpha >= MAX_LOBE_ALPHA {
             return Proxy::Cosine { normal };
         }
         let lobe = (2.0 * normal.dot(wo) * normal - wo).normalize_or(normal);
@@ -169,15 +169,49 @@ impl Span {
     }
 }
 
+/// The larger of two values, as a compare and a select (`f32::max` kept the loops over patches
+/// from vectorizing).
+#[inline(always)]
+fn larger(a: f32, b: f32) -> f32 {
+    if a > b {
+        a
+    } else {
+        b
+    }
+}
+
+/// A binary search of a CDF whose steps depend only on `n` and carry no branch: the largest `k`
+/// in `[0, n)` with `cdf[k] <= x` (the result of [`crate::tabular::dist1d`]'s `search`).
+#[inline(always)]
+fn search_flat(cdf: &[f64], n: usize, x: f64) -> usize {
+    let mut base = 0usize;
+    let mut len = n;
+    while len > 1 {
+        let half = len / 2;
+        base += half * usize::from(cdf[base + half] <= x);
+        len -= half;
+    }
+    base
+}
+
+/// `sample_cdf` of [`crate::tabular::dist1d`] through [`search_flat`].
+#[inline(always)]
+fn sample_flat(cdf: &[f64], last: u32, x: f64) -> (usize, f64) {
+    let i = search_flat(cdf, cdf.len() - 1, x);
+    finish(cdf, 0, i, last, x)
+}
+
 /// The largest `h(phi) = a_x sin(phi) - a_z cos(phi)` over a column's span.
 #[inline(always)]
 fn column_max(ax: f32, az: f32, col: &Span) -> f32 {
     let g0 = ax * col.c0 + az * col.s0;
     let g1 = ax * col.c1 + az * col.s1;
+    let crest = (ax * ax + az * az).sqrt();
+    let ends = larger(ax * col.s0 - az * col.c0, ax * col.s1 - az * col.c1);
     if col.wide || (g0 >= 0.0 && g1 <= 0.0) {
-        (ax * ax + az * az).sqrt()
+        crest
     } else {
-        (ax * col.s0 - az * col.c0).max(ax * col.s1 - az * col.c1)
+        ends
     }
 }
 
@@ -188,7 +222,7 @@ fn row_max(ay: f32, h: f32, row: &Span) -> f32 {
     let d1 = -ay * row.s1 + h * row.c1;
     // Both candidates, then a select (no branch: the loop over patches vectorizes).
     let crest = (ay * ay + h * h).sqrt();
-    let ends = (ay * row.c0 + h * row.s0).max(ay * row.c1 + h * row.s1);
+    let ends = larger(ay * row.c0 + h * row.s0, ay * row.c1 + h * row.s1);
     if row.wide || (d0 >= 0.0 && d1 <= 0.0) {
         crest
     } else {
@@ -321,7 +355,7 @@ impl ProductSampler {
         let (col, row) = (&inner.col_span[pc], &inner.row_span[pr]);
         let dmax = |a: Vec3| row_max(a.y, column_max(a.x, a.z, col), row) + BOUND_MARGIN;
         match *proxy {
-            Proxy::Cosine { normal } => dmax(normal).max(0.0),
+            Proxy::Cosine { normal } => larger(dmax(normal), 0.0),
             Proxy::Glossy {
                 normal,
                 lobe,
@@ -495,11 +529,15 @@ impl Inner {
 #[derive(Clone, Debug, Default)]
 pub struct ProductFrame {
     bound: Vec<f32>,
-    /// Prefix sums of `pi_p B_p` (not normalized), `patches + 1` values from 0 to `total`.
-    cdf: Vec<f64>,
+    /// `pi_p B_p` of each patch.
+    w: Vec<f32>,
+    /// The sum of `w` over each patch row (in column order), and their prefix sums (`rows + 1`
+    /// values from 0 to `total`): a patch is picked by row, then by column in its row.
+    row_sum: Vec<f64>,
+    row_cdf: Vec<f64>,
     total: f64,
-    /// The last patch of positive probability.
-    last: u32,
+    /// The last patch row of positive probability.
+    last_row: u32,
     /// `sum_q pi_q B_q`, or 0 where it is zero (the map alone is used then).
     norm: f32,
     /// The largest `h(phi)` of each patch column, for the normal and for the lobe.
@@ -534,7 +572,7 @@ impl ProductFrame {
                 colmax(normal, &mut self.col_n);
                 for (b, row) in self.bound.chunks_exact_mut(cols).zip(&inner.row_span) {
                     for (b, &h) in b.iter_mut().zip(&self.col_n) {
-                        *b = (row_max(normal.y, h, row) + BOUND_MARGIN).max(0.0);
+                        *b = larger(row_max(normal.y, h, row) + BOUND_MARGIN, 0.0);
                     }
                 }
             }
@@ -571,38 +609,69 @@ impl ProductFrame {
         }
     }
 
-    /// Fills the prefix sums of `pi_p B_p`, `total` and `last`; returns the total.
+    /// Fills `w`, the row sums and their prefix sums, `total` and `last_row`; returns the total.
+    /// Only the patch rows are summed in sequence (a few independent chains of `cols` adds);
+    /// the columns of the chosen row are scanned when a sample needs them.
     #[inline(always)]
     fn prefix(&mut self, inner: &Inner) -> f64 {
-        self.cdf.clear();
-        self.cdf.push(0.0);
+        let cols = inner.cols;
+        self.w.resize(self.bound.len(), 0.0);
+        for ((w, &s), &b) in self.w.iter_mut().zip(&inner.share_f32).zip(&self.bound) {
+            *w = s * b;
+        }
+        self.row_sum.clear();
+        self.row_sum.extend(
+            self.w
+                .chunks_exact(cols)
+                .map(|r| r.iter().fold(0.0f64, |a, &x| a + x as f64)),
+        );
+        self.row_cdf.clear();
+        self.row_cdf.push(0.0);
         let mut acc = 0.0f64;
         let mut last = 0;
-        for (k, (&s, &b)) in inner.share_f32.iter().zip(&self.bound).enumerate() {
-            let w = (s * b) as f64;
-            acc += w;
-            if w > 0.0 {
+        for (k, &r) in self.row_sum.iter().enumerate() {
+            acc += r;
+            if r > 0.0 {
                 last = k;
             }
-            self.cdf.push(acc);
+            self.row_cdf.push(acc);
         }
         self.total = acc;
-        self.last = last as u32;
+        self.last_row = last as u32;
         acc
     }
 
     /// The patch of `x` in `[0, 1]` and the offset inside it (never a patch of zero probability;
-    /// `x = 1` gives the far end of the last one).
+    /// `x = 1` gives the far end of the last one): the patch row by the row CDF, then the
+    /// column by a scan of the row's `w`.
     #[inline(always)]
-    fn pick(&self, x: f64) -> (usize, f64) {
+    fn pick(&self, cols: usize, x: f64) -> (usize, f64) {
         let target = x * self.total;
-        if x >= 1.0 || target >= self.total {
-            return (self.last as usize, 1.0);
+        let (r, t) = if x >= 1.0 || target >= self.total {
+            (self.last_row as usize, 1.0)
+        } else {
+            let k = search_flat(&self.row_cdf, self.row_sum.len(), target);
+            let (a, b) = (self.row_cdf[k], self.row_cdf[k + 1]);
+            (k, ((target - a) / (b - a)).clamp(0.0, 1.0))
+        };
+        let row = &self.w[r * cols..(r + 1) * cols];
+        let target = t * self.row_sum[r];
+        let mut acc = 0.0f64;
+        let mut last = 0;
+        for (c, &w) in row.iter().enumerate() {
+            let next = acc + w as f64;
+            if w > 0.0 {
+                if target < next {
+                    return (
+                        r * cols + c,
+                        ((target - acc) / (next - acc)).clamp(0.0, 1.0),
+                    );
+                }
+                last = c;
+            }
+            acc = next;
         }
-        let n = self.cdf.len() - 1;
-        let k = search(&self.cdf, 0, n, target);
-        let (a, b) = (self.cdf[k], self.cdf[k + 1]);
-        (k, ((target - a) / (b - a)).clamp(0.0, 1.0))
+        (r * cols + last, 1.0)
     }
 
     /// `sum_q pi_q B_q` (0: the map alone is sampled), for [`ProductSampler::pdf_with`].
@@ -613,7 +682,8 @@ impl ProductFrame {
     /// Heap memory of the frame.
     pub fn memory_bytes(&self) -> usize {
         4 * (self.bound.capacity() + self.col_n.capacity() + self.col_l.capacity())
-            + 8 * self.cdf.capacity()
+            + 4 * self.w.capacity()
+            + 8 * (self.row_sum.capacity() + self.row_cdf.capacity())
     }
 
     /// A direction for the point `u` of the unit square, and its density.
@@ -627,13 +697,13 @@ impl ProductFrame {
             return uniform_one(u);
         };
         let u = sanitize(u);
-        let (p, t) = self.pick(u.x as f64);
+        let (p, t) = self.pick(inner.cols, u.x as f64);
         let patch = &inner.patches[p];
         let (pr, pc) = (p / inner.cols, p % inner.cols);
         let pw = (inner.col_start[pc + 1] - inner.col_start[pc]) as usize;
-        let (sr, ty) = sample_cdf(&patch.marginal, patch.marginal_last, u.y as f64);
+        let (sr, ty) = sample_flat(&patch.marginal, patch.marginal_last, u.y as f64);
         let row_cdf = &patch.conditional[sr * (pw + 1)..(sr + 1) * (pw + 1)];
-        let (sc, tx) = sample_cdf(row_cdf, patch.last[sr], t);
+        let (sc, tx) = sample_flat(row_cdf, patch.last[sr], t);
         let row = inner.row_start[pr] + sr as u32;
         let col = inner.col_start[pc] + sc as u32;
         let (d, pc_pdf) = inner.table.place_checked_inline(row, col, tx, ty);

@@ -321,3 +321,18 @@ fn nan_inputs_and_odd_proxies_do_not_panic() {
         }
     }
 }
+
+#[test]
+fn the_flat_search_is_the_tabular_search() {
+    use crate::tabular::dist1d::{sample_cdf, PiecewiseConstant1D};
+    let w: Vec<f64> = (0..41).map(|i| ((i * 7) % 5) as f64).collect();
+    let d = PiecewiseConstant1D::new(&w);
+    for k in 0..=2000 {
+        let x = k as f64 / 2000.0;
+        assert_eq!(
+            sample_flat(d.cdf(), d.last_positive() as u32, x),
+            sample_cdf(d.cdf(), d.last_positive() as u32, x),
+            "{x}"
+        );
+    }
+}
