@@ -62,6 +62,7 @@
 //! ```
 
 #![deny(unsafe_op_in_unsafe_fn)]
+#![warn(missing_docs)]
 
 pub mod baseline;
 pub mod compensation;
