@@ -76,12 +76,18 @@ pub const MIN_LOBE_ALPHA: f32 = 1e-3;
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Proxy {
     /// `max(0, n . d)` (a diffuse surface).
-    Cosine { normal: Vec3 },
+    Cosine {
+        /// The shading normal (unit).
+        normal: Vec3,
+    },
     /// A GGX lobe of roughness `alpha` around `lobe` (the mirror direction of the outgoing
     /// direction), on the hemisphere of `normal` (a conductor).
     Glossy {
+        /// The shading normal (unit).
         normal: Vec3,
+        /// The lobe's axis (unit).
         lobe: Vec3,
+        /// GGX roughness, in `[MIN_LOBE_ALPHA, MAX_LOBE_ALPHA)`.
         alpha: f32,
     },
 }
@@ -303,10 +309,12 @@ impl ProductSampler {
         self.inner.as_ref().map(|i| (i.cols, i.rows))
     }
 
+    /// The map's width in pixels.
     pub fn width(&self) -> usize {
         self.width
     }
 
+    /// The map's height in pixels.
     pub fn height(&self) -> usize {
         self.height
     }
@@ -816,6 +824,7 @@ pub struct FrameSampler<'a> {
 }
 
 impl FrameSampler<'_> {
+    /// The shading point's frame.
     pub fn frame(&self) -> &ProductFrame {
         &self.frame
     }
