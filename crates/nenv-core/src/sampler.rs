@@ -116,10 +116,10 @@ pub trait EnvSampler: Send + Sync {
         None
     }
 
-    /// The product sampler behind this sampler, where it is one: a renderer then samples the
-    /// product of the map with each shading point's BSDF proxy ([`crate::product`]) instead of
-    /// the map alone.
-    fn product(&self) -> Option<&crate::product::ProductSampler> {
+    /// The sampler as [`std::any::Any`], for a front end that treats one concrete kind
+    /// specially (the renderer and the evaluator ask whether it is a
+    /// `crate::product::ProductSampler`, which samples per shading point); `None` by default.
+    fn as_any(&self) -> Option<&dyn std::any::Any> {
         None
     }
 }

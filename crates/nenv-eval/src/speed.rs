@@ -50,7 +50,7 @@ fn rate(meter: &Meter, batch: usize, call: &(dyn Fn() -> Result<()> + Sync)) -> 
 /// shading point (its frame for a new normal, then one sample), `pdf` one escaped ray's density
 /// from its proxy and normalization.
 pub fn sampler_rates(sampler: &dyn EnvSampler, min_time_s: f64) -> Result<(f64, f64)> {
-    if let Some(p) = sampler.product() {
+    if let Some(p) = nenv_core::product::as_product(sampler) {
         return product_rates(p, min_time_s);
     }
     let meter = Meter::with_total_s(min_time_s);

@@ -236,7 +236,7 @@ impl Environment {
     /// The product sampler behind the distribution `which`, where the scene asked for one
     /// (`sampler = "product"`): light samples then come from [`Self::product_sample_into`].
     pub fn product(&self, which: LightSampling) -> Option<&ProductSampler> {
-        self.light_sampler(which).product()
+        nenv_core::product::as_product(self.light_sampler(which))
     }
 
     /// Product sampling at a batch of shading points, one sample each: for shading point `i` of

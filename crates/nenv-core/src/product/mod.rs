@@ -893,10 +893,15 @@ impl EnvSampler for ProductSampler {
         Some(ProductSampler::memory_bytes(self))
     }
 
-    fn product(&self) -> Option<&ProductSampler> {
+    fn as_any(&self) -> Option<&dyn std::any::Any> {
         Some(self)
     }
 }
 
 #[cfg(test)]
 mod tests;
+
+/// The product sampler behind `sampler`, where it is one.
+pub fn as_product(sampler: &dyn EnvSampler) -> Option<&ProductSampler> {
+    sampler.as_any()?.downcast_ref::<ProductSampler>()
+}
