@@ -555,7 +555,7 @@ pub struct ProductFrame {
 
 impl ProductFrame {
     /// Computes the bounds of `proxy` over every patch of `sampler` and their CDF. The bounds
-    /// are those of [`ProductSampler::bound`], bit for bit: the column maxima once per column,
+    /// are those of `ProductSampler::bound`, bit for bit: the column maxima once per column,
     /// then one row maximum per patch.
     pub fn set(&mut self, sampler: &ProductSampler, proxy: &Proxy) {
         set_kernel(self, sampler, proxy);
