@@ -89,6 +89,15 @@ pub fn stderr_line(args: fmt::Arguments) {
     let _ = err.write_fmt(args).and_then(|()| err.write_all(b"\n"));
 }
 
+/// This process's command line as one string, arguments holding a space in single quotes (what a
+/// report records as the command that made it).
+pub fn command_line() -> String {
+    std::env::args()
+        .map(|a| if a.contains(' ') { format!("'{a}'") } else { a })
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
 /// The error and its causes on one line, skipping a cause whose text the message already holds
 /// (library errors about files print their OS cause themselves).
 pub fn error_chain(e: &anyhow::Error) -> String {

@@ -907,10 +907,7 @@ fn dataset_report(job: &Job, rows: &[Value]) -> Result<String> {
     let out = job.lib.join("report");
     let mut plan = crate::output::Plan::new(true);
     let folder = plan.whole_folder(&out, crate::output::FolderKind::Report)?;
-    let command = std::env::args()
-        .map(|a| if a.contains(' ') { format!("'{a}'") } else { a })
-        .collect::<Vec<_>>()
-        .join(" ");
+    let command = crate::output::command_line();
     report
         .write(folder.path(), &command)
         .with_context(|| format!("writing the dataset report into {}", out.display()))?;

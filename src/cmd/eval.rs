@@ -231,10 +231,7 @@ pub fn run_report(args: EvalArgs) -> Result<nenv_eval::Report> {
         progress: !args.quiet,
     };
     let report = nenv_eval::run(&cfg)?;
-    let command = std::env::args()
-        .map(|a| if a.contains(' ') { format!("'{a}'") } else { a })
-        .collect::<Vec<_>>()
-        .join(" ");
+    let command = crate::output::command_line();
     report
         .write(folder.path(), &command)
         .with_context(|| format!("writing the report into {}", out.display()))?;

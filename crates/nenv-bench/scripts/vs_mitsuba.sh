@@ -30,18 +30,8 @@ out="$(mktemp -d)"
 trap 'rm -rf "$out"' EXIT
 baseline="${BASELINE:-}"
 if [ -n "$baseline" ]; then baseline="$(cd "$(dirname "$baseline")" && pwd)/$(basename "$baseline")"; fi
-machine() {
-  local model flags width
-  # The family and model numbers tell the generation where the name does not (a VM's "AMD EPYC").
-  model="$(grep -m1 '^model name' /proc/cpuinfo | cut -d: -f2- | sed 's/^ *//') (family $(grep -m1 '^cpu family' /proc/cpuinfo | cut -d: -f2 | tr -d ' '), model $(grep -m1 '^model[[:space:]]*:' /proc/cpuinfo | cut -d: -f2 | tr -d ' '))"
-  flags="$(grep -m1 '^flags' /proc/cpuinfo)"
-  case " $flags " in
-    *" avx512f "*) width="AVX-512 (16 f32 lanes)" ;;
-    *" avx2 "*) width="AVX2 (8 f32 lanes)" ;;
-    *) width="SSE only (4 f32 lanes)" ;;
-  esac
-  echo "CPU: $model, $(nproc) CPUs online, vector width $width"
-}
+# shellcheck source=../../../scripts/machine.sh
+source "$root/scripts/machine.sh"
 load_start="$(uptime | sed 's/.*load average/load average/')"
 for map in ${MAPS:-assets/envmaps/*.hdr}; do
   name="$(basename "$map")"

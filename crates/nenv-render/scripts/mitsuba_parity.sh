@@ -25,18 +25,8 @@ cd "$root"
 cargo build --release --quiet --bin nenv
 work="$(mktemp -d)"
 trap 'rm -rf "$work"' EXIT
-machine() {
-  local model flags width
-  # The family and model numbers tell the generation where the name does not (a VM's "AMD EPYC").
-  model="$(grep -m1 '^model name' /proc/cpuinfo | cut -d: -f2- | sed 's/^ *//') (family $(grep -m1 '^cpu family' /proc/cpuinfo | cut -d: -f2 | tr -d ' '), model $(grep -m1 '^model[[:space:]]*:' /proc/cpuinfo | cut -d: -f2 | tr -d ' '))"
-  flags="$(grep -m1 '^flags' /proc/cpuinfo)"
-  case " $flags " in
-    *" avx512f "*) width="AVX-512 (16 f32 lanes)" ;;
-    *" avx2 "*) width="AVX2 (8 f32 lanes)" ;;
-    *) width="SSE only (4 f32 lanes)" ;;
-  esac
-  echo "CPU: $model, $(nproc) CPUs online, vector width $width"
-}
+# shellcheck source=../../../scripts/machine.sh
+source "$root/scripts/machine.sh"
 load_start="$(uptime | sed 's/.*load average/load average/')"
 map="$(cd "$peer/../../data/envmaps" && pwd)/potsdamer_platz_1k.hdr"
 # The parity mesh, as the harness's parity/make_mesh.py writes it (Spot x1.6 standing on y = 0),

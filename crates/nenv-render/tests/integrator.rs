@@ -1,6 +1,7 @@
 //! Integrator tests on small scenes built in code: white furnace, agreement of the three
 //! strategies, independence from the number of threads.
 
+mod common;
 use glam::{Vec2, Vec3};
 use nenv_core::{
     build_sampler, ConstantRadiance, EnvRadiance, EnvSampler, Loaded, SamplerKind, UniformSphere,
@@ -422,24 +423,7 @@ fn compensated_mis_is_unbiased() {
 fn every_strategy_finds_the_irradiance_of_a_floor() {
     use nenv_core::lookup::{Filter, ImageRadiance};
     use nenv_render::env::{compensated_map, mean_luminance};
-    let (w, h) = (32usize, 16usize);
-    let map = nenv_core::EnvMap::from_fn(w, h, |r, c| {
-        let (u, v) = ((c as f32 + 0.5) / w as f32, (r as f32 + 0.5) / h as f32);
-        let b = 0.2 + 6.0 * (-((u - 0.3).powi(2) + (v - 0.25).powi(2)) / 0.02).exp();
-        [b, b, b]
-    })
-    .unwrap();
-    // Irradiance of an up-facing point: sum over the upper rows of L * integral of cos(theta).
-    let mut e = 0.0f64;
-    let dphi = 2.0 * std::f64::consts::PI / w as f64;
-    for r in 0..h / 2 {
-        let t0 = std::f64::consts::PI * r as f64 / h as f64;
-        let t1 = std::f64::consts::PI * (r + 1) as f64 / h as f64;
-        let band = dphi * 0.5 * (t1.sin().powi(2) - t0.sin().powi(2));
-        for c in 0..w {
-            e += map.get(r, c)[0] as f64 * band;
-        }
-    }
+    let (map, e) = common::lobe_sky_and_floor_irradiance();
     let albedo = 0.5f32;
     let expected = albedo as f64 * e / std::f64::consts::PI;
     let comp = compensated_map(&map, mean_luminance(&map)).unwrap();
