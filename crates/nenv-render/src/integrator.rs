@@ -183,9 +183,6 @@ struct PathState {
     pixel: u32,
     /// Solid-angle density of the BSDF sample that made `dir` (0 for camera rays).
     bsdf_pdf: f32,
-    /// With product sampling: the proxy of the shading point that made `dir` and its frame's
-    /// normalization (the light density of `dir`, for its MIS weight if it escapes).
-    light: Option<(Proxy, f32)>,
 }
 
 /// A path that hit a surface this bounce.
@@ -232,6 +229,13 @@ struct Workspace {
     esc_proxies: Vec<Proxy>,
     esc_norms: Vec<f32>,
     frame: ProductFrame,
+    /// With product sampling, beside `paths` (and `next`): the proxy of the shading point that
+    /// made each path's `dir` and its frame's normalization (the light density of `dir`, for its
+    /// MIS weight if it escapes); `None` where no light sample was taken. Kept out of
+    /// `PathState`, which every bounce copies, so that renders without product sampling do not
+    /// carry it.
+    path_light: Vec<Option<(Proxy, f32)>>,
+    next_light: Vec<Option<(Proxy, f32)>>,
     lights: Vec<LightPath>,
     shadow: Vec<ShadowRay>,
     /// Directions of the radiance query (escaped rays, then unoccluded light samples) and of the
@@ -294,6 +298,7 @@ fn render_tile(scene: &Scene, tile: Tile, ws: &mut Workspace) -> Result<Vec<Vec3
     while k0 < total {
         let k1 = (k0 + wave).min(total);
         ws.paths.clear();
+        ws.path_light.clear();
         for k in k0..k1 {
             let (p, si) = ((k / spp) as u32, k % spp);
             let (px, py) = (tile.x0 + p % tile.w, tile.y0 + p / tile.w);
@@ -308,7 +313,6 @@ fn render_tile(scene: &Scene, tile: Tile, ws: &mut Workspace) -> Result<Vec<Vec3
                 throughput: Vec3::ONE,
                 pixel: p,
                 bsdf_pdf: 0.0,
-                light: None,
             });
         }
         trace_wave(scene, ws)?;
@@ -489,6 +493,7 @@ fn trace_wave(scene: &Scene, ws: &mut Workspace) -> Result<()> {
         // 4. Continue every interaction by sampling its BSDF.
         let depth = bounce + 1;
         ws.next.clear();
+        ws.next_light.clear();
         for (k, h) in ws.hits.iter().enumerate() {
             let p = &mut ws.paths[h.path as usize];
             let u = uv(&mut p.rng);
@@ -518,10 +523,14 @@ fn trace_wave(scene: &Scene, ws: &mut Workspace) -> Result<()> {
                 throughput,
                 pixel: p.pixel,
                 bsdf_pdf: bs.pdf,
-                light: (product && nee).then(|| (ws.proxies[k], ws.norms[k])),
             });
+            if product {
+                ws.next_light
+                    .push(nee.then(|| (ws.proxies[k], ws.norms[k])));
+            }
         }
         std::mem::swap(&mut ws.paths, &mut ws.next);
+        std::mem::swap(&mut ws.path_light, &mut ws.next_light);
         bounce += 1;
     }
     Ok(())
@@ -546,7 +555,7 @@ fn escaped_product_pdf(
     ws.esc_norms.clear();
     for &i in &ws.escaped {
         // Every ray past the camera was sent by a shading point with a light sample.
-        let (proxy, norm) = ws.paths[i as usize].light.unwrap_or((
+        let (proxy, norm) = ws.path_light.get(i as usize).copied().flatten().unwrap_or((
             Proxy::Cosine {
                 normal: ws.paths[i as usize].dir,
             },
