@@ -640,10 +640,7 @@ pub fn ends_with_separator(path: &Path) -> bool {
 
 /// Creates and removes a temporary file in `dir`: the real test of whether outputs can go there.
 fn probe_writable(dir: &Path) -> Result<()> {
-    tempfile::Builder::new()
-        .prefix(".nenv-write-test.")
-        .tempfile_in(dir)
-        .map(drop)
+    nenv_core::io::probe_writable(dir)
         .map_err(nenv_core::io::plain_os_error)
         .with_context(|| format!("{}: cannot write in this folder", dir.display()))
 }

@@ -20,9 +20,9 @@ mod write;
 pub use input::{check_input, read_input, read_input_text, MAX_INPUT_BYTES};
 pub use validate::{BadValue, InvalidPolicy, ValidationReport};
 pub use write::{
-    abandon_pending, commit, parent_dir, plain_os_error, publish_dir, remove_on_interrupt, stage,
-    stage_bytes, stage_exr, stage_exr_with, stage_png, tonemap_srgb8, write_bytes, write_exr,
-    write_png, DirCleanup, DirGuard, Sink, Staged,
+    abandon_pending, commit, parent_dir, plain_os_error, probe_writable, publish_dir,
+    remove_on_interrupt, stage, stage_bytes, stage_exr, stage_exr_with, stage_png, tonemap_srgb8,
+    write_bytes, write_exr, write_png, DirCleanup, DirGuard, Sink, Staged,
 };
 
 use std::path::Path;

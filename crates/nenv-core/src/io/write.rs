@@ -76,6 +76,17 @@ pub fn remove_on_interrupt(dir: &Path, how: DirCleanup) -> DirGuard {
     DirGuard { id }
 }
 
+/// Creates and removes a temporary file in `dir`: the real test of whether outputs can be written
+/// there. It holds the interrupt list's lock meanwhile, so an interrupt never finds the probe in a
+/// folder it must remove while empty (it waits until the probe is gone).
+pub fn probe_writable(dir: &Path) -> std::io::Result<()> {
+    let _pending = pending();
+    tempfile::Builder::new()
+        .prefix(".nenv-write-test.")
+        .tempfile_in(dir)
+        .map(drop)
+}
+
 /// Removes every temporary file being written and every registered folder, then keeps the lock,
 /// so that no stage or commit can start or finish afterwards: call it only on the way out of the
 /// process (a SIGINT/SIGTERM handler). Safe to call from any thread.
