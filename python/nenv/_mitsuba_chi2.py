@@ -92,10 +92,13 @@ class PixelChiSquareTest(ChiSquareTest):
         self.histogram_end = time.time()
 
 
-def emitter_chi2(emitter, width, height, sample_count=2_000_000, split=2, seed=0):
+def emitter_chi2(emitter, width, height, sample_count=2_000_000, split=2, seed=0, normal=None):
     """A :class:`PixelChiSquareTest` of ``emitter.sample_direction`` against
-    ``emitter.pdf_direction``; call ``.run()`` on it."""
+    ``emitter.pdf_direction`` for a reference point with geometric normal ``normal`` (world
+    frame; none: a point off surfaces); call ``.run()`` on it."""
     it = dr.zeros(mi.Interaction3f)
+    if normal is not None:
+        it.n = mi.Normal3f(*[float(c) for c in normal])
 
     def sample(s):
         ds, _ = emitter.sample_direction(it, mi.Point2f(s.x, s.y))

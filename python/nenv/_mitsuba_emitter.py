@@ -26,8 +26,16 @@ import numpy as np
 #: smaller than that, and float32 keeps the direction of such a ray to about 1e-7 rad.
 FALLBACK_RADIUS = 1e12
 
-#: The samplers with tables that the plugin evaluates in Dr.Jit.
-SAMPLERS = ("pc", "alias")
+#: The samplers with tables that the plugin evaluates in Dr.Jit (``product``: the map times
+#: the cosine at the reference point, see :func:`product_tables`).
+SAMPLERS = ("pc", "alias", "product")
+#: Patches of the product sampler (columns, rows): nenv's ``product::DEFAULT_GRID``.
+PRODUCT_GRID = (16, 8)
+#: The least bound of a patch of positive energy (``product_floor``'s default): a patch below
+#: the surface keeps this fraction of its weight.
+PRODUCT_FLOOR = 1e-3
+#: Added to each patch's bounding-cone half-angle (radians) against rounding.
+CONE_MARGIN = 1e-4
 #: Radiance reconstruction between pixels.
 FILTERS = ("bilinear", "nearest")
 
@@ -118,6 +126,82 @@ def box_filtered(px):
     down = np.concatenate([a[1:], a[-1:]], axis=0)
     rows = 0.75 * a + 0.125 * (up + down)
     return 0.75 * rows + 0.125 * (np.roll(rows, 1, axis=1) + np.roll(rows, -1, axis=1))
+
+
+def _edges(n, parts):
+    """``parts + 1`` pixel edges cutting ``n`` pixels into ``parts`` runs (nenv's rule)."""
+    return [(k * n) // parts for k in range(parts + 1)]
+
+
+def _cone(phi0, phi1, th0, th1):
+    """A cone (unit axis, cos and sin of the half-angle) holding the latitude-longitude
+    rectangle ``[phi0, phi1] x [th0, th1]`` (float64).
+
+    The axis is the direction at ``(phi_c, theta_c)``, the rectangle's centre. For a fixed
+    ``theta`` the angle to the axis grows with ``|phi - phi_c|`` (up to pi), so the farthest
+    points lie on the two meridian edges, which are the same by symmetry; along the edge
+    ``phi0`` the cosine of the angle is ``R cos(theta - beta)``, whose least value over
+    ``[th0, th1]`` is at an end or at ``beta + pi`` (in closed form). That angle, plus
+    ``CONE_MARGIN``, is the half-angle."""
+    pc, tc = 0.5 * (phi0 + phi1), 0.5 * (th0 + th1)
+    axis = np.array([math.sin(pc) * math.sin(tc), math.cos(tc), -math.cos(pc) * math.sin(tc)])
+    dphi = phi0 - pc
+    a, b = math.sin(tc) * math.cos(dphi), math.cos(tc)
+    r, beta = math.hypot(a, b), math.atan2(a, b)
+    cands = [th0, th1] + [t for t in (beta + math.pi, beta - math.pi) if th0 < t < th1]
+    lowest = min(r * math.cos(t - beta) for t in cands)
+    half = min(math.pi, math.acos(max(-1.0, min(1.0, lowest))) + CONE_MARGIN)
+    return axis, math.cos(half), math.sin(half)
+
+
+def product_tables(density, grid=PRODUCT_GRID):
+    """The product sampler's tables from a sampler's density table (``density[i, j]`` =
+    ``pdf_omega * sin(theta)`` of pixel ``(i, j)``, nenv's ``tables()["density"]``), after
+    ``nenv_core::product``: the map cut into ``cols x rows`` patches with edges on pixel edges,
+    each with its share ``pi_p`` of the density, a bounding cone, and the ``pc`` table of its
+    own pixels (a marginal CDF over its rows, a conditional CDF per row, padded with 1 to the
+    largest patch so that one binary search of fixed length serves every patch)."""
+    dens = np.asarray(density, dtype=np.float64)
+    h, w = dens.shape
+    cols, rows = min(grid[0], w), min(grid[1], h)
+    ce, re_ = _edges(w, cols), _edges(h, rows)
+    nc = max(ce[k + 1] - ce[k] for k in range(cols))
+    nr = max(re_[k + 1] - re_[k] for k in range(rows))
+    total = dens.sum()
+    n = cols * rows
+    marginal = np.ones((n, nr + 1))
+    conditional = np.ones((n, nr, nc + 1))
+    share = np.zeros(n)
+    cones = []
+    for pr in range(rows):
+        for pc in range(cols):
+            p = pr * cols + pc
+            r0, r1, c0, c1 = re_[pr], re_[pr + 1], ce[pc], ce[pc + 1]
+            block = dens[r0:r1, c0:c1]
+            mass = block.sum(axis=1)
+            share[p] = mass.sum() / total if total > 0 else 0.0
+            m = np.cumsum(mass)
+            marginal[p, 0] = 0.0
+            marginal[p, 1:r1 - r0 + 1] = (m / m[-1] if m[-1] > 0
+                                         else np.arange(1, r1 - r0 + 1) / (r1 - r0))
+            marginal[p, r1 - r0] = 1.0
+            for k in range(r1 - r0):
+                c = np.cumsum(block[k])
+                conditional[p, k, 0] = 0.0
+                conditional[p, k, 1:c1 - c0 + 1] = (c / c[-1] if c[-1] > 0
+                                                    else np.arange(1, c1 - c0 + 1) / (c1 - c0))
+                conditional[p, k, c1 - c0] = 1.0
+            cones.append(_cone(2 * math.pi * c0 / w, 2 * math.pi * c1 / w,
+                               math.pi * r0 / h, math.pi * r1 / h))
+    row_patch = np.repeat(np.arange(rows), np.diff(re_))
+    col_patch = np.repeat(np.arange(cols), np.diff(ce))
+    return {
+        "cols": cols, "rows": rows, "col_edges": np.array(ce), "row_edges": np.array(re_),
+        "patch_cols": nc, "patch_rows": nr, "share": share, "marginal": marginal,
+        "conditional": conditional, "row_patch": row_patch, "col_patch": col_patch,
+        "axis": np.array([c[0] for c in cones]), "cos_half": np.array([c[1] for c in cones]),
+        "sin_half": np.array([c[2] for c in cones]),
+    }
 
 
 def _sampling_map(envmap, px, filt):
@@ -278,6 +362,12 @@ def make_class():
             else:
                 row, ty = self._slot(self.row_q, self.row_alias, UInt32(0), h, y)
                 col, tx = self._slot(self.col_q, self.col_alias, row * w, w, x)
+            return self.place(row, col, tx, ty)
+
+        def place(self, row, col, tx, ty):
+            """Local direction and solid-angle density of the point ``(tx, ty)`` of pixel
+            ``(row, col)``."""
+            w = self.width
             d = self._direction(row, col, tx, ty)
             # Where float32 rounding put the direction into a neighbouring pixel (within about
             # 2.5e-7 in uv of an edge), pull the point 1e-3 of a pixel (at least 4e-6 in uv)
@@ -319,6 +409,108 @@ def make_class():
             dens = gather(Float, self.density, row * self.width + col, ok)
             return dr.select(ok, dens / dr.maximum(sin_t, self.sin_theta_min), 0.0)
 
+    class Product:
+        """The map times the cosine at the reference point (``sampler = "product"``), over the
+        tables of :func:`product_tables` and the per-pixel density of ``dist``.
+
+        Per reference point with unit normal ``n`` (local frame), patch ``p`` gets the bound
+        ``B_p = max(floor, max over the patch's cone of n . d)`` (at least the largest
+        ``max(0, n . d)`` over the patch); a point without a normal (not on a surface) gets
+        ``B_p = 1``, the map alone. A patch is drawn with probability ``pi_p B_p / S``,
+        ``S = sum_q pi_q B_q``, then a pixel from the patch's own ``pc`` table, placed as ``pc``
+        places it. Density: ``pdf(d) = pdf_map(d) * B_p(d) / S``, the same expression (and the
+        same bits) in ``sample`` and ``pdf``. The patch loop is unrolled at trace time over
+        the patches of positive energy (their cones and shares are constants of the kernel).
+        """
+
+        def __init__(self, dist, tables, floor):
+            self.dist = dist
+            self.floor = float(floor)
+            self.cols, self.rows = tables["cols"], tables["rows"]
+            self.nc, self.nr = tables["patch_cols"], tables["patch_rows"]
+            share = tables["share"]
+            axis = tables["axis"].astype(np.float32)
+            ch = tables["cos_half"].astype(np.float32)
+            sh = tables["sin_half"].astype(np.float32)
+            self.patches = [
+                (p, float(share[p]), [float(a) for a in axis[p]], float(ch[p]), float(sh[p]))
+                for p in range(len(share)) if share[p] > 0
+            ]
+            self.marginal = upload_f64(tables["marginal"])
+            self.conditional = upload_f64(tables["conditional"])
+            self.row_edges = upload_u32(tables["row_edges"])
+            self.col_edges = upload_u32(tables["col_edges"])
+            self.row_patch = upload_u32(tables["row_patch"])
+            self.col_patch = upload_u32(tables["col_patch"])
+            if jit:
+                dr.eval(self.marginal, self.conditional, self.row_edges, self.col_edges,
+                        self.row_patch, self.col_patch)
+
+        def normal(self, n):
+            """Unit normal and whether there is one (a zero ``n``: no surface)."""
+            length = dr.norm(n)
+            has = (length > 0.5) & dr.isfinite(length)
+            return n / dr.select(has, length, 1.0), has
+
+        def bounds(self, n, has):
+            """``[(p, B_p, pi_p B_p)]`` over the patches of positive energy, and ``S``."""
+            out = []
+            total = Float64(0.0)
+            for p, share, a, cos_h, sin_h in self.patches:
+                ca = dr.fma(n.x, a[0], dr.fma(n.y, a[1], n.z * a[2]))
+                sa = dr.sqrt(dr.maximum(dr.fma(-ca, ca, 1.0), 0.0))
+                b = dr.select(ca >= cos_h, 1.0, dr.fma(ca, cos_h, sa * sin_h))
+                b = dr.select(has, dr.maximum(b, self.floor), 1.0)
+                wgt = Float64(b) * share
+                total = total + wgt
+                out.append((p, b, wgt))
+            return out, total
+
+        @staticmethod
+        def scale(pdf_map, b, total):
+            return Float(Float64(pdf_map) * (Float64(b) / total))
+
+        def sample(self, n_local, sample):
+            n, has = self.normal(n_local)
+            patches, total = self.bounds(n, has)
+            x = Float64(dr.clip(sample.x, 0.0, ONE_MINUS_EPS))
+            target = Float64(dr.clip(sample.y, 0.0, ONE_MINUS_EPS)) * total
+            cum = Float64(0.0)
+            chosen, before = UInt32(self.patches[0][0]), Float64(0.0)
+            weight, bound = Float64(1.0), Float(1.0)
+            last = len(patches) - 1
+            for i, (p, b, wgt) in enumerate(patches):
+                nxt = cum + wgt
+                # (the last patch also takes a target that rounding put at or past the end)
+                hit = (cum <= target) & (target < nxt) if i < last else cum <= target
+                chosen = dr.select(hit, p, chosen)
+                before = dr.select(hit, cum, before)
+                weight = dr.select(hit, wgt, weight)
+                bound = dr.select(hit, b, bound)
+                cum = nxt
+            ty = dr.clip((target - before) / weight, 0.0, float(np.nextafter(1.0, 0.0)))
+            pr = chosen // self.cols
+            pc = chosen - pr * self.cols
+            d = self.dist
+            k, ty = d._search(self.marginal, chosen * (self.nr + 1), self.nr, ty)
+            j, tx = d._search(self.conditional, (chosen * self.nr + k) * (self.nc + 1),
+                              self.nc, x)
+            row = gather(UInt32, self.row_edges, pr) + k
+            col = gather(UInt32, self.col_edges, pc) + j
+            dl, pdf_map = d.place(row, col, tx, ty)
+            return dl, self.scale(pdf_map, bound, total)
+
+        def pdf(self, n_local, dl):
+            n, has = self.normal(n_local)
+            patches, total = self.bounds(n, has)
+            row, col = self.dist._locate(dl)
+            p = (gather(UInt32, self.row_patch, row) * self.cols
+                 + gather(UInt32, self.col_patch, col))
+            bound = Float(0.0)
+            for q, b, _ in patches:
+                bound = dr.select(p == q, b, bound)
+            return self.scale(self.dist.pdf(dl), bound, total)
+
     class NenvEnvmap(mi.Emitter):
         """Environment map emitter sampled with nenv's exact tables (see ``nenv.mitsuba``)."""
 
@@ -340,6 +532,17 @@ def make_class():
                     f"not `{self.filter}`"
                 )
             self.compensation = parse_compensation(props.get("compensation", True))
+            floor = props.get("product_floor", PRODUCT_FLOOR)
+            try:
+                floor = float(floor)
+            except (TypeError, ValueError):
+                floor = math.nan
+            if not (0.0 < floor <= 1.0):
+                raise PluginError(
+                    "nenv_envmap: product_floor must be a number in (0, 1], not "
+                    f"{props.get('product_floor')!r}"
+                )
+            self.product_floor = floor
             scale = float(props.get("scale", 1.0))
             if not math.isfinite(scale):
                 raise PluginError(f"nenv_envmap: scale must be finite, not {scale}")
@@ -347,10 +550,16 @@ def make_class():
             self.envmap = _load_map(self.filename)
             px = _pixels(self.envmap, self.filename)
             self.sampling_map, self._temp = _sampling_map(self.envmap, px, self.filter)
-            self.sampler, tables = _tables(self.sampling_map, self.kind, self.compensation,
-                                           self.filename, self._temp)
+            # The product sampler works on pc's per-pixel density (and its tables for the
+            # full distribution of sample_ray).
+            self.table_kind = "pc" if self.kind == "product" else self.kind
+            self.sampler, tables = _tables(self.sampling_map, self.table_kind,
+                                           self.compensation, self.filename, self._temp)
             self.compensation_level = getattr(self.sampler, "compensation_level", None)
             self.dist = Distribution(tables)
+            self.product = None
+            if self.kind == "product" and not self.dist.fallback:
+                self.product = Product(self.dist, product_tables(tables["density"]), floor)
             # The full distribution, for the strategies that MIS does not combine with BSDF
             # sampling (sample_ray): built when first needed.
             self._full = self.dist if self.compensation == "off" else None
@@ -427,7 +636,10 @@ def make_class():
 
         # -- sampling --
         def sample_direction(self, it, sample, active=True):
-            d_local, pdf = self.dist.sample(sample)
+            if self.product is not None:
+                d_local, pdf = self.product.sample(self.to_local @ mi.Vector3f(it.n), sample)
+            else:
+                d_local, pdf = self.dist.sample(sample)
             d = self.to_world @ d_local
             # Past the scene's bounding sphere, also from points outside it (a sensor).
             radius = dr.maximum(self.bsphere_radius, dr.norm(it.p - self.bsphere_center))
@@ -450,11 +662,15 @@ def make_class():
             return ds, dr.select(ok, weight, 0.0)
 
         def pdf_direction(self, it, ds, active=True):
-            return dr.select(active, self.dist.pdf(self.to_local @ ds.d), 0.0)
+            if self.product is not None:
+                pdf = self.product.pdf(self.to_local @ mi.Vector3f(it.n), self.to_local @ ds.d)
+            else:
+                pdf = self.dist.pdf(self.to_local @ ds.d)
+            return dr.select(active, pdf, 0.0)
 
         def _full_distribution(self):
             if self._full is None:
-                _, tables = _tables(self.sampling_map, self.kind, "off", self.filename,
+                _, tables = _tables(self.sampling_map, self.table_kind, "off", self.filename,
                                    self._temp)
                 self._full = Distribution(tables)
             return self._full
@@ -514,6 +730,7 @@ def make_class():
             return (
                 f"NenvEnvmap[filename=\"{self.filename}\", res={self.res[0]}x{self.res[1]}, "
                 f"sampler={self.kind}, compensation={self.compensation}, "
+                f"product_floor={self.product_floor}, "
                 f"filter={self.filter}, attached={self.attached}]"
             )
 

@@ -10,6 +10,8 @@
   ``eta = (1 + sqrt(f0)) / (1 - sqrt(f0))``, ``k = 0`` (the same reflectance at normal
   incidence, a slightly different curve towards grazing): the scene is nenv's in geometry,
   light and camera, and both emitters render the same Mitsuba scene.
+- ``away``: nenv's diffuse corner (``assets/scenes/diffuse.toml``), walls and a shelf that
+  face away from the bright part of the map, lit by ``potsdamer_platz_1k.hdr``.
 
 ``emitter(kind, filename, ...)`` gives ``{"type": "envmap", ...}`` (Mitsuba's, ``kind =
 "envmap"``) or ``{"type": "nenv_envmap", ...}``.
@@ -116,14 +118,58 @@ def default(em, spp=64, width=480, height=300, max_depth=17):
     }
 
 
+def away(em, spp=64, width=320, height=200, max_depth=9):
+    """nenv's diffuse corner (``assets/scenes/diffuse.toml``: two diffuse Spots on a 10 x 10
+    floor, a back wall facing +Z, a side wall facing +X, a shelf facing down; many surfaces
+    face away from the bright part of the map; 8 surface interactions = Mitsuba ``max_depth``
+    9), lit by ``potsdamer_platz_1k.hdr``."""
+    T = mi.ScalarTransform4f
+    h = 5.0
+
+    def quad(cx, cy, cz, ex, ey, albedo):
+        """A rectangle centred at (cx, cy, cz) spanned by half-edges ex, ey (its normal is
+        ex x ey)."""
+        nx = [ex[1] * ey[2] - ex[2] * ey[1], ex[2] * ey[0] - ex[0] * ey[2],
+              ex[0] * ey[1] - ex[1] * ey[0]]
+        length = math.sqrt(sum(c * c for c in nx))
+        nz = [c / length for c in nx]
+        m = [[ex[0], ey[0], nz[0], cx], [ex[1], ey[1], nz[1], cy], [ex[2], ey[2], nz[2], cz],
+             [0, 0, 0, 1]]
+        return {"type": "rectangle", "to_world": T(m), "bsdf": _diffuse(albedo)}
+
+    return {
+        "type": "scene",
+        "integrator": {"type": "path", "max_depth": max_depth, "rr_depth": 5},
+        "sensor": {
+            "type": "perspective", "fov": 45.0, "fov_axis": "x",
+            "to_world": T().look_at(origin=[0.6, 1.7, 6.4], target=[0.0, 0.9, 0.0],
+                                    up=[0.0, 1.0, 0.0]),
+            "film": _film(width, height),
+            "sampler": {"type": "independent", "sample_count": spp},
+        },
+        "emitter": em,
+        "cow1": {"type": "obj", "filename": SPOT,
+                 "to_world": T().translate([-0.9, 0.73, 0.3]) @ T().rotate([0, 1, 0], 215.0),
+                 "bsdf": _diffuse([0.75, 0.6, 0.5])},
+        "cow2": {"type": "obj", "filename": SPOT,
+                 "to_world": T().translate([1.0, 0.73, -0.4]) @ T().rotate([0, 1, 0], 150.0),
+                 "bsdf": _diffuse([0.7, 0.72, 0.75])},
+        "floor": quad(0, 0, 0, [h, 0, 0], [0, 0, -h], [0.5, 0.5, 0.5]),
+        "back": quad(0, 1.5, -2.0, [3.0, 0, 0], [0, 1.5, 0], [0.6, 0.55, 0.5]),
+        "side": quad(-2.6, 1.5, 0, [0, 0, -2.0], [0, 1.5, 0], [0.5, 0.6, 0.5]),
+        "shelf": quad(1.1, 2.1, -0.6, [1.1, 0, 0], [0, 0, 0.7], [0.8, 0.8, 0.8]),
+    }
+
+
 SCENES = {
     "parity": (parity, PARITY_MAP, 1.0),
     "default": (default, DEFAULT_MAP, 0.5),
+    "away": (away, PARITY_MAP, 1.0),
 }
 
 
 def build(name, kind, spp=64, **params):
-    """Scene ``name`` (``parity`` | ``default``) with emitter ``kind`` (``envmap`` |
+    """Scene ``name`` (``parity`` | ``default`` | ``away``) with emitter ``kind`` (``envmap`` |
     ``nenv_envmap``) and its map and scale; ``params``: width, height, or emitter ones."""
     fn, path, scale = SCENES[name]
     size = {k: params.pop(k) for k in ("width", "height", "max_depth") if k in params}

@@ -1,5 +1,5 @@
-"""``nenv_envmap`` against Mitsuba 3's stock ``envmap`` on the parity scene and on nenv's
-default scene (``python/scenes/mitsuba_scenes.py``), in one run: the kernel time per sample
+"""``nenv_envmap`` against Mitsuba 3's stock ``envmap`` on the parity scene, on nenv's
+default scene and on its diffuse corner (``away``; ``python/scenes/mitsuba_scenes.py``), in one run: the kernel time per sample
 per pixel of each emitter and the relMSE of renders made in equal time.
 
     .venv/bin/python python/scripts/mitsuba_compare.py [--scenes parity,default] [--reps 4]
@@ -11,7 +11,9 @@ Emitters compared (``--configs`` picks a subset by name):
   compensation);
 - ``envmap+comp``: Mitsuba's with its own ``mis_compensation = true``;
 - ``nenv-pc``, ``nenv-alias``: ``nenv_envmap`` with compensation on (its default);
-- ``nenv-pc-off``: ``nenv_envmap`` without compensation;
+- ``nenv-pc-off``, ``nenv-alias-off``: ``nenv_envmap`` without compensation;
+- ``nenv-product``, ``nenv-product-off``: ``sampler = "product"`` (the map times the cosine
+  at each surface point), with and without compensation;
 - ``nenv-pc-uvmean``: ``nenv_envmap`` compensated at Mitsuba's level (the mean luminance of
   the pixels, unweighted, where nenv's ``mean`` is over the sphere).
 
@@ -47,6 +49,9 @@ CONFIGS = {
     "nenv-pc": ("nenv_envmap", {"sampler": "pc", "compensation": True}),
     "nenv-alias": ("nenv_envmap", {"sampler": "alias", "compensation": True}),
     "nenv-pc-off": ("nenv_envmap", {"sampler": "pc", "compensation": False}),
+    "nenv-alias-off": ("nenv_envmap", {"sampler": "alias", "compensation": False}),
+    "nenv-product": ("nenv_envmap", {"sampler": "product", "compensation": True}),
+    "nenv-product-off": ("nenv_envmap", {"sampler": "product", "compensation": False}),
     # nenv's sampler at the level Mitsuba's mis_compensation subtracts (the mean luminance
     # over the pixel grid, not over the sphere): tells the level apart from the sampler.
     "nenv-pc-uvmean": ("nenv_envmap", {"sampler": "pc", "compensation": "UVMEAN"}),
@@ -92,7 +97,7 @@ def loadavg():
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--scenes", default="parity,default")
+    ap.add_argument("--scenes", default="parity,default", help="parity, default, away")
     ap.add_argument("--configs", default=",".join(CONFIGS))
     ap.add_argument("--variant", default="llvm_ad_rgb")
     ap.add_argument("--reps", type=int, default=4)
@@ -136,7 +141,7 @@ def main():
     for sname in [s for s in args.scenes.split(",") if s]:
         size = {}
         if args.scale_size != 1.0:
-            w, h = (256, 256) if sname == "parity" else (480, 300)
+            w, h = {"parity": (256, 256), "away": (320, 200)}.get(sname, (480, 300))
             size = {"width": max(8, int(w * args.scale_size)),
                     "height": max(8, int(h * args.scale_size))}
         scenes = {}

@@ -18,7 +18,7 @@ import nenv.mitsuba as nm
 import numpy as np
 import pytest
 from nenv._mitsuba_chi2 import emitter_chi2
-from nenv._mitsuba_emitter import box_filtered
+from nenv._mitsuba_emitter import box_filtered, product_tables
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 ENVMAPS = os.path.join(REPO, "assets", "envmaps")
@@ -128,6 +128,201 @@ def test_chi2_rejects_a_wrong_density(maps):
     test = emitter_chi2(full, W, H, sample_count=1_000_000)
     test.pdf_func = emitter_chi2(comp, W, H).pdf_func
     assert not test.run(0.01, quiet=True)
+
+
+def _sun_dir(path):
+    """The direction of the brightest pixel's centre."""
+    px = np.array(nenv.EnvMap.load(path).pixels(), dtype=np.float64)
+    i, j = np.unravel_index(np.argmax(px.sum(2)), px.shape[:2])
+    th, ph = np.pi * (i + 0.5) / px.shape[0], 2 * np.pi * (j + 0.5) / px.shape[1]
+    return np.array([np.sin(ph) * np.sin(th), np.cos(th), -np.cos(ph) * np.sin(th)])
+
+
+def _normals(path):
+    """Reference normals for the product sampler: both poles, the seam (u = 0), and one
+    facing away from the brightest pixel."""
+    seam = np.array([0.0, 0.3, -1.0])
+    return {"zenith": np.array([0.0, 1.0, 0.0]), "nadir": np.array([0.0, -1.0, 0.0]),
+            "seam": seam / np.linalg.norm(seam), "away": -_sun_dir(path)}
+
+
+def _it(normal, n=1):
+    it = dr.zeros(mi.Interaction3f, n)
+    if normal is not None and np.ndim(normal) == 2:
+        it.n = mi.Normal3f(*normal)
+    elif normal is not None:
+        it.n = mi.Normal3f(*[float(c) for c in normal])
+    return it
+
+
+@pytest.mark.parametrize("name", ["sun", "studio"])
+@pytest.mark.parametrize("normal", ["zenith", "nadir", "seam", "away"])
+def test_product_chi2(maps, name, normal):
+    """sampler = "product": for a reference point with normal n, what sample_direction draws
+    is what pdf_direction says (the map times the patches' cosine bounds), and it integrates
+    to 1 (8 tests, Sidak-corrected at 1%; the compensated density in one of each map)."""
+    use()
+    if not JIT:
+        pytest.fail("the chi-square tests need llvm_ad_rgb (libLLVM >= 17: libllvm19)")
+    em = emitter(maps[name], sampler="product", compensation=normal == "seam")
+    n = _normals(maps[name])[normal]
+    test = emitter_chi2(em, W, H, sample_count=1_000_000, seed=11, normal=n)
+    ok = test.run(0.01, test_count=8, quiet=True)
+    assert ok, test.messages
+    assert abs(test.pdf_sum[0] - 1.0) < 1e-4, test.messages
+
+
+def test_product_chi2_rejects_the_map_alone(maps):
+    """The harness tells the product density from the map's (a plugin that drew from the
+    product and reported pc's density would fail)."""
+    use()
+    n = _normals(maps["sun"])["away"]
+    prod = emitter(maps["sun"], sampler="product", compensation=False)
+    test = emitter_chi2(prod, W, H, sample_count=1_000_000, normal=n)
+    test.pdf_func = emitter_chi2(emitter(maps["sun"], sampler="pc", compensation=False),
+                                 W, H).pdf_func
+    assert not test.run(0.01, quiet=True)
+
+
+@pytest.mark.parametrize("name", ["sun", "studio"])
+def test_product_sample_and_pdf_agree(maps, name):
+    """ds.pdf is pdf_direction(it, ds) bit for bit, for normals in every direction (one per
+    sample; up to the rotation's rounding for a rotated emitter), and points without a normal (the map alone: then the same
+    density as pc's up to the rounding of S = sum of the shares); weight = radiance / pdf."""
+    use()
+    rot = mi.ScalarTransform4f().rotate(mi.ScalarVector3f(1, 2, 3) / math.sqrt(14), 70.0)
+    rng = np.random.default_rng(21)
+    m = 100000
+    u = rng.random((m, 2), dtype=np.float32)
+    nrm = rng.normal(size=(m, 3)).astype(np.float32)
+    nrm[:10] = [0, 1, 0]
+    nrm[10:20] = [0, -1, 0]
+    for params in ({}, {"to_world": rot}):
+        em = emitter(maps[name], sampler="product", **params)
+        it = _it(nrm.T, m)
+        ds, w = em.sample_direction(it, mi.Point2f(*u.T))
+        p = np.array(ds.pdf)
+        assert np.all(p > 0)
+        q = np.array(em.pdf_direction(it, ds))
+        if params:
+            # The rotation's rounding moves d by about 1e-7 rad (see test_to_world_...).
+            assert np.mean(np.abs(q / p - 1) < 1e-3) > 0.999
+            continue
+        np.testing.assert_array_equal(q, p)
+        si = dr.zeros(mi.SurfaceInteraction3f)
+        si.wi = -ds.d
+        np.testing.assert_allclose(vec(w) * p[:, None], vec(em.eval(si)), rtol=1e-5,
+                                   atol=1e-7)
+    em = emitter(maps[name], sampler="product")
+    pc = emitter(maps[name], sampler="pc")
+    ds, _ = em.sample_direction(_it(None), mi.Point2f(*u.T))
+    p = np.array(ds.pdf)
+    np.testing.assert_array_equal(np.array(em.pdf_direction(_it(None), ds)), p)
+    np.testing.assert_allclose(p, pdf(pc, vec(ds.d)), rtol=1e-5)
+
+
+def test_product_estimates_irradiance_without_bias(maps):
+    """The mean of weight * max(0, n . d) over product samples is the irradiance at a point
+    with normal n (a quadrature over 8 x 8 points of each pixel of the nearest-filtered map),
+    within 4 standard errors, for the test normals of the sun map and a grazing one: the
+    density is positive wherever map x cosine is."""
+    use()
+    px = np.array(nenv.EnvMap.load(maps["sun"]).pixels(), dtype=np.float64)
+    k = 8
+    t = (np.arange(k) + 0.5) / k
+    v = (np.arange(H)[:, None] + t[None]).ravel() / H
+    uu = (np.arange(W)[:, None] + t[None]).ravel() / W
+    th, ph = np.meshgrid(np.pi * v, 2 * np.pi * uu, indexing="ij")
+    d = np.stack([np.sin(ph) * np.sin(th), np.cos(th), -np.cos(ph) * np.sin(th)], -1)
+    domega = np.sin(th) * (np.pi / (H * k)) * (2 * np.pi / (W * k))
+    rad = np.repeat(np.repeat(px, k, 0), k, 1)
+    em = emitter(maps["sun"], sampler="product", compensation=False, filter="nearest")
+    m = 400000
+    u = np.random.default_rng(5).random((m, 2), dtype=np.float32)
+    normals = dict(_normals(maps["sun"]))
+    g = np.array([0.05, 0.02, 1.0])
+    normals["grazing"] = g / np.linalg.norm(g)
+    for label, n in normals.items():
+        want = (rad * (np.maximum(d @ n, 0) * domega)[..., None]).sum((0, 1))
+        ds, w = em.sample_direction(_it(n), mi.Point2f(*u.T))
+        x = vec(w) * np.maximum(vec(ds.d) @ n, 0)[:, None]
+        err = x.std(0) / math.sqrt(m)
+        assert np.all(np.abs(x.mean(0) - want) < 4 * err + 1e-3 * want), (label, x.mean(0), want)
+
+
+def test_product_cones_hold_their_patches():
+    """Every patch of product_tables lies inside its bounding cone (dense points of each
+    patch, its edges and corners included), so each patch's bound is at least the largest
+    cosine over it; on odd sizes and tiny maps too."""
+    rng = np.random.default_rng(13)
+    for w, h in ((64, 32), (37, 19), (3, 2), (1, 1)):
+        tab = product_tables(rng.random((h, w)) + 0.1)
+        ce, re_ = tab["col_edges"], tab["row_edges"]
+        for p in range(tab["cols"] * tab["rows"]):
+            pr, pc = divmod(p, tab["cols"])
+            t = np.concatenate([[0, 1], rng.random(400)])
+            uu = (ce[pc] + (ce[pc + 1] - ce[pc]) * t[:, None]) / w
+            vv = (re_[pr] + (re_[pr + 1] - re_[pr]) * t[None, :]) / h
+            th, ph = np.pi * vv, 2 * np.pi * uu
+            d = np.stack(np.broadcast_arrays(np.sin(ph) * np.sin(th), np.cos(th),
+                                             -np.cos(ph) * np.sin(th)), -1)
+            assert np.all(d @ tab["axis"][p] >= tab["cos_half"][p] - 1e-12), (w, h, p)
+        np.testing.assert_allclose(tab["share"].sum(), 1.0, rtol=1e-12)
+
+
+def test_product_bounds_are_at_least_the_cosine(maps):
+    """In the kernel: each patch's B_p is at least max(0, n . d) at points of the patch, for
+    random normals."""
+    use()
+    em = emitter(maps["studio"], sampler="product")
+    prod = em.product
+    tab = product_tables(em.sampler.tables()["density"])
+    rng = np.random.default_rng(17)
+    for _ in range(5):
+        n = rng.normal(size=3)
+        n /= np.linalg.norm(n)
+        bounds, _ = prod.bounds(*prod.normal(mi.Vector3f(*map(float, n))))
+        for p, b, _ in bounds:
+            pr, pc = divmod(p, tab["cols"])
+            uu = (tab["col_edges"][pc] + (tab["col_edges"][pc + 1] - tab["col_edges"][pc])
+                  * rng.random(300)) / W
+            vv = (tab["row_edges"][pr] + (tab["row_edges"][pr + 1] - tab["row_edges"][pr])
+                  * rng.random(300)) / H
+            th, ph = np.pi * vv, 2 * np.pi * uu
+            d = np.stack([np.sin(ph) * np.sin(th), np.cos(th), -np.cos(ph) * np.sin(th)], 1)
+            bv = float(dr.ravel(b)[0]) if JIT else float(b)
+            assert bv >= max(0.0, float((d @ n).max())) - 1e-6
+            assert bv >= em.product_floor
+
+
+def test_product_scalar_variant_gives_the_same_samples(maps):
+    """The product sampler's code in scalar_rgb and the JIT variant: the same directions and
+    densities, with and without a normal."""
+    u = np.random.default_rng(6).random((32, 2), dtype=np.float32)
+    n = np.array([0.3, -0.8, 0.52])
+    n /= np.linalg.norm(n)
+    out = {}
+    for variant in ("scalar_rgb", VARIANT):
+        use(variant)
+        em = emitter(maps["studio"], sampler="product")
+        for label, normal in (("n", n), ("none", None)):
+            it = _it(normal)
+            if variant == "scalar_rgb":
+                res = [em.sample_direction(it, mi.Point2f(*map(float, x))) for x in u]
+                d = np.array([list(r[0].d) for r in res])
+                p = np.array([r[0].pdf for r in res])
+                q = np.array([em.pdf_direction(it, r[0]) for r in res])
+            else:
+                ds, _ = em.sample_direction(it, mi.Point2f(*u.T))
+                d, p = vec(ds.d), np.array(ds.pdf)
+                q = np.array(em.pdf_direction(it, ds))
+            out[variant, label] = (d, p, q)
+    use()
+    for label in ("n", "none"):
+        (da, pa, qa), (db, pb, qb) = out["scalar_rgb", label], out[VARIANT, label]
+        np.testing.assert_array_equal(pa.astype(np.float32), qa.astype(np.float32))
+        np.testing.assert_allclose(da, db, atol=1e-6)
+        np.testing.assert_allclose(pa, pb, rtol=1e-5)
 
 
 @pytest.mark.parametrize("kind", ["pc", "alias"])
@@ -345,6 +540,12 @@ def test_parity_render_small(maps):
         d = ms.parity(ms.emitter("nenv_envmap", path, sampler=kind), spp=32, **size)
         got = _mean(nm.load_dict(d), 32, 2)
         assert np.all(np.abs(got / ref - 1) < 0.01), (kind, got, ref)
+    # The product sampler (the cosine at each surface point), compensated and not.
+    for comp in (True, False):
+        d = ms.parity(ms.emitter("nenv_envmap", path, sampler="product", compensation=comp),
+                      spp=32, **size)
+        got = _mean(nm.load_dict(d), 32, 4)
+        assert np.all(np.abs(got / ref - 1) < 0.01), ("product", comp, got, ref)
     # Not attached: the fallback sphere renders the same image.
     got = _mean(mi.load_dict(ms.parity(ms.emitter("nenv_envmap", path), spp=32, **size)), 32, 3)
     assert np.all(np.abs(got / ref - 1) < 0.01), (got, ref)
@@ -404,6 +605,8 @@ def test_sample_ray_needs_and_uses_the_sphere(maps):
     ({"filename": "MAP", "filter": "cubic"}, "filter must be one of"),
     ({"filename": "MAP", "compensation": "sometimes"}, "compensation must be"),
     ({"filename": "MAP", "compensation": -1.0}, "compensation level"),
+    ({"filename": "MAP", "sampler": "product", "product_floor": 0.0}, "product_floor must"),
+    ({"filename": "MAP", "product_floor": "high"}, "product_floor must"),
 ])
 def test_bad_parameters_raise(maps, params, message):
     use()
