@@ -36,6 +36,9 @@ PRODUCT_GRID = (16, 8)
 PRODUCT_FLOOR = 1e-3
 #: Added to each patch's bounding-cone half-angle (radians) against rounding.
 CONE_MARGIN = 1e-4
+#: Where (past the cone's half-angle) the tangents of the cone bound are taken: see
+#: :func:`_tangents`.
+TANGENT_ANGLES = (math.pi / 4, math.pi / 2)
 #: Radiance reconstruction between pixels.
 FILTERS = ("bilinear", "nearest")
 
@@ -154,6 +157,28 @@ def _cone(phi0, phi1, th0, th1):
     return axis, math.cos(half), math.sin(half)
 
 
+def _tangents(cos_half, sin_half):
+    """Lines ``(slope, intercept)`` in ``c = cos(angle(n, axis))`` whose minimum with 1 bounds
+    the largest ``max(0, n . d)`` over a cone of that half-angle ``h`` from above, without a
+    square root: that largest value is ``1`` for ``c >= cos h`` and ``max(0, g(c))`` below, with
+    ``g(c) = c cos h + sqrt(1 - c^2) sin h = cos(alpha - h)``, concave in ``c``, so each of its
+    tangents lies above it everywhere; the tangents have positive slope and pass ``g = 1`` at
+    ``c = cos h``, so they lie above 1 beyond. Tangents at ``alpha = h + TANGENT_ANGLES``: the
+    last (``pi/2``) is 0 where ``g`` is. On the cones of the 16 x 8 grid (half-angles 0.20 to
+    0.28 rad) the bound exceeds the exact one by at most 0.04; a half-angle whose tangent point
+    passes pi (patches of tiny maps) gets the line 1 instead."""
+    h = math.atan2(sin_half, cos_half)
+    out = []
+    for delta in TANGENT_ANGLES:
+        a = h + delta
+        if a >= math.pi - 1e-6:
+            out.append((0.0, 1.0))
+            continue
+        slope = math.sin(delta) / math.sin(a)
+        out.append((slope, math.cos(delta) - slope * math.cos(a)))
+    return out
+
+
 def product_tables(density, grid=PRODUCT_GRID):
     """The product sampler's tables from a sampler's density table (``density[i, j]`` =
     ``pdf_omega * sin(theta)`` of pixel ``(i, j)``, nenv's ``tables()["density"]``), after
@@ -201,6 +226,10 @@ def product_tables(density, grid=PRODUCT_GRID):
         "conditional": conditional, "row_patch": row_patch, "col_patch": col_patch,
         "axis": np.array([c[0] for c in cones]), "cos_half": np.array([c[1] for c in cones]),
         "sin_half": np.array([c[2] for c in cones]),
+        "tangents": np.array([_tangents(c[1], c[2]) for c in cones]),
+        # The axes' angles: the centre (theta) of each patch row, (phi) of each patch column.
+        "row_theta": np.array([math.pi * (re_[k] + re_[k + 1]) / (2 * h) for k in range(rows)]),
+        "col_phi": np.array([math.pi * (ce[k] + ce[k + 1]) / w for k in range(cols)]),
     }
 
 
@@ -414,8 +443,9 @@ def make_class():
         tables of :func:`product_tables` and the per-pixel density of ``dist``.
 
         Per reference point with unit normal ``n`` (local frame), patch ``p`` gets the bound
-        ``B_p = max(floor, max over the patch's cone of n . d)`` (at least the largest
-        ``max(0, n . d)`` over the patch); a point without a normal (not on a surface) gets
+        ``B_p = max(floor, min(1, tangent lines in n . axis_p))`` (:func:`_tangents`: at least
+        the largest ``n . d`` over the patch's cone, so over the patch; two fused multiply-adds,
+        no square root); a point without a normal (not on a surface) gets
         ``B_p = 1``, the map alone. A patch is drawn with probability ``pi_p B_p / S``,
         ``S = sum_q pi_q B_q``, then a pixel from the patch's own ``pc`` table, placed as ``pc``
         places it. Density: ``pdf(d) = pdf_map(d) * B_p(d) / S``, the same expression (and the
@@ -428,12 +458,15 @@ def make_class():
             self.floor = float(floor)
             self.cols, self.rows = tables["cols"], tables["rows"]
             self.nc, self.nr = tables["patch_cols"], tables["patch_rows"]
-            share = tables["share"]
-            axis = tables["axis"].astype(np.float32)
-            ch = tables["cos_half"].astype(np.float32)
-            sh = tables["sin_half"].astype(np.float32)
+            share = tables["share"].astype(np.float32)
+            lines = tables["tangents"].astype(np.float32)
+            f32 = np.float32
+            self.row_axis = [(float(f32(math.sin(t))), float(f32(math.cos(t))))
+                             for t in tables["row_theta"]]
+            self.col_axis = [(float(f32(math.sin(p))), float(f32(math.cos(p))))
+                             for p in tables["col_phi"]]
             self.patches = [
-                (p, float(share[p]), [float(a) for a in axis[p]], float(ch[p]), float(sh[p]))
+                (p, float(share[p]), [(float(a), float(b)) for a, b in lines[p]])
                 for p in range(len(share)) if share[p] > 0
             ]
             self.marginal = upload_f64(tables["marginal"])
@@ -450,45 +483,56 @@ def make_class():
             """Unit normal and whether there is one (a zero ``n``: no surface)."""
             length = dr.norm(n)
             has = (length > 0.5) & dr.isfinite(length)
-            return n / dr.select(has, length, 1.0), has
+            return dr.select(has, n / dr.select(has, length, 1.0), 0.0), has
 
         def bounds(self, n, has):
-            """``[(p, B_p, pi_p B_p)]`` over the patches of positive energy, and ``S``."""
+            """``[(p, B_p, pi_p B_p)]`` over the patches of positive energy, and ``S``
+            (float32: ``pdf`` and ``sample`` evaluate the same expressions)."""
+            # n . axis = sin(theta_r) (n_x sin(phi_c) - n_z cos(phi_c)) + n_y cos(theta_r)
+            across = [dr.fma(n.x, sp, -(n.z * cp)) for sp, cp in self.col_axis]
+            up = [n.y * ct for _, ct in self.row_axis]
+            # Without a normal every bound is 1 (the map alone): max(1, ...) = 1.
+            least = dr.select(has, self.floor, 1.0)
             out = []
-            total = Float64(0.0)
-            for p, share, a, cos_h, sin_h in self.patches:
-                ca = dr.fma(n.x, a[0], dr.fma(n.y, a[1], n.z * a[2]))
-                sa = dr.sqrt(dr.maximum(dr.fma(-ca, ca, 1.0), 0.0))
-                b = dr.select(ca >= cos_h, 1.0, dr.fma(ca, cos_h, sa * sin_h))
-                b = dr.select(has, dr.maximum(b, self.floor), 1.0)
-                wgt = Float64(b) * share
+            total = Float(0.0)
+            for p, share, lines in self.patches:
+                pr, pc = divmod(p, self.cols)
+                c = dr.fma(self.row_axis[pr][0], across[pc], up[pr])
+                b = 1.0
+                for slope, intercept in lines:
+                    b = dr.minimum(b, dr.fma(c, slope, intercept))
+                b = dr.maximum(b, least)
+                wgt = b * share
                 total = total + wgt
                 out.append((p, b, wgt))
             return out, total
 
         @staticmethod
         def scale(pdf_map, b, total):
-            return Float(Float64(pdf_map) * (Float64(b) / total))
+            return Float(Float64(pdf_map) * (Float64(b) / Float64(total)))
 
         def sample(self, n_local, sample):
             n, has = self.normal(n_local)
             patches, total = self.bounds(n, has)
             x = Float64(dr.clip(sample.x, 0.0, ONE_MINUS_EPS))
-            target = Float64(dr.clip(sample.y, 0.0, ONE_MINUS_EPS)) * total
-            cum = Float64(0.0)
-            chosen, before = UInt32(self.patches[0][0]), Float64(0.0)
-            weight, bound = Float64(1.0), Float(1.0)
-            last = len(patches) - 1
-            for i, (p, b, wgt) in enumerate(patches):
-                nxt = cum + wgt
-                # (the last patch also takes a target that rounding put at or past the end)
-                hit = (cum <= target) & (target < nxt) if i < last else cum <= target
+            y = dr.clip(sample.y, 0.0, ONE_MINUS_EPS)
+            target = y * total
+            # The last patch whose start is at most the target (every listed patch has a
+            # positive weight, so it is the one whose interval holds the target; one that
+            # rounding put at or past the end goes to the last).
+            cum = Float(0.0)
+            chosen, before = UInt32(self.patches[0][0]), Float(0.0)
+            weight, bound = Float(1.0), Float(1.0)
+            for p, b, wgt in patches:
+                hit = cum <= target
                 chosen = dr.select(hit, p, chosen)
                 before = dr.select(hit, cum, before)
                 weight = dr.select(hit, wgt, weight)
                 bound = dr.select(hit, b, bound)
-                cum = nxt
-            ty = dr.clip((target - before) / weight, 0.0, float(np.nextafter(1.0, 0.0)))
+                cum = cum + wgt
+            # The point inside the patch, from the exact product y * S (float64).
+            ty = (Float64(y) * Float64(total) - Float64(before)) / Float64(weight)
+            ty = dr.clip(ty, 0.0, float(np.nextafter(1.0, 0.0)))
             pr = chosen // self.cols
             pc = chosen - pr * self.cols
             d = self.dist

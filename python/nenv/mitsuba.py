@@ -13,7 +13,7 @@ In a scene, ``nenv_envmap`` takes the place of ``envmap``::
 
     <emitter type="nenv_envmap">
         <string name="filename" value="sky.exr"/>
-        <string name="sampler" value="alias"/>       <!-- alias (default) | pc -->
+        <string name="sampler" value="alias"/>       <!-- alias (default) | pc | product -->
         <boolean name="compensation" value="true"/>  <!-- default; or a luminance level -->
         <float name="scale" value="1"/>
         <transform name="to_world"> ... </transform>
@@ -29,6 +29,12 @@ Parameters:
   stratified sample points, so prefer it with Mitsuba's ``stratified`` / ``multijitter`` /
   ``ldsampler``); both sample each pixel with probability proportional to
   ``luminance * sin(theta)`` and uniformly inside it, so their density is the same.
+  ``product``: the map times the cosine at the reference point (its geometric normal
+  ``it.n``), exactly: 16 x 8 patches of the map, each bounded by the largest cosine over its
+  bounding cone (at least ``product_floor``, default 1e-3, so the density stays positive
+  wherever the map is: transmissive and back-lit surfaces stay unbiased), then ``pc``'s table
+  inside the chosen patch; ``pdf_direction`` returns the same density for the same point.
+  Points without a normal (media) sample the map alone. See docs/mitsuba.md.
 - ``compensation``: MIS compensation (Karlik et al. 2019), on by default as in pbrt-v4:
   directions are sampled from ``max(Y - c, 0)`` with ``c`` the map's mean luminance over the
   sphere (``true`` / ``"mean"``), a given level (a number), or not at all (``false``). It
@@ -55,6 +61,7 @@ import mitsuba as mi
 from ._mitsuba_emitter import (
     FALLBACK_RADIUS,
     FILTERS,
+    PRODUCT_FLOOR,
     SAMPLERS,
     PluginError,
     make_class,
@@ -64,6 +71,7 @@ __all__ = [
     "FALLBACK_RADIUS",
     "FILTERS",
     "NAME",
+    "PRODUCT_FLOOR",
     "SAMPLERS",
     "PluginError",
     "attach",

@@ -18,7 +18,7 @@ import nenv.mitsuba as nm
 import numpy as np
 import pytest
 from nenv._mitsuba_chi2 import emitter_chi2
-from nenv._mitsuba_emitter import box_filtered, product_tables
+from nenv._mitsuba_emitter import _tangents, box_filtered, product_tables
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 ENVMAPS = os.path.join(REPO, "assets", "envmaps")
@@ -270,6 +270,25 @@ def test_product_cones_hold_their_patches():
         np.testing.assert_allclose(tab["share"].sum(), 1.0, rtol=1e-12)
 
 
+def test_product_tangent_lines_bound_the_cone_maximum():
+    """max(0, min(1, tangent lines)) in c = cos(angle to the axis) is at least the largest
+    max(0, cos) over a cone of half-angle h seen from that angle (1 inside, cos(angle - h)
+    outside, 0 past pi/2 + h), for every half-angle up to pi, and within 0.04 of it for the
+    half-angles of the 16 x 8 grid's cones (0.20 to 0.28 rad)."""
+    c = np.linspace(-1.0, 1.0, 20001)
+    alpha = np.arccos(c)
+    for h in np.concatenate([[0.0, 1e-4], np.linspace(0.01, math.pi, 80)]):
+        lines = _tangents(math.cos(h), math.sin(h))
+        bound = np.maximum(0.0, np.minimum(1.0, np.min([s * c + b for s, b in lines], axis=0)))
+        exact = np.where(alpha <= h, 1.0, np.maximum(0.0, np.cos(alpha - h)))
+        assert np.all(bound >= exact - 1e-12), (h, float((exact - bound).max()))
+        if h <= 0.28:
+            assert float((bound - exact).max()) <= 0.04, h
+    tab = product_tables(np.ones((64, 128)))
+    half = np.arctan2(tab["sin_half"], tab["cos_half"])
+    assert 0.15 < half.min() and half.max() <= 0.28, (half.min(), half.max())
+
+
 def test_product_bounds_are_at_least_the_cosine(maps):
     """In the kernel: each patch's B_p is at least max(0, n . d) at points of the patch, for
     random normals."""
@@ -319,7 +338,7 @@ def test_product_scalar_variant_gives_the_same_samples(maps):
             out[variant, label] = (d, p, q)
     use()
     for label in ("n", "none"):
-        (da, pa, qa), (db, pb, qb) = out["scalar_rgb", label], out[VARIANT, label]
+        (da, pa, qa), (db, pb, _) = out["scalar_rgb", label], out[VARIANT, label]
         np.testing.assert_array_equal(pa.astype(np.float32), qa.astype(np.float32))
         np.testing.assert_allclose(da, db, atol=1e-6)
         np.testing.assert_allclose(pa, pb, rtol=1e-5)
