@@ -1,24 +1,28 @@
 #!/usr/bin/env bash
-# The dataset run of docs/batch.md: every map of MAPS trained with the `fast` recipe on a local
-# Dask cluster (held-out maps first, then the tuning maps of docs/training.md), then every map
-# whose model is done evaluated on the default scene; the libraries go to OUT/models and
-# OUT/evals, the dataset report to OUT/evals/report.
+# The dataset run of docs/batch.md: every map of MAPS trained with one recipe (CONFIG, `standard`
+# by default) on a local Dask cluster (the tuning maps of docs/training.md first, then the
+# held-out ones), then every map whose model is done evaluated on the default scene; the
+# libraries go to OUT/models and OUT/evals, the dataset report to OUT/evals/report.
 #
-#   bash scripts/batch_dataset.sh [MAPS] [OUT]      (WORKERS=2, PHASE=train|eval|both)
+#   bash scripts/batch_dataset.sh [MAPS] [OUT]   (WORKERS=2, CONFIG=standard, PHASE=train|eval|both,
+#                                                 NICE=10: the niceness of the whole run)
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 maps="$(cd "${1:-$root/../shared/data/envmaps}" && pwd)"
 out="${2:-/tmp/nenv_dataset}"
 workers="${WORKERS:-2}"
 phase="${PHASE:-both}"
+config="${CONFIG:-standard}"
+nice="${NICE:-10}"
 nenv="${NENV_BIN:-$root/target/release/nenv}"
 mkdir -p "$out"
-# Held out first (the recipe's evidence), then the tuning maps; any other map of MAPS last.
+# The tuning maps first (the recipe's check), then the held-out ones (its evidence); any other
+# map of MAPS last.
 list="$out/maps.txt"
 : > "$list"
-for m in dancing_hall empty_warehouse_01 immenstadter_horn kiara_1_dawn leadenhall_market \
-  pedestrian_overpass studio_small_03 venice_sunset noon_grass potsdamer_platz studio_small_09 \
-  dikhololo_night; do
+for m in noon_grass potsdamer_platz studio_small_09 dikhololo_night dancing_hall \
+  empty_warehouse_01 immenstadter_horn kiara_1_dawn leadenhall_market pedestrian_overpass \
+  studio_small_03 venice_sunset; do
   for f in "$maps/${m}_1k".{hdr,exr}; do [ -f "$f" ] && echo "$f" >> "$list"; done
 done
 for f in "$maps"/*.hdr "$maps"/*.exr; do
@@ -27,13 +31,14 @@ done
 cd "$root"
 if [ "$phase" != eval ]; then
   # A failed map is a row of the summary; the evaluation goes on with the others.
-  "$nenv" batch train "$list" --out "$out/models" --workers "$workers" -- --config fast || true
+  nice -n "$nice" "$nenv" batch train "$list" --out "$out/models" --workers "$workers" -- \
+    --config "$config" || true
 fi
 if [ "$phase" != train ]; then
   done_list="$out/maps_trained.txt"
   python3 -c 'import json,sys; [print(r["map"]) for r in json.load(open(sys.argv[1]))["rows"] if r["status"] == "done"]' \
     "$out/models/batch.json" > "$done_list"
-  "$nenv" batch eval "$done_list" --out "$out/evals" --workers "$workers" -- \
+  nice -n "$nice" "$nenv" batch eval "$done_list" --out "$out/evals" --workers "$workers" -- \
     --scene assets/scenes/default.toml --model-search "$out/models" \
     --render-size 160x100 --spp 16 --reference-spp 256 --threads 1 --speed-time-s 0.1 --quiet
 fi

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import sys
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -150,13 +151,32 @@ def train(prep, cfg: Config, parts: list[str], progress: bool):
         flow.bright_table = table
         stats["flow"] = {"resolution": [fw, fh], **{k: v for k, v in fstats.items() if k != "history"},
                          "bright_texels": len(table), "bright_mass": table.mass}
+        _flag_cut_short("flow", stats["flow"], cfg)
     if "radiance" in parts:
         sw, sh = cfg.siren_resolution or cfg.resolution or (w, h)
         clamped, index, residual = split_bright_texels(prep.rgb, cfg.siren.bright_texels)
         siren, cstats = train_siren(resample_rgb(clamped, sw, sh), cfg.siren, cfg.siren_train, progress=progress)
         radiance = Radiance(siren, (w, h), index, residual).eval()
         stats["radiance"] = {"resolution": [sw, sh], **{k: v for k, v in cstats.items() if k != "history"}}
+        _flag_cut_short("radiance", stats["radiance"], cfg)
     return flow, radiance, stats
+
+
+def _flag_cut_short(part: str, st: dict, cfg: Config) -> None:
+    """Records in the part's statistics whether a budget stopped it before its step budget
+    (``cut_short``), and says so loudly on stderr: such a model is not the recipe's."""
+    st["cut_short"] = st["stopped_by"] != "iterations"
+    if st["cut_short"]:
+        section = "flow_train" if part == "flow" else "siren_train"
+        budget = getattr(getattr(cfg, section), st["stopped_by"])
+        print(
+            f"WARNING: the {part} training of config {cfg.name!r} was cut short by "
+            f"{section}.{st['stopped_by']} = {budget:g} s after {st['iterations']} of "
+            f"{st['planned_iterations']} steps: this model is not the recipe's "
+            f"(training.{part}.cut_short = true in nenv.json)",
+            file=sys.stderr,
+            flush=True,
+        )
 
 
 def run(

@@ -29,13 +29,14 @@ class TrainingError(RuntimeError):
     pass
 
 
-def _progress(tc: TrainConfig, it: int, elapsed: float, cpu: float) -> float:
-    p = it / max(tc.iterations, 1)
-    if tc.time_budget_s > 0:
-        p = max(p, elapsed / tc.time_budget_s)
-    if tc.cpu_budget_s > 0:
-        p = max(p, cpu / tc.cpu_budget_s)
-    return p
+def _progress(tc: TrainConfig, it: int, elapsed: float, cpu: float) -> tuple[float, str]:
+    """(progress in [0, 1+), what drives it: "iterations", "time_budget_s" or "cpu_budget_s")."""
+    p, by = it / max(tc.iterations, 1), "iterations"
+    if tc.time_budget_s > 0 and elapsed / tc.time_budget_s > p:
+        p, by = elapsed / tc.time_budget_s, "time_budget_s"
+    if tc.cpu_budget_s > 0 and cpu / tc.cpu_budget_s > p:
+        p, by = cpu / tc.cpu_budget_s, "cpu_budget_s"
+    return p, by
 
 
 def _lr_at(tc: TrainConfig, progress: float) -> float:
@@ -68,7 +69,9 @@ def _optimize(model, tc: TrainConfig, desc: str, metric: str, batch_loss, progre
     """The training loop both networks share: Adam with the learning-rate schedule, clipped steps,
     non-finite steps skipped and counted, an EMA of the loss on the progress bar, an optional
     history. ``batch_loss()`` draws one batch and returns its loss. Returns (iterations, wall
-    seconds, CPU seconds of this process, skipped steps, history)."""
+    seconds, CPU seconds of this process, skipped steps, history, stop): ``stop`` is
+    "iterations" when every step ran, else the budget that cut the run short ("time_budget_s"
+    or "cpu_budget_s")."""
     opt = torch.optim.Adam(model.parameters(), lr=tc.lr)
     skipped = 0
     ema = None
@@ -77,9 +80,11 @@ def _optimize(model, tc: TrainConfig, desc: str, metric: str, batch_loss, progre
     c0 = time.process_time()
     bar = tqdm(range(tc.iterations), desc=desc, disable=not progress, dynamic_ncols=True)
     done = 0
+    stop = "iterations"
     for it in bar:
-        prog = _progress(tc, it, time.perf_counter() - t0, time.process_time() - c0)
+        prog, by = _progress(tc, it, time.perf_counter() - t0, time.process_time() - c0)
         if prog >= 1.0:
+            stop = by
             break
         lr = _lr_at(tc, prog)
         for g in opt.param_groups:
@@ -95,7 +100,7 @@ def _optimize(model, tc: TrainConfig, desc: str, metric: str, batch_loss, progre
             bar.set_postfix({metric: f"{ema:.4f}", "lr": f"{lr:.1e}"})
         if log_every and (it + 1) % log_every == 0:
             history.append({"iteration": it + 1, "wall_s": time.perf_counter() - t0, metric: ema})
-    return done, time.perf_counter() - t0, time.process_time() - c0, skipped, history
+    return done, time.perf_counter() - t0, time.process_time() - c0, skipped, history, stop
 
 
 def train_flow(target: PixelDistribution, cfg: FlowConfig, tc: TrainConfig, progress: bool = True, log_every: int = 0):
@@ -109,12 +114,14 @@ def train_flow(target: PixelDistribution, cfg: FlowConfig, tc: TrainConfig, prog
 
     # Float32 splines while training (faster); float64 again for evaluation and export.
     with flow.spline_precision(torch.float32):
-        done, wall, cpu, skipped, history = _optimize(flow, tc, "flow", "nll", batch_loss, progress, log_every)
+        done, wall, cpu, skipped, history, stop = _optimize(flow, tc, "flow", "nll", batch_loss, progress, log_every)
     flow.eval()
     _check_finite(flow, "flow")
     final_nll = _eval_nll(flow, target, gen, tc.batch)
     return flow, {
         "iterations": done,
+        "planned_iterations": tc.iterations,
+        "stopped_by": stop,
         "wall_s": wall,
         "cpu_s": cpu,
         "final_nll": final_nll,
@@ -162,11 +169,13 @@ def train_siren(rgb: np.ndarray, cfg: SirenConfig, tc: TrainConfig, progress: bo
         uv = torch.stack([(col.float() + 0.5) / w, (row.float() + 0.5) / h], dim=1)
         return (siren.raw(uv) - target_all[idx]).abs().mean()
 
-    done, wall, cpu, skipped, history = _optimize(siren, tc, "radiance", "l1", batch_loss, progress, log_every)
+    done, wall, cpu, skipped, history, stop = _optimize(siren, tc, "radiance", "l1", batch_loss, progress, log_every)
     siren.eval()
     _check_finite(siren, "radiance")
     return siren, {
         "iterations": done,
+        "planned_iterations": tc.iterations,
+        "stopped_by": stop,
         "wall_s": wall,
         "cpu_s": cpu,
         "final_l1": _eval_l1(siren, target_all, w, h),

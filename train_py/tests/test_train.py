@@ -339,3 +339,35 @@ def test_refinement_finds_a_peak_between_the_points():
     s = metrics.points_per_texel(w)
     dens = metrics.density_on_points(log_pdf, w * s, h * s)
     assert abs(dens.mean() - 1.0) > 3e-3  # what the plain average says
+
+
+def test_a_budget_that_cuts_a_training_short_says_so(tmp_path):
+    prep = write_prepared(tmp_path / "prep", blob_map(16, 8))
+    out = tmp_path / "model"
+    # the step budget alone: every step runs, nothing is flagged
+    r = _cli("--prepared", str(prep), "--out", str(out), "--res", "16x8", *QUICK)
+    assert r.returncode == 0, r.stderr
+    t = json.loads((out / "nenv.json").read_text())["training"]
+    for part in ("flow", "radiance"):
+        assert t[part]["stopped_by"] == "iterations" and t[part]["cut_short"] is False
+        assert t[part]["iterations"] == t[part]["planned_iterations"] == 20
+    assert "WARNING" not in r.stderr
+    # a CPU budget far below what the steps cost stops the flow early: a warning and the field
+    cut = ["--set", "flow_train.iterations=1000000", "--set", "flow_train.cpu_budget_s=0.2"]
+    r = _cli("--prepared", str(prep), "--out", str(out), "--res", "16x8", *QUICK, *cut, "--force")
+    assert r.returncode == 0, r.stderr
+    t = json.loads((out / "nenv.json").read_text())["training"]
+    assert t["flow"]["stopped_by"] == "cpu_budget_s" and t["flow"]["cut_short"] is True
+    assert 0 < t["flow"]["iterations"] < t["flow"]["planned_iterations"] == 1000000
+    assert t["radiance"]["cut_short"] is False
+    assert "WARNING: the flow training" in r.stderr and "flow_train.cpu_budget_s" in r.stderr
+
+
+def test_step_budgeted_recipes_have_no_wall_clock_stop():
+    # A wall-clock budget makes the model depend on the machine's load; the safety stop of a
+    # step-budgeted recipe is in CPU seconds and far above what its steps cost.
+    for name in ("fast", "standard"):
+        cfg = get_config(name)
+        for tc in (cfg.flow_train, cfg.siren_train):
+            assert tc.time_budget_s == 0, name
+            assert tc.cpu_budget_s == 0 or tc.cpu_budget_s >= 0.05 * tc.iterations, name
