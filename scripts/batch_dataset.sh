@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # The dataset run of docs/batch.md: every map of MAPS trained with one recipe (CONFIG, `standard`
-# by default) on a local Dask cluster (the tuning maps of docs/training.md first, then the
-# held-out ones), then every map whose model is done evaluated on the default scene; the
-# libraries go to OUT/models and OUT/evals, the dataset report to OUT/evals/report.
+# by default) on a local Dask cluster (the held-out maps of docs/training.md first: they are the
+# recipe's evidence; then the tuning ones), then every map whose model is done evaluated on the
+# default scene; the libraries go to OUT/models and OUT/evals, the dataset report to
+# OUT/evals/report.
 #
 #   bash scripts/batch_dataset.sh [MAPS] [OUT]   (WORKERS=2, CONFIG=standard, PHASE=train|eval|both,
 #                                                 NICE=10: the niceness of the whole run)
@@ -16,13 +17,13 @@ config="${CONFIG:-standard}"
 nice="${NICE:-10}"
 nenv="${NENV_BIN:-$root/target/release/nenv}"
 mkdir -p "$out"
-# The tuning maps first (the recipe's check), then the held-out ones (its evidence); any other
-# map of MAPS last.
+# The held-out maps first (the recipe's evidence, so that a run cut short still has some), then
+# the tuning ones; any other map of MAPS last.
 list="$out/maps.txt"
 : > "$list"
-for m in noon_grass potsdamer_platz studio_small_09 dikhololo_night dancing_hall \
-  empty_warehouse_01 immenstadter_horn kiara_1_dawn leadenhall_market pedestrian_overpass \
-  studio_small_03 venice_sunset; do
+for m in dancing_hall empty_warehouse_01 immenstadter_horn kiara_1_dawn leadenhall_market \
+  pedestrian_overpass studio_small_03 venice_sunset noon_grass potsdamer_platz studio_small_09 \
+  dikhololo_night; do
   for f in "$maps/${m}_1k".{hdr,exr}; do [ -f "$f" ] && echo "$f" >> "$list"; done
 done
 for f in "$maps"/*.hdr "$maps"/*.exr; do

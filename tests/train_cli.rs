@@ -244,3 +244,41 @@ fn trainer_errors_are_said_once_and_in_nenvs_words() {
     assert!(e.contains("README.md") && !e.contains("kept in"), "{e}");
     assert!(names(tmp.path()).is_empty(), "{:?}", names(tmp.path()));
 }
+
+#[test]
+fn a_list_training_cut_short_by_its_budget_says_so_in_the_summary() {
+    // One map through the per-map contract; a CPU budget far below what the flow's steps cost
+    // stops it early: the summary row and batch.md name it, an uncut one does not.
+    let tmp = tempfile::tempdir().unwrap();
+    let lib = tmp.path().join("lib");
+    let m = map();
+    let run = |lib: &std::path::Path, extra: &[&str]| {
+        let mut args = vec!["train", m.as_str(), "--index", "0"];
+        args.extend(quick(s(lib), extra));
+        let o = nenv(&args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let mut args = vec!["train", m.as_str(), "--summary"];
+        args.extend(quick(s(lib), extra));
+        let o = nenv(&args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let text = std::fs::read_to_string(lib.join("batch.json")).unwrap();
+        let j: serde_json::Value = serde_json::from_str(&text).unwrap();
+        let md = std::fs::read_to_string(lib.join("batch.md")).unwrap();
+        (j["rows"][0]["model"].clone(), md)
+    };
+    let (model, md) = run(&lib, &[]);
+    assert_eq!(model["cut_short"], false, "{model}");
+    assert_eq!(model["flow_iterations"], 20, "{model}");
+    assert!(!md.contains("(cut short)"), "{md}");
+    let cut = [
+        "--set",
+        "flow_train.iterations=1000000",
+        "--set",
+        "flow_train.cpu_budget_s=0.2",
+    ];
+    let (model, md) = run(&tmp.path().join("cut"), &cut);
+    assert_eq!(model["cut_short"], true, "{model}");
+    let it = model["flow_iterations"].as_u64().unwrap();
+    assert!(it > 0 && it < 1_000_000, "{model}");
+    assert!(md.contains("(cut short)"), "{md}");
+}

@@ -136,6 +136,9 @@ def test_three_maps_on_two_workers_survive_a_killed_worker_and_a_rerun_skips_the
                 and row["cpu_s"] > 0
                 and row["output_bytes"] > 0
             )
+            # every step of the recipe ran: no budget cut the training short
+            assert row["model"]["cut_short"] is False
+            assert row["model"]["flow_iterations"] == 20
         # The rerun starts no task: every map is done.
         lines.clear()
         again = batch.train(

@@ -572,12 +572,18 @@ fn model_metrics(dir: &Path) -> Value {
         let text = std::fs::read_to_string(dir.join("nenv.json")).ok()?;
         let m: Value = serde_json::from_str(&text).ok()?;
         let metrics = m.get("metrics")?;
+        // A budget stopped a part before its last step: not the recipe's model.
+        let cut_short = ["flow", "radiance"]
+            .iter()
+            .any(|p| m["training"][p]["cut_short"].as_bool() == Some(true));
         Some(json!({
             "kl": metrics.get("kl"),
             "kl_native": metrics.get("kl_native"),
             "psnr_db": metrics.get("psnr_db"),
             "train_wall_s": m["training"]["flow"]["wall_s"].as_f64().unwrap_or(0.0)
                 + m["training"]["radiance"]["wall_s"].as_f64().unwrap_or(0.0),
+            "flow_iterations": m["training"]["flow"]["iterations"],
+            "cut_short": cut_short,
         }))
     };
     read().unwrap_or(Value::Null)
@@ -866,8 +872,13 @@ fn batch_md(job: &Job, s: &Value) -> String {
         if model {
             let _ = write!(
                 out,
-                " {} | {} |",
+                " {}{} | {} |",
                 f(&r["model"]["kl"], 4),
+                if r["model"]["cut_short"].as_bool() == Some(true) {
+                    " (cut short)"
+                } else {
+                    ""
+                },
                 f(&r["model"]["psnr_db"], 2)
             );
         }

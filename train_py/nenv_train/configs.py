@@ -108,13 +108,14 @@ def _configs() -> dict[str, Config]:
             name="fast",
             # Chosen by measurement (docs/training.md). Step-budgeted: the same training on any
             # machine, whatever its load, about 5 minutes of CPU. The CPU budgets are only a safety
-            # stop, about 6 times what the steps cost (flow ~200 s, SIREN ~50 s); a training they
-            # cut short says so (stderr, `training.*.cut_short` in nenv.json).
+            # stop, far above what the steps cost (flow ~200 s idle, up to 4 times more on a
+            # thrashed 2-core machine; SIREN ~50 s); a training they cut short says so (stderr,
+            # `training.*.cut_short` in nenv.json).
             flow=FlowConfig(couplings=2, hidden=64, blocks=2, bins=64, encoding="fourier", fourier_features=16,
                             bright_texels=16384),
-            flow_train=TrainConfig(iterations=8000, batch=1024, lr=2e-3, lr_halvings=3, cpu_budget_s=1200.0),
+            flow_train=TrainConfig(iterations=8000, batch=1024, lr=2e-3, lr_halvings=3, cpu_budget_s=3600.0),
             siren=SirenConfig(hidden=96, layers=4, bright_texels=256),
-            siren_train=TrainConfig(iterations=1500, batch=4096, lr=1e-3, lr_halvings=3, cpu_budget_s=300.0),
+            siren_train=TrainConfig(iterations=1500, batch=4096, lr=1e-3, lr_halvings=3, cpu_budget_s=900.0),
             resolution=None,
             siren_resolution=(512, 256),
             notes="best quality found for about 5 minutes of a 2-core CPU per map (docs/training.md)",
@@ -125,9 +126,9 @@ def _configs() -> dict[str, Config]:
             # the same training cost, chosen on the tuning maps of docs/training.md.
             flow=FlowConfig(couplings=2, hidden=64, blocks=2, bins=64, encoding="fourier", fourier_features=16,
                             bright_texels=65536),
-            flow_train=TrainConfig(iterations=8000, batch=1024, lr=2e-3, lr_halvings=3, cpu_budget_s=1200.0),
+            flow_train=TrainConfig(iterations=8000, batch=1024, lr=2e-3, lr_halvings=3, cpu_budget_s=3600.0),
             siren=SirenConfig(hidden=96, layers=4, bright_texels=256),
-            siren_train=TrainConfig(iterations=1500, batch=4096, lr=1e-3, lr_halvings=3, cpu_budget_s=300.0),
+            siren_train=TrainConfig(iterations=1500, batch=4096, lr=1e-3, lr_halvings=3, cpu_budget_s=900.0),
             resolution=None,
             siren_resolution=(512, 256),
             notes="fast with a 65536-texel table: about 5 minutes of a 2-core CPU per map (docs/training.md)",

@@ -254,7 +254,7 @@ def test_overrides_outside_their_bounds_are_refused_with_the_field_name():
             resolve("tiny", [bad])
         assert what in str(e.value), str(e.value)
     # every named config is within the bounds
-    for name in ("tiny", "fast", "paper", "xl"):
+    for name in ("tiny", "fast", "standard", "paper", "xl"):
         resolve(name)
 
 
