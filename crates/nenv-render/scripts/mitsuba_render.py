@@ -3,7 +3,9 @@
 path tracer with max_depth 8) with llvm_ad_rgb, after a 1 spp warm-up that compiles the kernels, and
 prints one JSON line: wall seconds, process CPU seconds (all threads) and the image mean.
 
-usage: mitsuba_render.py PEER_DIR ENVMAP OBJ SPP OUT.exr
+usage: mitsuba_render.py PEER_DIR ENVMAP OBJ SPP OUT.exr [WIDTH HEIGHT MAX_DEPTH]
+WIDTH, HEIGHT and MAX_DEPTH (Mitsuba's: path segments, one more than nenv's bounces) replace the
+harness's film size and path length (paper_protocol.sh: 1920 1080 17).
 Run it with the harness's venv (PEER_DIR/install.sh)."""
 import json
 import os
@@ -18,7 +20,12 @@ import drjit as dr  # noqa: E402
 import numpy as np  # noqa: E402
 
 mi.set_variant('llvm_ad_rgb')
-scene = mi.load_dict(P.scene_dict(os.path.abspath(envmap), os.path.abspath(obj), spp))
+desc = P.scene_dict(os.path.abspath(envmap), os.path.abspath(obj), spp)
+if len(sys.argv) > 6:
+    width, height, depth = (int(a) for a in sys.argv[6:9])
+    desc['sensor']['film']['width'], desc['sensor']['film']['height'] = width, height
+    desc['integrator']['max_depth'] = depth
+scene = mi.load_dict(desc)
 img = mi.render(scene, spp=1, seed=12345)
 dr.eval(img)
 P.sync()
