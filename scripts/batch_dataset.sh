@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
-# The dataset run of docs/batch.md: every map of MAPS trained with one recipe (CONFIG, `standard`
+# The dataset run of docs/batch.md: every map of MAPS trained with one recipe (CONFIG, `fast`
 # by default) on a local Dask cluster (the held-out maps of docs/training.md first: they are the
 # recipe's evidence; then the tuning ones), then every map whose model is done evaluated on the
 # default scene; the libraries go to OUT/models and OUT/evals, the dataset report to
 # OUT/evals/report.
 #
-#   bash scripts/batch_dataset.sh [MAPS] [OUT]   (WORKERS=2, CONFIG=standard, PHASE=train|eval|both,
+#   bash scripts/batch_dataset.sh [MAPS] [OUT]   (WORKERS=2, CONFIG=fast, PHASE=train|eval|both,
 #                                                 NICE=10: the niceness of the whole run)
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -13,7 +13,7 @@ maps="$(cd "${1:-$root/../shared/data/envmaps}" && pwd)"
 out="${2:-/tmp/nenv_dataset}"
 workers="${WORKERS:-2}"
 phase="${PHASE:-both}"
-config="${CONFIG:-standard}"
+config="${CONFIG:-fast}"
 nice="${NICE:-10}"
 nenv="${NENV_BIN:-$root/target/release/nenv}"
 mkdir -p "$out"

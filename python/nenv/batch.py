@@ -111,6 +111,14 @@ def list_maps(
     return [json.loads(line) for line in p.stdout.splitlines() if line.strip()]
 
 
+#: What each map's command runs under on a worker: without ``MALLOC_TRIM_THRESHOLD_``. Dask's
+#: nanny starts its workers with it (65536, to return memory to the system sooner); set at all,
+#: it turns off glibc's adaptive mmap threshold, so every allocation of the trainer over 128 KiB
+#: is mapped and unmapped anew, page faults and all: 2.2x the CPU time of a whole training, 2.9x
+#: that of the flow's steps (docs/batch.md).
+TASK_ENV = ["env", "-u", "MALLOC_TRIM_THRESHOLD_"]
+
+
 def _client(scheduler: str | None, workers: int | None):
     from distributed import Client, LocalCluster
 
@@ -164,7 +172,7 @@ def run(
             futures = {}
             quiet = [] if {"--quiet", "-q"} & set(args) else ["--quiet"]
             for e in todo:
-                argv = _base(nenv, kind, maps, out, args) + [
+                argv = TASK_ENV + _base(nenv, kind, maps, out, args) + [
                     "--index",
                     str(e["index"]),
                     *quiet,

@@ -152,6 +152,13 @@ def test_three_maps_on_two_workers_survive_a_killed_worker_and_a_rerun_skips_the
         assert sum("skipped" in ln for ln in lines) == 3, lines
         assert [r["status"] for r in again["rows"]] == ["done"] * 3
         assert sorted(p.name for p in lib.iterdir()) == names
+        # A map's command runs without the malloc setting Dask's nanny gives its workers
+        # (MALLOC_TRIM_THRESHOLD_=65536 in distributed 2026.8): it made trainings 2.2x dearer.
+        probe = ["sh", "-c", 'echo "${MALLOC_TRIM_THRESHOLD_-unset}"']
+        seen = client.submit(
+            subprocess.run, batch.TASK_ENV + probe, capture_output=True, text=True, pure=False
+        ).result()
+        assert seen.stdout.strip() == "unset", seen
     finally:
         client.close()
         cluster.close()
