@@ -120,19 +120,6 @@ def _configs() -> dict[str, Config]:
             siren_resolution=(512, 256),
             notes="best quality found for about 5 minutes of a 2-core CPU per map (docs/training.md)",
         ),
-        "standard": Config(
-            name="standard",
-            # `fast` with a bright-texel table four times larger (65536 texels, 1/8 of a 1k map):
-            # the same training cost, chosen on the tuning maps of docs/training.md.
-            flow=FlowConfig(couplings=2, hidden=64, blocks=2, bins=64, encoding="fourier", fourier_features=16,
-                            bright_texels=65536),
-            flow_train=TrainConfig(iterations=8000, batch=1024, lr=2e-3, lr_halvings=3, cpu_budget_s=3600.0),
-            siren=SirenConfig(hidden=96, layers=4, bright_texels=256),
-            siren_train=TrainConfig(iterations=1500, batch=4096, lr=1e-3, lr_halvings=3, cpu_budget_s=900.0),
-            resolution=None,
-            siren_resolution=(512, 256),
-            notes="fast with a 65536-texel table: about 5 minutes of a 2-core CPU per map (docs/training.md)",
-        ),
         "paper": Config(
             name="paper",
             flow=FlowConfig(couplings=2, hidden=256, blocks=2, bins=256),

@@ -254,7 +254,7 @@ def test_overrides_outside_their_bounds_are_refused_with_the_field_name():
             resolve("tiny", [bad])
         assert what in str(e.value), str(e.value)
     # every named config is within the bounds
-    for name in ("tiny", "fast", "standard", "paper", "xl"):
+    for name in ("tiny", "fast", "paper", "xl"):
         resolve(name)
 
 
@@ -366,7 +366,7 @@ def test_a_budget_that_cuts_a_training_short_says_so(tmp_path):
 def test_step_budgeted_recipes_have_no_wall_clock_stop():
     # A wall-clock budget makes the model depend on the machine's load; the safety stop of a
     # step-budgeted recipe is in CPU seconds and far above what its steps cost.
-    for name in ("fast", "standard"):
+    for name in ("fast",):
         cfg = get_config(name)
         for tc in (cfg.flow_train, cfg.siren_train):
             assert tc.time_budget_s == 0, name
