@@ -31,18 +31,7 @@ load_start="$(uptime | sed 's/.*load average/load average/')"
 map="$(cd "$peer/../../data/envmaps" && pwd)/potsdamer_platz_1k.hdr"
 # The parity mesh, as the harness's parity/make_mesh.py writes it (Spot x1.6 standing on y = 0),
 # and the parity scene with its paths made absolute.
-python3 - "$peer/../../data/meshes/spot.obj" "$work/spot_on_floor.obj" <<'PY'
-import sys
-src = open(sys.argv[1]).read().splitlines()
-ymin = min(float(l.split()[2]) for l in src if l.startswith('v '))
-out = []
-for l in src:
-    if l.startswith('v '):
-        x, y, z = map(float, l.split()[1:4]); out.append(f'v {x*1.6:.6f} {(y-ymin)*1.6:.6f} {z*1.6:.6f}')
-    elif l.startswith(('vn ', 'vt ', 'f ')):
-        out.append(l)
-open(sys.argv[2], 'w').write('\n'.join(out) + '\n')
-PY
+python3 "$here/spot_on_floor.py" "$peer/../../data/meshes/spot.obj" "$work/spot_on_floor.obj"
 sed "s|^map = .*|map = \"$map\"|" "$peer/parity/spot_on_floor.toml" > "$work/spot_on_floor.toml"
 export PEER_HOME="${PEER_HOME:-$work/mitsuba-home}"
 mkdir -p "$PEER_HOME"

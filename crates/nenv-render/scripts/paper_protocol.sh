@@ -39,18 +39,7 @@ source "$root/scripts/machine.sh"
 load_start="$(uptime | sed 's/.*load average/load average/')"
 map="$root/assets/envmaps/potsdamer_platz_1k.hdr"
 # The parity mesh (Spot x1.6 standing on y = 0), from the repository's Spot.
-python3 - "$root/assets/meshes/spot.obj" "$work/spot_on_floor.obj" <<'PY'
-import sys
-src = open(sys.argv[1]).read().splitlines()
-ymin = min(float(l.split()[2]) for l in src if l.startswith('v '))
-out = []
-for l in src:
-    if l.startswith('v '):
-        x, y, z = map(float, l.split()[1:4]); out.append(f'v {x*1.6:.6f} {(y-ymin)*1.6:.6f} {z*1.6:.6f}')
-    elif l.startswith(('vn ', 'vt ', 'f ')):
-        out.append(l)
-open(sys.argv[2], 'w').write('\n'.join(out) + '\n')
-PY
+python3 "$here/spot_on_floor.py" "$root/assets/meshes/spot.obj" "$work/spot_on_floor.obj"
 cat > "$work/scene.toml" <<TOML
 [camera]
 origin = [0.0, 2.2, 6.5]
