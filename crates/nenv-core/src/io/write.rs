@@ -441,7 +441,9 @@ mod tests {
         assert!(names(dir).iter().any(|n| n.starts_with(".z.bin.")));
         drop(s);
         assert_eq!(names(dir), ["x.bin"]);
-        assert!(pending().files.is_empty());
+        // None of this test's files is still registered (other tests, running beside it, may
+        // have theirs).
+        assert!(!pending().files.values().any(|f| f.starts_with(dir)));
     }
 
     #[test]
