@@ -58,6 +58,24 @@ def _film(width, height):
     }
 
 
+def _sensor(fov, origin, target, width, height, spp):
+    """A pinhole camera (horizontal ``fov``, +Y up, as nenv's) with an independent sampler."""
+    return {
+        "type": "perspective", "fov": fov, "fov_axis": "x",
+        "to_world": mi.ScalarTransform4f().look_at(origin=origin, target=target,
+                                                   up=[0.0, 1.0, 0.0]),
+        "film": _film(width, height),
+        "sampler": {"type": "independent", "sample_count": spp},
+    }
+
+
+def _spot(at, degrees, bsdf):
+    """nenv's Spot standing at ``at``, turned by ``degrees`` about +Y."""
+    T = mi.ScalarTransform4f
+    return {"type": "obj", "filename": SPOT,
+            "to_world": T().translate(at) @ T().rotate([0, 1, 0], degrees), "bsdf": bsdf}
+
+
 def parity(em, spp=64, width=256, height=256, max_depth=8):
     """The parity scene with emitter dictionary ``em``."""
     T = mi.ScalarTransform4f
@@ -66,13 +84,7 @@ def parity(em, spp=64, width=256, height=256, max_depth=8):
     return {
         "type": "scene",
         "integrator": {"type": "path", "max_depth": max_depth, "rr_depth": 5},
-        "sensor": {
-            "type": "perspective", "fov": 40.0, "fov_axis": "x",
-            "to_world": T().look_at(origin=[0.0, 2.2, 6.5], target=[0.0, 0.8, 0.0],
-                                    up=[0.0, 1.0, 0.0]),
-            "film": _film(width, height),
-            "sampler": {"type": "independent", "sample_count": spp},
-        },
+        "sensor": _sensor(40.0, [0.0, 2.2, 6.5], [0.0, 0.8, 0.0], width, height, spp),
         "emitter": em,
         "spot": {"type": "obj", "filename": SPOT, "to_world": spot_to_world,
                  "bsdf": _diffuse([0.8, 0.8, 0.8])},
@@ -98,20 +110,10 @@ def default(em, spp=64, width=480, height=300, max_depth=17):
     return {
         "type": "scene",
         "integrator": {"type": "path", "max_depth": max_depth, "rr_depth": 3},
-        "sensor": {
-            "type": "perspective", "fov": 40.0, "fov_axis": "x",
-            "to_world": T().look_at(origin=[0.0, 1.6, 6.4], target=[0.0, 0.65, 0.0],
-                                    up=[0.0, 1.0, 0.0]),
-            "film": _film(width, height),
-            "sampler": {"type": "independent", "sample_count": spp},
-        },
+        "sensor": _sensor(40.0, [0.0, 1.6, 6.4], [0.0, 0.65, 0.0], width, height, spp),
         "emitter": em,
-        "copper": {"type": "obj", "filename": SPOT,
-                   "to_world": T().translate([-0.75, 0.73, 0.0]) @ T().rotate([0, 1, 0], 215.0),
-                   "bsdf": _conductor([0.95, 0.64, 0.54], 0.12)},
-        "cow": {"type": "obj", "filename": SPOT,
-                "to_world": T().translate([0.8, 0.73, -0.3]) @ T().rotate([0, 1, 0], 150.0),
-                "bsdf": _diffuse([0.75, 0.75, 0.72])},
+        "copper": _spot([-0.75, 0.73, 0.0], 215.0, _conductor([0.95, 0.64, 0.54], 0.12)),
+        "cow": _spot([0.8, 0.73, -0.3], 150.0, _diffuse([0.75, 0.75, 0.72])),
         "floor": {"type": "rectangle",
                   "to_world": T([[h, 0, 0, 0], [0, 0, h, 0], [0, -h, 0, 0], [0, 0, 0, 1]]),
                   "bsdf": _diffuse([0.45, 0.45, 0.45])},
@@ -140,20 +142,10 @@ def away(em, spp=64, width=320, height=200, max_depth=9):
     return {
         "type": "scene",
         "integrator": {"type": "path", "max_depth": max_depth, "rr_depth": 5},
-        "sensor": {
-            "type": "perspective", "fov": 45.0, "fov_axis": "x",
-            "to_world": T().look_at(origin=[0.6, 1.7, 6.4], target=[0.0, 0.9, 0.0],
-                                    up=[0.0, 1.0, 0.0]),
-            "film": _film(width, height),
-            "sampler": {"type": "independent", "sample_count": spp},
-        },
+        "sensor": _sensor(45.0, [0.6, 1.7, 6.4], [0.0, 0.9, 0.0], width, height, spp),
         "emitter": em,
-        "cow1": {"type": "obj", "filename": SPOT,
-                 "to_world": T().translate([-0.9, 0.73, 0.3]) @ T().rotate([0, 1, 0], 215.0),
-                 "bsdf": _diffuse([0.75, 0.6, 0.5])},
-        "cow2": {"type": "obj", "filename": SPOT,
-                 "to_world": T().translate([1.0, 0.73, -0.4]) @ T().rotate([0, 1, 0], 150.0),
-                 "bsdf": _diffuse([0.7, 0.72, 0.75])},
+        "cow1": _spot([-0.9, 0.73, 0.3], 215.0, _diffuse([0.75, 0.6, 0.5])),
+        "cow2": _spot([1.0, 0.73, -0.4], 150.0, _diffuse([0.7, 0.72, 0.75])),
         "floor": quad(0, 0, 0, [h, 0, 0], [0, 0, -h], [0.5, 0.5, 0.5]),
         "back": quad(0, 1.5, -2.0, [3.0, 0, 0], [0, 1.5, 0], [0.6, 0.55, 0.5]),
         "side": quad(-2.6, 1.5, 0, [0, 0, -2.0], [0, 1.5, 0], [0.5, 0.6, 0.5]),
