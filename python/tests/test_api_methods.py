@@ -210,6 +210,40 @@ def test_train_runs_the_cli_trainer_and_checks_its_options(tmp_path, grass):
     assert np.isfinite(pdf).all() and (pdf > 0).all()
 
 
+def test_a_warped_flow_has_the_trainers_density_in_rust(tmp_path, grass):
+    # A tiny training composed with a coarse warp (flow.warp_width x warp_height): the Rust
+    # sampler's density is the trainer's f(T(uv)) d(uv) (warp.py), the flow graph run through
+    # onnxruntime at the warped point, in world directions per solid angle.
+    import sys
+
+    import onnxruntime as ort
+
+    sys.path.insert(0, str(ROOT / "train_py"))
+    from nenv_train.warp import CoarseWarp
+
+    out = nenv.train(grass, tmp_path / "w", config="tiny", parts="flow", res=(32, 16), quiet=True,
+                     set={"flow_train.iterations": 60, "flow.warp_width": 8, "flow.warp_height": 4})
+    m = json.loads((out / "nenv.json").read_text())
+    warp = CoarseWarp.from_manifest(m["flow"]["warp"])
+    assert warp.grid == (8, 4) and not m["flow"]["texels"]["index"]
+    uv = np.random.default_rng(2).uniform(0.02, 0.98, (500, 2))
+    import torch
+
+    x, log_d = warp.forward(torch.from_numpy(uv))
+    graph = ort.InferenceSession(str(out / m["files"]["flow_pdf"]), providers=["CPUExecutionProvider"])
+    lf = graph.run(["log_pdf_uv"], {"uv": x.numpy()})[0].astype(np.float64)
+    p_uv = np.exp(lf + log_d.numpy())
+    phi = 2 * np.pi * ((uv[:, 0] - m["u_offset"]) % 1.0)
+    theta = np.pi * uv[:, 1]
+    d = np.stack([np.sin(phi) * np.sin(theta), np.cos(theta), -np.cos(phi) * np.sin(theta)], 1)
+    want = p_uv / (2 * np.pi**2 * np.sin(theta))
+    got = nenv.Sampler(None, "neural", model=out).pdf(d.astype(np.float32))
+    np.testing.assert_allclose(got, want, rtol=2e-3)
+    # ... and the warp is not the identity: the density differs from the flow graph's alone
+    alone = np.exp(graph.run(["log_pdf_uv"], {"uv": uv.astype(np.float32)})[0]) / (2 * np.pi**2 * np.sin(theta))
+    assert np.max(np.abs(got / alone - 1)) > 0.1
+
+
 def test_evaluate_returns_the_rows_of_the_report(tmp_path, small_map):
     opts = {"methods": ["pc", "alias"], "recon_size": (32, 16), "speed_time_s": 0.02}
     r = nenv.evaluate(small_map, **opts)

@@ -33,6 +33,10 @@ class FlowConfig:
     # The brightest texels (by sampling weight, at the map's resolution) whose weight above a clamp
     # is sampled from an exact table beside the flow (0: none); see texels.py.
     bright_texels: int = 0
+    # The flow is composed with the inverse-CDF warp of a piecewise-constant table of the
+    # (clamped) map at warp_width x warp_height cells (0 x 0: none); see warp.py.
+    warp_width: int = 0
+    warp_height: int = 0
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -207,6 +211,8 @@ BOUNDS: dict[str, dict[str, tuple[float, float]]] = {
         "min_derivative": (1e-9, 1.0),
         "fourier_features": (0, 1024),
         "bright_texels": (0, 1 << 26),
+        "warp_width": (0, 4096),
+        "warp_height": (0, 4096),
     },
     "siren": {
         "hidden": (1, 1 << 16),

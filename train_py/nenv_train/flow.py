@@ -143,6 +143,8 @@ class Flow(nn.Module):
         self.couplings = nn.ModuleList(Coupling(cfg, transformed=(1 + i) % 2) for i in range(cfg.couplings))
         # The exact table beside the flow (texels.py); the trainer sets it, empty: the flow alone.
         self.bright_table = BrightTable.empty()
+        # The coarse table whose warp the flow is composed with (warp.py); None: the flow alone.
+        self.warp = None
 
     @contextlib.contextmanager
     def spline_precision(self, dtype: torch.dtype):

@@ -139,8 +139,11 @@ def flow_metrics(flow, weights: np.ndarray) -> dict:
     it has one), with float32 splines (twice as fast on millions of points; the metrics move by less
     than 1e-4: tools/eval_model.py measures the exported float64 graph)."""
     table = getattr(flow, "bright_table", None)
+    warp = getattr(flow, "warp", None)
     with torch.no_grad(), flow.spline_precision(torch.float32):
         lp = torch_log_pdf(flow)
+        if warp is not None:
+            lp = warp.wrap_log_pdf(lp)
         return flow_metrics_from(table.mix_log_pdf(lp) if table is not None else lp, weights)
 
 

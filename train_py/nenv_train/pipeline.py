@@ -29,6 +29,7 @@ from .metrics import flow_metrics, radiance_metrics
 from .siren import Radiance, Siren, split_bright_texels
 from .texels import BrightTable
 from .train import train_flow, train_siren
+from .warp import CoarseWarp
 
 CHECKPOINT_FORMAT = "nenv-checkpoint"
 
@@ -76,6 +77,7 @@ def save_checkpoint(path: Path, cfg: Config, parts: list[str], meta: dict, flow,
         "prepared": meta,
         "flow": flow.state_dict() if flow is not None else None,
         "flow_texels": flow.bright_table.to_state() if flow is not None else None,
+        "flow_warp": flow.warp.to_manifest() if flow is not None and flow.warp is not None else None,
         "radiance": None,
         "training": stats,
     }
@@ -114,6 +116,7 @@ def load_checkpoint(path: Path, meta: dict):
         flow.load_state_dict(ck["flow"])
         flow.eval()
         flow.bright_table = BrightTable.from_manifest(ck.get("flow_texels"))
+        flow.warp = CoarseWarp.from_manifest(ck.get("flow_warp"))
     if ck["radiance"] is not None:
         r = ck["radiance"]
         siren = Siren(cfg.siren)
@@ -147,7 +150,11 @@ def train(prep, cfg: Config, parts: list[str], progress: bool):
         # The bright texels' excess is a table beside the flow; the flow learns the rest.
         table, clamped = BrightTable.from_weights(prep.weights, cfg.flow.bright_texels)
         target = PixelDistribution(resample_weights(clamped, fw, fh))
-        flow, fstats = train_flow(target, cfg.flow, cfg.flow_train, progress=progress)
+        # The clamped map's coarse table, whose warp the flow is composed with (warp.py).
+        warp = None
+        if cfg.flow.warp_width > 0 and cfg.flow.warp_height > 0:
+            warp = CoarseWarp.from_weights(clamped, cfg.flow.warp_width, cfg.flow.warp_height)
+        flow, fstats = train_flow(target, cfg.flow, cfg.flow_train, progress=progress, warp=warp)
         flow.bright_table = table
         stats["flow"] = {"resolution": [fw, fh], **{k: v for k, v in fstats.items() if k != "history"},
                          "bright_texels": len(table), "bright_mass": table.mass}
@@ -244,7 +251,8 @@ def run(
             export=export,
             config=cfg.name,
             trainer=f"nenv_train {__version__}, torch {torch.__version__}",
-            flow=({**cfg.flow.to_dict(), "train": cfg.flow_train.to_dict(), "texels": flow.bright_table.to_manifest()}
+            flow=({**cfg.flow.to_dict(), "train": cfg.flow_train.to_dict(), "texels": flow.bright_table.to_manifest(),
+                   "warp": flow.warp.to_manifest() if flow.warp is not None else None}
                   if flow is not None else None),
             radiance=radiance_info if radiance is not None else None,
             training=stats,

@@ -103,21 +103,29 @@ def _optimize(model, tc: TrainConfig, desc: str, metric: str, batch_loss, progre
     return done, time.perf_counter() - t0, time.process_time() - c0, skipped, history, stop
 
 
-def train_flow(target: PixelDistribution, cfg: FlowConfig, tc: TrainConfig, progress: bool = True, log_every: int = 0):
+def train_flow(target: PixelDistribution, cfg: FlowConfig, tc: TrainConfig, progress: bool = True, log_every: int = 0,
+               warp=None):
+    """Fits a flow to ``target``; with a ``warp`` (warp.py) the flow is fitted to the target's
+    samples moved by the warp (the flow part of the sampler is then ``f(T(uv)) d(uv)``)."""
     torch.manual_seed(tc.seed)
     gen = torch.Generator().manual_seed(tc.seed + 1)
     flow = Flow(cfg)
+    flow.warp = warp
     flow.train()
 
+    def points(n):
+        uv = target.sample(n, gen)
+        return uv if warp is None else warp.forward(uv)[0]
+
     def batch_loss():
-        return -flow.log_prob(target.sample(tc.batch, gen)).mean()
+        return -flow.log_prob(points(tc.batch)).mean()
 
     # Float32 splines while training (faster); float64 again for evaluation and export.
     with flow.spline_precision(torch.float32):
         done, wall, cpu, skipped, history, stop = _optimize(flow, tc, "flow", "nll", batch_loss, progress, log_every)
     flow.eval()
     _check_finite(flow, "flow")
-    final_nll = _eval_nll(flow, target, gen, tc.batch)
+    final_nll = _eval_nll(flow, points, tc.batch)
     return flow, {
         "iterations": done,
         "planned_iterations": tc.iterations,
@@ -131,13 +139,14 @@ def train_flow(target: PixelDistribution, cfg: FlowConfig, tc: TrainConfig, prog
 
 
 @torch.no_grad()
-def _eval_nll(flow, target: PixelDistribution, gen, batch: int, total: int = 1 << 16) -> float:
-    """Mean negative log-likelihood (eval mode) over fresh samples of the target."""
+def _eval_nll(flow, points, batch: int, total: int = 1 << 16) -> float:
+    """Mean negative log-likelihood (eval mode) over fresh samples of the target (``points(n)``:
+    the flow's input; with a warp, the NLL of the flow on the warped square)."""
     flow.eval()
     acc, n = 0.0, 0
     while n < total:
         m = min(batch, total - n)
-        acc += float(-flow.log_prob(target.sample(m, gen)).double().sum())
+        acc += float(-flow.log_prob(points(m)).double().sum())
         n += m
     return acc / n
 

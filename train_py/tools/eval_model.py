@@ -18,6 +18,7 @@ import onnxruntime as ort
 from nenv_train.data import load_prepared
 from nenv_train.metrics import flow_metrics_from, radiance_metrics_from
 from nenv_train.texels import BrightTable
+from nenv_train.warp import CoarseWarp
 
 
 def session(path: Path):
@@ -38,7 +39,10 @@ def evaluate(model: Path, prepared: Path) -> dict:
         s = session(model / files["flow_pdf"])
         # The sampler's density: the flow mixed with its bright-texel table where it has one.
         table = BrightTable.from_manifest(m.get("flow", {}).get("texels"))
-        log_pdf = table.mix_log_pdf(lambda uv: s.run(["log_pdf_uv"], {"uv": uv})[0])
+        flow_lp = lambda uv: s.run(["log_pdf_uv"], {"uv": uv})[0]  # noqa: E731
+        # ... composed with its coarse warp where it has one (the graph sees T(uv)).
+        warp = CoarseWarp.from_manifest(m.get("flow", {}).get("warp"))
+        log_pdf = table.mix_log_pdf(warp.wrap_log_pdf(flow_lp) if warp is not None else flow_lp)
         out.update(flow_metrics_from(log_pdf, prep.weights))
     if "radiance" in files:
         s = session(model / files["radiance"])

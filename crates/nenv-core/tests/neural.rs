@@ -1044,3 +1044,89 @@ fn a_bright_texel_table_is_mixed_with_the_flow() {
         "{e}"
     );
 }
+
+/// A flow composed with a coarse warp (what `flow.warp_width` / `warp_height` train): the
+/// contract holds (with and without a bright-texel table), and the density is the flow's at the
+/// warped point times the table's density: `f(T(uv)) d(uv)`.
+#[test]
+fn a_coarse_warp_is_composed_with_the_flow() {
+    use nenv_core::equirect::to_world_u;
+    use nenv_core::neural::CoarseWarp;
+    let tmp = tempfile::tempdir().unwrap();
+    let tiny = repo().join("assets/models/noon_grass_1k-tiny");
+    // 8 x 4 cells, uneven (a bright band above the middle, a dark ground), positive.
+    let (gw, gh) = (8usize, 4usize);
+    let raw: Vec<f64> = (0..gw * gh)
+        .map(|k| {
+            let (r, c) = (k / gw, k % gw);
+            [1.0, 6.0, 0.2, 0.5][r] * (1.0 + (c * 5 % 7) as f64)
+        })
+        .collect();
+    let sum: f64 = raw.iter().sum();
+    let prob: Vec<f64> = raw.iter().map(|p| p / sum).collect();
+    let warp = CoarseWarp::new(gw, gh, &prob);
+    let plain = NeuralSampler::new(Arc::new(load_on(&tiny, Engine::Native).unwrap()));
+    for with_table in [false, true] {
+        let dir = tmp.path().join(format!("warped-{with_table}"));
+        copy_model(&tiny, &dir);
+        edit_manifest(&dir, |v| {
+            v["flow"]["warp"] = serde_json::json!({"grid": [gw, gh], "prob": prob});
+            if with_table {
+                v["flow"]["texels"] = serde_json::json!(
+                    {"grid": [64, 32], "index": [5, 400, 1999], "prob": [0.5, 0.3, 0.2], "mass": 0.2});
+            }
+        });
+        let m = Arc::new(load_on(&dir, Engine::Native).unwrap());
+        assert_eq!(m.warp().map(|w| w.grid()), Some((gw, gh)));
+        let s = NeuralSampler::new(m.clone());
+        let r = stats::check_sampler(&s, &contract_config(&m, 2)).unwrap();
+        eprintln!("warped (table {with_table}): {r}");
+        assert!(r.passed(), "warped (table {with_table}): {r}");
+        if with_table {
+            continue;
+        }
+        // pdf(d) = f(T(uv)) d(uv): the plain model's density (per unit square) at the warped
+        // point, times the cell's density.
+        let off = m.u_offset();
+        let out = s.sample(&stratified(30)).unwrap();
+        let got = s.pdf(&out.dirs).unwrap();
+        let mut at = Vec::new();
+        let mut want_factor = Vec::new();
+        for d in &out.dirs {
+            let w = uv_from_dir(*d);
+            let (x, dens) = warp.forward(to_model_u(w.x, off) as f64, w.y as f64);
+            at.push(dir_from_uv(Vec2::new(
+                to_world_u(x[0] as f32, off),
+                x[1] as f32,
+            )));
+            let sin_d = (d.x as f64).hypot(d.z as f64) / d.as_dvec3().length();
+            want_factor.push(dens / (equirect::TWO_PI_SQ * sin_d));
+        }
+        let f = plain.pdf(&at).unwrap();
+        for i in 0..at.len() {
+            let sin_x = (at[i].x as f64).hypot(at[i].z as f64) / at[i].as_dvec3().length();
+            let want = f[i] as f64 * equirect::TWO_PI_SQ * sin_x * want_factor[i];
+            assert!(
+                (got[i] as f64 - want).abs() <= 2e-3 * want
+                    && (out.pdf[i] as f64 - want).abs() <= 2e-3 * want,
+                "{}: pdf {} / sample pdf {} vs f(T(uv)) d(uv) {want}",
+                out.dirs[i],
+                got[i],
+                out.pdf[i]
+            );
+        }
+    }
+    // A warp the loader cannot use is refused naming the manifest and the field.
+    let dir = tmp.path().join("warped-false");
+    edit_manifest(&dir, |v| {
+        v["flow"]["warp"]["prob"][3] = serde_json::json!(0.0)
+    });
+    let e = load_on(&dir, Engine::Native).unwrap_err().to_string();
+    assert!(e.contains("nenv.json") && e.contains("flow.warp"), "{e}");
+    edit_manifest(&dir, |v| {
+        v["flow"]["warp"]["prob"][3] = serde_json::json!(0.01);
+        v["flow"]["warp"]["grid"] = serde_json::json!([7, 4])
+    });
+    let e = load_on(&dir, Engine::Native).unwrap_err().to_string();
+    assert!(e.contains("flow.warp") && e.contains("7x4"), "{e}");
+}

@@ -15,6 +15,7 @@
 //! - [`GoldenCheck`] (`golden`): the manifest's golden vectors reproduced by the loaded graphs.
 //! - [`NeuralSampler`] and [`NeuralRadiance`] (`sampler`): the two traits, in world directions.
 //! - [`BrightTable`] (`texels`): the exact table of bright texels a flow may be mixed with.
+//! - [`CoarseWarp`] (`warp`): the coarse table whose warp a flow may be composed with.
 //!
 //! Threads: both engines run a call on the calling thread and split batches longer than 8192
 //! into chunks over rayon's workers. ONNX Runtime sessions are not shared between concurrent
@@ -36,6 +37,7 @@ pub mod runtime;
 mod sampler;
 mod session;
 pub mod texels;
+pub mod warp;
 
 pub use engine::Engine;
 pub use golden::GoldenCheck;
@@ -44,3 +46,4 @@ pub use model::{nonfinite_outputs_total, LoadOptions, NeuralModel};
 pub use runtime::{ExecutionProvider, OrtRuntime};
 pub use sampler::{NeuralRadiance, NeuralSampler, EDGE_MARGIN};
 pub use texels::BrightTable;
+pub use warp::CoarseWarp;

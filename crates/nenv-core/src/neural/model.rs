@@ -9,6 +9,7 @@ use super::native::{NativeFlow, NativeSiren, OnnxGraph, Unsupported};
 use super::runtime::{ExecutionProvider, OrtRuntime};
 use super::session::{Graph, Interface, FLOW_PDF, FLOW_SAMPLE, RADIANCE};
 use super::texels::BrightTable;
+use super::warp::CoarseWarp;
 use crate::equirect::{to_model_u, uv_from_dir};
 use crate::io::{check_input, read_input};
 use crate::{NenvError, Result};
@@ -117,6 +118,8 @@ pub struct NeuralModel {
     nonfinite: AtomicU64,
     /// The flow's bright-texel table, if the model has one (see [`BrightTable`]).
     bright: Option<BrightTable>,
+    /// The coarse table the flow is composed with, if the model has one (see [`CoarseWarp`]).
+    warp: Option<CoarseWarp>,
 }
 
 impl std::fmt::Debug for NeuralModel {
@@ -232,10 +235,13 @@ impl NeuralModel {
             ));
         }
         let manifest = Manifest::read(&manifest_path)?;
-        let bright = if manifest.has(Part::Flow) {
-            BrightTable::from_flow_config(&manifest.flow, &manifest_path)?
+        let (bright, warp) = if manifest.has(Part::Flow) {
+            (
+                BrightTable::from_flow_config(&manifest.flow, &manifest_path)?,
+                CoarseWarp::from_flow_config(&manifest.flow, &manifest_path)?,
+            )
         } else {
-            None
+            (None, None)
         };
         let files = &manifest.files;
         let path_of = |which: Which| -> Result<Option<PathBuf>> {
@@ -289,6 +295,7 @@ impl NeuralModel {
             dir,
             manifest,
             bright,
+            warp,
         })
     }
 
@@ -364,6 +371,12 @@ impl NeuralModel {
     /// is then that mixture; see [`BrightTable`]).
     pub fn bright_table(&self) -> Option<&BrightTable> {
         self.bright.as_ref()
+    }
+
+    /// The coarse table whose warp the flow is composed with, where the model has one (the
+    /// flow's graphs then work on the warped square; see [`CoarseWarp`]).
+    pub fn warp(&self) -> Option<&CoarseWarp> {
+        self.warp.as_ref()
     }
 
     /// The parsed `nenv.json`.

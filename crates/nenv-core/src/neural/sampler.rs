@@ -3,6 +3,7 @@
 
 use super::model::NeuralModel;
 use super::texels::BrightTable;
+use super::warp::CoarseWarp;
 use crate::equirect::{
     dir_from_uv, pdf_omega_from_uv, sin_theta, to_model_u, to_world_u, uv_from_dir,
 };
@@ -43,12 +44,49 @@ fn density(log_pdf: f32) -> f32 {
 }
 
 /// The solid-angle density of the flow mixed with its table at direction `d` (model-frame point
-/// `uv`), from the flow's log-density `log_pdf` there: `(1 - a) q + a t`, per solid angle.
+/// `uv`), from the flow part's density `q` there (on the unit square): `(1 - a) q + a t`, per
+/// solid angle.
 #[inline]
-fn mixture(table: &BrightTable, log_pdf: f32, uv: [f32; 2], d: Vec3) -> f32 {
+fn mixture(table: &BrightTable, q: f64, uv: [f32; 2], d: Vec3) -> f32 {
     let a = table.mass();
-    let p_uv = (1.0 - a) * density(log_pdf) as f64 + a * table.density(uv[0], uv[1]);
+    let p_uv = (1.0 - a) * q + a * table.density(uv[0], uv[1]);
     pdf_omega_from_uv(p_uv.min(f32::MAX as f64) as f32, sin_theta(d))
+}
+
+/// The flow part's density on the unit square at a model-frame point, from the flow graph's
+/// log-density `log_pdf` at the point the graph saw and the warp's density `w` there (1 without
+/// a warp): `f(T(uv)) d(uv)`.
+#[inline]
+fn flow_part(log_pdf: f32, w: f64) -> f64 {
+    (density(log_pdf) as f64 * w).min(f32::MAX as f64)
+}
+
+/// The flow's points on the square of its graphs as model-frame points, with the warp's density
+/// at each (`T^-1(x)`; the points themselves and 1 without a warp).
+fn unwarp(warp: Option<&CoarseWarp>, x: &[f32]) -> Vec<([f32; 2], f64)> {
+    x.chunks_exact(2)
+        .map(|m| match warp {
+            Some(t) => {
+                let (uv, d) = t.inverse(m[0] as f64, m[1] as f64);
+                ([uv[0] as f32, uv[1] as f32], d)
+            }
+            None => ([m[0], m[1]], 1.0),
+        })
+        .collect()
+}
+
+/// Model-frame points as the points the flow's graphs see, with the warp's density at each
+/// (`T(uv)`; `None` without a warp: the points themselves, density 1).
+fn warp_points(warp: Option<&CoarseWarp>, uv: &[[f32; 2]]) -> Option<(Vec<[f32; 2]>, Vec<f64>)> {
+    let t = warp?;
+    Some(
+        uv.iter()
+            .map(|m| {
+                let (x, d) = t.forward(m[0] as f64, m[1] as f64);
+                ([x[0] as f32, x[1] as f32], d)
+            })
+            .unzip(),
+    )
 }
 
 #[inline]
@@ -61,7 +99,9 @@ fn is_direction(d: Vec3) -> bool {
 /// (`pdf_omega = pdf_uv / (2 pi^2 sin(theta))`, via [`crate::equirect`]).
 ///
 /// A model with a bright-texel table ([`super::BrightTable`]) samples the mixture of the flow and
-/// the table, and `pdf` is the mixture's density.
+/// the table, and `pdf` is the mixture's density. A model with a coarse warp
+/// ([`super::CoarseWarp`]) runs its graphs on the warped square: the flow's part of the sampler
+/// is `f(T(uv)) d(uv)`.
 ///
 /// `invert` maps a direction to the point `z = T(uv)` that `sample` takes to it (the flow's
 /// density direction; with a table, the point of the flow's share `x in [a, 1]` of the square);
@@ -133,6 +173,7 @@ impl EnvSampler for NeuralSampler {
         // may differ there from the density at the edge by more than rounding) and, with a
         // table, those the table chose (their flow density is needed at the point).
         let mut redo = Vec::new();
+        let warp = self.model.warp();
         let Some(table) = self.model.bright_table() else {
             let z: Cow<[f32]> = if u.iter().all(|p| inside(p.x) && inside(p.y)) {
                 // The caller's points are handed to the engine as they are, without a copy.
@@ -140,14 +181,14 @@ impl EnvSampler for NeuralSampler {
             } else {
                 Cow::Owned(u.iter().flat_map(|p| [clamp(p.x), clamp(p.y)]).collect())
             };
-            let (uv, lp) = self.model.flow_sample_flat(&z)?;
-            for (i, (m, &l)) in uv.chunks_exact(2).zip(&lp).enumerate() {
-                let (d, moved) = place([m[0], m[1]]);
+            let (x, lp) = self.model.flow_sample_flat(&z)?;
+            for (i, ((m, w), &l)) in unwarp(warp, &x).into_iter().zip(&lp).enumerate() {
+                let (d, moved) = place(m);
                 if moved {
                     redo.push(i);
                 }
                 dirs[i] = d;
-                pdf[i] = pdf_omega_from_uv(density(l), sin_theta(d));
+                pdf[i] = pdf_omega_from_uv(flow_part(l, w) as f32, sin_theta(d));
             }
             return self.fill_from_pdf(&redo, dirs, pdf);
         };
@@ -167,16 +208,16 @@ impl EnvSampler for NeuralSampler {
             }
         }
         if !to_flow.is_empty() {
-            let (uv, lp) = self.model.flow_sample_flat(&z)?;
-            for ((&i, m), &l) in to_flow.iter().zip(uv.chunks_exact(2)).zip(&lp) {
-                let (d, moved) = place([m[0], m[1]]);
+            let (x, lp) = self.model.flow_sample_flat(&z)?;
+            for ((&i, (m, w)), &l) in to_flow.iter().zip(unwarp(warp, &x)).zip(&lp) {
+                let (d, moved) = place(m);
                 dirs[i] = d;
                 if moved {
                     redo.push(i);
                     continue;
                 }
-                let w = uv_from_dir(d);
-                pdf[i] = mixture(table, l, [to_model_u(w.x, off), w.y], d);
+                let at = uv_from_dir(d);
+                pdf[i] = mixture(table, flow_part(l, w), [to_model_u(at.x, off), at.y], d);
             }
         }
         self.fill_from_pdf(&redo, dirs, pdf)
@@ -184,7 +225,11 @@ impl EnvSampler for NeuralSampler {
 
     fn invert_into(&self, dirs: &[Vec3], out: &mut [Option<Vec2>]) -> Result<()> {
         check_batch(self.name(), dirs.len(), &[out.len()])?;
-        let z = self.model.flow_inverse(&self.model.model_uv(dirs))?;
+        let uv = self.model.model_uv(dirs);
+        let z = match warp_points(self.model.warp(), &uv) {
+            Some((x, _)) => self.model.flow_inverse(&x)?,
+            None => self.model.flow_inverse(&uv)?,
+        };
         // With a table, the flow's part of the primary square is x in [a, 1] (see `sample_into`).
         let a = self.model.bright_table().map_or(0.0, |t| t.mass());
         for ((&d, z), o) in dirs.iter().zip(z).zip(out.iter_mut()) {
@@ -207,15 +252,19 @@ impl EnvSampler for NeuralSampler {
     fn pdf_into(&self, dirs: &[Vec3], pdf: &mut [f32]) -> Result<()> {
         check_batch(self.name(), dirs.len(), &[pdf.len()])?;
         let uv = self.model.model_uv(dirs);
-        let lp = self.model.flow_pdf(&uv)?;
+        let (lp, w) = match warp_points(self.model.warp(), &uv) {
+            Some((x, w)) => (self.model.flow_pdf(&x)?, w),
+            None => (self.model.flow_pdf(&uv)?, vec![1.0; uv.len()]),
+        };
         let table = self.model.bright_table();
-        for (((&d, l), m), p) in dirs.iter().zip(lp).zip(&uv).zip(pdf.iter_mut()) {
+        for ((((&d, l), w), m), p) in dirs.iter().zip(lp).zip(w).zip(&uv).zip(pdf.iter_mut()) {
+            let q = flow_part(l, w);
             *p = if !is_direction(d) {
                 0.0
             } else if let Some(t) = table {
-                mixture(t, l, *m, d)
+                mixture(t, q, *m, d)
             } else {
-                pdf_omega_from_uv(density(l), sin_theta(d))
+                pdf_omega_from_uv(q as f32, sin_theta(d))
             };
         }
         Ok(())
