@@ -115,9 +115,11 @@ def _configs() -> dict[str, Config]:
             # stop, far above what the steps cost (flow ~200 s idle, up to 4 times more on a
             # thrashed 2-core machine; SIREN ~50 s); a training they cut short says so (stderr,
             # `training.*.cut_short` in nenv.json).
+            # The flow learns the clamped map relative to its 64 x 32 table (warp.py), from a
+            # lower learning rate than without the warp (the untrained flow is already the table).
             flow=FlowConfig(couplings=2, hidden=64, blocks=2, bins=64, encoding="fourier", fourier_features=16,
-                            bright_texels=16384),
-            flow_train=TrainConfig(iterations=8000, batch=1024, lr=2e-3, lr_halvings=3, cpu_budget_s=3600.0),
+                            bright_texels=16384, warp_width=64, warp_height=32),
+            flow_train=TrainConfig(iterations=8000, batch=1024, lr=5e-4, lr_halvings=3, cpu_budget_s=3600.0),
             siren=SirenConfig(hidden=96, layers=4, bright_texels=256),
             siren_train=TrainConfig(iterations=1500, batch=4096, lr=1e-3, lr_halvings=3, cpu_budget_s=900.0),
             resolution=None,
