@@ -26,6 +26,31 @@ pub struct BrightTable {
     mass: f64,
 }
 
+/// `[W, H]` of a manifest table's `grid`, each in `1..=max` (`None` when it is not that).
+pub(crate) fn read_grid(t: &serde_json::Value, max: u64) -> Option<(u64, u64)> {
+    t.get("grid")
+        .and_then(|g| g.as_array())
+        .filter(|g| g.len() == 2)
+        .and_then(|g| Some((g[0].as_u64()?, g[1].as_u64()?)))
+        .filter(|&(w, h)| (1..=max).contains(&w) && (1..=max).contains(&h))
+}
+
+/// The list `key` of a manifest table: finite numbers that `ok` accepts. The error is the
+/// message's tail: `Some(..)` for a missing list, `None` for a bad value (the caller says which).
+pub(crate) fn read_numbers(
+    t: &serde_json::Value,
+    key: &str,
+    ok: impl Fn(f64) -> bool,
+) -> std::result::Result<Vec<f64>, Option<String>> {
+    t.get(key)
+        .and_then(|i| i.as_array())
+        .ok_or_else(|| Some(format!("no `{key}` list")))?
+        .iter()
+        .map(|v| v.as_f64().filter(|p| p.is_finite() && ok(*p)))
+        .collect::<Option<_>>()
+        .ok_or(None)
+}
+
 impl BrightTable {
     /// The table of a manifest's `flow` section (`None` when it has none or it is empty). Errors
     /// name `path` (the manifest) and what is wrong.
@@ -34,12 +59,7 @@ impl BrightTable {
             return Ok(None);
         };
         let bad = |why: String| NenvError::format(path, format!("flow.texels: {why}"));
-        let grid = t
-            .get("grid")
-            .and_then(|g| g.as_array())
-            .filter(|g| g.len() == 2)
-            .and_then(|g| Some((g[0].as_u64()?, g[1].as_u64()?)))
-            .filter(|&(w, h)| (1..=1 << 16).contains(&w) && (1..=1 << 16).contains(&h))
+        let grid = read_grid(t, 1 << 16)
             .ok_or_else(|| bad("`grid` is not [W, H] with 1 <= W, H <= 65536".into()))?;
         let cells = grid.0 * grid.1;
         let index: Vec<u64> = t
@@ -55,14 +75,9 @@ impl BrightTable {
                     grid.0, grid.1
                 ))
             })?;
-        let prob: Vec<f64> = t
-            .get("prob")
-            .and_then(|i| i.as_array())
-            .ok_or_else(|| bad("no `prob` list".into()))?
-            .iter()
-            .map(|v| v.as_f64().filter(|p| p.is_finite() && *p >= 0.0))
-            .collect::<Option<_>>()
-            .ok_or_else(|| bad("`prob` holds a value that is not a finite number >= 0".into()))?;
+        let prob = read_numbers(t, "prob", |p| p >= 0.0).map_err(|e| {
+            bad(e.unwrap_or_else(|| "`prob` holds a value that is not a finite number >= 0".into()))
+        })?;
         let mass = t
             .get("mass")
             .and_then(|m| m.as_f64())

@@ -20,6 +20,7 @@
 //! when they must learn it themselves (docs/training.md). The warp keeps `u = 0` and `u = 1` on
 //! `x_u = 0` and `x_u = 1`, so the flow's circular `u` still meets itself at the seam.
 
+use super::texels::{read_grid, read_numbers};
 use crate::{NenvError, Result};
 use std::path::Path;
 
@@ -49,25 +50,14 @@ impl CoarseWarp {
             return Ok(None);
         };
         let bad = |why: String| NenvError::format(path, format!("flow.warp: {why}"));
-        let (w, h) = t
-            .get("grid")
-            .and_then(|g| g.as_array())
-            .filter(|g| g.len() == 2)
-            .and_then(|g| Some((g[0].as_u64()?, g[1].as_u64()?)))
-            .filter(|&(w, h)| (1..=MAX_CELLS).contains(&w) && (1..=MAX_CELLS).contains(&h))
-            .ok_or_else(|| {
-                bad(format!(
-                    "`grid` is not [W, H] with 1 <= W, H <= {MAX_CELLS}"
-                ))
-            })?;
-        let prob: Vec<f64> = t
-            .get("prob")
-            .and_then(|i| i.as_array())
-            .ok_or_else(|| bad("no `prob` list".into()))?
-            .iter()
-            .map(|v| v.as_f64().filter(|p| p.is_finite() && *p > 0.0))
-            .collect::<Option<_>>()
-            .ok_or_else(|| bad("`prob` holds a value that is not a finite number > 0".into()))?;
+        let (w, h) = read_grid(t, MAX_CELLS).ok_or_else(|| {
+            bad(format!(
+                "`grid` is not [W, H] with 1 <= W, H <= {MAX_CELLS}"
+            ))
+        })?;
+        let prob = read_numbers(t, "prob", |p| p > 0.0).map_err(|e| {
+            bad(e.unwrap_or_else(|| "`prob` holds a value that is not a finite number > 0".into()))
+        })?;
         if prob.len() as u64 != w * h {
             return Err(bad(format!(
                 "`prob` has {} values, the {w}x{h} grid {}",
@@ -77,7 +67,7 @@ impl CoarseWarp {
         }
         let sum: f64 = prob.iter().sum();
         if (sum - 1.0).abs() > 1e-6 {
-            return Err(bad(format!("`prob` sums to {sum}, not 1")));
+            return Err(bad(format!("`prob` sums to {sum:?}, not 1")));
         }
         Ok(Some(CoarseWarp::new(w as usize, h as usize, &prob)))
     }
