@@ -62,17 +62,18 @@ fn flow_part(log_pdf: f32, w: f64) -> f64 {
 }
 
 /// The flow's points on the square of its graphs as model-frame points, with the warp's density
-/// at each (`T^-1(x)`; the points themselves and 1 without a warp).
-fn unwarp(warp: Option<&CoarseWarp>, x: &[f32]) -> Vec<([f32; 2], f64)> {
-    x.chunks_exact(2)
-        .map(|m| match warp {
-            Some(t) => {
-                let (uv, d) = t.inverse(m[0] as f64, m[1] as f64);
-                ([uv[0] as f32, uv[1] as f32], d)
-            }
-            None => ([m[0], m[1]], 1.0),
-        })
-        .collect()
+/// at each (`T^-1(x)`; the points themselves and 1 without a warp). Lazy: nothing is allocated.
+fn unwarp<'a>(
+    warp: Option<&'a CoarseWarp>,
+    x: &'a [f32],
+) -> impl Iterator<Item = ([f32; 2], f64)> + 'a {
+    x.chunks_exact(2).map(move |m| match warp {
+        Some(t) => {
+            let (uv, d) = t.inverse(m[0] as f64, m[1] as f64);
+            ([uv[0] as f32, uv[1] as f32], d)
+        }
+        None => ([m[0], m[1]], 1.0),
+    })
 }
 
 /// Model-frame points as the points the flow's graphs see, with the warp's density at each
@@ -103,8 +104,9 @@ fn is_direction(d: Vec3) -> bool {
 /// ([`super::CoarseWarp`]) runs its graphs on the warped square: the flow's part of the sampler
 /// is `f(T(uv)) d(uv)`.
 ///
-/// `invert` maps a direction to the point `z = T(uv)` that `sample` takes to it (the flow's
-/// density direction; with a table, the point of the flow's share `x in [a, 1]` of the square);
+/// `invert` maps a direction to the point `z` that `sample` takes to it (the flow's density
+/// direction, at the warped point with a warp; with a table, the point of the flow's share
+/// `x in [a, 1]` of the square);
 /// it is available where the model's `flow_pdf` gives `z`
 /// ([`NeuralModel::has_inverse`]: always on the native engine). Points `u` outside `[0, 1]^2`
 /// are clamped into it and NaN is taken as 0; directions that are zero or not finite have density
@@ -182,7 +184,7 @@ impl EnvSampler for NeuralSampler {
                 Cow::Owned(u.iter().flat_map(|p| [clamp(p.x), clamp(p.y)]).collect())
             };
             let (x, lp) = self.model.flow_sample_flat(&z)?;
-            for (i, ((m, w), &l)) in unwarp(warp, &x).into_iter().zip(&lp).enumerate() {
+            for (i, ((m, w), &l)) in unwarp(warp, &x).zip(&lp).enumerate() {
                 let (d, moved) = place(m);
                 if moved {
                     redo.push(i);
@@ -252,13 +254,14 @@ impl EnvSampler for NeuralSampler {
     fn pdf_into(&self, dirs: &[Vec3], pdf: &mut [f32]) -> Result<()> {
         check_batch(self.name(), dirs.len(), &[pdf.len()])?;
         let uv = self.model.model_uv(dirs);
+        // The warp's density at each point (none without a warp: 1).
         let (lp, w) = match warp_points(self.model.warp(), &uv) {
-            Some((x, w)) => (self.model.flow_pdf(&x)?, w),
-            None => (self.model.flow_pdf(&uv)?, vec![1.0; uv.len()]),
+            Some((x, w)) => (self.model.flow_pdf(&x)?, Some(w)),
+            None => (self.model.flow_pdf(&uv)?, None),
         };
         let table = self.model.bright_table();
-        for ((((&d, l), w), m), p) in dirs.iter().zip(lp).zip(w).zip(&uv).zip(pdf.iter_mut()) {
-            let q = flow_part(l, w);
+        for (i, (((&d, l), m), p)) in dirs.iter().zip(lp).zip(&uv).zip(pdf.iter_mut()).enumerate() {
+            let q = flow_part(l, w.as_ref().map_or(1.0, |w| w[i]));
             *p = if !is_direction(d) {
                 0.0
             } else if let Some(t) = table {
