@@ -255,6 +255,9 @@ def validate(cfg: Config) -> None:
                 raise ValueError(f"{section}.{f.name} = {v}: must be a finite number")
             if not lo <= v <= hi:
                 raise ValueError(f"{section}.{f.name} = {v}: must be in {lo:g}..={hi:g}")
+    w, h = cfg.flow.warp_width, cfg.flow.warp_height
+    if (w > 0) != (h > 0):
+        raise ValueError(f"flow.warp_width = {w}, flow.warp_height = {h}: set both (a warp) or neither")
 
 
 def parse_resolution(text: str) -> tuple[int, int]:

@@ -48,16 +48,30 @@ def points_per_texel(width: int) -> int:
     return max(1, min(MAX_POINTS_PER_TEXEL, math.ceil(MIN_POINTS_ACROSS / width)))
 
 
-def distribution_metrics(f: np.ndarray, p: np.ndarray) -> dict:
-    """KL(F||I), KL(I||F) and the chi-square distance of two non-negative grids (normalised here)."""
+def _normalized(f: np.ndarray, p: np.ndarray):
     f = np.asarray(f, np.float64)
     p = np.asarray(p, np.float64)
     fs, ps = f.sum(), p.sum()
     f = f / fs if fs > 0 else np.full(f.shape, 1.0 / f.size)
     p = p / ps if ps > 0 else np.full(p.shape, 1.0 / p.size)
+    return f, p
+
+
+def kl_terms(f: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Each cell's term of KL(F||I), ``f log(f / max(p, KL_FLOOR))`` (0 where f is), of two
+    non-negative grids normalised here: they sum to ``distribution_metrics(f, p)["kl"]``."""
+    f, p = _normalized(f, p)
     pf = np.maximum(p, KL_FLOOR)
+    out = np.zeros_like(f)
     fpos = f > 0
-    kl = float(np.sum(f[fpos] * (np.log(f[fpos]) - np.log(pf[fpos]))))
+    out[fpos] = f[fpos] * (np.log(f[fpos]) - np.log(pf[fpos]))
+    return out
+
+
+def distribution_metrics(f: np.ndarray, p: np.ndarray) -> dict:
+    """KL(F||I), KL(I||F) and the chi-square distance of two non-negative grids (normalised here)."""
+    kl = float(np.sum(kl_terms(f, p)))
+    f, p = _normalized(f, p)
     ppos = p > 0
     kl_if = float(np.sum(p[ppos] * (np.log(p[ppos]) - np.log(np.maximum(f[ppos], 1e-300)))))
     s = f + p
@@ -134,17 +148,21 @@ def torch_log_pdf(flow) -> Callable[[np.ndarray], np.ndarray]:
     return lambda uv: flow.log_prob(torch.from_numpy(uv)).double().numpy()
 
 
+def sampler_log_pdf(flow_log_pdf, table=None, warp=None):
+    """The sampler's log-density at model-frame points from the flow graph's (a function of float32
+    [N, 2] -> [N]): composed with its coarse warp (warp.py) and mixed with its bright-texel table
+    (texels.py), each where the model has one."""
+    lp = warp.wrap_log_pdf(flow_log_pdf) if warp is not None else flow_log_pdf
+    return table.mix_log_pdf(lp) if table is not None else lp
+
+
 def flow_metrics(flow, weights: np.ndarray) -> dict:
-    """The flow metrics of the sampler (the flow mixed with its bright-texel table, texels.py, where
-    it has one), with float32 splines (twice as fast on millions of points; the metrics move by less
-    than 1e-4: tools/eval_model.py measures the exported float64 graph)."""
-    table = getattr(flow, "bright_table", None)
-    warp = getattr(flow, "warp", None)
+    """The flow metrics of the sampler (``sampler_log_pdf``: the flow with its warp and its
+    bright-texel table), with float32 splines (twice as fast on millions of points; the metrics
+    move by less than 1e-4: tools/eval_model.py measures the exported float64 graph)."""
     with torch.no_grad(), flow.spline_precision(torch.float32):
-        lp = torch_log_pdf(flow)
-        if warp is not None:
-            lp = warp.wrap_log_pdf(lp)
-        return flow_metrics_from(table.mix_log_pdf(lp) if table is not None else lp, weights)
+        lp = sampler_log_pdf(torch_log_pdf(flow), getattr(flow, "bright_table", None), getattr(flow, "warp", None))
+        return flow_metrics_from(lp, weights)
 
 
 def radiance_metrics_from(rgb_fn: Callable[[np.ndarray], np.ndarray], rgb: np.ndarray, batch: int = 65536) -> dict:

@@ -152,7 +152,7 @@ def train(prep, cfg: Config, parts: list[str], progress: bool):
         target = PixelDistribution(resample_weights(clamped, fw, fh))
         # The clamped map's coarse table, whose warp the flow is composed with (warp.py).
         warp = None
-        if cfg.flow.warp_width > 0 and cfg.flow.warp_height > 0:
+        if cfg.flow.warp_width > 0:  # validate() holds both or neither
             warp = CoarseWarp.from_weights(clamped, cfg.flow.warp_width, cfg.flow.warp_height)
         flow, fstats = train_flow(target, cfg.flow, cfg.flow_train, progress=progress, warp=warp)
         flow.bright_table = table

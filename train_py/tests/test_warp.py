@@ -76,6 +76,11 @@ def test_cells_are_floored_the_manifest_round_trips_and_bad_tables_are_refused()
     cfg.flow.warp_width = -1
     with pytest.raises(ValueError, match="warp_width"):
         validate(cfg)
+    cfg.flow.warp_width = 64  # a width without a height is refused, not ignored
+    with pytest.raises(ValueError, match="set both"):
+        validate(cfg)
+    cfg.flow.warp_height = 32
+    validate(cfg)
 
 
 def test_the_composed_density_integrates_to_one_and_an_untrained_flow_is_the_table():

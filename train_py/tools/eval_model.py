@@ -16,7 +16,7 @@ import numpy as np
 import onnxruntime as ort
 
 from nenv_train.data import load_prepared
-from nenv_train.metrics import flow_metrics_from, radiance_metrics_from
+from nenv_train.metrics import flow_metrics_from, radiance_metrics_from, sampler_log_pdf
 from nenv_train.texels import BrightTable
 from nenv_train.warp import CoarseWarp
 
@@ -28,6 +28,15 @@ def session(path: Path):
     return ort.InferenceSession(str(path), sess_options=so, providers=["CPUExecutionProvider"])
 
 
+def onnx_sampler_log_pdf(model: Path, m: dict):
+    """The sampler's log-density of an exported model (its manifest ``m``): the flow_pdf graph
+    through onnxruntime, with the model's warp and bright-texel table (metrics.sampler_log_pdf)."""
+    s = session(model / m["files"]["flow_pdf"])
+    flow = m.get("flow", {})
+    return sampler_log_pdf(lambda uv: s.run(["log_pdf_uv"], {"uv": uv})[0],
+                           BrightTable.from_manifest(flow.get("texels")), CoarseWarp.from_manifest(flow.get("warp")))
+
+
 def evaluate(model: Path, prepared: Path) -> dict:
     m = json.loads((model / "nenv.json").read_text())
     prep = load_prepared(prepared)
@@ -36,14 +45,7 @@ def evaluate(model: Path, prepared: Path) -> dict:
     out = {"model": str(model), "map": prep.meta.get("source", "")}
     files = m.get("files", {})
     if "flow_pdf" in files:
-        s = session(model / files["flow_pdf"])
-        # The sampler's density: the flow mixed with its bright-texel table where it has one.
-        table = BrightTable.from_manifest(m.get("flow", {}).get("texels"))
-        flow_lp = lambda uv: s.run(["log_pdf_uv"], {"uv": uv})[0]  # noqa: E731
-        # ... composed with its coarse warp where it has one (the graph sees T(uv)).
-        warp = CoarseWarp.from_manifest(m.get("flow", {}).get("warp"))
-        log_pdf = table.mix_log_pdf(warp.wrap_log_pdf(flow_lp) if warp is not None else flow_lp)
-        out.update(flow_metrics_from(log_pdf, prep.weights))
+        out.update(flow_metrics_from(onnx_sampler_log_pdf(model, m), prep.weights))
     if "radiance" in files:
         s = session(model / files["radiance"])
         out.update(radiance_metrics_from(lambda uv: s.run(["rgb"], {"uv": uv})[0], prep.rgb))

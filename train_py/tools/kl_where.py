@@ -3,12 +3,13 @@
     ./target/release/nenv prepare MAP --res 1024x512 --out /tmp/prep     # the map's own resolution
     PYTHONPATH=train_py .venv/bin/python train_py/tools/kl_where.py --prepared /tmp/prep [--model DIR]
 
-With ``--model``: the model's sampler density (its flow graph through onnxruntime, composed with
-its warp and mixed with its bright-texel table, 2 x 2 points a texel) against the map on 512 x 256
-cells, then the KL's contributions and the ratio of the model's mass to the map's over 16 x 8
-blocks (docs/training.md, "The coarse warp"). Always: the KL of the coarse table alone (the map's
-bright-texel table of ``--bright`` texels plus a piecewise-constant table of the clamped rest) at
-16 x 8 to 128 x 64 cells, what a warped flow starts from.
+With ``--model``: the model's sampler density (eval_model.py's: its flow graph through
+onnxruntime, with its warp and its bright-texel table; 2 x 2 points a texel, without the
+metrics' refinement, so a little below the manifest's figures) against the map on 512 x 256
+cells, KL(F||I) and KL(I||F), then KL(F||I)'s terms and the ratio of the model's mass to the
+map's over 16 x 8 blocks (docs/training.md, "The coarse warp"). Always: KL(F||I) of the coarse
+table alone (the map's bright-texel table of ``--bright`` texels plus a piecewise-constant table
+of the clamped rest) at 16 x 8 to 128 x 64 cells, what a warped flow starts from.
 """
 
 from __future__ import annotations
@@ -18,26 +19,15 @@ import json
 from pathlib import Path
 
 import numpy as np
+from eval_model import onnx_sampler_log_pdf
 
 from nenv_train.data import load_prepared, normalized_pixel_probs, resample_weights
+from nenv_train.metrics import distribution_metrics, kl_terms
 from nenv_train.texels import BrightTable
-from nenv_train.warp import CoarseWarp
-
-
-def kl(p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    p, q = p / p.sum(), q / q.sum()
-    return np.where(p > 0, p * np.log(p / np.maximum(q, 1e-300)), 0.0)
 
 
 def model_texel_probs(model: Path, prep) -> np.ndarray:
-    import onnxruntime as ort
-
-    m = json.loads((model / "nenv.json").read_text())
-    s = ort.InferenceSession(str(model / m["files"]["flow_pdf"]), providers=["CPUExecutionProvider"])
-    table = BrightTable.from_manifest(m["flow"].get("texels"))
-    warp = CoarseWarp.from_manifest(m["flow"].get("warp"))
-    flow_lp = lambda uv: s.run(["log_pdf_uv"], {"uv": uv})[0]  # noqa: E731
-    lp = table.mix_log_pdf(warp.wrap_log_pdf(flow_lp) if warp is not None else flow_lp)
+    lp = onnx_sampler_log_pdf(model, json.loads((model / "nenv.json").read_text()))
     h, w = prep.weights.shape
     n = 2
     ys, xs = np.meshgrid((np.arange(h * n) + 0.5) / (h * n), (np.arange(w * n) + 0.5) / (w * n), indexing="ij")
@@ -58,9 +48,9 @@ def main():
     np.set_printoptions(precision=3, suppress=True, linewidth=200)
     if a.model:
         q = resample_weights(model_texel_probs(a.model, prep), 512, 256)
-        c = kl(big, q)
-        print(f"KL(F||I) on 512x256 cells (2x2 points a texel): {c.sum():.5f}")
-        print("contributions over 16 x 8 blocks:\n", c.reshape(8, 32, 16, 32).sum((1, 3)))
+        m = distribution_metrics(q, big)
+        print(f"on 512x256 cells (2x2 points a texel): KL(F||I) {m['kl']:.5f}, KL(I||F) {m['kl_if']:.5f}")
+        print("KL(F||I)'s terms over 16 x 8 blocks:\n", kl_terms(q, big).reshape(8, 32, 16, 32).sum((1, 3)))
         pb = (big / big.sum()).reshape(8, 32, 16, 32).sum((1, 3))
         qb = (q / q.sum()).reshape(8, 32, 16, 32).sum((1, 3))
         print("the model's mass / the map's over 16 x 8 blocks:\n", qb / np.maximum(pb, 1e-12))
@@ -73,8 +63,8 @@ def main():
         cells = resample_weights(pcl, cw, ch)
         up = np.kron(cells / cells.sum(), np.ones((256 // ch, 512 // cw))) / ((256 // ch) * (512 // cw))
         q = (1 - a_mass) * up + (a_mass * excess / excess.sum() if a_mass > 0 else 0.0)
-        out.append(f"{cw}x{ch} {kl(big, q).sum():.4f}")
-    print(f"the coarse table alone (bright-texel share {a_mass:.3f}):", ", ".join(out))
+        out.append(f"{cw}x{ch} {distribution_metrics(q, big)['kl']:.4f}")
+    print(f"KL(F||I) of the coarse table alone (bright-texel share {a_mass:.3f}):", ", ".join(out))
 
 
 if __name__ == "__main__":
