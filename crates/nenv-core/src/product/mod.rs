@@ -8,15 +8,16 @@
 //! by default, patch edges on pixel edges). Built once per map:
 //! - the share `pi_p` of the map's sampling weight (`Y sin(theta)`, the weights of
 //!   [`crate::tabular`]) in each patch;
-//! - inside each patch, the exact piecewise-constant table of its pixels (a marginal CDF over the
-//!   patch's rows, a conditional CDF per row over the patch's columns: `pc` restricted to the
-//!   patch);
+//! - inside each patch, the exact piecewise-constant distribution of its pixels as alias tables
+//!   (one over the patch's rows, one per row over the patch's columns: `pc`'s probabilities
+//!   restricted to the patch, drawn in two table reads instead of two binary searches, which is
+//!   what a shading point waits for: its patch's tables are rarely in cache);
 //! - the per-pixel density of `pc` (the same table every tabular sampler uses).
 //!
 //! Per shading point ([`ProductFrame::set`]): the bound `B_p` of the proxy over every patch (one
 //! closed-form maximum each, below) and the small CDF of `pi_p B_p` (f64, `cols x rows + 1`
 //! values). A sample picks a patch from that CDF with `u.x` (whose remainder, rescaled, picks the
-//! column), then the pixel inside the patch from the patch's table, and places the point
+//! column), then the pixel inside the patch from the patch's tables, and places the point
 //! uniformly in the pixel as `pc` does. Its density is exactly
 //!
 //! ```text
@@ -38,24 +39,23 @@
 //!
 //! # The proxies and their bounds
 //! - [`Proxy::Cosine`]: `max(0, n . d)`, the diffuse BSDF times the cosine.
-//! - [`Proxy::Glossy`]: a GGX lobe around the mirror direction `r` of the outgoing direction,
-//!   `D(cos^2 theta_h = (1 + r . d) / 2)` (the half-vector angle taken as half the angle from `r`,
-//!   exact at normal incidence), on the upper hemisphere of `n`. A conductor's `f cos` is
-//!   `D G F / (4 cos theta_o)`: no cosine of the incident direction, so none in the proxy.
+//! - [`Proxy::Glossy`]: the GGX distribution at the half vector, `D(n . normalize(wo + d))`, on
+//!   the upper hemisphere of `n`. A conductor's `f cos` is `D G F / (4 cos theta_o)` with `G`
+//!   and `F` at most 1: the proxy is the BSDF's own lobe, at every angle of incidence (also at
+//!   grazing ones, where the lobe is far from a circle around the mirror direction).
 //!
-//! The largest `a . d` over a patch `[phi0, phi1] x [theta0, theta1]` (both spans below pi) is in
-//! closed form: `a . d = a_y cos(theta) + sin(theta) h(phi)` with `h(phi) = a_x sin(phi) - a_z
-//! cos(phi)`; `h` is a sinusoid, largest at its crest when the crest lies in the span (the
-//! derivative changes sign from + to - across it) and at an end otherwise, and then `a_y cos +
-//! H sin` is a sinusoid in theta, treated the same way. Both factors of the glossy bound (the
-//! hemisphere and the lobe, increasing in `r . d` for `alpha < 1`) are bounded that way. Every
-//! bound is raised by [`BOUND_MARGIN`] against f32 rounding.
+//! Each patch is held by a bounding cone (axis, half-angle `eta`; built once, from the patch's
+//! corners). The largest `a . d` over a cone is 1 when `a` lies inside it and `cos(angle - eta)`
+//! otherwise: one dot product, a square root and a select per patch. The lobe's bound uses the
+//! half-vector map's largest stretch over the cone (see `ggx_cone_max`). Every bound is raised by
+//! [`BOUND_MARGIN`] against f32 rounding.
 
 use crate::sampler::{check_batch, sanitize, usable_dir};
-use crate::tabular::dist1d::{finish, push_cdf};
+use crate::tabular::alias::{push_alias, sample_slot, Slot};
 use crate::tabular::{usable_total, PixelTable};
 use crate::{EnvMap, EnvSampler, Result, UniformSphere};
 use glam::{Quat, Vec2, Vec3};
+use std::f32::consts::FRAC_PI_2;
 use std::f64::consts::{PI, TAU};
 
 /// Default patch grid: columns (along phi) and rows (along theta).
@@ -80,29 +80,29 @@ pub enum Proxy {
         /// The shading normal (unit).
         normal: Vec3,
     },
-    /// A GGX lobe of roughness `alpha` around `lobe` (the mirror direction of the outgoing
-    /// direction), on the hemisphere of `normal` (a conductor).
+    /// The GGX distribution of roughness `alpha` at the half vector of `wo` and the incident
+    /// direction, `D(n . normalize(wo + d))`, on the hemisphere of `normal` (a conductor: its
+    /// `f cos` is `D G F / (4 cos theta_o)`, at most `D / (4 cos theta_o)`).
     Glossy {
         /// The shading normal (unit).
         normal: Vec3,
-        /// The lobe's axis (unit).
-        lobe: Vec3,
+        /// The outgoing direction (unit, pointing away from the surface).
+        wo: Vec3,
         /// GGX roughness, in `[MIN_LOBE_ALPHA, MAX_LOBE_ALPHA)`.
         alpha: f32,
     },
 }
 
 impl Proxy {
-    /// The proxy of a conductor seen from `wo` (unit, pointing away from the surface): a lobe
-    /// around the mirror direction, or the cosine where `alpha` is too large for a lobe.
+    /// The proxy of a conductor seen from `wo` (unit, pointing away from the surface): the GGX
+    /// lobe, or the cosine where `alpha` is too large for a lobe.
     pub fn conductor(normal: Vec3, wo: Vec3, alpha: f32) -> Proxy {
         if alpha.is_nan() || alpha >= MAX_LOBE_ALPHA {
             return Proxy::Cosine { normal };
         }
-        let lobe = (2.0 * normal.dot(wo) * normal - wo).normalize_or(normal);
         Proxy::Glossy {
             normal,
-            lobe,
+            wo: wo.normalize_or(normal),
             alpha: alpha.max(MIN_LOBE_ALPHA),
         }
     }
@@ -111,13 +111,9 @@ impl Proxy {
     pub fn rotated(self, q: Quat) -> Proxy {
         match self {
             Proxy::Cosine { normal } => Proxy::Cosine { normal: q * normal },
-            Proxy::Glossy {
-                normal,
-                lobe,
-                alpha,
-            } => Proxy::Glossy {
+            Proxy::Glossy { normal, wo, alpha } => Proxy::Glossy {
                 normal: q * normal,
-                lobe: q * lobe,
+                wo: q * wo,
                 alpha,
             },
         }
@@ -127,13 +123,10 @@ impl Proxy {
     pub fn eval(&self, d: Vec3) -> f32 {
         match *self {
             Proxy::Cosine { normal } => normal.dot(d).max(0.0),
-            Proxy::Glossy {
-                normal,
-                lobe,
-                alpha,
-            } => {
+            Proxy::Glossy { normal, wo, alpha } => {
                 if normal.dot(d) > 0.0 {
-                    ggx_lobe(lobe.dot(d), alpha)
+                    let h = (wo + d).normalize_or_zero();
+                    ggx_d(normal.dot(h).max(0.0), alpha)
                 } else {
                     0.0
                 }
@@ -142,38 +135,180 @@ impl Proxy {
     }
 }
 
-/// The GGX distribution at the half-vector cosine `cos^2 = (1 + x) / 2` (`x` the cosine from the
-/// lobe's axis), increasing in `x` for `alpha < 1`.
+/// The GGX distribution at the half-vector cosine `c` in `[0, 1]`, increasing in `c` for
+/// `alpha < 1` (largest, `1 / (pi alpha^2)`, at `c = 1`).
 #[inline(always)]
-fn ggx_lobe(x: f32, alpha: f32) -> f32 {
-    let c2 = (0.5 * (1.0 + x)).clamp(0.0, 1.0);
+fn ggx_d(c: f32, alpha: f32) -> f32 {
+    let c2 = (c * c).clamp(0.0, 1.0);
     let a2 = alpha * alpha;
     let t = c2 * (a2 - 1.0) + 1.0;
     a2 / (std::f32::consts::PI * t * t)
 }
 
-/// The sines and cosines of one span's two ends; `wide` for a span too long for the closed form
-/// (a map of fewer than 3 columns or 2 rows), whose bound is then the amplitude.
-#[derive(Clone, Copy, Debug, Default)]
-struct Span {
-    s0: f32,
-    c0: f32,
-    s1: f32,
-    c1: f32,
-    wide: bool,
+/// `(cos x, sin x)` for `x` in `[0, pi / 2]` by their Taylor series to `x^12` and `x^11`
+/// (errors below `1e-7`): no call, so that the loop over patches vectorizes.
+#[inline(always)]
+fn cos_sin(x: f32) -> (f32, f32) {
+    let x2 = x * x;
+    let c = 1.0
+        + x2 * (-1.0 / 2.0
+            + x2 * (1.0 / 24.0
+                + x2 * (-1.0 / 720.0
+                    + x2 * (1.0 / 40320.0 + x2 * (-1.0 / 3628800.0 + x2 * (1.0 / 479001600.0))))));
+    let s = x
+        * (1.0
+            + x2 * (-1.0 / 6.0
+                + x2 * (1.0 / 120.0
+                    + x2 * (-1.0 / 5040.0 + x2 * (1.0 / 362880.0 + x2 * (-1.0 / 39916800.0))))));
+    (c, s)
 }
 
-impl Span {
-    fn new(a: f64, b: f64) -> Span {
-        Span {
-            s0: a.sin() as f32,
-            c0: a.cos() as f32,
-            s1: b.sin() as f32,
-            c1: b.cos() as f32,
-            wide: b - a > 0.9 * PI,
+/// The largest GGX value `D(n . h(d))`, `h(d) = normalize(wo + d)`, over the cone of axis `a`,
+/// half-angle `eta` (given as `cos(eta / 2)`, `sin(eta / 2)` and `eta / 2`), before the
+/// hemisphere test. The half-vector map moves by at most `1 / (2 cos(theta / 2))` radians per
+/// radian of `d` (`theta` the angle from `wo` to `d`; half that along the plane of `wo` and
+/// `d`), so over the cone `h` stays within `delta = eta / (2 cos((theta_a + eta) / 2))` of
+/// `h(a)`, and `n . h <= cos(max(0, angle(n, h(a)) - delta))`. Where the cone reaches close to
+/// `-wo` (or `delta` passes 90 degrees) the bound is the peak.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn ggx_cone_max(n: Vec3, wo: Vec3, alpha: f32, a: Vec3, cos_q: f32, sin_q: f32, q: f32) -> f32 {
+    let s = wo + a;
+    let len = s.length();
+    // cos and sin of half the angle from wo to the axis.
+    let ch = 0.5 * len;
+    let sh = larger(1.0 - ch * ch, 0.0).sqrt();
+    let cm = ch * cos_q - sh * sin_q;
+    let delta = q / larger(cm, 1e-3);
+    let c = n.dot(s) / larger(len, 1e-20);
+    let (cd, sd) = cos_sin(if delta < FRAC_PI_2 { delta } else { FRAC_PI_2 });
+    let off = c * cd + larger(1.0 - c * c, 0.0).sqrt() * sd + BOUND_MARGIN;
+    let peak = cm <= 1e-3 || delta >= FRAC_PI_2 || c >= cd || len <= 1e-3;
+    let c = if peak || off > 1.0 { 1.0 } else { off };
+    ggx_d(c, alpha)
+}
+
+/// The bounding cones of the patches, structure of arrays in column-major patch order (patch
+/// column `pc`, row `pr` at `pc * rows + pr`: one patch column's rows are adjacent, so that the
+/// row sums are sums of whole columns). Each cone holds its patch: the unit axis `(x, y, z)`
+/// and the cosine and sine of its half-angle.
+#[derive(Clone, Debug, Default)]
+struct Cones {
+    x: Vec<f32>,
+    y: Vec<f32>,
+    z: Vec<f32>,
+    cos_h: Vec<f32>,
+    sin_h: Vec<f32>,
+    /// Half the half-angle, its cosine and sine (the lobe's bound).
+    q: Vec<f32>,
+    cos_q: Vec<f32>,
+    sin_q: Vec<f32>,
+}
+
+/// The direction of `(phi, theta)` (the convention of [`crate::equirect`]), in f64.
+fn dir64(phi: f64, theta: f64) -> [f64; 3] {
+    [
+        theta.sin() * phi.sin(),
+        theta.cos(),
+        -theta.sin() * phi.cos(),
+    ]
+}
+
+fn angle64(a: [f64; 3], b: [f64; 3]) -> f64 {
+    (a[0] * b[0] + a[1] * b[1] + a[2] * b[2])
+        .clamp(-1.0, 1.0)
+        .acos()
+}
+
+impl Cones {
+    /// Adds the cone of the patch `[phi0, phi1] x [theta0, theta1]`: its axis at the middle
+    /// `phi`, at the `theta` that makes the farthest corner nearest. For a half-width of at most
+    /// 90 degrees in `phi` the corners are the farthest points of the patch from such an axis:
+    /// at a fixed `theta` the angle grows with the distance in `phi`, so the farthest points lie
+    /// on the side edges, and along a side edge the cosine to the axis is a sinusoid in `theta`
+    /// with its crest towards the axis, smallest at an end. Wider patches (fewer than 3 columns,
+    /// or a single row) get the whole sphere.
+    fn push(&mut self, phi: (f64, f64), theta: (f64, f64)) {
+        let mid = 0.5 * (phi.0 + phi.1);
+        let wide = phi.1 - phi.0 > 0.9 * PI || theta.1 - theta.0 > 0.9 * PI;
+        let corners = [
+            dir64(phi.0, theta.0),
+            dir64(phi.0, theta.1),
+            dir64(phi.1, theta.0),
+            dir64(phi.1, theta.1),
+        ];
+        let reach = |t: f64| {
+            let c = dir64(mid, t);
+            corners.iter().map(|&k| angle64(c, k)).fold(0.0, f64::max)
+        };
+        // The farthest corner's angle is unimodal in the axis' theta: a ternary search.
+        let (mut lo, mut hi) = theta;
+        for _ in 0..100 {
+            let (a, b) = (lo + (hi - lo) / 3.0, hi - (hi - lo) / 3.0);
+            if reach(a) <= reach(b) {
+                hi = b;
+            } else {
+                lo = a;
+            }
         }
+        let t = 0.5 * (lo + hi);
+        let axis = dir64(mid, t);
+        // A little wider than the corners, for the axis' rounding to f32.
+        let half = if wide { PI } else { (reach(t) + 1e-6).min(PI) };
+        self.x.push(axis[0] as f32);
+        self.y.push(axis[1] as f32);
+        self.z.push(axis[2] as f32);
+        self.cos_h.push(half.cos() as f32);
+        self.sin_h.push(half.sin() as f32);
+        self.q.push((0.5 * half) as f32);
+        self.cos_q.push((0.5 * half).cos() as f32);
+        self.sin_q.push((0.5 * half).sin() as f32);
+    }
+
+    /// An entry past a patch column's last row (a cone of no patch, whose weight is zero).
+    fn pad(&mut self) {
+        self.x.push(0.0);
+        self.y.push(1.0);
+        self.z.push(0.0);
+        self.cos_h.push(1.0);
+        self.sin_h.push(0.0);
+        self.q.push(0.0);
+        self.cos_q.push(1.0);
+        self.sin_q.push(0.0);
+    }
+
+    fn len(&self) -> usize {
+        self.x.len()
     }
 }
+
+/// The largest cosine between `a` (unit) and a direction of the cone `(axis, cos_h, sin_h)`:
+/// 1 inside the cone, else `cos(angle - half)` = `cos(angle) cos(half) + sin(angle) sin(half)`.
+/// A few multiplies and adds, a square root and a select (the loop over patches vectorizes).
+#[inline(always)]
+fn cone_max(a: Vec3, axis: Vec3, cos_h: f32, sin_h: f32) -> f32 {
+    let c = a.dot(axis);
+    let s = larger(1.0 - c * c, 0.0).sqrt();
+    let off = c * cos_h + s * sin_h;
+    if c >= cos_h {
+        1.0
+    } else {
+        off
+    }
+}
+
+/// Whether the cone `(axis, cos_h, sin_h)` reaches above the plane of `a` (unit), a little
+/// generously (by [`BOUND_MARGIN`]): without a square root, since `max(a . d) > 0` over the
+/// cone is `angle < 90 degrees + half`, that is `a . axis > -sin(half)` for a half-angle of at
+/// most 90 degrees; a wider cone always reaches, and so does one holding `a`.
+#[inline(always)]
+fn cone_reaches(a: Vec3, axis: Vec3, cos_h: f32, sin_h: f32) -> bool {
+    let c = a.dot(axis);
+    (c >= cos_h) | (c > -sin_h - BOUND_MARGIN) | (cos_h < 0.0)
+}
+
+/// Patch rows summed at once (f32 lanes of an AVX2 register).
+const LANES: usize = 8;
 
 /// The larger of two values, as a compare and a select (`f32::max` kept the loops over patches
 /// from vectorizing).
@@ -200,51 +335,11 @@ fn search_flat(cdf: &[f64], n: usize, x: f64) -> usize {
     base
 }
 
-/// `sample_cdf` of [`crate::tabular::dist1d`] through [`search_flat`].
-#[inline(always)]
-fn sample_flat(cdf: &[f64], last: u32, x: f64) -> (usize, f64) {
-    let i = search_flat(cdf, cdf.len() - 1, x);
-    finish(cdf, 0, i, last, x)
-}
-
-/// The largest `h(phi) = a_x sin(phi) - a_z cos(phi)` over a column's span.
-#[inline(always)]
-fn column_max(ax: f32, az: f32, col: &Span) -> f32 {
-    let g0 = ax * col.c0 + az * col.s0;
-    let g1 = ax * col.c1 + az * col.s1;
-    let crest = (ax * ax + az * az).sqrt();
-    let ends = larger(ax * col.s0 - az * col.c0, ax * col.s1 - az * col.c1);
-    if col.wide || (g0 >= 0.0 && g1 <= 0.0) {
-        crest
-    } else {
-        ends
-    }
-}
-
-/// The largest `a_y cos(theta) + h sin(theta)` over a row's span, `h` the column's largest.
-#[inline(always)]
-fn row_max(ay: f32, h: f32, row: &Span) -> f32 {
-    let d0 = -ay * row.s0 + h * row.c0;
-    let d1 = -ay * row.s1 + h * row.c1;
-    // Both candidates, then a select (no branch: the loop over patches vectorizes).
-    let crest = (ay * ay + h * h).sqrt();
-    let ends = larger(ay * row.c0 + h * row.s0, ay * row.c1 + h * row.s1);
-    if row.wide || (d0 >= 0.0 && d1 <= 0.0) {
-        crest
-    } else {
-        ends
-    }
-}
-
-/// One patch's table: `pc` restricted to its pixels.
-#[derive(Clone, Debug)]
+/// Where one patch's alias tables start in [`Inner::slots`]: its `ph` row slots, then `ph`
+/// tables of `pw` column slots.
+#[derive(Clone, Copy, Debug)]
 struct Patch {
-    /// Over the patch's rows (`ph + 1` values).
-    marginal: Vec<f64>,
-    marginal_last: u32,
-    /// `ph` CDFs of `pw + 1` values each.
-    conditional: Vec<f64>,
-    last: Vec<u32>,
+    offset: u32,
 }
 
 /// The map's side of the product: the patch grid, the patches' energy and tables, and `pc`'s
@@ -267,12 +362,18 @@ struct Inner {
     /// The patch column of each pixel column, the patch row of each pixel row.
     col_patch: Vec<u16>,
     row_patch: Vec<u16>,
-    col_span: Vec<Span>,
-    row_span: Vec<Span>,
+    /// The patches' bounding cones (column-major, `stride` entries a patch column).
+    cones: Cones,
+    /// `rows` rounded up to a multiple of [`LANES`]: the column-major arrays hold `stride`
+    /// entries for each patch column, those past `rows` of no weight.
+    stride: usize,
     /// The share of the map's weight in each patch (row-major over patches).
     share: Vec<f64>,
-    share_f32: Vec<f32>,
+    /// The same shares in f32, column-major (the order of [`Cones`]).
+    share_cm: Vec<f32>,
     patches: Vec<Patch>,
+    /// Every patch's alias tables, one after another.
+    slots: Vec<Slot>,
     /// The frame of `B = 1` (the map alone).
     plain: ProductFrame,
 }
@@ -322,20 +423,14 @@ impl ProductSampler {
     /// Heap memory of the tables (the per-shading-point frame is extra: [`ProductFrame::memory_bytes`]).
     pub fn memory_bytes(&self) -> usize {
         self.inner.as_ref().map_or(0, |i| {
-            let f64s = i.share.len()
-                + i.share_f32.len() / 2
-                + i.patches
-                    .iter()
-                    .map(|p| p.marginal.len() + p.conditional.len())
-                    .sum::<usize>();
-            let u32s = i.col_start.len()
-                + i.row_start.len()
-                + i.patches.iter().map(|p| p.last.len()).sum::<usize>();
+            let f64s = i.share.len() + i.share_cm.len() / 2;
+            let u32s = i.col_start.len() + i.row_start.len() + i.patches.len();
             i.table.memory_bytes()
                 + 8 * f64s
                 + 4 * u32s
+                + std::mem::size_of::<Slot>() * i.slots.len()
                 + 2 * (i.col_patch.len() + i.row_patch.len())
-                + std::mem::size_of::<Span>() * (i.col_span.len() + i.row_span.len())
+                + 4 * 8 * i.cones.len()
                 + i.plain.memory_bytes()
         })
     }
@@ -356,26 +451,13 @@ impl ProductSampler {
         }
     }
 
-    /// The bound of `proxy` over patch `p`.
+    #[cfg(test)]
+    /// The bound of `proxy` over patch `p` (row-major): the same operations as the frame's
+    /// loop in [`ProductFrame::set`], so the same value bit for bit.
     #[inline(always)]
     fn bound(inner: &Inner, proxy: &Proxy, p: usize) -> f32 {
         let (pr, pc) = (p / inner.cols, p % inner.cols);
-        let (col, row) = (&inner.col_span[pc], &inner.row_span[pr]);
-        let dmax = |a: Vec3| row_max(a.y, column_max(a.x, a.z, col), row) + BOUND_MARGIN;
-        match *proxy {
-            Proxy::Cosine { normal } => larger(dmax(normal), 0.0),
-            Proxy::Glossy {
-                normal,
-                lobe,
-                alpha,
-            } => {
-                if dmax(normal) > 0.0 {
-                    ggx_lobe(dmax(lobe), alpha)
-                } else {
-                    0.0
-                }
-            }
-        }
+        inner.bound_cm(proxy, pc * inner.stride + pr)
     }
 
     /// The density at `d` for a shading point whose frame had `proxy` and normalization `norm`
@@ -439,8 +521,8 @@ impl ProductSampler {
         if norm <= 0.0 {
             return pc;
         }
-        let p = inner.patch_of(idx, self.width);
-        pc * (Self::bound(inner, proxy, p) / norm)
+        let k = inner.patch_of(idx, self.width);
+        pc * (inner.bound_cm(proxy, k) / norm)
     }
 }
 
@@ -462,44 +544,43 @@ impl Inner {
         };
         let col_patch = owner(&col_start, w);
         let row_patch = owner(&row_start, h);
-        let col_span = (0..cols)
-            .map(|k| {
-                let a = TAU * col_start[k] as f64 / w as f64;
-                let b = TAU * col_start[k + 1] as f64 / w as f64;
-                Span::new(a, b)
-            })
-            .collect();
-        let row_span = (0..rows)
-            .map(|k| {
-                let a = PI * row_start[k] as f64 / h as f64;
-                let b = PI * row_start[k + 1] as f64 / h as f64;
-                Span::new(a, b)
-            })
-            .collect();
+        let stride = rows.div_ceil(LANES) * LANES;
+        let mut cones = Cones::default();
+        let mut share_cm = Vec::with_capacity(cols * rows);
+        for pc in 0..cols {
+            let phi = (
+                TAU * col_start[pc] as f64 / w as f64,
+                TAU * col_start[pc + 1] as f64 / w as f64,
+            );
+            for pr in 0..rows {
+                let theta = (
+                    PI * row_start[pr] as f64 / h as f64,
+                    PI * row_start[pr + 1] as f64 / h as f64,
+                );
+                cones.push(phi, theta);
+            }
+            for _ in rows..stride {
+                cones.pad();
+            }
+        }
         let mut share = Vec::with_capacity(cols * rows);
         let mut patches = Vec::with_capacity(cols * rows);
+        let mut slots = Vec::with_capacity(w * h + h * cols);
         let mut row_w = Vec::new();
         for pr in 0..rows {
             for pc in 0..cols {
                 let (c0, c1) = (col_start[pc] as usize, col_start[pc + 1] as usize);
                 let (r0, r1) = (row_start[pr] as usize, row_start[pr + 1] as usize);
-                let mut conditional = Vec::with_capacity((c1 - c0 + 1) * (r1 - r0));
-                let mut last = Vec::with_capacity(r1 - r0);
                 row_w.clear();
-                for r in r0..r1 {
-                    let (s, l) = push_cdf(&weights[r * w + c0..r * w + c1], &mut conditional);
-                    row_w.push(s);
-                    last.push(l);
-                }
-                let mut marginal = Vec::with_capacity(r1 - r0 + 1);
-                let (e, marginal_last) = push_cdf(&row_w, &mut marginal);
-                share.push(e / total);
+                row_w.extend((r0..r1).map(|r| weights[r * w + c0..r * w + c1].iter().sum::<f64>()));
                 patches.push(Patch {
-                    marginal,
-                    marginal_last,
-                    conditional,
-                    last,
+                    offset: u32::try_from(slots.len()).expect("a map of fewer than 2^32 pixels"),
                 });
+                push_alias(&row_w, &mut slots);
+                for r in r0..r1 {
+                    push_alias(&weights[r * w + c0..r * w + c1], &mut slots);
+                }
+                share.push(row_w.iter().sum::<f64>() / total);
             }
         }
         let mut inner = Inner {
@@ -510,15 +591,23 @@ impl Inner {
             row_start,
             col_patch,
             row_patch,
-            col_span,
-            row_span,
-            share_f32: share.iter().map(|&x| x as f32).collect(),
+            cones,
+            stride,
+            share_cm: Vec::new(),
             share,
             patches,
+            slots,
             plain: ProductFrame::default(),
         };
+        for pc in 0..cols {
+            for pr in 0..rows {
+                share_cm.push(inner.share[pr * cols + pc] as f32);
+            }
+            share_cm.resize((pc + 1) * stride, 0.0);
+        }
+        inner.share_cm = share_cm;
         let mut plain = ProductFrame {
-            bound: vec![1.0; inner.share.len()],
+            bound: vec![1.0; inner.cones.len()],
             ..ProductFrame::default()
         };
         plain.finish(&inner);
@@ -526,37 +615,85 @@ impl Inner {
         inner
     }
 
+    /// The patch (column-major index) of pixel `idx`.
     #[inline(always)]
     fn patch_of(&self, idx: u32, width: usize) -> usize {
         let (row, col) = (idx as usize / width, idx as usize % width);
-        self.row_patch[row] as usize * self.cols + self.col_patch[col] as usize
+        self.col_patch[col] as usize * self.stride + self.row_patch[row] as usize
+    }
+
+    /// The bound of `proxy` over patch `k` (column-major).
+    #[inline(always)]
+    fn bound_cm(&self, proxy: &Proxy, k: usize) -> f32 {
+        let c = &self.cones;
+        let a = Vec3::new(c.x[k], c.y[k], c.z[k]);
+        match *proxy {
+            Proxy::Cosine { normal } => larger(
+                cone_max(normal, a, c.cos_h[k], c.sin_h[k]) + BOUND_MARGIN,
+                0.0,
+            ),
+            Proxy::Glossy { normal, wo, alpha } => {
+                let up = cone_reaches(normal, a, c.cos_h[k], c.sin_h[k]);
+                let l = ggx_cone_max(normal, wo, alpha, a, c.cos_q[k], c.sin_q[k], c.q[k]);
+                if up {
+                    l
+                } else {
+                    0.0
+                }
+            }
+        }
     }
 }
 
-/// One shading point's part of the product: the patches' bounds and their CDF.
+/// One shading point's part of the product: the patches' bounds and their CDF (patch arrays in
+/// column-major order, as [`Cones`]).
 #[derive(Clone, Debug, Default)]
 pub struct ProductFrame {
     bound: Vec<f32>,
     /// `pi_p B_p` of each patch.
     w: Vec<f32>,
-    /// The sum of `w` over each patch row (in column order), and their prefix sums (`rows + 1`
-    /// values from 0 to `total`): a patch is picked by row, then by column in its row.
-    row_sum: Vec<f64>,
+    /// The sum of `w` over each patch row (f32, in column order), and their prefix sums in f64
+    /// (`rows + 1` values from 0 to `total`): a patch is picked by row, then by column in its row.
+    row_sum: Vec<f32>,
     row_cdf: Vec<f64>,
     total: f64,
     /// The last patch row of positive probability.
     last_row: u32,
     /// `sum_q pi_q B_q`, or 0 where it is zero (the map alone is used then).
     norm: f32,
-    /// The largest `h(phi)` of each patch column, for the normal and for the lobe.
-    col_n: Vec<f32>,
-    col_l: Vec<f32>,
+}
+
+/// The bounds of `proxy` over every cone into `bound`: [`Inner::bound_cm`]'s operations, as
+/// one loop over the patches that the compiler vectorizes (16 patches an instruction on
+/// AVX-512).
+#[inline(always)]
+fn bounds_into(c: &Cones, proxy: &Proxy, bound: &mut [f32]) {
+    let n = bound.len();
+    let (x, y, z) = (&c.x[..n], &c.y[..n], &c.z[..n]);
+    let (ch, sh) = (&c.cos_h[..n], &c.sin_h[..n]);
+    match *proxy {
+        Proxy::Cosine { normal } => {
+            for k in 0..n {
+                let a = Vec3::new(x[k], y[k], z[k]);
+                let d = cone_max(normal, a, ch[k], sh[k]) + BOUND_MARGIN;
+                bound[k] = larger(d, 0.0);
+            }
+        }
+        Proxy::Glossy { normal, wo, alpha } => {
+            let (q, cq, sq) = (&c.q[..n], &c.cos_q[..n], &c.sin_q[..n]);
+            for k in 0..n {
+                let a = Vec3::new(x[k], y[k], z[k]);
+                let up = cone_reaches(normal, a, ch[k], sh[k]);
+                let l = ggx_cone_max(normal, wo, alpha, a, cq[k], sq[k], q[k]);
+                bound[k] = if up { l } else { 0.0 };
+            }
+        }
+    }
 }
 
 impl ProductFrame {
     /// Computes the bounds of `proxy` over every patch of `sampler` and their CDF. The bounds
-    /// are those of `ProductSampler::bound`, bit for bit: the column maxima once per column,
-    /// then one row maximum per patch.
+    /// are those of `ProductSampler::bound`, bit for bit.
     pub fn set(&mut self, sampler: &ProductSampler, proxy: &Proxy) {
         set_kernel(self, sampler, proxy);
     }
@@ -566,40 +703,8 @@ impl ProductFrame {
         let Some(inner) = &sampler.inner else {
             return;
         };
-        let (cols, n) = (inner.cols, inner.share.len());
-        self.bound.resize(n, 0.0);
-        self.col_n.resize(cols, 0.0);
-        self.col_l.resize(cols, 0.0);
-        let colmax = |a: Vec3, out: &mut [f32]| {
-            for (o, span) in out.iter_mut().zip(&inner.col_span) {
-                *o = column_max(a.x, a.z, span);
-            }
-        };
-        match *proxy {
-            Proxy::Cosine { normal } => {
-                colmax(normal, &mut self.col_n);
-                for (b, row) in self.bound.chunks_exact_mut(cols).zip(&inner.row_span) {
-                    for (b, &h) in b.iter_mut().zip(&self.col_n) {
-                        *b = larger(row_max(normal.y, h, row) + BOUND_MARGIN, 0.0);
-                    }
-                }
-            }
-            Proxy::Glossy {
-                normal,
-                lobe,
-                alpha,
-            } => {
-                colmax(normal, &mut self.col_n);
-                colmax(lobe, &mut self.col_l);
-                for (b, row) in self.bound.chunks_exact_mut(cols).zip(&inner.row_span) {
-                    for ((b, &hn), &hl) in b.iter_mut().zip(&self.col_n).zip(&self.col_l) {
-                        let up = row_max(normal.y, hn, row) + BOUND_MARGIN;
-                        let l = ggx_lobe(row_max(lobe.y, hl, row) + BOUND_MARGIN, alpha);
-                        *b = if up > 0.0 { l } else { 0.0 };
-                    }
-                }
-            }
-        }
+        self.bound.resize(inner.cones.len(), 0.0);
+        bounds_into(&inner.cones, proxy, &mut self.bound);
         self.finish(inner);
     }
 
@@ -618,27 +723,35 @@ impl ProductFrame {
     }
 
     /// Fills `w`, the row sums and their prefix sums, `total` and `last_row`; returns the total.
-    /// Only the patch rows are summed in sequence (a few independent chains of `cols` adds);
-    /// the columns of the chosen row are scanned when a sample needs them.
+    /// The row sums add whole patch columns (vectors of `rows` lanes) in column order; the
+    /// columns of the chosen row are scanned when a sample needs them.
     #[inline(always)]
     fn prefix(&mut self, inner: &Inner) -> f64 {
-        let cols = inner.cols;
-        self.w.resize(self.bound.len(), 0.0);
-        for ((w, &s), &b) in self.w.iter_mut().zip(&inner.share_f32).zip(&self.bound) {
-            *w = s * b;
+        let (rows, stride) = (inner.rows, inner.stride);
+        let n = self.bound.len();
+        self.w.resize(n, 0.0);
+        let (w, share, bound) = (&mut self.w[..n], &inner.share_cm[..n], &self.bound[..n]);
+        for k in 0..n {
+            w[k] = share[k] * bound[k];
         }
+        // Blocks of LANES rows, summed in registers over the patch columns.
         self.row_sum.clear();
-        self.row_sum.extend(
-            self.w
-                .chunks_exact(cols)
-                .map(|r| r.iter().fold(0.0f64, |a, &x| a + x as f64)),
-        );
+        for r0 in (0..stride).step_by(LANES) {
+            let mut acc = [0.0f32; LANES];
+            for col in self.w.chunks_exact(stride) {
+                let block: &[f32; LANES] = col[r0..r0 + LANES].try_into().expect("LANES values");
+                for (a, &x) in acc.iter_mut().zip(block) {
+                    *a += x;
+                }
+            }
+            self.row_sum.extend_from_slice(&acc);
+        }
         self.row_cdf.clear();
         self.row_cdf.push(0.0);
         let mut acc = 0.0f64;
         let mut last = 0;
-        for (k, &r) in self.row_sum.iter().enumerate() {
-            acc += r;
+        for (k, &r) in self.row_sum[..rows].iter().enumerate() {
+            acc += r as f64;
             if r > 0.0 {
                 last = k;
             }
@@ -649,37 +762,34 @@ impl ProductFrame {
         acc
     }
 
-    /// The patch of `x` in `[0, 1]` and the offset inside it (never a patch of zero probability;
-    /// `x = 1` gives the far end of the last one): the patch row by the row CDF, then the
-    /// column by a scan of the row's `w`.
+    /// The patch (row, column) of `x` in `[0, 1]` and the offset inside it (never a patch of
+    /// zero probability; `x = 1` gives the far end of the last one): the patch row by the row
+    /// CDF, then the column by a scan of the row's `w` without branches (the first column whose
+    /// running sum passes the target).
     #[inline(always)]
-    fn pick(&self, cols: usize, x: f64) -> (usize, f64) {
+    fn pick(&self, inner: &Inner, x: f64) -> (usize, usize, f64) {
         let target = x * self.total;
         let (r, t) = if x >= 1.0 || target >= self.total {
             (self.last_row as usize, 1.0)
         } else {
-            let k = search_flat(&self.row_cdf, self.row_sum.len(), target);
+            let k = search_flat(&self.row_cdf, inner.rows, target);
             let (a, b) = (self.row_cdf[k], self.row_cdf[k + 1]);
             (k, ((target - a) / (b - a)).clamp(0.0, 1.0))
         };
-        let row = &self.w[r * cols..(r + 1) * cols];
-        let target = t * self.row_sum[r];
-        let mut acc = 0.0f64;
-        let mut last = 0;
-        for (c, &w) in row.iter().enumerate() {
-            let next = acc + w as f64;
-            if w > 0.0 {
-                if target < next {
-                    return (
-                        r * cols + c,
-                        ((target - acc) / (next - acc)).clamp(0.0, 1.0),
-                    );
-                }
-                last = c;
-            }
-            acc = next;
+        let target = t * self.row_sum[r] as f64;
+        let (mut acc, mut below, mut count, mut last) = (0.0f64, 0.0f64, 0usize, 0usize);
+        for (c, &w) in self.w[r..].iter().step_by(inner.stride).enumerate() {
+            acc += w as f64;
+            let passed = acc <= target;
+            below = if passed { acc } else { below };
+            count += usize::from(passed);
+            last = if w > 0.0 { c } else { last };
         }
-        (r * cols + last, 1.0)
+        if count >= inner.cols {
+            return (r, last, 1.0);
+        }
+        let w = self.w[count * inner.stride + r] as f64;
+        (r, count, ((target - below) / w).clamp(0.0, 1.0))
     }
 
     /// `sum_q pi_q B_q` (0: the map alone is sampled), for [`ProductSampler::pdf_with`].
@@ -689,9 +799,8 @@ impl ProductFrame {
 
     /// Heap memory of the frame.
     pub fn memory_bytes(&self) -> usize {
-        4 * (self.bound.capacity() + self.col_n.capacity() + self.col_l.capacity())
-            + 4 * self.w.capacity()
-            + 8 * (self.row_sum.capacity() + self.row_cdf.capacity())
+        4 * (self.bound.capacity() + self.w.capacity() + self.row_sum.capacity())
+            + 8 * self.row_cdf.capacity()
     }
 
     /// A direction for the point `u` of the unit square, and its density.
@@ -705,23 +814,23 @@ impl ProductFrame {
             return uniform_one(u);
         };
         let u = sanitize(u);
-        let (p, t) = self.pick(inner.cols, u.x as f64);
-        let patch = &inner.patches[p];
-        let (pr, pc) = (p / inner.cols, p % inner.cols);
+        let (pr, pc, t) = self.pick(inner, u.x as f64);
+        let offset = inner.patches[pr * inner.cols + pc].offset as usize;
         let pw = (inner.col_start[pc + 1] - inner.col_start[pc]) as usize;
-        let (sr, ty) = sample_flat(&patch.marginal, patch.marginal_last, u.y as f64);
-        let row_cdf = &patch.conditional[sr * (pw + 1)..(sr + 1) * (pw + 1)];
-        let (sc, tx) = sample_flat(row_cdf, patch.last[sr], t);
-        let row = inner.row_start[pr] + sr as u32;
-        let col = inner.col_start[pc] + sc as u32;
+        let ph = (inner.row_start[pr + 1] - inner.row_start[pr]) as usize;
+        let (sr, ty) = sample_slot(&inner.slots, offset, ph, u.y as f64);
+        let (sc, tx) = sample_slot(&inner.slots, offset + ph + sr as usize * pw, pw, t);
+        let row = inner.row_start[pr] + sr;
+        let col = inner.col_start[pc] + sc;
         let (d, pc_pdf) = inner.table.place_checked_inline(row, col, tx, ty);
-        (d, self.scale(pc_pdf, p))
+        (d, self.scale(pc_pdf, pc * inner.stride + pr))
     }
 
+    /// `pc_pdf` times this frame's factor for patch `k` (column-major).
     #[inline]
-    fn scale(&self, pc_pdf: f32, p: usize) -> f32 {
+    fn scale(&self, pc_pdf: f32, k: usize) -> f32 {
         if self.norm > 0.0 {
-            pc_pdf * (self.bound[p] / self.norm)
+            pc_pdf * (self.bound[k] / self.norm)
         } else {
             pc_pdf
         }

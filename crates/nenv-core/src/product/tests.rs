@@ -8,8 +8,8 @@ use crate::stats::{check_sampler, uniform_points, CheckConfig, Quadrature};
 use crate::tabular::PiecewiseConstant2D;
 use rand::{Rng, SeedableRng};
 
-/// The chi-square tests of this file (3 maps x 5 normals x 3 proxies, plus the small cases).
-const CHI2_TESTS: usize = 3 * 5 * 3 + 6;
+/// The chi-square tests of this file (3 maps x 5 normals x 4 proxies, plus the small cases).
+const CHI2_TESTS: usize = 3 * 5 * 4 + 6;
 
 const W: usize = 64;
 const H: usize = 32;
@@ -69,14 +69,22 @@ fn normals() -> Vec<(&'static str, Vec3)> {
     ]
 }
 
-/// The proxies at a normal: the cosine and two GGX lobes seen from an oblique `wo`.
+/// The proxies at a normal: the cosine, two GGX lobes seen from an oblique `wo` and one seen
+/// at grazing incidence (about 3 degrees above the surface).
 fn proxies(n: Vec3) -> Vec<(String, Proxy)> {
-    let t = if n.y.abs() < 0.9 { Vec3::Y } else { Vec3::X };
-    let wo = (n + 0.8 * n.cross(t).normalize()).normalize();
+    let t = n
+        .cross(if n.y.abs() < 0.9 { Vec3::Y } else { Vec3::X })
+        .normalize();
+    let wo = (n + 0.8 * t).normalize();
     let mut v = vec![("cosine".to_string(), Proxy::Cosine { normal: n })];
     for alpha in [0.05, 0.3] {
         v.push((format!("ggx {alpha}"), Proxy::conductor(n, wo, alpha)));
     }
+    let grazing = (0.05 * n + t).normalize();
+    v.push((
+        "ggx 0.12 grazing".to_string(),
+        Proxy::conductor(n, grazing, 0.12),
+    ));
     v
 }
 
@@ -158,15 +166,25 @@ fn bounds_are_at_least_the_proxy_over_each_patch() {
             };
             let wo = dir_from_uv(Vec2::new(rng.random(), rng.random()));
             let wo = if wo.dot(n) < 0.0 { -wo } else { wo };
+            // Grazing: wo about 1 degree above the surface.
+            let t = (wo - wo.dot(n) * n).normalize_or(n.any_orthonormal_vector());
+            let grazing = (0.02 * n + t).normalize();
             for proxy in [
                 Proxy::Cosine { normal: n },
                 Proxy::conductor(n, wo, 0.05),
                 Proxy::conductor(n, wo, 0.4),
+                Proxy::conductor(n, n, 0.02),
+                Proxy::conductor(n, grazing, 0.1),
             ] {
                 for p in 0..inner.share.len() {
                     let b = ProductSampler::bound(inner, &proxy, p);
-                    for _ in 0..40 {
-                        let d = in_patch(inner, p, &mut rng, w, h);
+                    for j in 0..40 {
+                        // The first four points are the patch's corners.
+                        let d = if j < 4 {
+                            patch_corner(inner, p, j, w, h)
+                        } else {
+                            in_patch(inner, p, &mut rng, w, h)
+                        };
                         let v = proxy.eval(d);
                         assert!(
                             v <= b * (1.0 + 1e-5) + 1e-6,
@@ -176,6 +194,57 @@ fn bounds_are_at_least_the_proxy_over_each_patch() {
                 }
             }
         }
+    }
+}
+
+/// Corner `j` (0..4) of patch `p`.
+fn patch_corner(inner: &Inner, p: usize, j: usize, w: usize, h: usize) -> Vec3 {
+    let (pr, pc) = (p / inner.cols, p % inner.cols);
+    let u = inner.col_start[pc + (j & 1)] as f32 / w as f32;
+    let v = inner.row_start[pr + (j >> 1)] as f32 / h as f32;
+    dir_from_uv(Vec2::new(u, v))
+}
+
+/// The bounds' looseness: `sum_p pi_p B_p` against the same sum of each patch's largest proxy
+/// value found by dense sampling (a constant map: `pi_p` is the patch's solid angle share). At
+/// most a few times for the cosine and for lobes at normal and at grazing incidence: a loose
+/// bound spreads the samples over patches where the BSDF is small.
+#[test]
+fn bounds_are_close_to_the_proxy_maximum() {
+    let map = EnvMap::constant(256, 128, [1.0; 3]).unwrap();
+    let s = ProductSampler::new(&map);
+    let inner = s.inner.as_ref().unwrap();
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(11);
+    let n = Vec3::new(0.3, 0.8, 0.5).normalize();
+    let t = n.cross(Vec3::Y).normalize();
+    let cases = [
+        ("cosine", Proxy::Cosine { normal: n }, 1.6),
+        ("ggx 0.3 normal incidence", Proxy::conductor(n, n, 0.3), 3.0),
+        (
+            "ggx 0.3 oblique",
+            Proxy::conductor(n, (n + t).normalize(), 0.3),
+            3.0,
+        ),
+        (
+            "ggx 0.3 grazing",
+            Proxy::conductor(n, (0.05 * n + t).normalize(), 0.3),
+            4.0,
+        ),
+    ];
+    for (label, proxy, most) in cases {
+        let (mut bound, mut dense) = (0.0f64, 0.0f64);
+        for p in 0..inner.share.len() {
+            let b = ProductSampler::bound(inner, &proxy, p);
+            let mut m = 0.0f32;
+            for _ in 0..4000 {
+                m = m.max(proxy.eval(in_patch(inner, p, &mut rng, 256, 128)));
+            }
+            bound += inner.share[p] * b as f64;
+            dense += inner.share[p] * m as f64;
+        }
+        let ratio = bound / dense;
+        eprintln!("{label}: bound / dense maximum {ratio:.3}");
+        assert!(ratio >= 1.0 - 1e-6 && ratio <= most, "{label}: {ratio}");
     }
 }
 
@@ -305,7 +374,12 @@ fn nan_inputs_and_odd_proxies_do_not_panic() {
         Proxy::conductor(Vec3::Y, Vec3::X, 5.0),
         Proxy::Glossy {
             normal: Vec3::ZERO,
-            lobe: Vec3::ZERO,
+            wo: Vec3::ZERO,
+            alpha: 0.1,
+        },
+        Proxy::Glossy {
+            normal: Vec3::Y,
+            wo: -Vec3::Y,
             alpha: 0.1,
         },
     ] {
@@ -323,16 +397,16 @@ fn nan_inputs_and_odd_proxies_do_not_panic() {
 }
 
 #[test]
-fn the_flat_search_is_the_tabular_search() {
-    use crate::tabular::dist1d::{sample_cdf, PiecewiseConstant1D};
+fn the_flat_search_is_a_scan() {
+    use crate::tabular::dist1d::PiecewiseConstant1D;
+    // Zero-weight cells give repeated CDF values: the search must pass them as a scan does.
     let w: Vec<f64> = (0..41).map(|i| ((i * 7) % 5) as f64).collect();
     let d = PiecewiseConstant1D::new(&w);
+    let cdf = d.cdf();
+    let n = cdf.len() - 1;
     for k in 0..=2000 {
         let x = k as f64 / 2000.0;
-        assert_eq!(
-            sample_flat(d.cdf(), d.last_positive() as u32, x),
-            sample_cdf(d.cdf(), d.last_positive() as u32, x),
-            "{x}"
-        );
+        let scan = (0..n).rev().find(|&k| cdf[k] <= x).unwrap_or(0);
+        assert_eq!(search_flat(cdf, n, x), scan, "{x}");
     }
 }

@@ -36,7 +36,7 @@ pub struct AliasWarp {
 
 /// Appends the alias table of `w` (non-negative) to `out` (Vose's algorithm, in f64). A zero or
 /// non-finite total gives the uniform table.
-fn push_alias(w: &[f64], out: &mut Vec<Slot>) {
+pub(crate) fn push_alias(w: &[f64], out: &mut Vec<Slot>) {
     let n = w.len();
     let total: f64 = w.iter().sum();
     let start = out.len();
@@ -81,7 +81,7 @@ fn push_alias(w: &[f64], out: &mut Vec<Slot>) {
 /// Samples one slot of the table at `table[offset..offset + n]` at `x` in `[0, 1]`: the cell and
 /// the offset inside it.
 #[inline(always)]
-fn sample_slot(table: &[Slot], offset: usize, n: usize, x: f64) -> (u32, f64) {
+pub(crate) fn sample_slot(table: &[Slot], offset: usize, n: usize, x: f64) -> (u32, f64) {
     let y = x * n as f64;
     let i = fast::trunc_i32_f64(y, 0, n as i32 - 1);
     let f = y - i as f64;

@@ -90,7 +90,7 @@
 //! - Maps whose weights sum to zero (or are not finite) use [`crate::UniformSphere`] itself;
 //!   `is_fallback()` says so.
 
-mod alias;
+pub(crate) mod alias;
 pub(crate) mod dist1d;
 mod hierarchical;
 mod piecewise;
