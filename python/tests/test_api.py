@@ -5,7 +5,7 @@ import math
 import nenv
 import numpy as np
 import pytest
-from conftest import unit_dirs
+from conftest import unit_dirs, write_hdr
 
 
 def test_a_map_loads_with_the_numbers_of_nenv_info(cli_json, grass, small_map):
@@ -233,6 +233,24 @@ def test_compensation_samples_the_map_above_the_level(small_map):
             nenv.Sampler(m, "pc", compensation=bad)
     with pytest.raises(nenv.ArgumentError, match="built from the map's pixels"):
         nenv.Sampler(m, "uniform", compensation="mean")
+
+
+def test_auto_compensation_is_the_renderers_rule(small_map, tmp_path):
+    m = nenv.EnvMap.load(small_map)
+    auto = nenv.Sampler(m, "pc", compensation="auto")
+    mean = nenv.Sampler(m, "pc", compensation="mean")
+    assert auto.compensated and auto.compensation_level == mean.compensation_level
+    # A flat sky with a little pixel noise is near-uniform: off.
+    rng = np.random.default_rng(3)
+    flat = 1.0 + 0.02 * rng.standard_normal((32, 64))
+    path = write_hdr(tmp_path / "flat.hdr", np.stack([flat] * 3, axis=2))
+    f = nenv.EnvMap.load(path)
+    off = nenv.Sampler(f, "alias", compensation="auto")
+    assert off.compensation_level is None and not off.compensated
+    d = unit_dirs(1000, 2)
+    assert np.array_equal(off.pdf(d), nenv.Sampler(f, "alias").pdf(d))
+    # Samplers not built from pixels accept it and stay off.
+    assert nenv.Sampler(m, "uniform", compensation="auto").compensation_level is None
 
 
 def test_a_map_without_energy_samples_uniformly_and_says_so(black_map):

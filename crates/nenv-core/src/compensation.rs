@@ -24,19 +24,60 @@ pub enum Compensation {
     Mean,
     /// `c` = this luminance, in the map's units (before the environment's `scale`).
     Level(f32),
+    /// The measured default ([`Compensation::level`]): the mean for a sampler built from the
+    /// map's pixels, except on a near-uniform map (see [`NEAR_UNIFORM_SHARE`]); off otherwise.
+    Auto,
 }
+
+/// A map whose luminance above its mean holds less than this share of its energy (over the
+/// sphere, [`share_above_mean`]) is near-uniform: there `Compensation::Auto` leaves compensation
+/// off. Measured (docs/product.md, "The default strategy"): on a flat sky with 5% pixel noise
+/// (share 0.02) compensation cost 1.14-1.21x the relMSE at equal time on the default and diffuse
+/// scenes; on a smooth sky gradient (0.125) it gained 1.2-1.5x, on the most uniform real map of
+/// our set (pedestrian_overpass, 0.111) it tied, and on every other map (0.40-0.91) it won.
+pub const NEAR_UNIFORM_SHARE: f64 = 0.1;
 
 impl Compensation {
     /// The one rule of where compensation applies: a sampler built from the map's pixels (the
     /// compensated distribution is built the same way from `max(Y - c, 0)`). `Err` holds the
     /// cause, for the `environment.compensation` key.
     pub fn check(self, sampler: SamplerKind) -> std::result::Result<(), String> {
-        if self != Compensation::Off && !SamplerKind::FROM_PIXELS.contains(&sampler) {
+        if !matches!(self, Compensation::Off | Compensation::Auto)
+            && !SamplerKind::FROM_PIXELS.contains(&sampler)
+        {
             return Err(format!(
                 "needs a sampler built from the map's pixels, not `{sampler}`"
             ));
         }
         Ok(())
+    }
+
+    /// Whether `sampler` may get a compensated distribution at all (then [`Self::level`] needs
+    /// the map): not when off, and `Auto` only for a sampler built from the map's pixels.
+    pub fn applies(self, sampler: SamplerKind) -> bool {
+        match self {
+            Compensation::Off => false,
+            Compensation::Auto => SamplerKind::FROM_PIXELS.contains(&sampler),
+            Compensation::Mean | Compensation::Level(_) => true,
+        }
+    }
+
+    /// The level `c` of `max(Y - c, 0)` for `sampler` on `map`, or `None` where compensation is
+    /// off: `Auto` is the mean where [`Self::applies`] and the map is not near-uniform
+    /// ([`share_above_mean`] at least [`NEAR_UNIFORM_SHARE`]).
+    pub fn level(self, map: &EnvMap, sampler: SamplerKind) -> Option<f64> {
+        match self {
+            Compensation::Off => None,
+            Compensation::Mean => Some(mean_luminance(map)),
+            Compensation::Level(c) => Some(c as f64),
+            Compensation::Auto => {
+                if !self.applies(sampler) {
+                    return None;
+                }
+                let mean = mean_luminance(map);
+                (share_above(map, mean) >= NEAR_UNIFORM_SHARE).then_some(mean)
+            }
+        }
     }
 }
 
@@ -57,6 +98,32 @@ pub fn mean_luminance(map: &EnvMap) -> f64 {
     }
     if area > 0.0 {
         sum / area
+    } else {
+        0.0
+    }
+}
+
+/// The share of the map's luminance energy over the sphere that lies above its mean:
+/// `integral max(Y - mean, 0) / integral Y` (0 for a uniform or black map, near 1 for a sun).
+pub fn share_above_mean(map: &EnvMap) -> f64 {
+    share_above(map, mean_luminance(map))
+}
+
+fn share_above(map: &EnvMap, mean: f64) -> f64 {
+    let (w, h) = (map.width(), map.height());
+    let (mut above, mut all) = (0.0f64, 0.0f64);
+    for r in 0..h {
+        let a = crate::equirect::pixel_solid_angle(r, w, h);
+        for c in 0..w {
+            let y = crate::equirect::luminance(map.get(r, c)) as f64;
+            if y.is_finite() && y > 0.0 {
+                above += (y - mean).max(0.0) * a;
+                all += y * a;
+            }
+        }
+    }
+    if all > 0.0 {
+        above / all
     } else {
         0.0
     }
@@ -86,4 +153,69 @@ pub fn compensated_map(map: &EnvMap, c: f64) -> Option<EnvMap> {
         return None;
     }
     EnvMap::new(map.width(), map.height(), pixels).ok()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn map_of(w: usize, h: usize, f: impl Fn(usize, usize) -> f32) -> EnvMap {
+        let pixels = (0..h)
+            .flat_map(|r| (0..w).map(move |c| (r, c)))
+            .map(|(r, c)| [f(r, c); 3])
+            .collect();
+        EnvMap::new(w, h, pixels).unwrap()
+    }
+
+    /// The default rule: off on a uniform map and on a flat sky with a little pixel noise, the
+    /// mean on a sun and on a sky gradient; off for samplers not built from pixels, whatever the
+    /// map; the explicit choices are kept.
+    #[test]
+    fn auto_is_off_on_near_uniform_maps_only() {
+        let uniform = map_of(64, 32, |_, _| 2.0);
+        let noisy = map_of(64, 32, |r, c| {
+            1.0 + 0.05 * (((r * 31 + c * 17) % 7) as f32 / 3.0 - 1.0)
+        });
+        let sun = map_of(64, 32, |r, c| if (r, c) == (10, 20) { 1e4 } else { 0.5 });
+        let gradient = map_of(64, 32, |r, _| {
+            1.0 + 0.5 * (std::f32::consts::PI * (r as f32 + 0.5) / 32.0).cos()
+        });
+        assert_eq!(share_above_mean(&uniform), 0.0);
+        assert!(
+            share_above_mean(&noisy) < 0.05,
+            "{}",
+            share_above_mean(&noisy)
+        );
+        assert!(share_above_mean(&sun) > 0.5);
+        let g = share_above_mean(&gradient);
+        assert!(g > NEAR_UNIFORM_SHARE && g < 0.2, "{g}");
+        let auto = Compensation::Auto;
+        assert_eq!(auto.level(&uniform, SamplerKind::Pc), None);
+        assert_eq!(auto.level(&noisy, SamplerKind::Pc), None);
+        for kind in SamplerKind::FROM_PIXELS {
+            assert_eq!(auto.level(&sun, kind), Some(mean_luminance(&sun)), "{kind}");
+            assert_eq!(auto.level(&gradient, kind), Some(mean_luminance(&gradient)));
+        }
+        for kind in [
+            SamplerKind::Neural,
+            SamplerKind::Uniform,
+            SamplerKind::Sh,
+            SamplerKind::Sg,
+        ] {
+            assert!(!auto.applies(kind) && auto.check(kind).is_ok());
+            assert_eq!(auto.level(&sun, kind), None, "{kind}");
+            assert!(Compensation::Mean.check(kind).is_err());
+        }
+        assert_eq!(
+            Compensation::Mean.level(&noisy, SamplerKind::Pc),
+            Some(mean_luminance(&noisy))
+        );
+        assert_eq!(
+            Compensation::Level(3.0).level(&uniform, SamplerKind::Alias),
+            Some(3.0)
+        );
+        assert_eq!(Compensation::Off.level(&sun, SamplerKind::Pc), None);
+        // A black map: nothing above the mean, and no panic.
+        assert_eq!(share_above_mean(&map_of(4, 2, |_, _| 0.0)), 0.0);
+    }
 }

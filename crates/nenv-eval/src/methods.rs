@@ -207,7 +207,8 @@ fn default_radiance(s: SamplerKind) -> RadianceKind {
     }
 }
 
-/// The default list: every exact sampler, the three neural variants (when a model is found),
+/// The default list: every exact sampler, `pc`, `alias` and `product` with MIS compensation
+/// (`+comp`: the plain and the compensated rows side by side), the three neural variants (when a model is found),
 /// spherical harmonics at 8, 16 and 32 bands (32: the paper's 1024 coefficients) and spherical
 /// Gaussians with 32, 128 and 512 lobes (512: the paper's 16 x 32).
 pub fn default_methods() -> Vec<MethodSpec> {
@@ -222,6 +223,9 @@ pub fn default_methods() -> Vec<MethodSpec> {
         .map(|k| k.name().to_string())
         .collect();
     for s in [
+        "pc+comp",
+        "alias+comp",
+        "product+comp",
         "neural",
         "neural/image",
         "pc/neural",
@@ -277,6 +281,18 @@ mod tests {
         assert_eq!(list.len(), 2);
         let d = default_methods();
         assert!(d.iter().any(|m| m.label == "pc") && d.iter().any(|m| m.label == "sg:512"));
+        for (plain, comp) in [
+            ("pc", "pc+comp"),
+            ("alias", "alias+comp"),
+            ("product", "product+comp"),
+        ] {
+            let p = d.iter().find(|m| m.label == plain).expect("plain row");
+            let c = d.iter().find(|m| m.label == comp).expect("compensated row");
+            assert_eq!(
+                (p.compensation, c.compensation),
+                (Compensation::Off, Compensation::Mean)
+            );
+        }
         assert!(!d.iter().any(|m| m.label == "uniform"));
         assert!(MethodSpec::parse("pc").unwrap().is_reference());
         assert!(!MethodSpec::parse("pc/neural").unwrap().is_reference());

@@ -545,14 +545,14 @@ fn build_compensated(
     spec: &MethodSpec,
     inputs: &dyn Inputs,
 ) -> Result<Option<Box<dyn EnvSampler>>> {
-    use nenv_core::compensation::{compensated_map, mean_luminance, Compensation};
-    let c = match spec.compensation {
-        Compensation::Off => return Ok(None),
-        Compensation::Mean => None,
-        Compensation::Level(c) => Some(c as f64),
-    };
+    use nenv_core::compensation::compensated_map;
+    if !spec.compensation.applies(spec.sampler) {
+        return Ok(None);
+    }
     let map = inputs.map("compensation")?;
-    let c = c.unwrap_or_else(|| mean_luminance(&map));
+    let Some(c) = spec.compensation.level(&map, spec.sampler) else {
+        return Ok(None);
+    };
     match compensated_map(&map, c) {
         None => Ok(None),
         Some(m) => Ok(Some(build_sampler_with(

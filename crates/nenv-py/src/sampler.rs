@@ -8,7 +8,7 @@ use crate::errors;
 use crate::map::PyEnvMap;
 use crate::threads;
 use glam::Vec2;
-use nenv_core::compensation::{compensated_map, mean_luminance, Compensation};
+use nenv_core::compensation::{compensated_map, Compensation};
 use nenv_core::equirect::SIN_THETA_MIN;
 use nenv_core::lookup::Filter;
 use nenv_core::method::RadianceOptions;
@@ -113,9 +113,12 @@ fn compensation_arg(py: Python<'_>, arg: Option<&Bound<'_, PyAny>>) -> PyResult<
         return match s.to_ascii_lowercase().as_str() {
             "off" | "none" => Ok(Compensation::Off),
             "mean" => Ok(Compensation::Mean),
+            "auto" => Ok(Compensation::Auto),
             _ => Err(errors::argument(
                 py,
-                format!("compensation: expected \"off\", \"mean\" or a level >= 0, got {s:?}"),
+                format!(
+                    "compensation: expected \"off\", \"mean\", \"auto\" or a level >= 0, got {s:?}"
+                ),
             )),
         };
     }
@@ -124,7 +127,7 @@ fn compensation_arg(py: Python<'_>, arg: Option<&Bound<'_, PyAny>>) -> PyResult<
         _ => Err(errors::argument(
             py,
             format!(
-                "compensation: expected \"off\", \"mean\" or a level >= 0, got {}",
+                "compensation: expected \"off\", \"mean\", \"auto\" or a level >= 0, got {}",
                 a.repr()?
             ),
         )),
@@ -191,7 +194,9 @@ fn after_build(
 /// run by `engine=` `auto` | `ort` | `native`; `map` may be None), `uniform`.
 ///
 /// `compensation` (the exact samplers `pc`, `hier`, `alias` only): `"off"` (default), `"mean"`
-/// (the map's mean luminance) or a level `c >= 0`: the sampler then samples the map
+/// (the map's mean luminance), `"auto"` (the mean, except on a near-uniform map: the
+/// renderer's default, `nenv_core::compensation::NEAR_UNIFORM_SHARE`) or a level `c >= 0`: the
+/// sampler then samples the map
 /// `max(Y - c, 0)` (MIS compensation, for light samples combined with BSDF samples), or the full
 /// distribution where that map is zero everywhere (as the renderer does); `compensation_level`
 /// is `c` and `compensated` says whether the compensated distribution is the one used.
@@ -237,8 +242,9 @@ impl PySampler {
         type Built = (Box<dyn EnvSampler>, Option<Arc<EnvMap>>, Option<f64>, bool);
         let built: Result<Built, NenvError> = py.detach(|| {
             let sampler = build_sampler_with(kind_, &inputs, &options)?;
-            if comp == Compensation::Off {
-                let dist = if SamplerKind::TABULAR.contains(&kind_) {
+            let tabular = SamplerKind::TABULAR.contains(&kind_);
+            if !comp.applies(kind_) {
+                let dist = if tabular {
                     Some(inputs.map("tables")?)
                 } else {
                     None
@@ -246,9 +252,8 @@ impl PySampler {
                 return Ok((sampler, dist, None, false));
             }
             let full = inputs.map("compensation")?;
-            let c = match comp {
-                Compensation::Level(c) => c as f64,
-                _ => mean_luminance(&full),
+            let Some(c) = comp.level(&full, kind_) else {
+                return Ok((sampler, tabular.then_some(full), None, false));
             };
             Ok(match compensated_map(&full, c) {
                 Some(m) => {

@@ -30,9 +30,11 @@ source "$root/scripts/machine.sh"
 load_start="$(uptime | sed 's/.*load average/load average/')"
 map="$(cd "$peer/../../data/envmaps" && pwd)/potsdamer_platz_1k.hdr"
 # The parity mesh, as the harness's parity/make_mesh.py writes it (Spot x1.6 standing on y = 0),
-# and the parity scene with its paths made absolute.
+# and the parity scene with its paths made absolute and MIS compensation off, as in Mitsuba's
+# `envmap` (a scene that names none gets nenv's default, compensated on this map).
 python3 "$here/spot_on_floor.py" "$peer/../../data/meshes/spot.obj" "$work/spot_on_floor.obj"
-sed "s|^map = .*|map = \"$map\"|" "$peer/parity/spot_on_floor.toml" > "$work/spot_on_floor.toml"
+sed -e "s|^map = .*|map = \"$map\"|" -e 's|^\[environment\]$|[environment]\ncompensation = "off"|' \
+  "$peer/parity/spot_on_floor.toml" > "$work/spot_on_floor.toml"
 export PEER_HOME="${PEER_HOME:-$work/mitsuba-home}"
 mkdir -p "$PEER_HOME"
 for r in $(seq "$rounds"); do

@@ -62,6 +62,7 @@ material = { type = "diffuse", albedo = [0.5, 0.5, 0.5] }
 map = "$map"
 model = "$root/assets/models/potsdamer_platz_1k-fast"
 sampler = "pc"
+compensation = "off"    # as in Mitsuba's envmap, and the same for every method
 radiance = "image"
 filter = "bilinear"
 scale = 1.0

@@ -34,8 +34,9 @@
 //! scale = 1.0
 //! rotation = 0.0                # degrees about +Y
 //! filter = "bilinear"           # image lookup: bilinear | nearest
-//! compensation = "off"          # MIS compensation: off | mean | a luminance level (see env;
-//!                               # pc, hier, alias and product)
+//! compensation = "auto"         # MIS compensation: auto | off | mean | a luminance level (see
+//!                               # env; pc, hier, alias and product). auto (the default): mean,
+//!                               # except on a near-uniform map and for the other samplers
 //!
 //! [integrator]
 //! spp = 16
@@ -207,7 +208,8 @@ pub struct EnvironmentDesc {
     pub rotation: f32,
     /// Image lookup: `bilinear` (default) or `nearest` (see [`nenv_core::lookup`]).
     pub filter: Filter,
-    /// MIS compensation: `"off"` (default), `"mean"`, or a luminance level (see [`crate::env`]).
+    /// MIS compensation: `"auto"` (default: [`nenv_core::compensation::Compensation::Auto`]),
+    /// `"off"`, `"mean"`, or a luminance level (see [`crate::env`]).
     pub compensation: CompensationDesc,
 }
 
@@ -221,7 +223,7 @@ pub enum CompensationDesc {
 
 impl Default for CompensationDesc {
     fn default() -> Self {
-        CompensationDesc::Name("off".into())
+        CompensationDesc::Name("auto".into())
     }
 }
 

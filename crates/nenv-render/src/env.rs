@@ -86,16 +86,14 @@ pub fn build_environment(spec: &EnvSpec) -> Result<Environment> {
     let mut env = Environment::new(sampler, radiance)
         .with_scale(spec.scale)
         .with_rotation_deg(spec.rotation_deg);
-    if spec.compensation != Compensation::Off {
+    if spec.compensation.applies(spec.sampler) {
         let map = inputs.map("environment.compensation")?;
-        let c = match spec.compensation {
-            Compensation::Level(c) => c as f64,
-            _ => mean_luminance(&map),
-        };
-        env.compensation_level = Some(c);
-        if let Some(m) = compensated_map(&map, c) {
-            let sampler = build_sampler_with(spec.sampler, &Loaded::map(m), &options)?;
-            env.compensated = Some(sampler);
+        if let Some(c) = spec.compensation.level(&map, spec.sampler) {
+            env.compensation_level = Some(c);
+            if let Some(m) = compensated_map(&map, c) {
+                let sampler = build_sampler_with(spec.sampler, &Loaded::map(m), &options)?;
+                env.compensated = Some(sampler);
+            }
         }
     }
     env.warnings = inputs.warnings().iter().map(|w| w.to_string()).collect();
@@ -544,6 +542,47 @@ mod tests {
         assert!(
             w[0].starts_with(&format!("{}: ", path.display())) && w[0].contains("2 layers"),
             "{w:?}"
+        );
+    }
+
+    /// The default compensation (`auto`): the mean on a map with a sun, off on a near-uniform
+    /// sky, and off (no map needed) for a sampler not built from pixels.
+    #[test]
+    fn auto_compensation_follows_the_map() {
+        use exr::prelude::*;
+        let dir = std::env::temp_dir().join(format!("nenv-env-auto-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let write = |name: &str, f: fn(usize, usize) -> f32| {
+            let path = dir.join(name);
+            write_rgb_file(&path, 32, 16, |x, y| (f(x, y), f(x, y), f(x, y))).unwrap();
+            path
+        };
+        let sun = write("sun.exr", |x, y| if (x, y) == (20, 5) { 1e4 } else { 0.5 });
+        let flat = write("flat.exr", |x, y| 1.0 + 0.01 * ((x * 7 + y * 3) % 5) as f32);
+        let spec = |map: Option<PathBuf>, sampler| EnvSpec {
+            map,
+            model: None,
+            engine: Engine::Auto,
+            sampler,
+            radiance: RadianceKind::Constant,
+            constant: [1.0; 3],
+            scale: 1.0,
+            rotation_deg: 0.0,
+            filter: Filter::Bilinear,
+            scene_path: "s.toml".into(),
+            compensation: Compensation::Auto,
+        };
+        let on_sun = build_environment(&spec(Some(sun), SamplerKind::Pc)).unwrap();
+        let on_flat = build_environment(&spec(Some(flat), SamplerKind::Alias)).unwrap();
+        let uniform = build_environment(&spec(None, SamplerKind::Uniform)).unwrap();
+        std::fs::remove_dir_all(&dir).unwrap();
+        let (c, compensated) = on_sun.compensation().expect("compensated on a sun");
+        assert!(compensated && c > 0.5 && c < 1e4, "{c}");
+        assert_eq!(on_flat.compensation(), None);
+        assert_eq!(uniform.compensation(), None);
+        assert_eq!(
+            crate::desc::EnvironmentDesc::default().compensation,
+            crate::desc::CompensationDesc::Name("auto".into())
         );
     }
 }

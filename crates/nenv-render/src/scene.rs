@@ -158,6 +158,7 @@ impl Scene {
         }
 
         let compensation = match &e.compensation {
+            CompensationDesc::Name(n) if n == "auto" => Compensation::Auto,
             CompensationDesc::Name(n) if n == "off" => Compensation::Off,
             CompensationDesc::Name(n) if n == "mean" => Compensation::Mean,
             CompensationDesc::Level(c) if c.is_finite() && *c >= 0.0 => Compensation::Level(*c),
@@ -166,7 +167,8 @@ impl Scene {
                     CompensationDesc::Name(n) => format!("`{n}`"),
                     CompensationDesc::Level(c) => c.to_string(),
                 };
-                let msg = format!("{v}: must be \"off\", \"mean\" or a luminance level >= 0");
+                let msg =
+                    format!("{v}: must be \"auto\", \"off\", \"mean\" or a luminance level >= 0");
                 return Err(ck.err("environment.compensation", msg));
             }
         };
@@ -477,7 +479,7 @@ radiance = "constant"
             ),
             (
                 format!("{MIN}compensation = \"half\"\n"),
-                "line 8: environment.compensation: `half`: must be \"off\", \"mean\" or a luminance level >= 0",
+                "line 8: environment.compensation: `half`: must be \"auto\", \"off\", \"mean\" or a luminance level >= 0",
             ),
             (
                 format!("{MIN}compensation = \"mean\"\n"),
