@@ -3,7 +3,7 @@
 //! line per map and proxy, in ns, after the cost of `pc`'s sample and density (thread CPU time, best of `ROUNDS` rounds of about 0.2 s).
 //!
 //! `taskset -c 0 cargo run --release -p nenv-bench --bin product_cost -- MAP...`
-//! (no argument: the shipped 1k map).
+//! (no argument: the shipped 1k map; `PROXY="ggx 0.05"` in the environment: that proxy only).
 
 use glam::{Vec2, Vec3};
 use nenv_bench::{load_asset_map, BENCH_MAP};
@@ -107,7 +107,11 @@ fn report(label: &str, map: &EnvMap) {
     let mut frame = sampler.new_frame();
     let mut norms = vec![0.0f32; BATCH];
     let mut out = vec![0.0f32; BATCH];
+    let only = std::env::var("PROXY").ok();
     for (name, proxies) in &sets {
+        if only.as_deref().is_some_and(|o| o != *name) {
+            continue;
+        }
         let s = best_ns(|| {
             sampler
                 .sample_batch(&mut frame, proxies, &u, &mut dirs, &mut pdf, &mut norms)

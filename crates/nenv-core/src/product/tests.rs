@@ -410,3 +410,51 @@ fn the_flat_search_is_a_scan() {
         assert_eq!(search_flat(cdf, n, x), scan, "{x}");
     }
 }
+
+/// `sample_batch` gives what each shading point's frame gives
+/// one at a time, bit for bit, with the points' own normalizations; also on a map below every
+/// surface and at the corners of the unit square.
+#[test]
+fn a_batch_is_its_shading_points_one_by_one() {
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(5);
+    for map in [sun_map(), studio_map()] {
+        let s = ProductSampler::new(&map);
+        let mut proxies = Vec::new();
+        let mut u = Vec::new();
+        for i in 0..300 {
+            let n = dir_from_uv(Vec2::new(rng.random(), rng.random()));
+            let wo = dir_from_uv(Vec2::new(rng.random(), rng.random()));
+            let wo = if wo.dot(n) < 0.0 { -wo } else { wo };
+            proxies.push(match i % 3 {
+                0 => Proxy::Cosine { normal: n },
+                1 => Proxy::conductor(n, wo, 0.05),
+                _ => Proxy::conductor(n, wo, 0.3),
+            });
+            u.push(match i {
+                0 => Vec2::ZERO,
+                1 => Vec2::ONE,
+                2 => Vec2::new(1.0, 0.0),
+                _ => Vec2::new(rng.random(), rng.random()),
+            });
+        }
+        let n = u.len();
+        let (mut dirs, mut pdf, mut norms) = (vec![Vec3::ZERO; n], vec![0.0; n], vec![0.0; n]);
+        let mut frame = s.new_frame();
+        s.sample_batch(&mut frame, &proxies, &u, &mut dirs, &mut pdf, &mut norms)
+            .unwrap();
+        let mut one = s.new_frame();
+        for i in 0..n {
+            one.set(&s, &proxies[i]);
+            let (d, p) = one.sample(&s, u[i]);
+            assert_eq!(
+                d.to_array().map(f32::to_bits),
+                dirs[i].to_array().map(f32::to_bits)
+            );
+            assert_eq!(
+                (p.to_bits(), one.norm().to_bits()),
+                (pdf[i].to_bits(), norms[i].to_bits())
+            );
+            assert!(p > 0.0 && p.is_finite(), "{i}: {p}");
+        }
+    }
+}
