@@ -130,8 +130,16 @@ fn report(label: &str, map: &EnvMap) {
                 std::hint::black_box(frame.norm());
             }
         });
+        // One frame's samples alone (independent of each other, as `pc`'s are).
+        frame.set(&sampler, &proxies[0]);
+        let one = best_ns(|| {
+            for (d, &x) in dirs.iter_mut().zip(&u) {
+                *d = frame.sample(&sampler, x).0;
+            }
+            std::hint::black_box(&dirs);
+        });
         println!(
-            "{label}\t{name}\tshading point {s:.1} ns (its frame {f:.1} ns)\tpdf_with {p:.1} ns"
+            "{label}\t{name}\tshading point {s:.1} ns (its frame {f:.1} ns, a sample of one frame {one:.1} ns)\tpdf_with {p:.1} ns"
         );
     }
 }

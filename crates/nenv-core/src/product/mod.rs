@@ -50,9 +50,10 @@
 //! half-vector map's largest stretch over the cone (see `ggx_cone_max`). Every bound is raised by
 //! [`BOUND_MARGIN`] against f32 rounding.
 
+use crate::equirect::fast;
 use crate::sampler::{check_batch, sanitize, usable_dir};
 use crate::tabular::alias::{push_alias, sample_slot, Slot};
-use crate::tabular::{usable_total, PixelTable};
+use crate::tabular::{usable_total, Lanes, PixelTable, Placed, LANES as PLACE_LANES};
 use crate::{EnvMap, EnvSampler, Result, UniformSphere};
 use glam::{Quat, Vec2, Vec3};
 use std::f32::consts::FRAC_PI_2;
@@ -813,6 +814,16 @@ impl ProductFrame {
         let Some(inner) = &sampler.inner else {
             return uniform_one(u);
         };
+        let (row, col, tx, ty, factor) = self.choose(inner, u);
+        let (d, pc_pdf) = inner.table.place_checked_inline(row, col, tx, ty);
+        (d, pc_pdf * factor)
+    }
+
+    /// The pixel of the point `u` (row, column, the offsets inside it) and this frame's factor
+    /// `B_p / norm` for its patch (1 without a frame): the density is `pc`'s times the factor,
+    /// what [`Self::scale`] gives, bit for bit.
+    #[inline(always)]
+    fn choose(&self, inner: &Inner, u: Vec2) -> (u32, u32, f64, f64, f32) {
         let u = sanitize(u);
         let (pr, pc, t) = self.pick(inner, u.x as f64);
         let offset = inner.patches[pr * inner.cols + pc].offset as usize;
@@ -820,10 +831,18 @@ impl ProductFrame {
         let ph = (inner.row_start[pr + 1] - inner.row_start[pr]) as usize;
         let (sr, ty) = sample_slot(&inner.slots, offset, ph, u.y as f64);
         let (sc, tx) = sample_slot(&inner.slots, offset + ph + sr as usize * pw, pw, t);
-        let row = inner.row_start[pr] + sr;
-        let col = inner.col_start[pc] + sc;
-        let (d, pc_pdf) = inner.table.place_checked_inline(row, col, tx, ty);
-        (d, self.scale(pc_pdf, pc * inner.stride + pr))
+        let factor = if self.norm > 0.0 {
+            self.bound[pc * inner.stride + pr] / self.norm
+        } else {
+            1.0
+        };
+        (
+            inner.row_start[pr] + sr,
+            inner.col_start[pc] + sc,
+            tx,
+            ty,
+            factor,
+        )
     }
 
     /// `pc_pdf` times this frame's factor for patch `k` (column-major).
@@ -896,10 +915,42 @@ kernel! {
         pdf: &mut [f32],
         norms: &mut [f32],
     ) {
-        for i in 0..u.len() {
-            frame.set_inline(sampler, &proxies[i]);
-            (dirs[i], pdf[i]) = frame.sample_inline(sampler, u[i]);
-            norms[i] = frame.norm;
+        let Some(inner) = &sampler.inner else {
+            for i in 0..u.len() {
+                frame.set_inline(sampler, &proxies[i]);
+                (dirs[i], pdf[i]) = frame.sample_inline(sampler, u[i]);
+                norms[i] = frame.norm;
+            }
+            return;
+        };
+        // Each shading point's frame picks its pixel; the points are then placed in their
+        // pixels a chunk at a time by `pc`'s vectorized placement (what `pc`'s own batches use),
+        // and those near a pixel edge as a single sample places them: the same results as
+        // `sample` one point at a time, bit for bit.
+        let mut placed = Placed::default();
+        let mut out = Lanes::default();
+        let mut factor = [1.0f32; PLACE_LANES];
+        for start in (0..u.len()).step_by(PLACE_LANES) {
+            let end = (start + PLACE_LANES).min(u.len());
+            for (l, i) in (start..end).enumerate() {
+                frame.set_inline(sampler, &proxies[i]);
+                norms[i] = frame.norm;
+                let (row, col, tx, ty, f) = frame.choose(inner, u[i]);
+                (placed.row[l], placed.col[l], placed.tx[l], placed.ty[l]) = (row, col, tx, ty);
+                factor[l] = f;
+            }
+            // Lanes past the end of a short chunk keep earlier (valid) pixels; their results
+            // are not written.
+            inner.table.place_lanes(&placed, &mut out);
+            for (l, i) in (start..end).enumerate() {
+                let (d, p) = if out.near_edge[l] {
+                    let (r, c) = (placed.row[l], placed.col[l]);
+                    inner.table.place_checked_inline(r, c, placed.tx[l], placed.ty[l])
+                } else {
+                    (Vec3::new(out.x[l], out.y[l], out.z[l]), out.pdf[l])
+                };
+                (dirs[i], pdf[i]) = (d, p * factor[l]);
+            }
         }
     }
 }
@@ -912,8 +963,40 @@ kernel! {
         dirs: &[Vec3],
         pdf: &mut [f32],
     ) {
-        for i in 0..dirs.len() {
-            pdf[i] = sampler.pdf_with_inline(&proxies[i], norms[i], dirs[i]);
+        let Some(inner) = &sampler.inner else {
+            for i in 0..dirs.len() {
+                pdf[i] = sampler.pdf_with_inline(&proxies[i], norms[i], dirs[i]);
+            }
+            return;
+        };
+        // `pc`'s densities a chunk at a time (the vectorized lookup of `pc`'s own batches,
+        // the same bits as one lookup), then each direction's patch bound.
+        let mut idx = [0u32; fast::UNIT_CHUNK];
+        let mut dens = [0.0f32; fast::UNIT_CHUNK];
+        for start in (0..dirs.len()).step_by(fast::UNIT_CHUNK) {
+            let end = (start + fast::UNIT_CHUNK).min(dirs.len());
+            let chunk = &dirs[start..end];
+            let lanes = idx.iter_mut().zip(dens.iter_mut()).zip(chunk);
+            if fast::all_unit(chunk) {
+                for ((i, p), d) in lanes {
+                    (*i, *p) = inner.table.lookup_in::<true>(d.x, d.y, d.z);
+                }
+            } else {
+                for ((i, p), d) in lanes {
+                    (*i, *p) = inner.table.lookup_in::<false>(d.x, d.y, d.z);
+                }
+            }
+            for (l, i) in (start..end).enumerate() {
+                let (d, pc, norm) = (dirs[i], dens[l], norms[i]);
+                pdf[i] = if !usable_dir(d) || pc <= 0.0 {
+                    0.0
+                } else if norm <= 0.0 {
+                    pc
+                } else {
+                    let k = inner.patch_of(idx[l], sampler.width);
+                    pc * (inner.bound_cm(&proxies[i], k) / norm)
+                };
+            }
         }
     }
 }

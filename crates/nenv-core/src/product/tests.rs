@@ -411,7 +411,7 @@ fn the_flat_search_is_a_scan() {
     }
 }
 
-/// `sample_batch` gives what each shading point's frame gives
+/// `sample_batch` and `pdf_batch` give what each shading point's frame and `pdf_with` give
 /// one at a time, bit for bit, with the points' own normalizations; also on a map below every
 /// surface and at the corners of the unit square.
 #[test]
@@ -456,5 +456,23 @@ fn a_batch_is_its_shading_points_one_by_one() {
             );
             assert!(p > 0.0 && p.is_finite(), "{i}: {p}");
         }
+        // The batch density is `pdf_with` one direction at a time, also of odd directions.
+        dirs[3] = Vec3::ZERO;
+        dirs[4] = Vec3::NAN;
+        dirs[5] *= 3.0;
+        dirs[6] = -dirs[7] * 0.5;
+        let mut dens = vec![0.0; n];
+        s.pdf_batch(&proxies, &norms, &dirs, &mut dens).unwrap();
+        for i in 0..n {
+            let p = s.pdf_with(&proxies[i], norms[i], dirs[i]);
+            assert_eq!(p.to_bits(), dens[i].to_bits(), "{i}: {p} {}", dens[i]);
+        }
+        assert_eq!((dens[3], dens[4]), (0.0, 0.0));
+        assert!(
+            (dens[5] / pdf[5] - 1.0).abs() < 1e-5,
+            "{} {}",
+            dens[5],
+            pdf[5]
+        );
     }
 }

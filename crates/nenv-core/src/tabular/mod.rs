@@ -359,14 +359,14 @@ kernel! {
 }
 
 /// Directions and densities of one chunk.
-struct Lanes {
-    x: [f32; LANES],
-    y: [f32; LANES],
-    z: [f32; LANES],
-    pdf: [f32; LANES],
+pub(crate) struct Lanes {
+    pub(crate) x: [f32; LANES],
+    pub(crate) y: [f32; LANES],
+    pub(crate) z: [f32; LANES],
+    pub(crate) pdf: [f32; LANES],
     /// Whether the point lies within [`EDGE_UV`] of an edge of its pixel (its direction may
     /// round into a neighbour).
-    near_edge: [bool; LANES],
+    pub(crate) near_edge: [bool; LANES],
 }
 
 impl Default for Lanes {
@@ -445,7 +445,7 @@ impl PixelTable {
     /// [`Self::lookup`] inside a batch kernel: with `UNIT`, of a direction that
     /// [`fast::is_unit`] (the same result, through [`fast::locate_in`]).
     #[inline(always)]
-    fn lookup_in<const UNIT: bool>(&self, x: f32, y: f32, z: f32) -> (u32, f32) {
+    pub(crate) fn lookup_in<const UNIT: bool>(&self, x: f32, y: f32, z: f32) -> (u32, f32) {
         let (u, v, sin, ok) = fast::locate_in::<UNIT>(x, y, z);
         let (w, h) = (self.width as i32, self.height as i32);
         let col = fast::trunc_i32(u * w as f32, 0, w - 1);
@@ -488,7 +488,7 @@ impl PixelTable {
     /// takes the unit path ([`fast::sin_theta_unit`]); should a chunk hold a direction that is
     /// not [`fast::is_unit`], its densities are computed again the way `pdf` computes them.
     #[inline(always)]
-    fn place_lanes(&self, p: &Placed, out: &mut Lanes) {
+    pub(crate) fn place_lanes(&self, p: &Placed, out: &mut Lanes) {
         let (mx, my) = (EDGE_UV * self.width as f64, EDGE_UV * self.height as f64);
         // The pixels' densities first (a load per lane from a large table, overlapping).
         let density: [f32; LANES] = std::array::from_fn(|i| self.placed_density(p, i));
