@@ -139,6 +139,9 @@ def test_three_maps_on_two_workers_survive_a_killed_worker_and_a_rerun_skips_the
             # every step of the recipe ran: no budget cut the training short
             assert row["model"]["cut_short"] is False
             assert row["model"]["flow_iterations"] == 20
+        # The folders' key holds the trainer's resolved settings, not only the config's name.
+        assert s["resolved"]["config"]["flow_train"]["iterations"] == 20
+        assert s["resolved"]["config"]["name"] == "tiny"
         # The rerun starts no task: every map is done.
         lines.clear()
         again = batch.train(

@@ -106,6 +106,8 @@ struct Job<'a> {
     lib: PathBuf,
     /// The arguments that change a result, as text (the key of the folders).
     recipe: String,
+    /// What else the key holds: for training, the trainer's resolved settings.
+    resolved: String,
     train: Option<&'a train::Args>,
     eval: Option<&'a eval::EvalArgs>,
 }
@@ -126,6 +128,9 @@ pub fn run_train(args: TrainListArgs) -> Result<()> {
     }
     let mut specs = vec![t.map.clone()];
     specs.extend(args.more.iter().cloned());
+    // The trainer's resolved settings are part of the key: a config whose settings change
+    // (a new nenv_train) gives new folders instead of reusing models of the old recipe.
+    let resolved = super::train::resolved_recipe(t)?;
     let recipe = format!(
         "config={} parts={} res={:?} set={:?} replace_invalid={}",
         t.config,
@@ -138,6 +143,7 @@ pub fn run_train(args: TrainListArgs) -> Result<()> {
         kind: Kind::Train,
         lib: t.out.clone(),
         recipe,
+        resolved,
         train: Some(t),
         eval: None,
     };
@@ -166,6 +172,7 @@ pub fn run_eval(args: EvalListArgs) -> Result<()> {
         kind: Kind::Eval,
         lib: e.out.clone(),
         recipe: format!("{r:?}"),
+        resolved: String::new(),
         train: None,
         eval: Some(e),
     };
@@ -414,9 +421,14 @@ impl Job<'_> {
 
     /// The key of the recipe and nenv's version (hex).
     fn key(&self) -> String {
+        let resolved = if self.resolved.is_empty() {
+            String::new()
+        } else {
+            format!("\n{}", self.resolved)
+        };
         sha256_hex(
             format!(
-                "{}\n{}\nnenv {}",
+                "{}\n{}{resolved}\nnenv {}",
                 self.kind.name(),
                 self.recipe,
                 self.version()
@@ -762,6 +774,7 @@ fn summary(job: &Job, maps: &[PathBuf]) -> Result<()> {
     let summary = json!({
         "kind": job.kind.name(),
         "recipe": job.recipe,
+        "resolved": serde_json::from_str::<Value>(&job.resolved).unwrap_or(Value::Null),
         "nenv_version": job.version(),
         "key": &job.key()[..8],
         "maps": rows.len(),

@@ -161,8 +161,10 @@ fn trainer_message(stderr: &str) -> Option<String> {
     Some(line.trim().to_string())
 }
 
-/// Validates config, overrides, parts and resolution in the trainer before any work.
-fn check_arguments(py: &Path, root: &Path, args: &Args) -> Result<()> {
+/// Validates config, overrides, parts and resolution in the trainer before any work; returns
+/// the trainer's resolved recipe (its JSON: every setting the config and the overrides give,
+/// and the parts), so that a changed config is a changed recipe.
+fn check_arguments(py: &Path, root: &Path, args: &Args) -> Result<String> {
     let mut cmd = trainer(py, root);
     cmd.arg("--check");
     training_args(args, &mut cmd);
@@ -182,7 +184,15 @@ fn check_arguments(py: &Path, root: &Path, args: &Args) -> Result<()> {
             ),
         }
     }
-    Ok(())
+    Ok(String::from_utf8_lossy(&out.stdout).trim().to_string())
+}
+
+/// The trainer's resolved recipe for `args` (see [`check_arguments`]), for the keys of
+/// `nenv batch train`'s folders.
+pub fn resolved_recipe(args: &Args) -> Result<String> {
+    let root = project_root()?;
+    let py = python(args.python.as_deref(), &root)?;
+    check_arguments(&py, &root, args)
 }
 
 /// Runs a command with its stderr passed through as it comes (progress bars), keeping the last
