@@ -34,7 +34,7 @@ pub struct EvalArgs {
     /// Comma-separated methods, `SAMPLER[/RADIANCE]` with sizes for the baselines (`sh:32`,
     /// `sg:512`) and `+comp` for MIS compensation (`pc+comp`, `alias+comp`, `product+comp`);
     /// e.g. `pc,hier,product,neural,neural/image,pc/neural,sh:8,sg:32`
-    /// [default: pc, hier and every exact sampler; neural, neural/image, pc/neural when a model
+    /// [default: every exact sampler; pc+comp, alias+comp, product+comp; neural, neural/image, pc/neural when a model
     /// is found; sh:8, sh:16, sh:32; sg:32, sg:128, sg:512].
     #[arg(long, value_name = "LIST")]
     pub methods: Option<String>,
