@@ -187,8 +187,8 @@ fn check_arguments(py: &Path, root: &Path, args: &Args) -> Result<String> {
     Ok(String::from_utf8_lossy(&out.stdout).trim().to_string())
 }
 
-/// The trainer's resolved recipe for `args` (see [`check_arguments`]), for the keys of
-/// `nenv batch train`'s folders.
+/// The trainer's resolved recipe for `args` (the JSON of `python -m nenv_train --check`), for
+/// the keys of `nenv batch train`'s folders.
 pub fn resolved_recipe(args: &Args) -> Result<String> {
     let root = project_root()?;
     let py = python(args.python.as_deref(), &root)?;

@@ -647,7 +647,7 @@ impl Inner {
 }
 
 /// One shading point's part of the product: the patches' bounds and their CDF (patch arrays in
-/// column-major order, as [`Cones`]).
+/// column-major order, as the patches' cones).
 #[derive(Clone, Debug, Default)]
 pub struct ProductFrame {
     bound: Vec<f32>,
