@@ -81,21 +81,27 @@ impl Compensation {
     }
 }
 
-/// The map's mean luminance over the sphere (pixels weighted by their solid angle; non-finite
-/// and negative pixels count 0, as in the samplers' weights).
-pub fn mean_luminance(map: &EnvMap) -> f64 {
+/// Calls `f(y, a)` for every pixel: its luminance `y` (0 where non-finite or negative, as in the
+/// samplers' weights) and its solid angle `a`.
+fn for_each_pixel(map: &EnvMap, mut f: impl FnMut(f64, f64)) {
     let (w, h) = (map.width(), map.height());
-    let (mut sum, mut area) = (0.0f64, 0.0f64);
     for r in 0..h {
         let a = crate::equirect::pixel_solid_angle(r, w, h);
         for c in 0..w {
             let y = crate::equirect::luminance(map.get(r, c)) as f64;
-            if y.is_finite() && y > 0.0 {
-                sum += y * a;
-            }
-            area += a;
+            f(if y.is_finite() && y > 0.0 { y } else { 0.0 }, a);
         }
     }
+}
+
+/// The map's mean luminance over the sphere (pixels weighted by their solid angle; non-finite
+/// and negative pixels count 0, as in the samplers' weights).
+pub fn mean_luminance(map: &EnvMap) -> f64 {
+    let (mut sum, mut area) = (0.0f64, 0.0f64);
+    for_each_pixel(map, |y, a| {
+        sum += y * a;
+        area += a;
+    });
     if area > 0.0 {
         sum / area
     } else {
@@ -110,18 +116,11 @@ pub fn share_above_mean(map: &EnvMap) -> f64 {
 }
 
 fn share_above(map: &EnvMap, mean: f64) -> f64 {
-    let (w, h) = (map.width(), map.height());
     let (mut above, mut all) = (0.0f64, 0.0f64);
-    for r in 0..h {
-        let a = crate::equirect::pixel_solid_angle(r, w, h);
-        for c in 0..w {
-            let y = crate::equirect::luminance(map.get(r, c)) as f64;
-            if y.is_finite() && y > 0.0 {
-                above += (y - mean).max(0.0) * a;
-                all += y * a;
-            }
-        }
-    }
+    for_each_pixel(map, |y, a| {
+        above += (y - mean).max(0.0) * a;
+        all += y * a;
+    });
     if all > 0.0 {
         above / all
     } else {
