@@ -10,12 +10,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:-out/compensation_rule}
-SIZE=${SIZE:-200x125}
-SPP=${SPP:-32}
-REF_SPP=${REF_SPP:-512}
-THREADS=${THREADS:-0}
-NENV=${NENV:-target/release/nenv}
-DATA=${DATA:-/work/shared/data/envmaps}
+# shellcheck source=study_settings.sh
+source scripts/study_settings.sh
 PY=${PY:-.venv/bin/python}
 mkdir -p "$OUT/maps"
 "$PY" - "$OUT/maps" <<'PY'

@@ -8,12 +8,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:-out/product_study}
-SIZE=${SIZE:-200x125}
-SPP=${SPP:-32}
-REF_SPP=${REF_SPP:-512}
-THREADS=${THREADS:-0}
-NENV=${NENV:-target/release/nenv}
-DATA=${DATA:-/work/shared/data/envmaps}
+# shellcheck source=study_settings.sh
+source scripts/study_settings.sh
 MAPS=("$DATA/venice_sunset_1k.hdr" assets/envmaps/studio_small_09_1k.exr assets/envmaps/potsdamer_platz_1k.hdr)
 METHODS=pc,alias,pc+comp,alias+comp,product,product+comp
 mkdir -p "$OUT"
