@@ -21,22 +21,19 @@
 //! `x_u = 0` and `x_u = 1`, so the flow's circular `u` still meets itself at the seam.
 
 use super::texels::{read_grid, read_numbers};
+use crate::tabular::PiecewiseConstant1D;
 use crate::{NenvError, Result};
 use std::path::Path;
 
-/// The warp of a model's flow (see the module notes).
+/// The warp of a model's flow (see the module notes): the rows' distribution and each row's
+/// distribution over its cells, `pc`'s 1D tables.
 #[derive(Clone, Debug, PartialEq)]
 pub struct CoarseWarp {
     w: usize,
     h: usize,
-    /// Each row's probability (`H`).
-    row: Vec<f64>,
-    /// The rows' CDF at each row's start (`H + 1`, the last exactly 1).
-    row_cdf: Vec<f64>,
-    /// Each cell's probability within its row (`W H`).
-    cond: Vec<f64>,
-    /// Each row's conditional CDF at each cell's start (`(W + 1) H`, each row's last exactly 1).
-    cond_cdf: Vec<f64>,
+    rows: PiecewiseConstant1D,
+    /// One per row.
+    cells: Vec<PiecewiseConstant1D>,
 }
 
 /// The largest cell count a manifest's warp may have (per side).
@@ -75,35 +72,12 @@ impl CoarseWarp {
     /// The warp of `W x H` positive cell probabilities (row-major; normalized here).
     pub fn new(w: usize, h: usize, prob: &[f64]) -> CoarseWarp {
         assert!(w > 0 && h > 0 && prob.len() == w * h);
-        let sum: f64 = prob.iter().sum();
-        let mut row = Vec::with_capacity(h);
-        let mut cond = Vec::with_capacity(w * h);
-        let mut cond_cdf = Vec::with_capacity((w + 1) * h);
-        for r in prob.chunks_exact(w) {
-            let m: f64 = r.iter().sum();
-            row.push(m / sum);
-            let mut acc = 0.0;
-            cond_cdf.push(0.0);
-            for (k, p) in r.iter().enumerate() {
-                cond.push(p / m);
-                acc += p / m;
-                cond_cdf.push(if k + 1 == w { 1.0 } else { acc });
-            }
-        }
-        let mut row_cdf = Vec::with_capacity(h + 1);
-        let mut acc = 0.0;
-        row_cdf.push(0.0);
-        for (k, m) in row.iter().enumerate() {
-            acc += m;
-            row_cdf.push(if k + 1 == h { 1.0 } else { acc });
-        }
+        let row_sums: Vec<f64> = prob.chunks_exact(w).map(|r| r.iter().sum()).collect();
         CoarseWarp {
             w,
             h,
-            row,
-            row_cdf,
-            cond,
-            cond_cdf,
+            rows: PiecewiseConstant1D::new(&row_sums),
+            cells: prob.chunks_exact(w).map(PiecewiseConstant1D::new).collect(),
         }
     }
 
@@ -122,47 +96,38 @@ impl CoarseWarp {
         (r, c, y - r as f64, x - c as f64)
     }
 
+    /// The density of cell `(r, c)` on the unit square (`P[r][c] W H`).
+    fn cell_density(&self, r: usize, c: usize) -> f64 {
+        self.rows.pdf(r) * self.cells[r].pdf(c)
+    }
+
     /// The table's density on the unit square at `uv` (`P[r][c] W H`).
     pub fn density(&self, u: f64, v: f64) -> f64 {
         let (r, c, _, _) = self.cell(u, v);
-        self.row[r] * self.cond[r * self.w + c] * (self.w * self.h) as f64
+        self.cell_density(r, c)
     }
 
     /// `(x = T(uv), d(uv))`: the point the flow sees and the table's density at `uv` (points
     /// outside the square are clamped onto it).
     pub fn forward(&self, u: f64, v: f64) -> ([f64; 2], f64) {
         let (r, c, fy, fx) = self.cell(u, v);
-        let k = r * self.w + c;
-        let xv = self.row_cdf[r] + fy * self.row[r];
-        let xu = self.cond_cdf[r * (self.w + 1) + c] + fx * self.cond[k];
-        let d = self.row[r] * self.cond[k] * (self.w * self.h) as f64;
-        ([xu.clamp(0.0, 1.0), xv.clamp(0.0, 1.0)], d)
+        let xv = self.rows.invert(r, fy);
+        let xu = self.cells[r].invert(c, fx);
+        (
+            [xu.clamp(0.0, 1.0), xv.clamp(0.0, 1.0)],
+            self.cell_density(r, c),
+        )
     }
 
     /// `(uv = T^-1(x), d(uv))`: where a flow point lands on the square (each coordinate kept
     /// inside the cell it falls in; points outside the square are clamped onto it).
     pub fn inverse(&self, xu: f64, xv: f64) -> ([f64; 2], f64) {
-        let (xu, xv) = (xu.clamp(0.0, 1.0), xv.clamp(0.0, 1.0));
-        let r = upper(&self.row_cdf, xv);
-        let fy = ((xv - self.row_cdf[r]) / self.row[r]).clamp(0.0, 1.0);
-        let cdf = &self.cond_cdf[r * (self.w + 1)..(r + 1) * (self.w + 1)];
-        let c = upper(cdf, xu);
-        let k = r * self.w + c;
-        let fx = ((xu - cdf[c]) / self.cond[k]).clamp(0.0, 1.0);
+        let (r, fy) = self.rows.sample(xv.clamp(0.0, 1.0));
+        let (c, fx) = self.cells[r].sample(xu.clamp(0.0, 1.0));
         let u = ((c as f64 + fx) / self.w as f64).clamp(0.0, 1.0);
         let v = ((r as f64 + fy) / self.h as f64).clamp(0.0, 1.0);
-        let d = self.row[r] * self.cond[k] * (self.w * self.h) as f64;
-        ([u, v], d)
+        ([u, v], self.cell_density(r, c))
     }
-}
-
-/// The interval `i` of a CDF (`cdf[0] = 0 <= ... <= cdf[n] = 1`) that holds `x`: the last `i < n`
-/// with `cdf[i] <= x` (so `x = 1` is in the last interval).
-fn upper(cdf: &[f64], x: f64) -> usize {
-    let n = cdf.len() - 1;
-    cdf.partition_point(|&c| c <= x)
-        .saturating_sub(1)
-        .min(n - 1)
 }
 
 #[cfg(test)]
