@@ -629,18 +629,10 @@ impl Inner {
         let c = &self.cones;
         let a = Vec3::new(c.x[k], c.y[k], c.z[k]);
         match *proxy {
-            Proxy::Cosine { normal } => larger(
-                cone_max(normal, a, c.cos_h[k], c.sin_h[k]) + BOUND_MARGIN,
-                0.0,
-            ),
+            Proxy::Cosine { normal } => cosine_bound(normal, a, c.cos_h[k], c.sin_h[k]),
             Proxy::Glossy { normal, wo, alpha } => {
-                let up = cone_reaches(normal, a, c.cos_h[k], c.sin_h[k]);
-                let l = ggx_cone_max(normal, wo, alpha, a, c.cos_q[k], c.sin_q[k], c.q[k]);
-                if up {
-                    l
-                } else {
-                    0.0
-                }
+                let cone = (c.cos_h[k], c.sin_h[k], c.cos_q[k], c.sin_q[k], c.q[k]);
+                glossy_bound(normal, wo, alpha, a, cone)
             }
         }
     }
@@ -664,6 +656,32 @@ pub struct ProductFrame {
     norm: f32,
 }
 
+/// The cosine's bound over the cone `(axis a, cos_h, sin_h)`.
+#[inline(always)]
+fn cosine_bound(normal: Vec3, a: Vec3, cos_h: f32, sin_h: f32) -> f32 {
+    larger(cone_max(normal, a, cos_h, sin_h) + BOUND_MARGIN, 0.0)
+}
+
+/// The GGX lobe's bound over the cone of axis `a` and `(cos_h, sin_h, cos_q, sin_q, q)`: 0 where
+/// the cone lies below the surface.
+#[inline(always)]
+fn glossy_bound(
+    normal: Vec3,
+    wo: Vec3,
+    alpha: f32,
+    a: Vec3,
+    cone: (f32, f32, f32, f32, f32),
+) -> f32 {
+    let (cos_h, sin_h, cos_q, sin_q, q) = cone;
+    let up = cone_reaches(normal, a, cos_h, sin_h);
+    let l = ggx_cone_max(normal, wo, alpha, a, cos_q, sin_q, q);
+    if up {
+        l
+    } else {
+        0.0
+    }
+}
+
 /// The bounds of `proxy` over every cone into `bound`: [`Inner::bound_cm`]'s operations, as
 /// one loop over the patches that the compiler vectorizes (16 patches an instruction on
 /// AVX-512).
@@ -675,18 +693,14 @@ fn bounds_into(c: &Cones, proxy: &Proxy, bound: &mut [f32]) {
     match *proxy {
         Proxy::Cosine { normal } => {
             for k in 0..n {
-                let a = Vec3::new(x[k], y[k], z[k]);
-                let d = cone_max(normal, a, ch[k], sh[k]) + BOUND_MARGIN;
-                bound[k] = larger(d, 0.0);
+                bound[k] = cosine_bound(normal, Vec3::new(x[k], y[k], z[k]), ch[k], sh[k]);
             }
         }
         Proxy::Glossy { normal, wo, alpha } => {
             let (q, cq, sq) = (&c.q[..n], &c.cos_q[..n], &c.sin_q[..n]);
             for k in 0..n {
                 let a = Vec3::new(x[k], y[k], z[k]);
-                let up = cone_reaches(normal, a, ch[k], sh[k]);
-                let l = ggx_cone_max(normal, wo, alpha, a, cq[k], sq[k], q[k]);
-                bound[k] = if up { l } else { 0.0 };
+                bound[k] = glossy_bound(normal, wo, alpha, a, (ch[k], sh[k], cq[k], sq[k], q[k]));
             }
         }
     }
