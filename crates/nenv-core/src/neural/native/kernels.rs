@@ -1,7 +1,6 @@
 //! The arithmetic under the native evaluator: dense layers as one matrix product per batch
-//! (a hand-written AVX-512 kernel that also applies what follows the layer, see
-//! [`Dense::forward_fused`]; elsewhere `matrixmultiply`, which picks its AVX2/FMA kernels at run
-//! time), and branch-free `exp`, `ln`, `sin` and `sincos` (float32) that the compiler
+//! (hand-written AVX-512 and AVX2 + FMA kernels that also apply what follows the layer, see
+//! [`Dense::forward_fused`]; elsewhere `matrixmultiply`), and branch-free `exp`, `ln`, `sin` and `sincos` (float32) that the compiler
 //! vectorizes over a batch.
 //!
 //! The batch loops are compiled three times (the `multiversion` crate, as the tabular kernels):
@@ -64,14 +63,15 @@ impl Dense {
     /// `residual`, then `then` receives `relu(y * scale + shift)` per output channel.
     ///
     /// On a CPU with AVX-512 this is one hand-written kernel (tiles of 8 output channels by 32
-    /// points, 16 accumulators, operands read in place: no packing); elsewhere `matrixmultiply`
-    /// and the elementwise loops. The two round differently (fused multiply-adds, the order of
-    /// the sums) within float32 rounding of each product.
+    /// points, 16 accumulators, operands read in place: no packing), with AVX2 + FMA its 256-bit
+    /// twin (tiles of 6 channels by 16 points; the same bits); elsewhere `matrixmultiply` and the
+    /// elementwise loops. The kernels and `matrixmultiply` round differently (fused
+    /// multiply-adds, the order of the sums) within float32 rounding of each product.
     pub fn forward_fused(&self, x: &[f32], y: &mut [f32], n: usize, ep: Epilogue<'_>) {
         self.fused_on(x, y, n, ep, true);
     }
 
-    /// [`Self::forward_fused`], on the AVX-512 kernel only where `simd` (and the CPU has it).
+    /// [`Self::forward_fused`], on a hand-written kernel only where `simd` (and the CPU has one).
     fn fused_on(&self, x: &[f32], y: &mut [f32], n: usize, ep: Epilogue<'_>, simd: bool) {
         let (k, m) = (self.n_in, self.n_out);
         assert!(x.len() >= n * k && y.len() >= n * m);
@@ -85,6 +85,16 @@ impl Dense {
         if simd && k > 4 && std::arch::is_x86_feature_detected!("avx512f") {
             // SAFETY: the CPU has AVX-512F (checked); the lengths are checked above.
             unsafe { avx512::dense(&self.wt, &self.b, k, m, x, y, n, ep) };
+            return;
+        }
+        #[cfg(target_arch = "x86_64")]
+        if simd
+            && k > 4
+            && std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU has AVX2 and FMA (checked); the lengths are checked above.
+            unsafe { avx2::dense(&self.wt, &self.b, k, m, x, y, n, ep) };
             return;
         }
         let yv = &mut y[..n * m];
@@ -337,6 +347,201 @@ mod avx512 {
         }
         // SAFETY: this function's contract.
         unsafe { store(&acc, b, y, n, c0, j0, masks, ep) };
+    }
+}
+
+/// The AVX2 + FMA twin of [`avx512`]: tiles of 6 output channels by 16 points (12 accumulators
+/// of 8 lanes, two rows of `X` and one broadcast weight: 15 of the 16 registers), the same sums in
+/// the same order (one fused multiply-add per input from zero, then the bias), so the two kernels
+/// give the same bits. Tails of the batch go through masked loads and stores.
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use super::Epilogue;
+    use std::arch::x86_64::*;
+
+    /// Output channels per tile.
+    const MR: usize = 6;
+    /// Points per tile (two registers).
+    const NR: usize = 16;
+
+    /// The mask of the first `c` of 8 lanes (a lane's sign bit set where it is kept).
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn lanes(c: usize) -> __m256i {
+        let c = c.min(8) as i32;
+        _mm256_cmpgt_epi32(
+            _mm256_set1_epi32(c),
+            _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7),
+        )
+    }
+
+    /// As [`super::avx512::dense`].
+    ///
+    /// # Safety
+    /// The CPU has AVX2 and FMA; `wt` holds `k * m` values, `b` `m`, `x` `k * n`, `y` (and
+    /// `then`'s output) `m * n`, `then`'s scale and shift `m`.
+    #[allow(clippy::too_many_arguments)]
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn dense(
+        wt: &[f32],
+        b: &[f32],
+        k: usize,
+        m: usize,
+        x: &[f32],
+        y: &mut [f32],
+        n: usize,
+        mut ep: Epilogue<'_>,
+    ) {
+        for c0 in (0..n).step_by(NR) {
+            let rest = n - c0;
+            let masks = [lanes(rest), lanes(rest.saturating_sub(8))];
+            let full = rest >= NR;
+            let mut j0 = 0;
+            // SAFETY (all): this function's contract; `c0 < n`, and the tiles' channels
+            // `j0..j0 + R` stay below `m`.
+            unsafe {
+                while j0 + MR <= m {
+                    tile::<MR>(wt, b, k, m, x, y, n, c0, j0, masks, full, &mut ep);
+                    j0 += MR;
+                }
+                match m - j0 {
+                    5 => tile::<5>(wt, b, k, m, x, y, n, c0, j0, masks, full, &mut ep),
+                    4 => tile::<4>(wt, b, k, m, x, y, n, c0, j0, masks, full, &mut ep),
+                    3 => tile::<3>(wt, b, k, m, x, y, n, c0, j0, masks, full, &mut ep),
+                    2 => tile::<2>(wt, b, k, m, x, y, n, c0, j0, masks, full, &mut ep),
+                    1 => tile::<1>(wt, b, k, m, x, y, n, c0, j0, masks, full, &mut ep),
+                    _ => {}
+                }
+            }
+        }
+    }
+
+    /// Loads 8 floats from `p`, only the lanes of `mask` unless `full`.
+    ///
+    /// # Safety
+    /// The CPU has AVX2; the 8 floats (`full`) or the lanes of `mask` lie inside an allocation.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    unsafe fn load(p: *const f32, mask: __m256i, full: bool) -> __m256 {
+        // SAFETY: the contract.
+        unsafe {
+            if full {
+                _mm256_loadu_ps(p)
+            } else {
+                _mm256_maskload_ps(p, mask)
+            }
+        }
+    }
+
+    /// Stores `v` at `p`, only the lanes of `mask` unless `full`.
+    ///
+    /// # Safety
+    /// As [`load`], for writing.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    unsafe fn save(p: *mut f32, mask: __m256i, full: bool, v: __m256) {
+        // SAFETY: the contract.
+        unsafe {
+            if full {
+                _mm256_storeu_ps(p, v)
+            } else {
+                _mm256_maskstore_ps(p, mask, v)
+            }
+        }
+    }
+
+    /// The epilogue of one tile, as [`super::avx512`]'s.
+    ///
+    /// # Safety
+    /// The CPU has AVX2; `b` (and `then`'s scale and shift) hold at least `j0 + R` values; `y`
+    /// (and `then`'s output) hold at least `(j0 + R) * n` values; the lanes of `masks` are
+    /// points below `n`, all 16 where `full`.
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn store<const R: usize>(
+        acc: &[[__m256; 2]; R],
+        b: &[f32],
+        y: &mut [f32],
+        n: usize,
+        c0: usize,
+        j0: usize,
+        masks: [__m256i; 2],
+        full: bool,
+        ep: &mut Epilogue<'_>,
+    ) {
+        let zero = _mm256_setzero_ps();
+        for (r, a) in acc.iter().enumerate() {
+            let j = j0 + r;
+            // Wrapping pointers: the lanes `masks` leaves out may lie past the buffer's end.
+            let yr = y.as_mut_ptr().wrapping_add(j * n + c0);
+            for (h, &mask) in masks.iter().enumerate() {
+                let p = yr.wrapping_add(8 * h);
+                let mut v = _mm256_add_ps(a[h], _mm256_set1_ps(b[j]));
+                if ep.residual {
+                    // SAFETY: the kept lanes are points of row `j` of `y` (the contract).
+                    v = _mm256_add_ps(unsafe { load(p, mask, full) }, v);
+                }
+                if ep.relu {
+                    // max(0, v) returns v where v is NaN (the second operand).
+                    v = _mm256_max_ps(zero, v);
+                }
+                // SAFETY: as the load.
+                unsafe { save(p, mask, full, v) };
+                if let Some((scale, shift, out)) = &mut ep.then {
+                    let t = _mm256_mul_ps(v, _mm256_set1_ps(scale[j]));
+                    let t = _mm256_add_ps(t, _mm256_set1_ps(shift[j]));
+                    let q = out.as_mut_ptr().wrapping_add(j * n + c0 + 8 * h);
+                    // SAFETY: the kept lanes are points of row `j` of `then`'s output.
+                    unsafe { save(q, mask, full, _mm256_max_ps(zero, t)) };
+                }
+            }
+        }
+    }
+
+    /// Output channels `j0..j0 + R` at points `c0..c0 + 16`: the product accumulated in
+    /// registers, then [`store`].
+    ///
+    /// # Safety
+    /// As [`store`], and `wt` holds `k * m` values with `j0 + R <= m`, `x` holds `k * n`.
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn tile<const R: usize>(
+        wt: &[f32],
+        b: &[f32],
+        k: usize,
+        m: usize,
+        x: &[f32],
+        y: &mut [f32],
+        n: usize,
+        c0: usize,
+        j0: usize,
+        masks: [__m256i; 2],
+        full: bool,
+        ep: &mut Epilogue<'_>,
+    ) {
+        let mut acc = [[_mm256_setzero_ps(); 2]; R];
+        let (wp, xp) = (wt.as_ptr(), x.as_ptr());
+        for l in 0..k {
+            let xr = xp.wrapping_add(l * n + c0);
+            // SAFETY: the kept lanes are points below `n` of row `l < k` (the contract).
+            let (x0, x1) = unsafe {
+                (
+                    load(xr, masks[0], full),
+                    load(xr.wrapping_add(8), masks[1], full),
+                )
+            };
+            let w = wp.wrapping_add(l * m + j0);
+            for (r, a) in acc.iter_mut().enumerate() {
+                // SAFETY: W^T[l, j0 + r] lies inside its k * m values (`j0 + R <= m`).
+                let wv = _mm256_set1_ps(unsafe { *w.add(r) });
+                a[0] = _mm256_fmadd_ps(wv, x0, a[0]);
+                a[1] = _mm256_fmadd_ps(wv, x1, a[1]);
+            }
+        }
+        // SAFETY: this function's contract.
+        unsafe { store(&acc, b, y, n, c0, j0, masks, full, ep) };
     }
 }
 
@@ -656,6 +861,61 @@ mod tests {
                             "{got} {want}"
                         );
                     }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn hand_written_kernels_sum_in_one_order() {
+        // The AVX-512 and AVX2 kernels: per output, one fused multiply-add per input from zero in
+        // input order, then the bias (and the residual after it): bit for bit a scalar loop.
+        #[cfg(target_arch = "x86_64")]
+        if !(std::arch::is_x86_feature_detected!("avx512f")
+            || (std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")))
+        {
+            return;
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        return;
+        for (k, m, n) in [
+            (5, 6, 16),
+            (33, 64, 625),
+            (64, 193, 17),
+            (7, 11, 9),
+            (64, 1, 1),
+        ] {
+            let w: Vec<f32> = (0..k * m)
+                .map(|i| ((i * 37 % 101) as f32 - 50.0) / 63.0)
+                .collect();
+            let b: Vec<f32> = (0..m).map(|j| j as f32 * 0.3 - 1.1).collect();
+            let x: Vec<f32> = (0..n * k)
+                .map(|i| ((i * 13 % 29) as f32 - 14.0) / 7.0)
+                .collect();
+            let h0: Vec<f32> = (0..n * m)
+                .map(|i| ((i * 7 % 11) as f32 - 5.0) / 3.0)
+                .collect();
+            let d = Dense::new(k, m, &w, b.clone());
+            let mut y = h0.clone();
+            let ep = Epilogue {
+                residual: true,
+                relu: true,
+                ..Default::default()
+            };
+            d.fused_on(&x, &mut y, n, ep, true);
+            for j in 0..m {
+                for i in 0..n {
+                    let mut acc = 0.0f32;
+                    for l in 0..k {
+                        acc = w[j * k + l].mul_add(x[l * n + i], acc);
+                    }
+                    let want = (h0[j * n + i] + (acc + b[j])).max(0.0);
+                    assert_eq!(
+                        y[j * n + i].to_bits(),
+                        want.to_bits(),
+                        "{k} {m} {n}: {j} {i}"
+                    );
                 }
             }
         }
