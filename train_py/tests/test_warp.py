@@ -111,3 +111,20 @@ def test_a_warp_takes_the_horizon_off_the_flow():
     m = flow_metrics(warped, weights)
     assert m["kl"] < 0.5 * kl_plain, (m["kl"], kl_plain)
     assert abs(m["integral"] - 1.0) < 1e-3 and np.isfinite(stats["final_nll"])
+
+
+def test_the_bilinear_warp_experiment_is_a_warp():
+    """tools/bilinear_warp_study.py's continuous warp: density integrating to 1, Jacobian equal to
+    the density, corners fixed (its self-check), and continuous across the seam in u."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    from bilinear_warp_study import BilinearWarp, self_check
+
+    self_check()
+    warp = BilinearWarp.from_weights(_horizon_weights(), 16, 8)
+    v = torch.linspace(0.01, 0.99, 7, dtype=torch.float64)
+    lo = torch.stack([torch.zeros_like(v), v], 1)
+    hi = torch.stack([torch.ones_like(v), v], 1)
+    assert torch.allclose(warp.forward(lo)[1], warp.forward(hi)[1], rtol=1e-12)
