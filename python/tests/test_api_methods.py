@@ -210,22 +210,25 @@ def test_train_runs_the_cli_trainer_and_checks_its_options(tmp_path, grass):
     assert np.isfinite(pdf).all() and (pdf > 0).all()
 
 
-def test_a_warped_flow_has_the_trainers_density_in_rust(tmp_path, grass):
-    # A tiny training composed with a coarse warp (flow.warp_width x warp_height): the Rust
-    # sampler's density is the trainer's f(T(uv)) d(uv) (warp.py), the flow graph run through
-    # onnxruntime at the warped point, in world directions per solid angle.
+@pytest.mark.parametrize("kind", ["constant", "bilinear"])
+def test_a_warped_flow_has_the_trainers_density_in_rust(tmp_path, grass, kind):
+    # A tiny training composed with a coarse warp (flow.warp_width x warp_height, of either
+    # flow.warp_kind): the Rust sampler's density is the trainer's f(T(uv)) d(uv) (warp.py), the
+    # flow graph run through onnxruntime at the warped point, in world directions per solid angle.
     import sys
 
     import onnxruntime as ort
 
     sys.path.insert(0, str(ROOT / "train_py"))
-    from nenv_train.warp import CoarseWarp
+    from nenv_train.warp import WARPS, CoarseWarp
 
     out = nenv.train(grass, tmp_path / "w", config="tiny", parts="flow", res=(32, 16), quiet=True,
-                     set={"flow_train.iterations": 60, "flow.warp_width": 8, "flow.warp_height": 4})
+                     set={"flow_train.iterations": 60, "flow.warp_width": 8, "flow.warp_height": 4,
+                          "flow.warp_kind": kind})
     m = json.loads((out / "nenv.json").read_text())
     warp = CoarseWarp.from_manifest(m["flow"]["warp"])
     assert warp.grid == (8, 4) and not m["flow"]["texels"]["index"]
+    assert m["flow"]["warp"].get("kind", "constant") == kind and type(warp) is WARPS[kind]
     uv = np.random.default_rng(2).uniform(0.02, 0.98, (500, 2))
     import torch
 

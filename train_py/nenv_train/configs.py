@@ -33,10 +33,12 @@ class FlowConfig:
     # The brightest texels (by sampling weight, at the map's resolution) whose weight above a clamp
     # is sampled from an exact table beside the flow (0: none); see texels.py.
     bright_texels: int = 0
-    # The flow is composed with the inverse-CDF warp of a piecewise-constant table of the
-    # (clamped) map at warp_width x warp_height cells (0 x 0: none); see warp.py.
+    # The flow is composed with the inverse-CDF warp of a table of the (clamped) map at
+    # warp_width x warp_height cells (0 x 0: none), piecewise-constant ("constant") or
+    # piecewise-bilinear on the cells' corners ("bilinear"); see warp.py.
     warp_width: int = 0
     warp_height: int = 0
+    warp_kind: str = "constant"
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -115,10 +117,12 @@ def _configs() -> dict[str, Config]:
             # stop, far above what the steps cost (flow ~200 s idle, up to 4 times more on a
             # thrashed 2-core machine; SIREN ~50 s); a training they cut short says so (stderr,
             # `training.*.cut_short` in nenv.json).
-            # The flow learns the clamped map relative to its 64 x 32 table (warp.py), from a
-            # lower learning rate than without the warp (the untrained flow is already the table).
+            # The flow learns the clamped map relative to its 64 x 32 table (warp.py), bilinear on
+            # the cells' corners (lower KL than the piecewise-constant table on all 12 maps tried),
+            # from a lower learning rate than without the warp (the untrained flow is already the
+            # table).
             flow=FlowConfig(couplings=2, hidden=64, blocks=2, bins=64, encoding="fourier", fourier_features=16,
-                            bright_texels=16384, warp_width=64, warp_height=32),
+                            bright_texels=16384, warp_width=64, warp_height=32, warp_kind="bilinear"),
             flow_train=TrainConfig(iterations=8000, batch=1024, lr=5e-4, lr_halvings=3, cpu_budget_s=3600.0),
             siren=SirenConfig(hidden=96, layers=4, bright_texels=256),
             siren_train=TrainConfig(iterations=1500, batch=4096, lr=1e-3, lr_halvings=3, cpu_budget_s=900.0),
@@ -233,7 +237,8 @@ BOUNDS: dict[str, dict[str, tuple[float, float]]] = {
         "seed": (0, (1 << 63) - 1),
     },
 }
-CHOICES = {("flow", "encoding"): ("linear", "fourier"), ("siren", "space"): ("log", "linear")}
+CHOICES = {("flow", "encoding"): ("linear", "fourier"), ("flow", "warp_kind"): ("constant", "bilinear"),
+           ("siren", "space"): ("log", "linear")}
 
 
 def validate(cfg: Config) -> None:

@@ -29,7 +29,7 @@ from .metrics import flow_metrics, radiance_metrics
 from .siren import Radiance, Siren, split_bright_texels
 from .texels import BrightTable
 from .train import train_flow, train_siren
-from .warp import CoarseWarp
+from .warp import WARPS, CoarseWarp
 
 CHECKPOINT_FORMAT = "nenv-checkpoint"
 
@@ -153,7 +153,7 @@ def train(prep, cfg: Config, parts: list[str], progress: bool):
         # The clamped map's coarse table, whose warp the flow is composed with (warp.py).
         warp = None
         if cfg.flow.warp_width > 0:  # validate() holds both or neither
-            warp = CoarseWarp.from_weights(clamped, cfg.flow.warp_width, cfg.flow.warp_height)
+            warp = WARPS[cfg.flow.warp_kind].from_weights(clamped, cfg.flow.warp_width, cfg.flow.warp_height)
         flow, fstats = train_flow(target, cfg.flow, cfg.flow_train, progress=progress, warp=warp)
         flow.bright_table = table
         stats["flow"] = {"resolution": [fw, fh], **{k: v for k, v in fstats.items() if k != "history"},

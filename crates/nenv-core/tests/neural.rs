@@ -1045,9 +1045,10 @@ fn a_bright_texel_table_is_mixed_with_the_flow() {
     );
 }
 
-/// A flow composed with a coarse warp (what `flow.warp_width` / `warp_height` train): the
-/// contract holds (with and without a bright-texel table), and the density is the flow's at the
-/// warped point times the table's density: `f(T(uv)) d(uv)`.
+/// A flow composed with a coarse warp (what `flow.warp_width` / `warp_height` train), of either
+/// kind (`flow.warp.kind`: piecewise-constant or bilinear): the contract holds (with and without a
+/// bright-texel table), and the density is the flow's at the warped point times the table's
+/// density: `f(T(uv)) d(uv)`.
 #[test]
 fn a_coarse_warp_is_composed_with_the_flow() {
     use nenv_core::equirect::to_world_u;
@@ -1064,24 +1065,36 @@ fn a_coarse_warp_is_composed_with_the_flow() {
         .collect();
     let sum: f64 = raw.iter().sum();
     let prob: Vec<f64> = raw.iter().map(|p| p / sum).collect();
-    let warp = CoarseWarp::new(gw, gh, &prob);
     let plain = NeuralSampler::new(Arc::new(load_on(&tiny, Engine::Native).unwrap()));
-    for with_table in [false, true] {
-        let dir = tmp.path().join(format!("warped-{with_table}"));
+    for (kind, with_table) in [
+        ("constant", false),
+        ("constant", true),
+        ("bilinear", false),
+        ("bilinear", true),
+    ] {
+        let warp = if kind == "bilinear" {
+            CoarseWarp::bilinear(gw, gh, &prob)
+        } else {
+            CoarseWarp::new(gw, gh, &prob)
+        };
+        let dir = tmp.path().join(format!("warped-{kind}-{with_table}"));
         copy_model(&tiny, &dir);
         edit_manifest(&dir, |v| {
-            v["flow"]["warp"] = serde_json::json!({"grid": [gw, gh], "prob": prob});
+            v["flow"]["warp"] = serde_json::json!({"kind": kind, "grid": [gw, gh], "prob": prob});
             if with_table {
                 v["flow"]["texels"] = serde_json::json!(
                     {"grid": [64, 32], "index": [5, 400, 1999], "prob": [0.5, 0.3, 0.2], "mass": 0.2});
             }
         });
         let m = Arc::new(load_on(&dir, Engine::Native).unwrap());
-        assert_eq!(m.warp().map(|w| w.grid()), Some((gw, gh)));
+        assert_eq!(
+            m.warp().map(|w| (w.grid(), w.kind())),
+            Some(((gw, gh), kind))
+        );
         let s = NeuralSampler::new(m.clone());
         let r = stats::check_sampler(&s, &contract_config(&m, 2)).unwrap();
-        eprintln!("warped (table {with_table}): {r}");
-        assert!(r.passed(), "warped (table {with_table}): {r}");
+        eprintln!("warped, {kind} (table {with_table}): {r}");
+        assert!(r.passed(), "warped, {kind} (table {with_table}): {r}");
         if with_table {
             continue;
         }
@@ -1117,8 +1130,17 @@ fn a_coarse_warp_is_composed_with_the_flow() {
         }
     }
     // A warp the loader cannot use is refused naming the manifest and the field.
-    let dir = tmp.path().join("warped-false");
+    let dir = tmp.path().join("warped-constant-false");
     edit_manifest(&dir, |v| {
+        v["flow"]["warp"]["kind"] = serde_json::json!("bicubic")
+    });
+    let e = load_on(&dir, Engine::Native).unwrap_err().to_string();
+    assert!(
+        e.contains("nenv.json") && e.contains("flow.warp: `kind`"),
+        "{e}"
+    );
+    edit_manifest(&dir, |v| {
+        v["flow"]["warp"]["kind"] = serde_json::json!("constant");
         v["flow"]["warp"]["prob"][3] = serde_json::json!(0.0)
     });
     let e = load_on(&dir, Engine::Native).unwrap_err().to_string();
