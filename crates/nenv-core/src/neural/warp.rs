@@ -394,6 +394,70 @@ mod tests {
         }
     }
 
+    /// Extremes: one cell, one row, one column, and a sun cell next to cells floored at 1e-9 of
+    /// it (the trainer floors cells at 1e-6 of a uniform cell): every point maps back where it
+    /// came from, every density is positive and finite, the density still integrates to 1.
+    #[test]
+    fn both_kinds_hold_at_the_extremes() {
+        let sun: Vec<f64> = (0..64 * 32)
+            .map(|k| if k == 64 * 10 + 17 { 1.0 } else { 1e-9 })
+            .collect();
+        let tables: [(usize, usize, Vec<f64>); 4] = [
+            (1, 1, vec![1.0]),
+            (1, 4, vec![0.1, 0.2, 0.3, 0.4]),
+            (6, 1, vec![1.0, 1e-6, 3.0, 1e-6, 1e-6, 2.0]),
+            (64, 32, sun),
+        ];
+        for (w, h, p) in tables {
+            for t in [CoarseWarp::new(w, h, &p), CoarseWarp::bilinear(w, h, &p)] {
+                // Cell edges on grid lines (the midpoint rule is exact then).
+                let n = 384;
+                let mut sum = 0.0;
+                for i in 0..n {
+                    for j in 0..n {
+                        let (u, v) = ((i as f64 + 0.5) / n as f64, (j as f64 + 0.5) / n as f64);
+                        let d = t.density(u, v);
+                        assert!(
+                            d > 0.0 && d.is_finite(),
+                            "{} {w}x{h}: {d} at {u} {v}",
+                            t.kind()
+                        );
+                        sum += d;
+                    }
+                }
+                let mean = sum / (n * n) as f64;
+                assert!((mean - 1.0).abs() < 1e-9, "{} {w}x{h}: {mean}", t.kind());
+                for i in 0..=100 {
+                    for j in 0..=100 {
+                        let (xu, xv) = (i as f64 / 100.0, j as f64 / 100.0);
+                        let (uv, d) = t.inverse(xu, xv);
+                        assert!(
+                            d > 0.0 && d.is_finite() && uv.iter().all(|c| (0.0..=1.0).contains(c))
+                        );
+                        let (x, _) = t.forward(uv[0], uv[1]);
+                        // Where the density is tiny a flow point moves the square's point far,
+                        // and the point back rounds to the flow point within float64 steps.
+                        assert!(
+                            (x[0] - xu).abs() < 1e-9 && (x[1] - xv).abs() < 1e-9,
+                            "{} {w}x{h}: {xu} {xv} -> {uv:?} -> {x:?}",
+                            t.kind()
+                        );
+                    }
+                }
+                // A flow that misbehaves (NaN, infinities) gets no panic: points off the square
+                // are clamped onto it, and a NaN stays NaN for the caller's finiteness checks.
+                for (a, b) in [(f64::NAN, 0.5), (0.5, f64::NAN)] {
+                    let _ = (t.inverse(a, b), t.forward(a, b));
+                }
+                for (a, b) in [(f64::INFINITY, -1.0), (1.5, -0.2), (-3.0, 7.0)] {
+                    let ((uv, d), (x, d2)) = (t.inverse(a, b), t.forward(a, b));
+                    assert!(uv.iter().chain(&x).all(|c| (0.0..=1.0).contains(c)));
+                    assert!(d > 0.0 && d2 > 0.0, "{} {w}x{h}: {a} {b}", t.kind());
+                }
+            }
+        }
+    }
+
     #[test]
     fn the_bilinear_density_is_continuous_across_cells_and_the_seam() {
         let [_, t] = warps();
