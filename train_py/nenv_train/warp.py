@@ -39,12 +39,18 @@ from .data import resample_weights
 CELL_FLOOR = 1e-6
 
 
+def _cells(grid, prob) -> tuple[tuple[int, int], np.ndarray]:
+    """``((W, H), P)``: a table's grid and its cells as float64 [H, W], checked finite and > 0."""
+    w, h = int(grid[0]), int(grid[1])
+    p = np.asarray(prob, np.float64).reshape(h, w)
+    if not (np.all(np.isfinite(p)) and np.all(p > 0)):
+        raise ValueError("coarse warp: cell probabilities must be finite and > 0")
+    return (w, h), p
+
+
 class CoarseWarp:
     def __init__(self, grid: tuple[int, int], prob):
-        w, h = int(grid[0]), int(grid[1])
-        p = np.asarray(prob, np.float64).reshape(h, w)
-        if not (np.all(np.isfinite(p)) and np.all(p > 0)):
-            raise ValueError("coarse warp: cell probabilities must be finite and > 0")
+        (w, h), p = _cells(grid, prob)
         self.grid = (w, h)
         self.prob = p.ravel()
         p = p / p.sum()
@@ -121,11 +127,9 @@ class CoarseWarp:
         if not d:
             return None
         kind = d.get("kind", "constant")
-        if kind == "bilinear":
-            return BilinearWarp(tuple(d["grid"]), d["prob"])
-        if kind != "constant":
-            raise ValueError(f"flow.warp.kind = {kind!r}: must be 'constant' or 'bilinear'")
-        return CoarseWarp(tuple(d["grid"]), d["prob"])
+        if kind not in WARPS:
+            raise ValueError(f"flow.warp.kind = {kind!r}: must be one of {', '.join(WARPS)}")
+        return WARPS[kind](tuple(d["grid"]), d["prob"])
 
 
 def _quadratic_root(p, q, y):
@@ -139,10 +143,7 @@ class BilinearWarp:
     """The warp of the piecewise-bilinear density of the cells' corner values (module notes)."""
 
     def __init__(self, grid: tuple[int, int], prob):
-        w, h = int(grid[0]), int(grid[1])
-        cells = np.asarray(prob, np.float64).reshape(h, w)
-        if not (np.all(np.isfinite(cells)) and np.all(cells > 0)):
-            raise ValueError("coarse warp: cell probabilities must be finite and > 0")
+        (w, h), cells = _cells(grid, prob)
         self.grid = (w, h)
         self.prob = cells.ravel()
         r0 = np.clip(np.arange(h + 1) - 1, 0, h - 1)

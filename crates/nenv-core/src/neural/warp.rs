@@ -216,13 +216,18 @@ impl CoarseWarp {
         ((hc * (1.0 - s) + hc1 * s) / b.z, hc, hc1)
     }
 
-    /// The table's density on the unit square at `uv`.
-    pub fn density(&self, u: f64, v: f64) -> f64 {
-        let (r, c, t, s) = self.cell(u, v);
+    /// The density at fractions `(s, t)` (in `u`, in `v`) of cell `(r, c)`.
+    fn density_in(&self, r: usize, c: usize, s: f64, t: f64) -> f64 {
         match &self.kind {
             Kind::Constant { rows, cells } => rows.pdf(r) * cells[r].pdf(c),
             Kind::Bilinear(b) => Self::bilinear_at(b, self.w, r, c, s, t).0,
         }
+    }
+
+    /// The table's density on the unit square at `uv`.
+    pub fn density(&self, u: f64, v: f64) -> f64 {
+        let (r, c, t, s) = self.cell(u, v);
+        self.density_in(r, c, s, t)
     }
 
     /// `(x = T(uv), d(uv))`: the point the flow sees and the table's density at `uv` (points
@@ -235,7 +240,7 @@ impl CoarseWarp {
                 let xu = cells[r].invert(c, fx);
                 (
                     [xu.clamp(0.0, 1.0), xv.clamp(0.0, 1.0)],
-                    rows.pdf(r) * cells[r].pdf(c),
+                    self.density_in(r, c, fx, fy),
                 )
             }
             Kind::Bilinear(b) => {
@@ -298,11 +303,7 @@ impl CoarseWarp {
         };
         let u = ((c as f64 + fx) / w as f64).clamp(0.0, 1.0);
         let v = ((r as f64 + fy) / h as f64).clamp(0.0, 1.0);
-        let d = match &self.kind {
-            Kind::Constant { rows, cells } => rows.pdf(r) * cells[r].pdf(c),
-            Kind::Bilinear(b) => Self::bilinear_at(b, w, r, c, fx, fy).0,
-        };
-        ([u, v], d)
+        ([u, v], self.density_in(r, c, fx, fy))
     }
 }
 

@@ -835,14 +835,8 @@ mod tests {
     #[test]
     fn dense_layers_match_a_plain_product() {
         for (k, m, n) in [(1, 5, 3), (3, 7, 4), (16, 9, 33), (64, 193, 100), (8, 3, 1)] {
-            let w: Vec<f32> = (0..k * m)
-                .map(|i| ((i * 37 % 101) as f32 - 50.0) / 64.0)
-                .collect();
-            let b: Vec<f32> = (0..m).map(|j| j as f32 * 0.25 - 1.0).collect();
             // x feature-major: x[l * n + i] is input l of point i.
-            let x: Vec<f32> = (0..n * k)
-                .map(|i| ((i * 13 % 29) as f32 - 14.0) / 8.0)
-                .collect();
+            let (w, b, x, _) = layer_inputs(k, m, n);
             let d = Dense::new(k, m, &w, b.clone());
             let mut y = vec![0.0; n * m];
             let mut rows = vec![0.0; n * m];
@@ -866,6 +860,22 @@ mod tests {
         }
     }
 
+    /// A layer of `k` inputs and `m` outputs at `n` points: weights, biases, inputs and a
+    /// residual, deterministic and not exact in binary (their products round).
+    fn layer_inputs(k: usize, m: usize, n: usize) -> (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>) {
+        let w = (0..k * m)
+            .map(|i| ((i * 37 % 101) as f32 - 50.0) / 63.0)
+            .collect();
+        let b = (0..m).map(|j| j as f32 * 0.3 - 1.1).collect();
+        let x = (0..n * k)
+            .map(|i| ((i * 13 % 29) as f32 - 14.0) / 7.0)
+            .collect();
+        let h0 = (0..n * m)
+            .map(|i| ((i * 7 % 11) as f32 - 5.0) / 3.0)
+            .collect();
+        (w, b, x, h0)
+    }
+
     #[test]
     fn hand_written_kernels_sum_in_one_order() {
         // The AVX-512 and AVX2 kernels: per output, one fused multiply-add per input from zero in
@@ -886,16 +896,7 @@ mod tests {
             (7, 11, 9),
             (64, 1, 1),
         ] {
-            let w: Vec<f32> = (0..k * m)
-                .map(|i| ((i * 37 % 101) as f32 - 50.0) / 63.0)
-                .collect();
-            let b: Vec<f32> = (0..m).map(|j| j as f32 * 0.3 - 1.1).collect();
-            let x: Vec<f32> = (0..n * k)
-                .map(|i| ((i * 13 % 29) as f32 - 14.0) / 7.0)
-                .collect();
-            let h0: Vec<f32> = (0..n * m)
-                .map(|i| ((i * 7 % 11) as f32 - 5.0) / 3.0)
-                .collect();
+            let (w, b, x, h0) = layer_inputs(k, m, n);
             let d = Dense::new(k, m, &w, b.clone());
             let mut y = h0.clone();
             let ep = Epilogue {
@@ -931,16 +932,7 @@ mod tests {
             (64, 64, 1),
             (7, 3, 17),
         ] {
-            let w: Vec<f32> = (0..k * m)
-                .map(|i| ((i * 37 % 101) as f32 - 50.0) / 64.0)
-                .collect();
-            let b: Vec<f32> = (0..m).map(|j| j as f32 * 0.25 - 1.0).collect();
-            let x: Vec<f32> = (0..n * k)
-                .map(|i| ((i * 13 % 29) as f32 - 14.0) / 8.0)
-                .collect();
-            let h0: Vec<f32> = (0..n * m)
-                .map(|i| ((i * 7 % 11) as f32 - 5.0) / 4.0)
-                .collect();
+            let (w, b, x, h0) = layer_inputs(k, m, n);
             let scale: Vec<f32> = (0..m).map(|j| 0.5 + j as f32 / m as f32).collect();
             let shift: Vec<f32> = (0..m).map(|j| (j % 3) as f32 - 1.0).collect();
             let d = Dense::new(k, m, &w, b);
