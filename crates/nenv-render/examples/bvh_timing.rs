@@ -88,7 +88,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             (t.elapsed().as_secs_f64(), g)
         })
         .collect();
-    let traversals: Vec<Traversal> = [Traversal::Baseline, Traversal::Avx2]
+    let traversals: Vec<Traversal> = [Traversal::Baseline, Traversal::Avx2, Traversal::Wide]
         .into_iter()
         .filter(|t| t.or_baseline() == *t)
         .collect();

@@ -13,6 +13,8 @@ use obvhs::triangle::Triangle;
 use obvhs::BvhBuildParams;
 use std::time::Duration;
 
+mod wide;
+
 /// A surface point found by [`Geometry::intersect`].
 #[derive(Clone, Copy, Debug)]
 pub struct Hit {
@@ -32,6 +34,9 @@ pub struct Geometry {
     tris: Vec<RtTriangle>,
     /// The same triangles as arrays, for the AVX2 leaf test.
     lanes: TriLanes,
+    /// The BVH with float child boxes, for [`Traversal::Wide`] (`None` for an empty scene or a
+    /// tree deeper than its stack).
+    wide: Option<wide::Wide>,
     /// Per triangle: what a hit reads, in one cache line.
     shade: Vec<TriShade>,
     materials: Vec<Material>,
@@ -122,6 +127,7 @@ impl Geometry {
                 bvh: None,
                 tris: Vec::new(),
                 lanes: TriLanes::new(&[]),
+                wide: None,
                 shade: Vec::new(),
                 materials,
                 count: 0,
@@ -146,10 +152,13 @@ impl Geometry {
                 material: material_of[i as usize],
             })
             .collect();
+        let slot_tris: Vec<Triangle> = order.iter().map(|&i| tris[i as usize]).collect();
+        let wide = wide::Wide::new(&bvh, &slot_tris);
         Geometry {
-            bvh: Some(bvh),
             count: tris.len(),
             lanes: TriLanes::new(&bvh_tris),
+            wide,
+            bvh: Some(bvh),
             tris: bvh_tris,
             shade,
             materials,
@@ -200,8 +209,11 @@ impl Geometry {
             // SAFETY: `self.traversal` is `Avx2` only where `Traversal::detect` found the CPU's
             // AVX2 (and the other features `intersect_avx2` enables) at construction.
             Traversal::Avx2 => unsafe { self.intersect_avx2(origin, dir, tmax) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as for `Avx2` (`Wide` needs the same features).
+            Traversal::Wide => unsafe { self.intersect_wide(origin, dir, tmax) },
             // SAFETY: the baseline node test needs nothing beyond the target's own features.
-            _ => unsafe { self.intersect_with::<false>(origin, dir, tmax) },
+            _ => unsafe { self.intersect_with::<false, false>(origin, dir, tmax) },
         }
     }
 
@@ -218,8 +230,11 @@ impl Geometry {
             #[cfg(target_arch = "x86_64")]
             // SAFETY: `or_baseline` keeps `Avx2` only where the CPU has it.
             Traversal::Avx2 => unsafe { self.intersect_avx2(origin, dir, tmax) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as for `Avx2` (`Wide` needs the same features).
+            Traversal::Wide => unsafe { self.intersect_wide(origin, dir, tmax) },
             // SAFETY: the baseline node test needs nothing beyond the target's own features.
-            _ => unsafe { self.intersect_with::<false>(origin, dir, tmax) },
+            _ => unsafe { self.intersect_with::<false, false>(origin, dir, tmax) },
         }
     }
 
@@ -229,7 +244,16 @@ impl Geometry {
     #[target_feature(enable = "avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
     fn intersect_avx2(&self, origin: Vec3, dir: Vec3, tmax: f32) -> Option<Hit> {
         // SAFETY: compiled with AVX2.
-        unsafe { self.intersect_with::<true>(origin, dir, tmax) }
+        unsafe { self.intersect_with::<true, false>(origin, dir, tmax) }
+    }
+
+    /// [`Geometry::intersect_with`] on the float-box BVH ([`Traversal::Wide`]), compiled with
+    /// AVX2. Callers check the CPU first.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
+    fn intersect_wide(&self, origin: Vec3, dir: Vec3, tmax: f32) -> Option<Hit> {
+        // SAFETY: compiled with AVX2.
+        unsafe { self.intersect_with::<true, true>(origin, dir, tmax) }
     }
 
     /// [`Geometry::intersect`], inlined into the caller, with the 8-wide AVX2 node test if
@@ -239,7 +263,7 @@ impl Geometry {
     /// With `WIDE`, the CPU must have AVX2, FMA, BMI1, BMI2, LZCNT and POPCNT (call it from a
     /// function compiled with them, so that the node test is inlined with it).
     #[inline(always)]
-    unsafe fn intersect_with<const WIDE: bool>(
+    unsafe fn intersect_with<const WIDE: bool, const FLOAT: bool>(
         &self,
         origin: Vec3,
         dir: Vec3,
@@ -251,6 +275,29 @@ impl Geometry {
         let mut prim = u32::MAX;
         // With `WIDE`: the hit's barycentric numerators and denominator, from the leaf test.
         let mut parts = [0.0f32; 3];
+        #[cfg(target_arch = "x86_64")]
+        if let (true, Some(w)) = (FLOAT, &self.wide) {
+            use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+            // What the hit reads, loaded while the traversal goes on.
+            let found = |p: u32| {
+                let at = self.shade.as_ptr().wrapping_add(p as usize) as *const i8;
+                // SAFETY: SSE is part of x86-64; a prefetch does not fault.
+                unsafe { _mm_prefetch::<_MM_HINT_T0>(at) }
+            };
+            // SAFETY: the caller's contract (`FLOAT` comes with `WIDE`).
+            unsafe {
+                w.closest_avx2(
+                    &self.lanes,
+                    &bvh.primitive_indices,
+                    &ray,
+                    &mut t_ray.tmax,
+                    &mut prim,
+                    &mut parts,
+                    found,
+                )
+            };
+            return self.hit(prim, t_ray.tmax, parts, &ray, origin, dir);
+        }
         let mut state = bvh.new_traversal(ray.direction);
         let mut node;
         obvhs::traverse!(
@@ -272,6 +319,7 @@ impl Geometry {
                         self.lanes.closest_avx2(
                             first,
                             bits,
+                            &bvh.primitive_indices,
                             &ray,
                             &mut t_ray.tmax,
                             &mut prim,
@@ -281,25 +329,49 @@ impl Geometry {
                     continue;
                 }
                 let id = state.primitive_id;
+                // `intersect` takes `t` up to and including the closest so far: a tie goes to
+                // the later scene triangle, as in the lane test.
                 let t = self.tris[id as usize].intersect(&t_ray);
-                if t < t_ray.tmax {
+                let order = &bvh.primitive_indices;
+                if t < t_ray.tmax
+                    || (t == t_ray.tmax
+                        && prim != u32::MAX
+                        && order[id as usize] > order[prim as usize])
+                {
                     prim = id;
                     t_ray.tmax = t;
                 }
             }
         );
+        if !WIDE {
+            parts = [f32::NAN; 3];
+        }
+        self.hit(prim, t_ray.tmax, parts, &ray, origin, dir)
+    }
+
+    /// The hit on slot `prim` at `t` (none for `u32::MAX`); `parts` are the leaf test's
+    /// barycentric numerators and denominator, or NaN where it did not give them.
+    #[inline(always)]
+    fn hit(
+        &self,
+        prim: u32,
+        t: f32,
+        parts: [f32; 3],
+        ray: &Ray,
+        origin: Vec3,
+        dir: Vec3,
+    ) -> Option<Hit> {
         if prim == u32::MAX {
             return None;
         }
-        let t = t_ray.tmax;
         let id = prim as usize;
         // RtTriangle divides by the edge cross product (Triangle::compute_barycentric in obvhs 0.4
         // divides by the unit normal, which scales the weights by twice the area). The leaf test
         // has its numerators and denominator already (the same values).
-        let bary: Vec2 = if WIDE {
-            Vec2::new(parts[0], parts[1]) / parts[2]
+        let bary: Vec2 = if parts[2].is_nan() {
+            self.tris[id].compute_barycentric(ray)
         } else {
-            self.tris[id].compute_barycentric(&ray)
+            Vec2::new(parts[0], parts[1]) / parts[2]
         };
         let shade = &self.shade[id];
         let ng = shade.unit_normal;
@@ -331,8 +403,11 @@ impl Geometry {
             #[cfg(target_arch = "x86_64")]
             // SAFETY: as in `intersect`.
             Traversal::Avx2 => unsafe { self.occluded_avx2(origin, dir, tmax) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as for `Avx2`.
+            Traversal::Wide => unsafe { self.occluded_wide(origin, dir, tmax) },
             // SAFETY: the baseline node test needs nothing beyond the target's own features.
-            _ => unsafe { self.occluded_with::<false>(origin, dir, tmax) },
+            _ => unsafe { self.occluded_with::<false, false>(origin, dir, tmax) },
         }
     }
 
@@ -342,8 +417,11 @@ impl Geometry {
             #[cfg(target_arch = "x86_64")]
             // SAFETY: `or_baseline` keeps `Avx2` only where the CPU has it.
             Traversal::Avx2 => unsafe { self.occluded_avx2(origin, dir, tmax) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as for `Avx2`.
+            Traversal::Wide => unsafe { self.occluded_wide(origin, dir, tmax) },
             // SAFETY: the baseline node test needs nothing beyond the target's own features.
-            _ => unsafe { self.occluded_with::<false>(origin, dir, tmax) },
+            _ => unsafe { self.occluded_with::<false, false>(origin, dir, tmax) },
         }
     }
 
@@ -352,7 +430,15 @@ impl Geometry {
     #[target_feature(enable = "avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
     fn occluded_avx2(&self, origin: Vec3, dir: Vec3, tmax: f32) -> bool {
         // SAFETY: compiled with AVX2.
-        unsafe { self.occluded_with::<true>(origin, dir, tmax) }
+        unsafe { self.occluded_with::<true, false>(origin, dir, tmax) }
+    }
+
+    /// [`Geometry::occluded_with`] on the float-box BVH (as [`Geometry::intersect_wide`]).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
+    fn occluded_wide(&self, origin: Vec3, dir: Vec3, tmax: f32) -> bool {
+        // SAFETY: compiled with AVX2.
+        unsafe { self.occluded_with::<true, true>(origin, dir, tmax) }
     }
 
     /// [`Geometry::occluded`], inlined into the caller; it stops at the first blocker found.
@@ -360,11 +446,21 @@ impl Geometry {
     /// # Safety
     /// As [`Geometry::intersect_with`].
     #[inline(always)]
-    unsafe fn occluded_with<const WIDE: bool>(&self, origin: Vec3, dir: Vec3, tmax: f32) -> bool {
+    unsafe fn occluded_with<const WIDE: bool, const FLOAT: bool>(
+        &self,
+        origin: Vec3,
+        dir: Vec3,
+        tmax: f32,
+    ) -> bool {
         let Some(bvh) = &self.bvh else {
             return false;
         };
         let ray = make_ray(origin, dir, tmax);
+        #[cfg(target_arch = "x86_64")]
+        if let (true, Some(w)) = (FLOAT, &self.wide) {
+            // SAFETY: the caller's contract (`FLOAT` comes with `WIDE`).
+            return unsafe { w.any_avx2(&self.lanes, &ray) };
+        }
         let mut state = bvh.new_traversal(ray.direction);
         let mut node;
         let mut blocked = false;
@@ -406,8 +502,12 @@ impl Geometry {
 pub enum Traversal {
     /// `obvhs`'s own node test, for the target's baseline features (SSE2 on x86-64).
     Baseline,
-    /// Eight children at once with AVX2, chosen at run time where the CPU has AVX2 and FMA.
+    /// Eight children at once with AVX2 on `obvhs`'s quantized boxes, in its order.
     Avx2,
+    /// Eight children at once with AVX2 on float boxes, nearest first (the closest hit is the
+    /// brute-force one: ties go to the triangle listed later in the scene), chosen at run time
+    /// where the CPU has AVX2 and FMA.
+    Wide,
 }
 
 impl Traversal {
@@ -422,7 +522,7 @@ impl Traversal {
             && std::arch::is_x86_feature_detected!("lzcnt")
             && std::arch::is_x86_feature_detected!("popcnt")
         {
-            return Traversal::Avx2;
+            return Traversal::Wide;
         }
         Traversal::Baseline
     }
@@ -430,10 +530,10 @@ impl Traversal {
     /// `self` if this CPU runs it, else [`Traversal::Baseline`].
     #[inline]
     pub fn or_baseline(self) -> Traversal {
-        if self == Traversal::Avx2 && Traversal::detect() == Traversal::Avx2 {
-            Traversal::Avx2
-        } else {
+        if self == Traversal::Baseline || Traversal::detect() == Traversal::Baseline {
             Traversal::Baseline
+        } else {
+            self
         }
     }
 }
@@ -622,16 +722,19 @@ impl TriLanes {
     }
 
     /// The closest of the triangles `first + b` (bits `b` of `bits`) nearer than `*tmax`: moves
-    /// `*tmax`, `*prim` and `*parts` (barycentric numerators and denominator) to it, choosing as
-    /// `obvhs`'s loop does (from the highest index down, a later triangle only if strictly
-    /// nearer).
+    /// `*tmax`, `*prim` and `*parts` (barycentric numerators and denominator) to it. A triangle
+    /// at the same distance as the closest found so far replaces it where its index in
+    /// `original` (slot to scene triangle) is higher, so the closest hit does not depend on the
+    /// order in which leaves are visited.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
     #[inline]
+    #[allow(clippy::too_many_arguments)]
     fn closest_avx2(
         &self,
         first: u32,
         bits: u32,
+        original: &[u32],
         ray: &Ray,
         tmax: &mut f32,
         prim: &mut u32,
@@ -640,18 +743,33 @@ impl TriLanes {
         use std::arch::x86_64::*;
         let (mask, lo, hi) = Self::blocks_of(first, bits);
         let base = first as usize / LANES;
-        for j in (lo..=hi).rev() {
+        for j in lo..=hi {
             let lane_bits = (mask >> (LANES * (j - base))) as u32 & 0xff;
-            let [t, a, b, det] = self.chunk_avx2(j, lane_bits, ray, *tmax);
+            // Up to and including `*tmax`: a tie with the closest so far is a candidate.
+            let [t, a, b, det] = self.chunk_avx2(j, lane_bits, ray, tmax.next_up());
             let x = _mm256_min_ps(t, _mm256_permute2f128_ps::<1>(t, t));
             let x = _mm256_min_ps(x, _mm256_permute_ps::<0b01_00_11_10>(x));
             let x = _mm256_min_ps(x, _mm256_permute_ps::<0b10_11_00_01>(x));
-            let eq = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_EQ_OQ>(t, x)) as u32;
             let m = _mm256_cvtss_f32(x);
-            if m < *tmax {
-                let lane = (31 - eq.leading_zeros()) as usize;
+            if m > *tmax || m == f32::INFINITY {
+                continue;
+            }
+            let eq = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_EQ_OQ>(t, x)) as u32;
+            // The tied lane of the highest scene index (one lane unless two triangles meet
+            // the ray at the same distance).
+            let scene = |lane: u32| original[LANES * j + lane as usize];
+            let mut lane = eq.trailing_zeros();
+            let mut rest = eq & (eq - 1);
+            while rest != 0 {
+                let l = rest.trailing_zeros();
+                rest &= rest - 1;
+                if scene(l) > scene(lane) {
+                    lane = l;
+                }
+            }
+            if m < *tmax || (*prim != u32::MAX && scene(lane) > original[*prim as usize]) {
                 *tmax = m;
-                *prim = (LANES * j + lane) as u32;
+                *prim = (LANES * j) as u32 + lane;
                 let mut v = [[0.0f32; 8]; 3];
                 // SAFETY: 8 floats into each `[f32; 8]`.
                 unsafe {
@@ -659,6 +777,7 @@ impl TriLanes {
                     _mm256_storeu_ps(v[1].as_mut_ptr(), b);
                     _mm256_storeu_ps(v[2].as_mut_ptr(), det);
                 }
+                let lane = lane as usize;
                 *parts = [v[0][lane], v[1][lane], v[2][lane]];
             }
         }
@@ -867,12 +986,117 @@ mod tests {
         assert!(hits > 5_000 && hits < 19_000, "{hits}");
         assert_eq!(blocked, hits);
         assert_eq!(
-            Traversal::Avx2.or_baseline(),
-            Traversal::detect(),
+            Traversal::Avx2.or_baseline() == Traversal::Avx2,
+            Traversal::detect() != Traversal::Baseline,
             "Avx2 runs where the CPU has it"
         );
         // `intersect` and `occluded` run the test found at construction.
         assert_eq!(g.traversal(), Traversal::detect());
+    }
+
+    /// The closest hit by every triangle in turn (`RtTriangle::intersect`, the leaf test's
+    /// arithmetic), ties to the later scene triangle: what [`Traversal::Wide`] must find.
+    /// Also: whether two scene triangles meet the ray at that distance.
+    fn brute_force(g: &Geometry, o: Vec3, d: Vec3, tmax: f32) -> (Option<Hit>, bool) {
+        let bvh = g.bvh.as_ref().unwrap();
+        let ray = make_ray(o, d, tmax);
+        let (mut best, mut prim, mut tie) = (tmax, u32::MAX, false);
+        for (s, tri) in g.tris.iter().enumerate() {
+            let t = tri.intersect(&ray);
+            let scene = bvh.primitive_indices[s];
+            if t < best {
+                (best, prim, tie) = (t, s as u32, false);
+            } else if t == best && prim != u32::MAX {
+                let current = bvh.primitive_indices[prim as usize];
+                tie |= scene != current;
+                if scene > current {
+                    prim = s as u32;
+                }
+            }
+        }
+        (g.hit(prim, best, [f32::NAN; 3], &ray, o, d), tie)
+    }
+
+    /// The float-box traversal finds the brute-force closest hit, bit for bit, and the same `t`
+    /// as `obvhs`'s traversal, on a mesh with shared edges hit head-on (ties), rays from outside,
+    /// inside, surface points and along axes; shadow rays agree with the closest hit.
+    #[test]
+    fn the_float_box_traversal_finds_the_brute_force_hit() {
+        use rand::{Rng, SeedableRng};
+        if Traversal::Wide.or_baseline() != Traversal::Wide {
+            return; // no AVX2 here: `node_tests_agree_bit_for_bit` checks the dispatch
+        }
+        let m = Material::Diffuse { albedo: Vec3::ONE };
+        let mut floor = TriMesh::quad([40.0, 40.0], m);
+        floor.transform(&glam::Mat4::from_translation(Vec3::new(0.0, -1.0, 0.0)));
+        let mut grid = TriMesh::quad([2.0, 2.0], m);
+        grid.transform(&glam::Mat4::from_translation(Vec3::new(3.0, 0.0, 0.0)));
+        let g = Geometry::new(&[sphere(Vec3::ZERO, 1.0, 4, m), floor, grid]);
+        assert!(g.wide.is_some());
+        let mut rng = rand_pcg::Pcg32::seed_from_u64(9);
+        let dir = |rng: &mut rand_pcg::Pcg32| {
+            let z: f32 = 2.0 * rng.random::<f32>() - 1.0;
+            let phi = std::f32::consts::TAU * rng.random::<f32>();
+            let r = (1.0 - z * z).max(0.0).sqrt();
+            Vec3::new(r * phi.cos(), r * phi.sin(), z)
+        };
+        let (mut hits, mut ties) = (0, 0);
+        for k in 0..20_000 {
+            let (o, mut d) = match k % 4 {
+                0 => (
+                    Vec3::new(0.0, 0.5, 6.0) + 0.5 * dir(&mut rng),
+                    dir(&mut rng),
+                ),
+                1 => (0.5 * dir(&mut rng), dir(&mut rng)),
+                2 => (
+                    Vec3::new(
+                        8.0 * rng.random::<f32>() - 4.0,
+                        -1.0 + 1e-3,
+                        8.0 * rng.random::<f32>() - 4.0,
+                    ),
+                    dir(&mut rng),
+                ),
+                // Straight down on the quad's diagonal: both of its triangles at one `t`.
+                _ => {
+                    let a = 2.0 * rng.random::<f32>() - 1.0;
+                    (Vec3::new(3.0 + a, 2.0, a), -Vec3::Y)
+                }
+            };
+            if k % 7 == 0 {
+                d.x = 0.0; // axis-parallel planes: 1 / d is clamped
+            }
+            let tmax = if k % 5 == 0 { 2.5 } else { f32::INFINITY };
+            let w = g.intersect_using(Traversal::Wide, o, d, tmax);
+            let (b, tie) = brute_force(&g, o, d, tmax);
+            ties += tie as usize;
+            let base = g.intersect_using(Traversal::Baseline, o, d, tmax);
+            match (w, b) {
+                (None, None) => assert!(base.is_none(), "ray {k}"),
+                (Some(w), Some(b)) => {
+                    hits += 1;
+                    assert_eq!(w.t.to_bits(), b.t.to_bits(), "ray {k}");
+                    assert_eq!(w.position, b.position, "ray {k}");
+                    assert_eq!(w.geo_normal, b.geo_normal, "ray {k}");
+                    assert_eq!(w.shading_normal, b.shading_normal, "ray {k}");
+                    assert_eq!(w.material, b.material, "ray {k}");
+                    let base = base.unwrap_or_else(|| panic!("ray {k}: obvhs misses"));
+                    assert_eq!(w.t.to_bits(), base.t.to_bits(), "ray {k}");
+                    assert_eq!(w.geo_normal, base.geo_normal, "ray {k}");
+                    assert_eq!(w.shading_normal, base.shading_normal, "ray {k}");
+                }
+                _ => panic!("ray {k}: {w:?} vs {b:?}"),
+            }
+            assert_eq!(
+                g.occluded_using(Traversal::Wide, o, d, tmax),
+                w.is_some(),
+                "ray {k}"
+            );
+        }
+        assert!(hits > 8_000 && hits < 19_000, "{hits}");
+        assert!(
+            ties > 500,
+            "rays down the quad's diagonal meet both halves: {ties}"
+        );
     }
 
     /// `make_ray` builds what `Ray::new` builds (after the negative zeros are made positive).
