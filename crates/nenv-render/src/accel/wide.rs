@@ -11,7 +11,7 @@
 //! Ties (two triangles at the same `t`, as on a shared edge) go to the triangle listed later in
 //! the scene, whatever the order of the visit: the closest hit is the brute-force one, bit for bit.
 
-use super::TriLanes;
+use super::lanes::TriLanes;
 use obvhs::aabb::Aabb;
 use obvhs::cwbvh::CwBvh;
 use obvhs::ray::Ray;
