@@ -737,6 +737,15 @@ mod tests {
         assert!(err_s < 0.25 * err_f, "{err_s} vs {err_f}");
     }
 
+    /// A direction uniform on the sphere.
+    fn unit_dir(rng: &mut rand_pcg::Pcg32) -> Vec3 {
+        use rand::Rng;
+        let z: f32 = 2.0 * rng.random::<f32>() - 1.0;
+        let phi = std::f32::consts::TAU * rng.random::<f32>();
+        let r = (1.0 - z * z).max(0.0).sqrt();
+        Vec3::new(r * phi.cos(), r * phi.sin(), z)
+    }
+
     /// The AVX2 node test finds the same hits as `obvhs`'s, bit for bit, for rays from outside,
     /// from inside and from surface points (where this CPU has AVX2; elsewhere both run the
     /// baseline and the test checks the dispatch).
@@ -748,12 +757,7 @@ mod tests {
         floor.transform(&glam::Mat4::from_translation(Vec3::new(0.0, -1.0, 0.0)));
         let g = Geometry::new(&[sphere(Vec3::ZERO, 1.0, 4, m), floor]);
         let mut rng = rand_pcg::Pcg32::seed_from_u64(5);
-        let dir = |rng: &mut rand_pcg::Pcg32| {
-            let z: f32 = 2.0 * rng.random::<f32>() - 1.0;
-            let phi = std::f32::consts::TAU * rng.random::<f32>();
-            let r = (1.0 - z * z).max(0.0).sqrt();
-            Vec3::new(r * phi.cos(), r * phi.sin(), z)
-        };
+        let dir = unit_dir;
         let (mut hits, mut blocked) = (0, 0);
         for k in 0..20_000 {
             let o = match k % 3 {
@@ -840,12 +844,7 @@ mod tests {
         let g = Geometry::new(&[sphere(Vec3::ZERO, 1.0, 4, m), floor, grid]);
         assert!(g.wide.is_some());
         let mut rng = rand_pcg::Pcg32::seed_from_u64(9);
-        let dir = |rng: &mut rand_pcg::Pcg32| {
-            let z: f32 = 2.0 * rng.random::<f32>() - 1.0;
-            let phi = std::f32::consts::TAU * rng.random::<f32>();
-            let r = (1.0 - z * z).max(0.0).sqrt();
-            Vec3::new(r * phi.cos(), r * phi.sin(), z)
-        };
+        let dir = unit_dir;
         let (mut hits, mut ties) = (0, 0);
         for k in 0..20_000 {
             let (o, mut d) = match k % 4 {
