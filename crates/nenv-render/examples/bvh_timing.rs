@@ -1,6 +1,7 @@
 //! Times the BVH on the rays of a path tracer: camera rays, diffuse bounce rays (closest hit) and
-//! shadow rays (any hit), for several `obvhs` build settings and both node tests (`obvhs`'s SSE
-//! test and our AVX2 one, where the CPU has it), interleaved, best of each.
+//! shadow rays (any hit), for several `obvhs` build settings and each traversal (the scalar node
+//! test of `obvhs`'s quantized boxes, the AVX2 one, and the float boxes, where the CPU has AVX2),
+//! interleaved, best of each.
 //!
 //! `cargo run --release -p nenv-render --example bvh_timing -- MESH.obj [REPEATS]`
 //! (the mesh stands on a 40 x 40 floor, seen as in the Mitsuba parity scene; 16 camera rays a pixel,

@@ -498,12 +498,14 @@ impl Geometry {
     }
 }
 
-/// The node test a traversal runs with. Both give the same hits, bit for bit (the AVX2 test does
-/// the same f32 operations in the same order, eight children at once, where `obvhs`'s SSE test
-/// converts the quantized child planes one by one, four children at a time).
+/// The node test a traversal runs with. All give the same hits, bit for bit: the two tests of
+/// the quantized boxes do the same f32 operations in the same order (one child at a time, or
+/// eight at once), and every traversal resolves ties the same way.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Traversal {
-    /// `obvhs`'s own node test, for the target's baseline features (SSE2 on x86-64).
+    /// `obvhs`'s reference node test of its quantized boxes, one child at a time, for the
+    /// target's baseline features (starting boxes at the ray's origin, where `obvhs`'s starts
+    /// them at `t = 1e-4`).
     Baseline,
     /// Eight children at once with AVX2 on `obvhs`'s quantized boxes, in its order.
     Avx2,
@@ -541,8 +543,10 @@ impl Traversal {
     }
 }
 
-/// Where `obvhs`'s node test starts a child box at the earliest (its `EPSILON`).
-const BOX_TMIN: f32 = 1e-4;
+/// Where the node tests of the quantized boxes start a child box at the earliest: at the ray's
+/// origin. (`obvhs`'s own test starts at `t = 1e-4`, which made a scene smaller than that
+/// invisible.)
+const BOX_TMIN: f32 = 0.0;
 
 /// The child hit mask of `node` for `ray`, in `obvhs`'s format (`CwBvhNode::intersect_ray`).
 ///
@@ -556,7 +560,40 @@ unsafe fn node_hits<const WIDE: bool>(node: &CwBvhNode, ray: &Ray, oct_inv4: u32
         // SAFETY: the caller's contract.
         return unsafe { node_hits_avx2(node, ray, oct_inv4) };
     }
-    node.intersect_ray(ray, oct_inv4)
+    node_hits_scalar(node, ray, oct_inv4)
+}
+
+/// `obvhs`'s slab test of the eight quantized child boxes (`CwBvhNode::intersect_ray_basic`)
+/// one child at a time, starting at [`BOX_TMIN`]: the same f32 operations in the same order as
+/// [`node_hits_avx2`], so the same mask.
+#[inline(always)]
+fn node_hits_scalar(node: &CwBvhNode, ray: &Ray, oct_inv4: u32) -> u32 {
+    let scale = node.compute_extent() * ray.inv_direction;
+    let shift = (Vec3A::from(node.p) - ray.origin) * ray.inv_direction;
+    let neg = ray.direction.cmplt(Vec3A::ZERO);
+    let (child_bits8, bit_index8) = node.get_child_and_index_bits(oct_inv4);
+    let mut mask = 0;
+    for c in 0..8 {
+        let lo = Vec3A::new(
+            node.child_min_x[c] as f32,
+            node.child_min_y[c] as f32,
+            node.child_min_z[c] as f32,
+        );
+        let hi = Vec3A::new(
+            node.child_max_x[c] as f32,
+            node.child_max_y[c] as f32,
+            node.child_max_z[c] as f32,
+        );
+        let near = Vec3A::select(neg, hi, lo) * scale + shift;
+        let far = Vec3A::select(neg, lo, hi) * scale + shift;
+        let tmin = near.max_element().max(BOX_TMIN);
+        let tmax = far.min_element().min(ray.tmax);
+        if tmin <= tmax {
+            let byte = |x: u64| (x >> (8 * c)) as u32 & 0xff;
+            mask |= byte(child_bits8) << byte(bit_index8);
+        }
+    }
+    mask
 }
 
 /// `obvhs`'s slab test of the eight quantized child boxes, eight lanes at once: the same f32
@@ -902,6 +939,49 @@ mod tests {
             ties > 500,
             "rays down the quad's diagonal meet both halves: {ties}"
         );
+    }
+
+    /// Rays a renderer should never make but user data can: NaN or infinite origins and
+    /// directions, a zero direction, a zero or NaN `tmax`; and a scene far from the origin and
+    /// one of huge size. Every traversal misses such rays alike (no panic, no hit from nowhere),
+    /// and finds the same hits far away.
+    #[test]
+    fn traversals_agree_on_degenerate_rays_and_extreme_scenes() {
+        let m = Material::Diffuse { albedo: Vec3::ONE };
+        let g = Geometry::new(&[sphere(Vec3::ZERO, 1.0, 3, m)]);
+        let (n, i) = (f32::NAN, f32::INFINITY);
+        let rays = [
+            (Vec3::new(n, 0.0, 5.0), -Vec3::Z, i),
+            (Vec3::new(0.0, 0.0, 5.0), Vec3::new(0.0, n, -1.0), i),
+            (Vec3::new(0.0, 0.0, i), -Vec3::Z, i),
+            (Vec3::new(0.0, 0.0, 5.0), Vec3::new(0.0, 0.0, -i), i),
+            (Vec3::new(0.0, 0.0, 5.0), Vec3::ZERO, i),
+            (Vec3::new(0.0, 0.0, 5.0), -Vec3::Z, 0.0),
+            (Vec3::new(0.0, 0.0, 5.0), -Vec3::Z, n),
+            (Vec3::new(0.0, 0.0, 5.0), -Vec3::Z, -1.0),
+        ];
+        for tr in [Traversal::Baseline, Traversal::Avx2, Traversal::Wide] {
+            for (k, &(o, d, tmax)) in rays.iter().enumerate() {
+                let h = g.intersect_using(tr, o, d, tmax);
+                assert!(h.is_none(), "{tr:?} ray {k}: {h:?}");
+                assert!(!g.occluded_using(tr, o, d, tmax), "{tr:?} ray {k}");
+            }
+        }
+        for (centre, radius) in [
+            (Vec3::splat(1e6), 1.0),
+            (Vec3::ZERO, 1e10),
+            (Vec3::ZERO, 1e-10),
+        ] {
+            let g = Geometry::new(&[sphere(centre, radius, 3, m)]);
+            let o = centre + Vec3::new(0.1, 0.2, 5.0) * radius;
+            let hits = [Traversal::Baseline, Traversal::Avx2, Traversal::Wide].map(|tr| {
+                g.intersect_using(tr, o, -Vec3::Z, f32::INFINITY)
+                    .map(|h| h.t)
+            });
+            let t = hits[0].unwrap_or_else(|| panic!("{centre} {radius}: {hits:?}"));
+            assert!((t / radius - 4.0).abs() < 0.05, "{t}");
+            assert!(hits.iter().all(|h| *h == Some(t)), "{hits:?}");
+        }
     }
 
     /// `make_ray` builds what `Ray::new` builds (after the negative zeros are made positive).
