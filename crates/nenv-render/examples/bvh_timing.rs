@@ -26,6 +26,10 @@ fn thread_cpu_s() -> f64 {
         * 1e-9
 }
 
+/// Passes over each set of rays per timing: the thread clock advances in scheduler ticks (about
+/// 4 ms on some virtual machines), so one pass (about 0.1 s) would be quantized by several percent.
+const PASSES: usize = 4;
+
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let mesh = args.first().ok_or("usage: bvh_timing MESH.obj [REPEATS]")?;
@@ -104,21 +108,25 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let mut hits = 0;
             for (i, rays) in [&camera, &bounce].into_iter().enumerate() {
                 let t = thread_cpu_s();
-                for &(o, d) in rays.iter() {
-                    hits += g.intersect_using(tr, o, d, f32::INFINITY).is_some() as usize;
+                for _ in 0..PASSES {
+                    for &(o, d) in rays.iter() {
+                        hits += g.intersect_using(tr, o, d, f32::INFINITY).is_some() as usize;
+                    }
                 }
-                best[r][i] = best[r][i].min(thread_cpu_s() - t);
+                best[r][i] = best[r][i].min((thread_cpu_s() - t) / PASSES as f64);
             }
             let t = thread_cpu_s();
-            for &(o, d) in shadow.iter() {
-                hits += g.occluded_using(tr, o, d, f32::INFINITY) as usize;
+            for _ in 0..PASSES {
+                for &(o, d) in shadow.iter() {
+                    hits += g.occluded_using(tr, o, d, f32::INFINITY) as usize;
+                }
             }
-            best[r][2] = best[r][2].min(thread_cpu_s() - t);
-            checks[r] = hits;
+            best[r][2] = best[r][2].min((thread_cpu_s() - t) / PASSES as f64);
+            checks[r] = hits / PASSES;
         }
     }
     println!(
-        "{} camera rays, {} bounce rays, {} shadow rays; M rays/s of thread CPU time, best of {repeats}",
+        "{} camera rays, {} bounce rays, {} shadow rays; M rays/s of thread CPU time, best of {repeats} timings of {PASSES} passes",
         camera.len(),
         bounce.len(),
         shadow.len()
