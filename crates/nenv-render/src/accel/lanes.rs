@@ -4,9 +4,9 @@
 use obvhs::ray::Ray;
 use obvhs::rt_triangle::RtTriangle;
 
-/// Triangles in blocks of eight (`v0`, `e1`, `e2`, `ng` of `RtTriangle`, one coordinate of the
-/// eight triangles per row): the eight triangles of a block load as eight lanes from six cache
-/// lines.
+/// Triangles in blocks of eight (`v0`, `e1`, `e2` of `RtTriangle`, one coordinate of the eight
+/// triangles per row; its `ng = e1 x e2` is recomputed, the same bits): the eight triangles of a
+/// block load as eight lanes from 288 bytes, four or five cache lines.
 pub(super) struct TriLanes {
     blocks: Vec<TriBlock>,
 }
@@ -15,14 +15,14 @@ pub(super) struct TriLanes {
 const LANES: usize = 8;
 
 #[derive(Clone, Copy)]
-#[repr(C, align(64))]
-struct TriBlock([[f32; LANES]; 12]);
+#[repr(C, align(32))]
+struct TriBlock([[f32; LANES]; 9]);
 
 impl TriLanes {
     pub(super) fn new(tris: &[RtTriangle]) -> TriLanes {
-        let mut blocks = vec![TriBlock([[0.0; LANES]; 12]); tris.len().div_ceil(LANES)];
+        let mut blocks = vec![TriBlock([[0.0; LANES]; 9]); tris.len().div_ceil(LANES)];
         for (i, t) in tris.iter().enumerate() {
-            for (k, v) in [t.v0, t.e1, t.e2, t.ng].iter().enumerate() {
+            for (k, v) in [t.v0, t.e1, t.e2].iter().enumerate() {
                 for (a, x) in v.to_array().into_iter().enumerate() {
                     blocks[i / LANES].0[3 * k + a][i % LANES] = x;
                 }
@@ -59,7 +59,7 @@ impl TriLanes {
     ) -> [std::arch::x86_64::__m256; 4] {
         use std::arch::x86_64::*;
         let block = &self.blocks[j].0;
-        // SAFETY: each load reads one `[f32; 8]` row of the (64-byte aligned) block.
+        // SAFETY: each load reads one `[f32; 8]` row of the (32-byte aligned) block.
         let ld = |k: usize| unsafe { _mm256_load_ps(block[k].as_ptr()) };
         let dot = |a: [__m256; 3], b: [__m256; 3]| {
             _mm256_add_ps(
@@ -81,7 +81,16 @@ impl TriLanes {
         ];
         let e1 = [ld(3), ld(4), ld(5)];
         let e2 = [ld(6), ld(7), ld(8)];
-        let ng = [ld(9), ld(10), ld(11)];
+        // `RtTriangle::new`'s `e1.cross(e2)` (glam's SSE2 cross product: each coordinate a
+        // difference of two rounded products), so the same bits as the stored normal.
+        let cross = |a: __m256, b: __m256, c: __m256, d: __m256| {
+            _mm256_sub_ps(_mm256_mul_ps(a, b), _mm256_mul_ps(c, d))
+        };
+        let ng = [
+            cross(e1[1], e2[2], e1[2], e2[1]),
+            cross(e1[2], e2[0], e1[0], e2[2]),
+            cross(e1[0], e2[1], e1[1], e2[0]),
+        ];
         // r = d x c, each coordinate a difference of two rounded products.
         let r = [
             _mm256_sub_ps(_mm256_mul_ps(d[1], c[2]), _mm256_mul_ps(d[2], c[1])),
