@@ -155,8 +155,7 @@ impl Geometry {
                 material: material_of[i as usize],
             })
             .collect();
-        let slot_tris: Vec<Triangle> = order.iter().map(|&i| tris[i as usize]).collect();
-        let wide = wide::Wide::new(&bvh, &slot_tris);
+        let wide = wide::Wide::new(&bvh, &tris);
         Geometry {
             count: tris.len(),
             lanes: TriLanes::new(&bvh_tris),
@@ -177,21 +176,7 @@ impl Geometry {
     /// Levels of the 8-wide BVH (0 when empty, 1 for a root with only leaves). The traversal
     /// keeps at most `obvhs`'s 32 node groups on its stack, so a correct BVH is shallower.
     pub fn depth(&self) -> usize {
-        let Some(bvh) = &self.bvh else {
-            return 0;
-        };
-        let mut deepest = 0;
-        let mut stack = vec![(0usize, 1usize)];
-        while let Some((i, d)) = stack.pop() {
-            deepest = deepest.max(d);
-            let node = &bvh.nodes[i];
-            for ch in 0..8 {
-                if !node.is_child_empty(ch) && !node.is_leaf(ch) {
-                    stack.push((node.child_node_index(ch) as usize, d + 1));
-                }
-            }
-        }
-        deepest
+        self.bvh.as_ref().map_or(0, wide::tree_depth)
     }
 
     pub fn material(&self, id: u32) -> &Material {
@@ -299,7 +284,7 @@ impl Geometry {
                     found,
                 )
             };
-            return self.hit(prim, t_ray.tmax, parts, &ray, origin, dir);
+            return self.hit(prim, t_ray.tmax, Some(parts), &ray, origin, dir);
         }
         let mut state = bvh.new_traversal(ray.direction);
         let mut node;
@@ -346,20 +331,17 @@ impl Geometry {
                 }
             }
         );
-        if !WIDE {
-            parts = [f32::NAN; 3];
-        }
-        self.hit(prim, t_ray.tmax, parts, &ray, origin, dir)
+        self.hit(prim, t_ray.tmax, WIDE.then_some(parts), &ray, origin, dir)
     }
 
     /// The hit on slot `prim` at `t` (none for `u32::MAX`); `parts` are the leaf test's
-    /// barycentric numerators and denominator, or NaN where it did not give them.
+    /// barycentric numerators and denominator, where the lane test gave them.
     #[inline(always)]
     fn hit(
         &self,
         prim: u32,
         t: f32,
-        parts: [f32; 3],
+        parts: Option<[f32; 3]>,
         ray: &Ray,
         origin: Vec3,
         dir: Vec3,
@@ -371,10 +353,9 @@ impl Geometry {
         // RtTriangle divides by the edge cross product (Triangle::compute_barycentric in obvhs 0.4
         // divides by the unit normal, which scales the weights by twice the area). The leaf test
         // has its numerators and denominator already (the same values).
-        let bary: Vec2 = if parts[2].is_nan() {
-            self.tris[id].compute_barycentric(ray)
-        } else {
-            Vec2::new(parts[0], parts[1]) / parts[2]
+        let bary: Vec2 = match parts {
+            Some([a, b, det]) => Vec2::new(a, b) / det,
+            None => self.tris[id].compute_barycentric(ray),
         };
         let shade = &self.shade[id];
         let ng = shade.unit_normal;
@@ -861,7 +842,7 @@ mod tests {
                 }
             }
         }
-        (g.hit(prim, best, [f32::NAN; 3], &ray, o, d), tie)
+        (g.hit(prim, best, None, &ray, o, d), tie)
     }
 
     /// The float-box traversal finds the brute-force closest hit, bit for bit, and the same `t`

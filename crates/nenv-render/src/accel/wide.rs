@@ -61,13 +61,17 @@ pub(super) struct Wide {
 }
 
 impl Wide {
-    /// The float-box twin of `bvh`, whose primitive slot `s` is `tris[s]`; `None` where the
-    /// tree is deeper than [`MAX_DEPTH`].
+    /// The float-box twin of `bvh`, built over the scene's triangles `tris` (primitive slot `s`
+    /// is `tris[bvh.primitive_indices[s]]`); `None` where the tree is deeper than
+    /// [`MAX_DEPTH`].
     pub(super) fn new(bvh: &CwBvh, tris: &[Triangle]) -> Option<Wide> {
+        // Checked first: `fill` recurses once a level.
+        if tree_depth(bvh) > MAX_DEPTH {
+            return None;
+        }
         let mut nodes = vec![EMPTY; bvh.nodes.len()];
-        let mut depth = 0;
-        fill(bvh, tris, &mut nodes, 0, 1, &mut depth);
-        (depth <= MAX_DEPTH).then_some(Wide { nodes })
+        fill(bvh, tris, &mut nodes, 0);
+        Some(Wide { nodes })
     }
 
     /// The closest of the triangles nearer than `*tmax`, as [`TriLanes::closest_avx2`] (ties
@@ -227,17 +231,25 @@ impl Wide {
     }
 }
 
+/// Levels of `bvh` (1 for a root with only leaves).
+pub(super) fn tree_depth(bvh: &CwBvh) -> usize {
+    let mut deepest = 0;
+    let mut stack = vec![(0usize, 1usize)];
+    while let Some((i, d)) = stack.pop() {
+        deepest = deepest.max(d);
+        let node = &bvh.nodes[i];
+        for ch in 0..8 {
+            if !node.is_child_empty(ch) && !node.is_leaf(ch) {
+                stack.push((node.child_node_index(ch) as usize, d + 1));
+            }
+        }
+    }
+    deepest
+}
+
 /// Writes node `i`'s children into `nodes[i]` (and their subtrees below it); returns the union
-/// of its children's boxes. `depth` is the deepest level seen (`level` for node `i`).
-fn fill(
-    bvh: &CwBvh,
-    tris: &[Triangle],
-    nodes: &mut [Node],
-    i: usize,
-    level: usize,
-    depth: &mut usize,
-) -> Aabb {
-    *depth = (*depth).max(level);
+/// of its children's boxes.
+fn fill(bvh: &CwBvh, tris: &[Triangle], nodes: &mut [Node], i: usize) -> Aabb {
     let n = &bvh.nodes[i];
     let mut node = EMPTY;
     let mut all = Aabb::empty();
@@ -250,7 +262,8 @@ fn fill(
             node.child[c] = n.primitive_base_idx;
             node.leaf_bits[c] = ((1u32 << count) - 1) << (first - n.primitive_base_idx);
             let mut b = Aabb::empty();
-            for t in &tris[first as usize..(first + count) as usize] {
+            for &k in &bvh.primitive_indices[first as usize..(first + count) as usize] {
+                let t = &tris[k as usize];
                 for v in [t.v0, t.v1, t.v2] {
                     b.extend(v);
                 }
@@ -259,7 +272,7 @@ fn fill(
         } else {
             let j = n.child_node_index(c);
             node.child[c] = j;
-            fill(bvh, tris, nodes, j as usize, level + 1, depth)
+            fill(bvh, tris, nodes, j as usize)
         };
         // `obvhs`'s quantized box holds the child's part of its triangles (a spatial split
         // gives a leaf part of one); the triangles' own box can be tighter.
