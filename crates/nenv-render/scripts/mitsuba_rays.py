@@ -56,8 +56,8 @@ print(f'camera, shadow test: {best_rate(n, lambda: scene.ray_test(camera)):.2f} 
 
 si = scene.ray_intersect(camera)
 valid = np.array(si.is_valid())
-p = np.array(si.p).reshape(-1, 3)[valid] if np.array(si.p).shape == (n, 3) else np.array(si.p).T[valid]
-nn = np.array(si.n).reshape(-1, 3)[valid] if np.array(si.n).shape == (n, 3) else np.array(si.n).T[valid]
+# Dr.Jit's 3-vectors convert to (3, n) arrays.
+p, nn = np.array(si.p).T[valid], np.array(si.n).T[valid]
 m = p.shape[0]
 z, phi = rng.random(m), rng.random(m) * 2 * np.pi
 r = np.sqrt(z)
